@@ -1,0 +1,685 @@
+//! Episode logic: one environment instance of a plant, with its disturbance,
+//! reference, reward, termination, reset distribution and seeded RNG.
+//!
+//! Reward (per control step `k`, state `x_k`, applied input `u_k`):
+//!
+//! ```text
+//! r_k = −(e_kᵀ Q e_k + R u_k²) · dt,      e_k = x_k − x_d(t_k)
+//! ```
+//!
+//! the rectangle-rule sample of the LQR cost (eq. 19), so RL and LQR optimize
+//! the same objective. Termination (a state beyond its `limits`, or a
+//! non-finite state) adds a one-off *fall penalty* (see [`FallPenalty`]) so that
+//! ending an episode early is never cheaper than finishing it.
+
+use nalgebra::{SMatrix, SVector};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::disturbance::{Disturbance, DisturbanceSpec};
+use crate::error::{positive, Error, Result};
+use crate::integrate::Integrator;
+use crate::plant::Plant;
+use crate::reference::{self, ReferenceSpec};
+
+/// What terminating an episode costs on top of the step's reward.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum FallPenalty {
+    /// The default: the stage cost of the terminal state at full actuator
+    /// effort, held for the rest of the horizon,
+    /// `(e_Tᵀ Q e_T + R·u_max²) · (T − t)`, where `e_T` is clipped to the
+    /// observation bounds and `T = horizon_steps · dt`. An episode that ends at
+    /// time t is charged as if it had stayed where it failed, pushing as hard
+    /// as it can, until the time limit: never cheaper than staying up, and
+    /// scaled by the task's own cost rather than a magic constant. It shrinks
+    /// to 0 at the time limit, where there is nothing left to lose.
+    RemainingHorizon,
+    /// A fixed penalty (`>= 0`; 0 disables the penalty).
+    Constant(f64),
+}
+
+/// Everything that defines an environment (validated by [`Env::new`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvConfig<P, const N: usize> {
+    /// The nominal plant (what controllers are told).
+    pub nominal: P,
+    /// Control period (s), `> 0`.
+    pub dt: f64,
+    /// Physics steps per control period, `>= 1`.
+    pub substeps: u32,
+    /// Integration method.
+    pub integrator: Integrator,
+    /// Disturbance terms (summed).
+    pub disturbance: Vec<DisturbanceSpec>,
+    /// Reference terms (summed; none: regulation to 0).
+    pub reference: Vec<ReferenceSpec>,
+    /// Actuator limit `u_max > 0`: an action `a ∈ [−1, 1]` applies `u = a·u_max`.
+    pub max_input: f64,
+    /// State weight `Q` (symmetric positive semidefinite).
+    pub q: SMatrix<f64, N, N>,
+    /// Input weight `R > 0`.
+    pub r: f64,
+    /// Domain randomization: `(parameter, low, high)`, the true plant's
+    /// parameter drawn uniformly from `[low, high]` at every reset.
+    pub param_ranges: Vec<(String, f64, f64)>,
+    /// Lower corner of the uniform initial-state distribution.
+    pub init_low: SVector<f64, N>,
+    /// Upper corner of the uniform initial-state distribution.
+    pub init_high: SVector<f64, N>,
+    /// Termination thresholds: the episode ends when `|x_i| > limits_i`
+    /// (`+∞`: no limit on that coordinate).
+    pub limits: SVector<f64, N>,
+    /// Observation bounds: observations are `clip(x, −obs_high, obs_high)`
+    /// (finite, `> 0`).
+    pub obs_high: SVector<f64, N>,
+    /// An angle coordinate kept in `[−π, π)` (the pendulum's θ), if any.
+    pub wrap_angle: Option<usize>,
+    /// What termination costs.
+    pub fall_penalty: FallPenalty,
+    /// The episode horizon in steps, for [`FallPenalty::RemainingHorizon`].
+    pub horizon_steps: u64,
+}
+
+/// What one step did (the physical quantities go to `info`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutcome<const N: usize> {
+    /// The new state (the last finite one if the step diverged).
+    pub state: SVector<f64, N>,
+    /// The reward.
+    pub reward: f64,
+    /// Whether the episode ended (state beyond its limits, or diverged).
+    pub terminated: bool,
+    /// Whether the integration produced a non-finite state.
+    pub diverged: bool,
+    /// Time of the new state, `k · dt`.
+    pub t: f64,
+    /// The input applied over the step, after saturation.
+    pub u: f64,
+    /// The disturbance at the start of the step.
+    pub d: f64,
+}
+
+/// Wraps an angle into `[−π, π)`.
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let w = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
+    // rem_euclid can return exactly 2π for tiny negative inputs.
+    if w >= std::f64::consts::PI {
+        w - two_pi
+    } else {
+        w
+    }
+}
+
+/// One environment: config, true plant, state, time and RNG.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Env<P, const N: usize> {
+    cfg: EnvConfig<P, N>,
+    /// The true plant of the current episode (differs from `cfg.nominal`
+    /// under domain randomization).
+    plant: P,
+    disturbance: Disturbance,
+    x: SVector<f64, N>,
+    /// Control steps taken in this episode; time is `k · dt`.
+    k: u64,
+    rng: ChaCha8Rng,
+}
+
+fn check_vec<const N: usize>(
+    name: &str,
+    v: &SVector<f64, N>,
+    allowed: &str,
+    ok: impl Fn(f64) -> bool,
+) -> Result<()> {
+    for (i, &x) in v.iter().enumerate() {
+        if !ok(x) {
+            return Err(Error::param(format!("{name}[{i}]"), x, allowed));
+        }
+    }
+    Ok(())
+}
+
+impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
+    /// Checks every field; the messages name the parameter and its allowed range.
+    pub fn validate(&self) -> Result<()> {
+        self.nominal.validate()?;
+        positive("dt", self.dt)?;
+        if self.substeps == 0 {
+            return Err(Error::param("substeps", 0, "must be an integer >= 1"));
+        }
+        positive("max_input", self.max_input)?;
+        positive("R", self.r)?;
+        for (i, &q) in self.q.iter().enumerate() {
+            if !q.is_finite() {
+                return Err(Error::param(
+                    format!("Q[{}, {}]", i % N, i / N),
+                    q,
+                    "must be finite",
+                ));
+            }
+        }
+        let scale = self.q.abs().max().max(1.0);
+        if (self.q - self.q.transpose()).abs().max() > 1e-12 * scale {
+            return Err(Error::param(
+                "Q",
+                format!("{:?}", self.q.as_slice()),
+                "must be symmetric",
+            ));
+        }
+        let min_eig = nalgebra::DMatrix::from_iterator(N, N, self.q.iter().copied())
+            .symmetric_eigenvalues()
+            .min();
+        if min_eig < -1e-12 * scale {
+            return Err(Error::param(
+                "Q",
+                format!("a matrix with eigenvalue {min_eig:.3e}"),
+                "must be positive semidefinite",
+            ));
+        }
+        check_vec("init_low", &self.init_low, "must be finite", f64::is_finite)?;
+        check_vec("init_high", &self.init_high, "must be finite", f64::is_finite)?;
+        for i in 0..N {
+            if self.init_low[i] > self.init_high[i] {
+                return Err(Error::param(
+                    format!("init_low[{i}]"),
+                    self.init_low[i],
+                    format!("must be <= init_high[{i}] = {}", self.init_high[i]),
+                ));
+            }
+        }
+        check_vec("limits", &self.limits, "must be > 0 (inf for no limit)", |v| {
+            v > 0.0
+        })?;
+        check_vec("obs_high", &self.obs_high, "must be finite and > 0", |v| {
+            v.is_finite() && v > 0.0
+        })?;
+        if let Some(i) = self.wrap_angle {
+            if i >= N {
+                return Err(Error::param(
+                    "wrap_angle",
+                    i,
+                    format!("must be a state index < {N}"),
+                ));
+            }
+        }
+        if let FallPenalty::Constant(p) = self.fall_penalty {
+            crate::error::non_negative("fall_penalty", p)?;
+        }
+        for (name, lo, hi) in &self.param_ranges {
+            let label = format!("param_ranges[{name:?}]");
+            if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+                return Err(Error::param(
+                    label,
+                    format!("({lo}, {hi})"),
+                    "must be finite (low, high) with low <= high",
+                ));
+            }
+            let mut p = self.nominal.clone();
+            for v in [*lo, *hi] {
+                p.set_param(name, v).map_err(|e| match e {
+                    Error::InvalidParameter { allowed, .. } => {
+                        Error::param(&label, format!("({lo}, {hi})"), allowed)
+                    }
+                    other => other,
+                })?;
+            }
+        }
+        for r in &self.reference {
+            if !P::POSITION_INDICES.contains(&r.coordinate) {
+                return Err(Error::param(
+                    "reference.coordinate",
+                    r.coordinate,
+                    format!("must be one of {:?}", P::POSITION_INDICES),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<P: Plant<N>, const N: usize> Env<P, N> {
+    /// A validated environment, seeded with `seed`, at the origin until `reset`.
+    pub fn new(cfg: EnvConfig<P, N>, seed: u64) -> Result<Self> {
+        cfg.validate()?;
+        Ok(Env {
+            plant: cfg.nominal.clone(),
+            disturbance: Disturbance::new(cfg.disturbance.clone()),
+            cfg,
+            x: SVector::zeros(),
+            k: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig<P, N> {
+        &self.cfg
+    }
+
+    /// The true plant of the current episode.
+    pub fn plant(&self) -> &P {
+        &self.plant
+    }
+
+    /// The current state.
+    pub fn state(&self) -> SVector<f64, N> {
+        self.x
+    }
+
+    /// Control steps taken in this episode.
+    pub fn steps(&self) -> u64 {
+        self.k
+    }
+
+    /// The current time `k · dt`.
+    pub fn time(&self) -> f64 {
+        self.k as f64 * self.cfg.dt
+    }
+
+    /// Sets the horizon used by [`FallPenalty::RemainingHorizon`].
+    pub fn set_horizon_steps(&mut self, steps: u64) {
+        self.cfg.horizon_steps = steps;
+    }
+
+    /// Restarts the RNG stream from `seed`.
+    pub fn seed(&mut self, seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// The disturbance `d(t)` of the current episode.
+    pub fn disturbance_at(&self, t: f64) -> f64 {
+        self.disturbance.eval(t)
+    }
+
+    /// `γ` with `|d(t)| <= γ`, or `None` for Gaussian noise.
+    pub fn disturbance_bound(&self) -> Option<f64> {
+        self.disturbance.bound()
+    }
+
+    /// `(x_d(t), ẋ_d(t))`.
+    pub fn reference_at(&self, t: f64) -> (SVector<f64, N>, SVector<f64, N>) {
+        reference::evaluate(&self.cfg.reference, t)
+    }
+
+    /// The tracking error `x − x_d(t)` (angle-wrapped where the state is).
+    pub fn error(&self, x: &SVector<f64, N>, t: f64) -> SVector<f64, N> {
+        let mut e = x - self.reference_at(t).0;
+        if let Some(i) = self.cfg.wrap_angle {
+            e[i] = wrap_angle(e[i]);
+        }
+        e
+    }
+
+    /// Starts an episode. Draws, in this order and from the env's RNG: the
+    /// randomized plant parameters, the initial state (uniform on
+    /// `[low, high]`, the config's box unless given) unless `state` is given,
+    /// and the first samples of random disturbances.
+    pub fn reset(
+        &mut self,
+        state: Option<SVector<f64, N>>,
+        bounds: Option<(SVector<f64, N>, SVector<f64, N>)>,
+    ) -> Result<SVector<f64, N>> {
+        if let Some(s) = &state {
+            check_vec("state", s, "must be finite", f64::is_finite)?;
+        }
+        let (low, high) = bounds.unwrap_or((self.cfg.init_low, self.cfg.init_high));
+        if bounds.is_some() {
+            check_vec("low", &low, "must be finite", f64::is_finite)?;
+            check_vec("high", &high, "must be finite", f64::is_finite)?;
+            for i in 0..N {
+                if low[i] > high[i] {
+                    return Err(Error::param(
+                        format!("low[{i}]"),
+                        low[i],
+                        format!("must be <= high[{i}] = {}", high[i]),
+                    ));
+                }
+            }
+        }
+        let mut plant = self.cfg.nominal.clone();
+        for (name, lo, hi) in &self.cfg.param_ranges {
+            let v = lo + (hi - lo) * self.rng.random::<f64>();
+            plant.set_param(name, v)?;
+        }
+        let x = match state {
+            Some(s) => s,
+            None => SVector::from_fn(|i, _| low[i] + (high[i] - low[i]) * self.rng.random::<f64>()),
+        };
+        self.plant = plant;
+        self.disturbance.reset(&mut self.rng);
+        self.k = 0;
+        self.x = self.wrapped(x);
+        Ok(self.x)
+    }
+
+    #[inline]
+    fn wrapped(&self, mut x: SVector<f64, N>) -> SVector<f64, N> {
+        if let Some(i) = self.cfg.wrap_angle {
+            x[i] = wrap_angle(x[i]);
+        }
+        x
+    }
+
+    /// The stage cost rate `eᵀ Q e + R u²`.
+    #[inline]
+    pub fn cost_rate(&self, e: &SVector<f64, N>, u: f64) -> f64 {
+        (e.transpose() * self.cfg.q * e)[0] + self.cfg.r * u * u
+    }
+
+    /// One control step with the normalized action `a ∈ [−1, 1]` (clipped):
+    /// `u = a · max_input`. A non-finite action is an error.
+    pub fn step(&mut self, action: f64) -> Result<StepOutcome<N>> {
+        if !action.is_finite() {
+            return Err(Error::param(
+                "action",
+                action,
+                "must be a finite number in [-1, 1]",
+            ));
+        }
+        Ok(self.step_input(action.clamp(-1.0, 1.0) * self.cfg.max_input))
+    }
+
+    /// One control step with a physical input `u`, saturated to `±max_input`
+    /// (a non-finite `u` is treated as 0 and reported as diverged).
+    pub fn step_input(&mut self, u: f64) -> StepOutcome<N> {
+        let cfg = &self.cfg;
+        let bad_input = !u.is_finite();
+        let u = if bad_input {
+            0.0
+        } else {
+            u.clamp(-cfg.max_input, cfg.max_input)
+        };
+        let t0 = self.k as f64 * cfg.dt;
+        let e = self.error(&self.x, t0);
+        let cost = self.cost_rate(&e, u) * cfg.dt;
+        let d0 = self.disturbance.eval(t0);
+        let dist = &self.disturbance;
+        let x_new = cfg
+            .integrator
+            .advance(&self.plant, &self.x, u, t0, cfg.dt, cfg.substeps, &|t| {
+                dist.eval(t)
+            });
+        self.k += 1;
+        let dt = cfg.dt;
+        self.disturbance.advance(&mut self.rng, dt);
+        let diverged = bad_input || !x_new.iter().all(|v| v.is_finite());
+        if !diverged {
+            self.x = self.wrapped(x_new);
+        }
+        let cfg = &self.cfg;
+        let out = (0..N).any(|i| self.x[i].abs() > cfg.limits[i]);
+        let terminated = diverged || out;
+        let mut reward = -cost;
+        if terminated {
+            reward -= self.fall_penalty();
+        }
+        StepOutcome {
+            state: self.x,
+            reward,
+            terminated,
+            diverged,
+            t: self.time(),
+            u,
+            d: d0,
+        }
+    }
+
+    /// The penalty a termination at the current time costs.
+    pub fn fall_penalty(&self) -> f64 {
+        match self.cfg.fall_penalty {
+            FallPenalty::Constant(p) => p,
+            FallPenalty::RemainingHorizon => {
+                let remaining = self.cfg.horizon_steps.saturating_sub(self.k) as f64 * self.cfg.dt;
+                let t = self.time();
+                let mut e = self.error(&self.x, t);
+                for i in 0..N {
+                    e[i] = e[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]);
+                }
+                self.cost_rate(&e, self.cfg.max_input) * remaining
+            }
+        }
+    }
+
+    /// The observation of a state: `clip(x, −obs_high, obs_high)` as `f32`.
+    #[inline]
+    pub fn observe(&self, x: &SVector<f64, N>) -> [f32; N] {
+        let mut o = [0f32; N];
+        for i in 0..N {
+            o[i] = x[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]) as f32;
+        }
+        o
+    }
+
+    /// Encodes the whole environment (config, plant, state, RNG) as bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>>
+    where
+        P: Serialize,
+    {
+        postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))
+    }
+
+    /// Decodes [`Env::to_bytes`], re-validating the configuration.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self>
+    where
+        P: for<'de> Deserialize<'de>,
+    {
+        let env: Self = postcard::from_bytes(bytes).map_err(|e| Error::State(e.to_string()))?;
+        env.cfg.validate()?;
+        Ok(env)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plant::{CartPole, Pendulum};
+
+    fn pendulum_cfg() -> EnvConfig<Pendulum, 2> {
+        EnvConfig {
+            nominal: Pendulum::default(),
+            dt: 0.01,
+            substeps: 10,
+            integrator: Integrator::Rk4,
+            disturbance: vec![DisturbanceSpec::Sine {
+                amplitude: 2.0,
+                frequency: 1.0,
+                phase: 0.0,
+            }],
+            reference: vec![],
+            max_input: 20.0,
+            q: SMatrix::<f64, 2, 2>::identity() * 3.0,
+            r: 1.0,
+            param_ranges: vec![],
+            init_low: SVector::from([-1.0, -1.0]),
+            init_high: SVector::from([1.0, 1.0]),
+            limits: SVector::from([f64::INFINITY, 50.0]),
+            obs_high: SVector::from([std::f64::consts::PI, 100.0]),
+            wrap_angle: Some(0),
+            fall_penalty: FallPenalty::RemainingHorizon,
+            horizon_steps: 1000,
+        }
+    }
+
+    fn cartpole_cfg() -> EnvConfig<CartPole, 4> {
+        EnvConfig {
+            nominal: CartPole::default(),
+            dt: 0.01,
+            substeps: 10,
+            integrator: Integrator::Rk4,
+            disturbance: vec![],
+            reference: vec![],
+            max_input: 50.0,
+            q: SMatrix::<f64, 4, 4>::identity(),
+            r: 1.0,
+            param_ranges: vec![],
+            init_low: SVector::from([-0.1; 4]),
+            init_high: SVector::from([0.1; 4]),
+            limits: SVector::from([10.0, 30.0, std::f64::consts::FRAC_PI_2, 30.0]),
+            obs_high: SVector::from([20.0, 60.0, std::f64::consts::PI, 60.0]),
+            wrap_angle: None,
+            fall_penalty: FallPenalty::RemainingHorizon,
+            horizon_steps: 2000,
+        }
+    }
+
+    #[test]
+    fn time_is_step_count_times_dt() {
+        let mut env = Env::new(pendulum_cfg(), 0).unwrap();
+        env.reset(None, None).unwrap();
+        let mut last = StepOutcome {
+            state: SVector::zeros(),
+            reward: 0.0,
+            terminated: false,
+            diverged: false,
+            t: 0.0,
+            u: 0.0,
+            d: 0.0,
+        };
+        for _ in 0..1_000_000 {
+            last = env.step(0.0).unwrap();
+        }
+        // 10⁶ steps of 0.01 s: exactly 10⁴ s, where a running sum would drift.
+        assert_eq!(last.t, 1_000_000.0 * 0.01);
+        let mut sum = 0.0f64;
+        for _ in 0..1_000_000 {
+            sum += 0.01;
+        }
+        assert_ne!(sum, last.t, "the accumulated sum drifts (why we do not use it)");
+        assert!(last.state.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn reward_is_the_lqr_stage_cost() {
+        let mut env = Env::new(pendulum_cfg(), 0).unwrap();
+        let x0 = SVector::from([-1.0, 1.0]);
+        env.reset(Some(x0), None).unwrap();
+        let out = env.step(0.25).unwrap();
+        assert_eq!(out.u, 5.0);
+        let expect = -(3.0 * (1.0 + 1.0) + 25.0) * 0.01;
+        assert!((out.reward - expect).abs() < 1e-12);
+        assert_eq!(out.d, 0.0); // 2 sin(0)
+                                // Actions beyond ±1 saturate.
+        let out = env.step(7.0).unwrap();
+        assert_eq!(out.u, 20.0);
+        assert!(env.step(f64::NAN).is_err());
+        assert!(env.step(f64::INFINITY).is_err());
+    }
+
+    #[test]
+    fn seeded_resets_are_reproducible() {
+        let mut cfg = pendulum_cfg();
+        cfg.disturbance
+            .push(DisturbanceSpec::OrnsteinUhlenbeck { std: 1.0, tau: 0.5 });
+        cfg.param_ranges = vec![("m".into(), 0.5, 1.5)];
+        let run = |seed| {
+            let mut env = Env::new(cfg.clone(), seed).unwrap();
+            let mut traj = vec![env.reset(None, None).unwrap()];
+            for k in 0..200 {
+                traj.push(env.step((k as f64 * 0.1).sin()).unwrap().state);
+            }
+            (traj, env.plant().m)
+        };
+        let a = run(3);
+        assert_eq!(a, run(3));
+        assert_ne!(a.0, run(4).0);
+        assert!(a.1 >= 0.5 && a.1 <= 1.5 && a.1 != 1.0);
+    }
+
+    #[test]
+    fn pendulum_angle_is_wrapped() {
+        let mut env = Env::new(pendulum_cfg(), 0).unwrap();
+        let x = env
+            .reset(Some(SVector::from([3.0 * std::f64::consts::PI, 0.0])), None)
+            .unwrap();
+        assert!((x[0] + std::f64::consts::PI).abs() < 1e-12);
+        for a in [-7.0, -3.2, 0.0, 3.14, 3.2, 1e6] {
+            let w = wrap_angle(a);
+            assert!((-std::f64::consts::PI..std::f64::consts::PI).contains(&w));
+            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn falling_pole_terminates_with_a_penalty() {
+        let mut env = Env::new(cartpole_cfg(), 0).unwrap();
+        env.reset(Some(SVector::from([0.0, 0.0, 0.3, 0.0])), None)
+            .unwrap();
+        let mut steps = 0;
+        loop {
+            let out = env.step(0.0).unwrap();
+            steps += 1;
+            if out.terminated {
+                assert!(!out.diverged);
+                assert!(out.state[2] > std::f64::consts::FRAC_PI_2);
+                // The penalty exceeds the cost of staying in the fallen state
+                // at full effort until the horizon.
+                let remaining = (2000 - steps) as f64 * 0.01;
+                assert!(-out.reward > (2500.0 + 2.0) * remaining);
+                break;
+            }
+            assert!(steps < 2000, "the unactuated pole must fall");
+        }
+    }
+
+    #[test]
+    fn non_finite_state_terminates_with_a_flag() {
+        let mut cfg = cartpole_cfg();
+        cfg.limits = SVector::from([f64::INFINITY; 4]);
+        cfg.fall_penalty = FallPenalty::Constant(5.0);
+        let mut env = Env::new(cfg, 0).unwrap();
+        env.reset(Some(SVector::from([0.0, 0.0, 0.1, 1e200])), None)
+            .unwrap();
+        let out = env.step(0.0).unwrap();
+        assert!(out.diverged && out.terminated);
+        assert!(out.state.iter().all(|v| v.is_finite()));
+        assert!(out.reward.is_finite() || out.reward == f64::NEG_INFINITY);
+        assert!(env.observe(&out.state).iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn bad_configs_are_rejected() {
+        let mut c = pendulum_cfg();
+        c.dt = 0.0;
+        assert!(Env::new(c, 0).unwrap_err().to_string().contains("dt"));
+        let mut c = pendulum_cfg();
+        c.substeps = 0;
+        assert!(Env::new(c, 0).is_err());
+        let mut c = pendulum_cfg();
+        c.q[(0, 1)] = 1.0;
+        assert!(Env::new(c, 0).unwrap_err().to_string().contains("symmetric"));
+        let mut c = pendulum_cfg();
+        c.q = SMatrix::<f64, 2, 2>::new(1.0, 2.0, 2.0, 1.0);
+        assert!(Env::new(c, 0).unwrap_err().to_string().contains("semidefinite"));
+        let mut c = pendulum_cfg();
+        c.nominal.m = -1.0;
+        assert!(Env::new(c, 0).unwrap_err().to_string().contains("m = -1"));
+        let mut c = pendulum_cfg();
+        c.param_ranges = vec![("m".into(), -1.0, 1.0)];
+        assert!(Env::new(c, 0).is_err());
+        let mut c = pendulum_cfg();
+        c.param_ranges = vec![("mass".into(), 1.0, 2.0)];
+        assert!(Env::new(c, 0).is_err());
+        let mut c = pendulum_cfg();
+        c.init_low[0] = 2.0;
+        assert!(Env::new(c, 0).is_err());
+        let mut env = Env::new(pendulum_cfg(), 0).unwrap();
+        assert!(env.reset(Some(SVector::from([f64::NAN, 0.0])), None).is_err());
+    }
+
+    #[test]
+    fn bytes_round_trip_continues_identically() {
+        let mut cfg = cartpole_cfg();
+        cfg.disturbance = vec![DisturbanceSpec::WhiteNoise { std: 0.3 }];
+        let mut a = Env::new(cfg, 11).unwrap();
+        a.reset(None, None).unwrap();
+        a.step(0.2).unwrap();
+        let mut b = Env::<CartPole, 4>::from_bytes(&a.to_bytes().unwrap()).unwrap();
+        assert_eq!(a, b);
+        for _ in 0..50 {
+            assert_eq!(a.step(0.1).unwrap(), b.step(0.1).unwrap());
+        }
+        assert!(Env::<CartPole, 4>::from_bytes(&[1, 2, 3]).is_err());
+    }
+}

@@ -1,0 +1,28 @@
+//! # oasmc — the simulation core of oasmc-gym
+//!
+//! A pure-Rust core (no Python types) for the plants of *Optimal Adaptive
+//! Sliding Mode Control for a Class of Nonlinear Affine Systems*: the
+//! disturbed damped pendulum (eq. 27) and the cart-pole (eq. 42, corrected as
+//! in the project's paper notes). The Python package `oasmc_gym` drives it
+//! through the thin bindings in `python/` (feature `python`).
+//!
+//! | module | what |
+//! |---|---|
+//! | [`plant`] | `ẋ = f(x) + g(x)u + e·d(t)`: [`plant::Pendulum`], [`plant::CartPole`], Jacobians |
+//! | [`integrate`] | RK4 / Euler, substeps, zero-order hold of `u` |
+//! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
+//! | [`reference`] | reference trajectories `x_d(t)` |
+//! | [`episode`] | reward, termination, reset distribution, seeded RNG |
+//! | [`error`] | the error type; nothing here panics on user input |
+
+pub mod disturbance;
+pub mod episode;
+pub mod error;
+pub mod integrate;
+pub mod plant;
+pub mod reference;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use error::{Error, Result};
