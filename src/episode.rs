@@ -594,7 +594,7 @@ mod tests {
             .reset(Some(SVector::from([3.0 * std::f64::consts::PI, 0.0])), None)
             .unwrap();
         assert!((x[0] + std::f64::consts::PI).abs() < 1e-12);
-        for a in [-7.0, -3.2, 0.0, 3.14, 3.2, 1e6] {
+        for a in [-7.0, -3.2, 0.0, 3.1, 3.2, 1e6] {
             let w = wrap_angle(a);
             assert!((-std::f64::consts::PI..std::f64::consts::PI).contains(&w));
             assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9);

@@ -275,7 +275,7 @@ mod tests {
         let (mm, m, l, g) = (1.0, 0.1, 0.25, 9.8);
         for &(t, w, u) in &[(0.4, 1.3, 2.0), (-1.1, -0.5, -7.0), (2.5, 3.0, 0.3)] {
             let x = SVector::<f64, 4>::new(0.7, -0.2, t, w);
-            let (s, c): (f64, f64) = (t as f64).sin_cos();
+            let (s, c): (f64, f64) = t.sin_cos();
             let xdd = (-m * g * c * s + m * l * s * w * w) / (mm + m * s * s) + u / (mm + m * s * s);
             let tdd = (-m * l * c * s * w * w + (mm + m) * g * s) / (mm * l + m * l * s * s)
                 - c * u / (mm * l + m * l * s * s);
