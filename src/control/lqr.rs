@@ -116,7 +116,8 @@ pub enum LqrError {
         /// Columns of the given matrix.
         cols: usize,
     },
-    /// A matrix contains NaN or an infinity.
+    /// A matrix contains NaN or an infinity (or, for the matrix named "B R^-1 B'", the
+    /// finite data overflow when forming it).
     #[error("matrix {matrix} has a non-finite entry at ({row}, {col})")]
     NonFinite {
         /// Which matrix: "A", "B", "Q" or "R".
@@ -257,7 +258,7 @@ pub fn solve_care(
     let prob = Problem::new(a, b, q, r)?;
     let (alpha, gs, qs) = prob.balance_q_g();
     let h = hamiltonian(&prob.a, &gs, &qs);
-    let (p0, sign_iters) = match hamiltonian_sign(h) {
+    let (p0, sign_iters) = match hamiltonian_sign(h, "Hamiltonian eigenvalues on the imaginary axis") {
         Ok((s, iters, converged)) => match stable_subspace_graph(&s) {
             Some(p) => (p * alpha, iters),
             None => {
@@ -339,7 +340,7 @@ pub fn solve_dare(
 
     // Attempt 2: sign function of the Cayley-transformed symplectic pencil.
     match cayley_hamiltonian(&prob.a, &gs, &qs) {
-        Some(hc) => match hamiltonian_sign(hc) {
+        Some(hc) => match hamiltonian_sign(hc, "symplectic pencil eigenvalues on the unit circle") {
             Ok((s, iters, _)) => {
                 iterations += iters;
                 match stable_subspace_graph(&s).and_then(|p| prob.dare_eval(&(p * alpha))) {
@@ -375,8 +376,7 @@ pub fn solve_dare(
             }
         },
         None => reasons.push(
-            "the symplectic pencil has the eigenvalue -1 (on the unit circle) or is singular"
-                .to_string(),
+            "the symplectic pencil has the eigenvalue -1 (on the unit circle) or is singular".to_string(),
         ),
     }
 
@@ -430,12 +430,7 @@ enum Check {
 }
 
 impl Problem {
-    fn new(
-        a: &DMatrix<f64>,
-        b: &DMatrix<f64>,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
-    ) -> Result<Self, LqrError> {
+    fn new(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<Self, LqrError> {
         let n = a.nrows();
         if n == 0 || a.ncols() != n {
             return Err(shape_error("A", "n x n with n >= 1".to_string(), a));
@@ -469,7 +464,7 @@ impl Problem {
         let r_chol = match (Cholesky::new(r_sym.clone()), r_eig) {
             (Some(c), Some((r_min, r_max))) if r_min > r_pd_threshold(r_max, m) => c,
             (Some(c), None) => c,
-            (_, Some((r_min, r_max))) => {
+            (_, Some((r_min, r_max))) if r_min <= r_pd_threshold(r_max, m) => {
                 let thr = r_pd_threshold(r_max, m);
                 return Err(LqrError::RNotPositiveDefinite {
                     detail: format!(
@@ -478,7 +473,7 @@ impl Problem {
                     ),
                 });
             }
-            (None, None) => {
+            _ => {
                 return Err(LqrError::RNotPositiveDefinite {
                     detail: "its Cholesky factorisation failed".to_string(),
                 })
@@ -525,17 +520,13 @@ impl Problem {
         }
 
         // G = B R⁻¹ B' = Z'Z with Z = L⁻¹ B'.
-        let z = r_chol_l
-            .solve_lower_triangular(&b.transpose())
-            .ok_or_else(|| LqrError::RNotPositiveDefinite {
+        let z = r_chol_l.solve_lower_triangular(&b.transpose()).ok_or_else(|| {
+            LqrError::RNotPositiveDefinite {
                 detail: "its Cholesky factor is singular".to_string(),
-            })?;
+            }
+        })?;
         let g = z.transpose() * &z;
-        if !all_finite(&g) {
-            return Err(LqrError::RNotPositiveDefinite {
-                detail: "B R^-1 B' overflows (R is too close to singular)".to_string(),
-            });
-        }
+        check_finite("B R^-1 B'", &g)?;
 
         Ok(Problem {
             a: a.clone(),
@@ -655,7 +646,8 @@ impl Problem {
         match time {
             Time::Continuous => {
                 let max_re = eigs.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
-                if !(max_re < -STABILITY_MARGIN * scale) {
+                let hurwitz = max_re < -STABILITY_MARGIN * scale;
+                if !hurwitz {
                     return Err(Check::Unstable(format!(
                         "the closed loop A - BK is not Hurwitz (largest real part of its \
                          eigenvalues {max_re:e})"
@@ -664,7 +656,8 @@ impl Problem {
             }
             Time::Discrete => {
                 let rho = eigs.iter().map(|z| z.norm()).fold(0.0, f64::max);
-                if !(rho < 1.0 - STABILITY_MARGIN * scale.max(1.0)) {
+                let schur = rho < 1.0 - STABILITY_MARGIN * scale.max(1.0);
+                if !schur {
                     return Err(Check::Unstable(format!(
                         "the closed loop A - BK is not Schur stable (spectral radius {rho})"
                     )));
@@ -791,11 +784,7 @@ fn hamiltonian(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> DMatrix<
 /// Cayley transform `(L + M)⁻¹ (L − M)` of the symplectic pencil
 /// `L − λM = [[A, 0], [−Q, I]] − λ [[I, G], [0, A']]`; a Hamiltonian matrix whose stable
 /// invariant subspace is the deflating subspace of the pencil for `|λ| < 1`.
-fn cayley_hamiltonian(
-    a: &DMatrix<f64>,
-    g: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-) -> Option<DMatrix<f64>> {
+fn cayley_hamiltonian(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
     let n = a.nrows();
     let id = DMatrix::<f64>::identity(n, n);
     let mut e = DMatrix::zeros(2 * n, 2 * n);
@@ -843,10 +832,11 @@ fn log_abs_det(lu: &nalgebra::LU<f64, Dyn, Dyn>) -> Option<f64> {
     Some(s)
 }
 
-/// Scaled Newton iteration for the sign of a Hamiltonian matrix. Returns the sign matrix,
+/// Scaled Newton iteration for the sign of a Hamiltonian matrix (`cause` names the
+/// likely reason of a breakdown for the error message). Returns the sign matrix,
 /// the iteration count and whether the iteration converged; on breakdown the reason and the
 /// iteration count.
-fn hamiltonian_sign(h: DMatrix<f64>) -> Result<(DMatrix<f64>, usize, bool), (String, usize)> {
+fn hamiltonian_sign(h: DMatrix<f64>, cause: &str) -> Result<(DMatrix<f64>, usize, bool), (String, usize)> {
     let dim = h.nrows();
     let n = dim / 2;
     let mut z = make_hamiltonian(&h, n);
@@ -858,7 +848,7 @@ fn hamiltonian_sign(h: DMatrix<f64>) -> Result<(DMatrix<f64>, usize, bool), (Str
             (
                 format!(
                     "the matrix sign iteration broke down at step {it}: singular iterate \
-                     (Hamiltonian eigenvalues on the imaginary axis)"
+                     ({cause})"
                 ),
                 it,
             )
@@ -931,10 +921,7 @@ fn sda(
         let g_next = symmetrize(&(&gk + &ak * wg * ak.transpose()));
         let h_next = symmetrize(&(&hk + ak.transpose() * &hk * &wa));
         if !(all_finite(&a_next) && all_finite(&g_next) && all_finite(&h_next)) {
-            return Err((
-                format!("the doubling iteration diverged at step {it}"),
-                it,
-            ));
+            return Err((format!("the doubling iteration diverged at step {it}"), it));
         }
         let change = (&h_next - &hk).norm();
         let norm = h_next.norm();
@@ -1098,12 +1085,12 @@ fn balance(m: &DMatrix<f64>) -> DMatrix<f64> {
             let s = c + r;
             let mut f = 1.0;
             let mut guard = 0;
-            while c < r / 2.0 && guard < 2000 {
+            while c < r / 2.0 && guard < 64 {
                 f *= 2.0;
                 c *= 4.0;
                 guard += 1;
             }
-            while c >= r * 2.0 && guard < 4000 {
+            while c >= r * 2.0 && guard < 128 {
                 f /= 2.0;
                 c /= 4.0;
                 guard += 1;
@@ -1134,7 +1121,10 @@ fn eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
         return None;
     }
     let n = m.nrows();
-    let bal = balance(m);
+    let mut bal = balance(m);
+    if !all_finite(&bal) {
+        bal = m.clone();
+    }
     let max_iter = 1000 + 100 * n;
     if let Some(s) = Schur::try_new(bal.clone(), f64::EPSILON, max_iter) {
         let e: Vec<Complex<f64>> = s.complex_eigenvalues().iter().copied().collect();
@@ -1194,15 +1184,777 @@ fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option
         let Some(svd) = SVD::try_new(pbh, false, false, f64::EPSILON, 1000 + 100 * n) else {
             continue;
         };
-        let sigma_min = svd
-            .singular_values
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
+        let sigma_min = svd.singular_values.iter().copied().fold(f64::INFINITY, f64::min);
         let rel = if scale > 0.0 { sigma_min / scale } else { 0.0 };
         if rel <= PBH_TOL && worst.is_none_or(|w| rel < w.2) {
             worst = Some((lam.re, lam.im, rel));
         }
     }
     worst
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// xorshift64* pseudo-random numbers (deterministic, no dependency).
+    struct Rng(u64);
+
+    impl Rng {
+        fn new(seed: u64) -> Self {
+            Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+        }
+        fn next_u64(&mut self) -> u64 {
+            let mut x = self.0;
+            x ^= x >> 12;
+            x ^= x << 25;
+            x ^= x >> 27;
+            self.0 = x;
+            x.wrapping_mul(0x2545_F491_4F6C_DD1D)
+        }
+        /// Uniform in [0, 1).
+        fn unit(&mut self) -> f64 {
+            (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        }
+        /// Uniform in [lo, hi).
+        fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * self.unit()
+        }
+        /// Integer in [lo, hi].
+        fn int(&mut self, lo: usize, hi: usize) -> usize {
+            lo + (self.next_u64() % (hi - lo + 1) as u64) as usize
+        }
+        /// Approximately standard normal (sum of 12 uniforms).
+        fn normal(&mut self) -> f64 {
+            (0..12).map(|_| self.unit()).sum::<f64>() - 6.0
+        }
+        fn matrix(&mut self, r: usize, c: usize) -> DMatrix<f64> {
+            DMatrix::from_fn(r, c, |_, _| self.normal())
+        }
+    }
+
+    fn mat(rows: &[&[f64]]) -> DMatrix<f64> {
+        DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+    }
+
+    fn eig(m: &DMatrix<f64>) -> Vec<Complex<f64>> {
+        Schur::try_new(m.clone(), f64::EPSILON, 100_000)
+            .expect("Schur decomposition in test")
+            .complex_eigenvalues()
+            .iter()
+            .copied()
+            .collect()
+    }
+
+    fn max_real(m: &DMatrix<f64>) -> f64 {
+        eig(m).iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    fn spectral_radius(m: &DMatrix<f64>) -> f64 {
+        eig(m).iter().map(|z| z.norm()).fold(0.0, f64::max)
+    }
+
+    /// Independent CARE residual (explicit inverse of R).
+    fn care_residual(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        p: &DMatrix<f64>,
+    ) -> f64 {
+        let rinv = r.clone().try_inverse().expect("R invertible");
+        let pgp = p * b * &rinv * b.transpose() * p;
+        let f = a.transpose() * p + p * a - &pgp + q;
+        f.norm() / (2.0 * (a.transpose() * p).norm() + pgp.norm() + q.norm()).max(1e-300)
+    }
+
+    /// Independent DARE residual.
+    fn dare_residual(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        p: &DMatrix<f64>,
+    ) -> f64 {
+        let s = (r + b.transpose() * p * b)
+            .try_inverse()
+            .expect("R + B'PB invertible");
+        let atpa = a.transpose() * p * a;
+        let term = a.transpose() * p * b * s * b.transpose() * p * a;
+        let f = &atpa - p - &term + q;
+        f.norm() / (atpa.norm() + p.norm() + term.norm() + q.norm()).max(1e-300)
+    }
+
+    /// Checks a solution; returns a description of what is wrong, if anything.
+    fn verify(
+        time: Time,
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        sol: &RiccatiSolution,
+    ) -> Result<f64, String> {
+        let p = &sol.p;
+        let res = match time {
+            Time::Continuous => care_residual(a, b, q, r, p),
+            Time::Discrete => dare_residual(a, b, q, r, p),
+        };
+        let small = res < 1e-9 && sol.residual < 1e-9;
+        if !small {
+            return Err(format!("residual {res:e} (reported {:e})", sol.residual));
+        }
+        if (p - p.transpose()).norm() > 1e-12 * p.norm() {
+            return Err("P not symmetric".to_string());
+        }
+        let pmin = SymmetricEigen::new(p.clone())
+            .eigenvalues
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min);
+        if pmin < -1e-8 * p.norm().max(1.0) {
+            return Err(format!("P not PSD (min eigenvalue {pmin:e})"));
+        }
+        let k_expected = match time {
+            Time::Continuous => r.clone().try_inverse().expect("R inv") * b.transpose() * p,
+            Time::Discrete => {
+                (r + b.transpose() * p * b).try_inverse().expect("S inv") * b.transpose() * p * a
+            }
+        };
+        if (&k_expected - &sol.k).norm() > 1e-7 * k_expected.norm().max(1e-300) {
+            return Err("K inconsistent with P".to_string());
+        }
+        let acl = a - b * &sol.k;
+        match time {
+            Time::Continuous => {
+                let m = max_real(&acl);
+                let hurwitz = m < 0.0;
+                if !hurwitz {
+                    return Err(format!("closed loop not Hurwitz (max Re {m:e})"));
+                }
+            }
+            Time::Discrete => {
+                let rho = spectral_radius(&acl);
+                let schur = rho < 1.0;
+                if !schur {
+                    return Err(format!("closed loop not Schur (rho {rho})"));
+                }
+            }
+        }
+        Ok(res)
+    }
+
+    #[test]
+    fn paper_pendulum_gain() {
+        let a = mat(&[&[0.0, 1.0], &[-10.0, -2.0]]);
+        let b = mat(&[&[0.0], &[1.0]]);
+        let q = DMatrix::identity(2, 2) * 3.0;
+        let r = mat(&[&[1.0]]);
+        let sol = solve_care(&a, &b, &q, &r).expect("pendulum CARE");
+        verify(Time::Continuous, &a, &b, &q, &r, &sol).expect("pendulum solution");
+        // Closed form: K = [sqrt(103) - 10, sqrt(7 + 2 k1) - 2].
+        let k1 = 103f64.sqrt() - 10.0;
+        let k2 = (7.0 + 2.0 * k1).sqrt() - 2.0;
+        assert!((sol.k[(0, 0)] - k1).abs() < 1e-12, "{}", sol.k);
+        assert!((sol.k[(0, 1)] - k2).abs() < 1e-12, "{}", sol.k);
+        assert!((sol.k[(0, 0)] - 0.1489).abs() < 5e-5);
+        assert!((sol.k[(0, 1)] - 0.7014).abs() < 5e-5);
+        let k = lqr_gain(&a, &b, &q, &r).expect("lqr_gain");
+        assert_eq!(k, sol.k);
+    }
+
+    fn cart_pole() -> (DMatrix<f64>, DMatrix<f64>) {
+        let (g, big_m, m, big_l) = (9.8, 1.0, 0.1, 0.5);
+        let l = big_l / 2.0;
+        let inertia = m * big_l * big_l / 12.0;
+        let d = (m + big_m) * inertia + m * big_m * l * l;
+        let a1 = m * (m + big_m) * g * l / d;
+        let a2 = -m * m * g * l * l / d;
+        let a3 = -m * l / d;
+        let a4 = (inertia + m * l * l) / d;
+        let a = mat(&[
+            &[0.0, 1.0, 0.0, 0.0],
+            &[0.0, 0.0, a2, 0.0],
+            &[0.0, 0.0, 0.0, 1.0],
+            &[0.0, 0.0, a1, 0.0],
+        ]);
+        let b = mat(&[&[0.0], &[a4], &[0.0], &[a3]]);
+        (a, b)
+    }
+
+    #[test]
+    fn paper_cart_pole_gain() {
+        let (a, b) = cart_pole();
+        let q = DMatrix::identity(4, 4);
+        let r = mat(&[&[1.0]]);
+        let sol = solve_care(&a, &b, &q, &r).expect("cart-pole CARE");
+        verify(Time::Continuous, &a, &b, &q, &r, &sol).expect("cart-pole solution");
+        // The paper prints k = [-28.6767 -5.2444 -1.0000 -2.1569] in the order
+        // [theta, theta_dot, x, x_dot]; permuted to [x, x_dot, theta, theta_dot]:
+        let paper = [-1.0000, -2.1569, -28.6767, -5.2444];
+        println!("cart-pole K (order x, xdot, theta, thetadot) = {}", sol.k);
+        for (j, want) in paper.iter().enumerate() {
+            assert!(
+                (sol.k[(0, j)] - want).abs() < 5e-4,
+                "entry {j}: {} vs paper {want}",
+                sol.k[(0, j)]
+            );
+        }
+    }
+
+    #[test]
+    fn paper_pendulum_discrete_sanity() {
+        // Discrete DARE for the Euler-discretised pendulum; compared with a long
+        // Riccati difference recursion (value iteration).
+        let dt = 0.01;
+        let a = mat(&[&[1.0, dt], &[-10.0 * dt, 1.0 - 2.0 * dt]]);
+        let b = mat(&[&[0.0], &[dt]]);
+        let q = DMatrix::identity(2, 2) * 3.0 * dt;
+        let r = mat(&[&[dt]]);
+        let sol = solve_dare(&a, &b, &q, &r).expect("pendulum DARE");
+        verify(Time::Discrete, &a, &b, &q, &r, &sol).expect("pendulum DARE solution");
+        let mut p = q.clone();
+        for _ in 0..200_000 {
+            let s = (&r + b.transpose() * &p * &b).try_inverse().expect("inv");
+            p = a.transpose() * &p * &a - a.transpose() * &p * &b * s * b.transpose() * &p * &a + &q;
+        }
+        assert!((&p - &sol.p).norm() < 1e-8 * p.norm(), "{p} vs {}", sol.p);
+        assert_eq!(dlqr_gain(&a, &b, &q, &r).expect("dlqr_gain"), sol.k);
+        // For a small sampling time the discrete gain approaches the continuous one
+        // (an ill-conditioned DARE: all closed-loop eigenvalues within 1e-5 of 1).
+        let dt = 1e-5;
+        let a = mat(&[&[1.0, dt], &[-10.0 * dt, 1.0 - 2.0 * dt]]);
+        let b = mat(&[&[0.0], &[dt]]);
+        let q = DMatrix::identity(2, 2) * 3.0 * dt;
+        let r = mat(&[&[dt]]);
+        let sol = solve_dare(&a, &b, &q, &r).expect("pendulum DARE, small dt");
+        verify(Time::Discrete, &a, &b, &q, &r, &sol).expect("pendulum DARE solution");
+        println!("pendulum dlqr K (dt = 1e-5) = {}", sol.k);
+        assert!((sol.k[(0, 0)] - 0.1489).abs() < 1e-3, "{}", sol.k);
+        assert!((sol.k[(0, 1)] - 0.7014).abs() < 1e-3, "{}", sol.k);
+    }
+
+    /// Random PSD matrix C'C with C of size p x n.
+    fn random_psd(rng: &mut Rng, n: usize, p: usize) -> DMatrix<f64> {
+        let c = rng.matrix(p, n);
+        c.transpose() * c
+    }
+
+    fn random_pd(rng: &mut Rng, m: usize) -> DMatrix<f64> {
+        random_psd(rng, m, m) + DMatrix::identity(m, m) * rng.uniform(0.05, 1.0)
+    }
+
+    /// Random well-conditioned similarity transform.
+    fn random_similarity(rng: &mut Rng, n: usize) -> (DMatrix<f64>, DMatrix<f64>) {
+        let v = DMatrix::identity(n, n) + rng.matrix(n, n) * 0.3;
+        let vinv = v.clone().try_inverse().expect("similarity invertible");
+        (v, vinv)
+    }
+
+    /// Block-diagonal matrix of 2x2 blocks from `block(rng)` plus a real eigenvalue when `n`
+    /// is odd.
+    fn block_diag(
+        rng: &mut Rng,
+        n: usize,
+        mut block: impl FnMut(&mut Rng) -> [f64; 4],
+        real: f64,
+    ) -> DMatrix<f64> {
+        let mut a = DMatrix::zeros(n, n);
+        let mut i = 0;
+        while i + 1 < n {
+            let [p, q, r, s] = block(rng);
+            a[(i, i)] = p;
+            a[(i, i + 1)] = q;
+            a[(i + 1, i)] = r;
+            a[(i + 1, i + 1)] = s;
+            i += 2;
+        }
+        if i < n {
+            a[(i, i)] = real;
+        }
+        a
+    }
+
+    type Case = (String, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DMatrix<f64>);
+
+    /// A random stabilizable problem of one of several kinds.
+    fn random_case(rng: &mut Rng, idx: usize, time: Time) -> Case {
+        let n = rng.int(1, 8);
+        let m = rng.int(1, 3);
+        let kind = idx % 7;
+        let b = rng.matrix(n, m);
+        let r = random_pd(rng, m);
+        let p_rank = rng.int(1, n);
+        let q = random_psd(rng, n, p_rank);
+        let (v, vinv) = random_similarity(rng, n);
+        let disc = time == Time::Discrete;
+        let (name, a, b, q, r) = match kind {
+            0 => {
+                let scale = 10f64.powf(rng.uniform(-1.0, 1.0));
+                let a = rng.matrix(n, n) * if disc { 0.4 } else { scale };
+                ("generic", a, b, q, r)
+            }
+            1 => {
+                // Badly scaled: consistent diagonal state scaling over 6 decades, plus
+                // scaled inputs and input weights.
+                let t: Vec<f64> = (0..n).map(|_| 10f64.powf(rng.uniform(-3.0, 3.0))).collect();
+                let a0 = rng.matrix(n, n) * if disc { 0.4 } else { 1.0 };
+                let a = DMatrix::from_fn(n, n, |i, j| t[i] * a0[(i, j)] / t[j]);
+                let bs = 10f64.powf(rng.uniform(-2.0, 2.0));
+                let b = DMatrix::from_fn(n, m, |i, j| t[i] * b[(i, j)] * bs);
+                let q = DMatrix::from_fn(n, n, |i, j| q[(i, j)] / (t[i] * t[j]));
+                let r = r * 10f64.powf(rng.uniform(-3.0, 3.0));
+                ("badly scaled", a, b, q, r)
+            }
+            2 => {
+                // Lightly damped oscillators (damping ratio 1e-6 .. 1e-2).
+                let a0 = block_diag(
+                    rng,
+                    n,
+                    |rng| {
+                        let zeta = 10f64.powf(rng.uniform(-6.0, -2.0));
+                        let w = 10f64.powf(rng.uniform(-1.0, 1.0));
+                        if disc {
+                            let th = rng.uniform(0.05, 3.0);
+                            let rad = 1.0 - zeta;
+                            [rad * th.cos(), -rad * th.sin(), rad * th.sin(), rad * th.cos()]
+                        } else {
+                            [-zeta * w, w, -w, -zeta * w]
+                        }
+                    },
+                    if disc { 0.999 } else { -1e-3 },
+                );
+                let a = &v * a0 * &vinv;
+                let q = q + DMatrix::identity(n, n) * 0.01;
+                ("lightly damped", a, b, q, r)
+            }
+            3 => {
+                // Marginally stable A: eigenvalues exactly on the stability boundary
+                // (rotation generators / orthogonal matrices), stabilizable through B.
+                let a0 = block_diag(
+                    rng,
+                    n,
+                    |rng| {
+                        let w = 10f64.powf(rng.uniform(-1.0, 1.0));
+                        if disc {
+                            let th = rng.uniform(0.05, 3.0);
+                            [th.cos(), -th.sin(), th.sin(), th.cos()]
+                        } else {
+                            [0.0, w, -w, 0.0]
+                        }
+                    },
+                    if disc { 1.0 } else { 0.0 },
+                );
+                let a = &v * a0 * &vinv;
+                let q = q + DMatrix::identity(n, n);
+                ("marginal (boundary eigenvalues)", a, b, q, r)
+            }
+            4 => {
+                // Chain of integrators (Jordan block on the stability boundary), single
+                // actuated end; Q of rank one on the first state.
+                let mut a = DMatrix::identity(n, n) * if disc { 1.0 } else { 0.0 };
+                for i in 0..n.saturating_sub(1) {
+                    a[(i, i + 1)] = 1.0;
+                }
+                let mut b1 = DMatrix::zeros(n, m);
+                b1[(n - 1, 0)] = 1.0;
+                let b = b1 + b * 0.01;
+                let mut q = DMatrix::zeros(n, n);
+                q[(0, 0)] = 1.0;
+                ("integrator chain", a, b, q, r)
+            }
+            5 => {
+                // Q = 0 (not detectable): the stabilizing solution mirrors the unstable
+                // eigenvalues. A without boundary eigenvalues.
+                let a = rng.matrix(n, n) * if disc { 0.6 } else { 1.0 };
+                let q = DMatrix::zeros(n, n);
+                ("Q = 0", a, b, q, r)
+            }
+            _ => {
+                // Strongly unstable A.
+                let a = if disc {
+                    rng.matrix(n, n) * 0.5 + DMatrix::identity(n, n) * 1.5
+                } else {
+                    rng.matrix(n, n) + DMatrix::identity(n, n) * 3.0
+                };
+                ("unstable", a, b, q, r)
+            }
+        };
+        (format!("#{idx} {name} n={n} m={m}"), a, b, q, r)
+    }
+
+    fn run_random(time: Time, count: usize) {
+        let mut rng = Rng::new(match time {
+            Time::Continuous => 20_240_601,
+            Time::Discrete => 77_777,
+        });
+        let mut failures = Vec::new();
+        let mut worst: f64 = 0.0;
+        let mut skipped = 0;
+        for idx in 0..count {
+            let (name, a, b, q, r) = random_case(&mut rng, idx, time);
+            // Q = 0 cases with A (numerically) on the stability boundary have no
+            // stabilizing solution; skip those (measure-zero) draws.
+            if q.norm() == 0.0 {
+                let e = eig(&a);
+                let near = match time {
+                    Time::Continuous => e.iter().any(|z| z.re.abs() < 1e-3),
+                    Time::Discrete => e.iter().any(|z| (z.norm() - 1.0).abs() < 1e-3),
+                };
+                if near {
+                    skipped += 1;
+                    continue;
+                }
+            }
+            let result = match time {
+                Time::Continuous => solve_care(&a, &b, &q, &r),
+                Time::Discrete => solve_dare(&a, &b, &q, &r),
+            };
+            match result {
+                Ok(sol) => match verify(time, &a, &b, &q, &r, &sol) {
+                    Ok(res) => worst = worst.max(res),
+                    Err(e) => failures.push(format!("{name}: {e}")),
+                },
+                Err(e) => failures.push(format!("{name}: error {e}")),
+            }
+        }
+        println!(
+            "{:?}: {count} cases, {skipped} skipped, worst residual {worst:e}",
+            time
+        );
+        assert!(
+            failures.is_empty(),
+            "{} failures:\n{}",
+            failures.len(),
+            failures.join("\n")
+        );
+    }
+
+    #[test]
+    fn random_care_systems() {
+        run_random(Time::Continuous, 210);
+    }
+
+    #[test]
+    fn random_dare_systems() {
+        run_random(Time::Discrete, 210);
+    }
+
+    #[test]
+    fn larger_systems_use_iterative_lyapunov_and_stein() {
+        let mut rng = Rng::new(5);
+        for n in [KRON_MAX_N + 1, 24] {
+            let a = rng.matrix(n, n) * (1.0 / (n as f64).sqrt());
+            let b = rng.matrix(n, 2);
+            let q = random_psd(&mut rng, n, n);
+            let r = random_pd(&mut rng, 2);
+            let sol = solve_care(&a, &b, &q, &r).expect("large CARE");
+            verify(Time::Continuous, &a, &b, &q, &r, &sol).expect("large CARE solution");
+            let sol = solve_dare(&a, &b, &q, &r).expect("large DARE");
+            verify(Time::Discrete, &a, &b, &q, &r, &sol).expect("large DARE solution");
+        }
+    }
+
+    #[test]
+    fn lyapunov_and_stein_solvers_agree() {
+        let mut rng = Rng::new(11);
+        for n in 1..=6 {
+            let c = random_psd(&mut rng, n, n);
+            let a = rng.matrix(n, n) - DMatrix::identity(n, n) * 4.0;
+            let x1 = lyapunov_kron(&a, &c).expect("kron");
+            let x2 = lyapunov_sign(&a, &c).expect("sign");
+            let res = a.transpose() * &x1 + &x1 * &a + &c;
+            assert!(res.norm() < 1e-12 * c.norm(), "{res}");
+            assert!((&x1 - &x2).norm() < 1e-10 * x1.norm());
+            let a = rng.matrix(n, n) * (0.3 / (n as f64).sqrt());
+            let y1 = stein_kron(&a, &c).expect("kron");
+            let y2 = stein_smith(&a, &c).expect("smith");
+            let res = a.transpose() * &y1 * &a - &y1 + &c;
+            assert!(res.norm() < 1e-12 * c.norm(), "{res}");
+            assert!((&y1 - &y2).norm() < 1e-10 * y1.norm());
+        }
+        // Not Hurwitz / not Schur: the iterative solvers refuse.
+        let a = DMatrix::identity(2, 2);
+        let c = DMatrix::identity(2, 2);
+        assert!(lyapunov_sign(&a, &c).is_none());
+        assert!(stein_smith(&(a * 2.0), &c).is_none());
+    }
+
+    #[test]
+    fn unstabilizable_pair_is_reported() {
+        let a = mat(&[&[1.0, 0.0], &[0.0, 2.0]]);
+        let b = mat(&[&[1.0], &[0.0]]);
+        let q = DMatrix::identity(2, 2);
+        let r = mat(&[&[1.0]]);
+        for time in [Time::Continuous, Time::Discrete] {
+            let err = match time {
+                Time::Continuous => solve_care(&a, &b, &q, &r),
+                Time::Discrete => solve_dare(&a, &b, &q, &r),
+            }
+            .expect_err("unstabilizable");
+            match &err {
+                LqrError::NotStabilizable { re, im, .. } => {
+                    assert!((re - 2.0).abs() < 1e-12 && *im == 0.0, "{err}")
+                }
+                other => panic!("{time:?}: unexpected {other:?}"),
+            }
+            assert!(err.to_string().contains("not stabilizable"), "{err}");
+        }
+        // Uncontrollable mode exactly on the boundary.
+        let a = mat(&[&[0.0, 0.0], &[0.0, -1.0]]);
+        let b = mat(&[&[0.0], &[1.0]]);
+        let err = solve_care(&a, &b, &q, &r).expect_err("marginal uncontrollable");
+        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        let a = mat(&[&[1.0, 0.0], &[0.0, 0.5]]);
+        let err = solve_dare(&a, &b, &q, &r).expect_err("marginal uncontrollable");
+        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        // B = 0 with an unstable A.
+        let a = mat(&[&[0.5]]);
+        let b0 = mat(&[&[0.0]]);
+        let q1 = mat(&[&[1.0]]);
+        let err = solve_care(&a, &b0, &q1, &r).expect_err("B = 0");
+        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        // B = 0 with a stable A is fine: P solves the Lyapunov equation, K = 0.
+        let a = mat(&[&[-0.5]]);
+        let sol = solve_care(&a, &b0, &q1, &r).expect("stable A, B = 0");
+        assert!((sol.p[(0, 0)] - 1.0).abs() < 1e-14 && sol.k[(0, 0)] == 0.0);
+    }
+
+    #[test]
+    fn boundary_modes_unobservable_from_q_have_no_stabilizing_solution() {
+        let r = mat(&[&[1.0]]);
+        let q = DMatrix::zeros(2, 2);
+        let b = mat(&[&[0.0], &[1.0]]);
+        // Undamped oscillator, Q = 0: Hamiltonian eigenvalues ±i.
+        let a = mat(&[&[0.0, 1.0], &[-1.0, 0.0]]);
+        let err = solve_care(&a, &b, &q, &r).expect_err("no stabilizing CARE solution");
+        assert!(
+            matches!(err, LqrError::NoStabilizingSolution { equation: "CARE", .. }),
+            "{err:?}"
+        );
+        // Rotation, Q = 0: symplectic eigenvalues on the unit circle.
+        let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+        let a = mat(&[&[c, -s], &[s, c]]);
+        let err = solve_dare(&a, &b, &q, &r).expect_err("no stabilizing DARE solution");
+        assert!(
+            matches!(err, LqrError::NoStabilizingSolution { equation: "DARE", .. }),
+            "{err:?}"
+        );
+    }
+
+    #[test]
+    fn invalid_weights_are_rejected() {
+        let a = mat(&[&[0.0, 1.0], &[-10.0, -2.0]]);
+        let b = mat(&[&[0.0], &[1.0]]);
+        let q = DMatrix::identity(2, 2);
+        for r in [mat(&[&[-1.0]]), mat(&[&[0.0]]), mat(&[&[1e-300 * 0.0]])] {
+            let err = solve_care(&a, &b, &q, &r).expect_err("R not PD");
+            assert!(matches!(err, LqrError::RNotPositiveDefinite { .. }), "{err:?}");
+            let err = solve_dare(&a, &b, &q, &r).expect_err("R not PD");
+            assert!(matches!(err, LqrError::RNotPositiveDefinite { .. }), "{err:?}");
+        }
+        let b2 = DMatrix::identity(2, 2);
+        let r_indef = mat(&[&[1.0, 2.0], &[2.0, 1.0]]);
+        let err = solve_care(&a, &b2, &q, &r_indef).expect_err("R indefinite");
+        assert!(err
+            .to_string()
+            .starts_with("R is not symmetric positive definite"));
+        let r_asym = mat(&[&[1.0, 0.5], &[0.0, 1.0]]);
+        let err = solve_care(&a, &b2, &q, &r_asym).expect_err("R asymmetric");
+        assert!(err.to_string().contains("not symmetric"), "{err}");
+
+        let r = mat(&[&[1.0]]);
+        let q_indef = mat(&[&[1.0, 0.0], &[0.0, -1e-3]]);
+        let err = solve_care(&a, &b, &q_indef, &r).expect_err("Q indefinite");
+        assert!(
+            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
+            "{err:?}"
+        );
+        let err = solve_dare(&a, &b, &q_indef, &r).expect_err("Q indefinite");
+        assert!(
+            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
+            "{err:?}"
+        );
+        let q_asym = mat(&[&[1.0, 1.0], &[0.0, 1.0]]);
+        let err = solve_care(&a, &b, &q_asym, &r).expect_err("Q asymmetric");
+        assert!(
+            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
+            "{err:?}"
+        );
+        // Rounding-level indefiniteness and asymmetry are tolerated.
+        let q_round = mat(&[&[1.0, 1e-17], &[0.0, -1e-14]]);
+        solve_care(&a, &b, &q_round, &r).expect("Q PSD up to rounding");
+        // Q = 0 is allowed.
+        solve_care(&a, &b, &DMatrix::zeros(2, 2), &r).expect("Q = 0");
+    }
+
+    #[test]
+    fn non_finite_entries_are_rejected() {
+        let a = mat(&[&[0.0, 1.0], &[-10.0, -2.0]]);
+        let b = mat(&[&[0.0], &[1.0]]);
+        let q = DMatrix::identity(2, 2);
+        let r = mat(&[&[1.0]]);
+        let mut a_nan = a.clone();
+        a_nan[(1, 0)] = f64::NAN;
+        assert_eq!(
+            solve_care(&a_nan, &b, &q, &r).unwrap_err(),
+            LqrError::NonFinite {
+                matrix: "A",
+                row: 1,
+                col: 0
+            }
+        );
+        let mut b_inf = b.clone();
+        b_inf[(0, 0)] = f64::INFINITY;
+        assert!(matches!(
+            solve_dare(&a, &b_inf, &q, &r),
+            Err(LqrError::NonFinite { matrix: "B", .. })
+        ));
+        let mut q_nan = q.clone();
+        q_nan[(0, 1)] = f64::NAN;
+        assert!(matches!(
+            solve_care(&a, &b, &q_nan, &r),
+            Err(LqrError::NonFinite { matrix: "Q", .. })
+        ));
+        let r_nan = mat(&[&[f64::NAN]]);
+        let err = solve_dare(&a, &b, &q, &r_nan).unwrap_err();
+        assert!(matches!(err, LqrError::NonFinite { matrix: "R", .. }));
+        assert!(err.to_string().contains("matrix R"), "{err}");
+        // Huge (finite) data overflow internally: an error, not a panic.
+        let big = mat(&[&[1e300, 1e300], &[-1e300, 1e300]]);
+        assert!(solve_care(&big, &b, &q, &r).is_err());
+        assert!(solve_dare(&big, &b, &q, &r).is_err());
+    }
+
+    #[test]
+    fn wrong_shapes_are_rejected() {
+        let a = mat(&[&[0.0, 1.0], &[-10.0, -2.0]]);
+        let b = mat(&[&[0.0], &[1.0]]);
+        let q = DMatrix::identity(2, 2);
+        let r = mat(&[&[1.0]]);
+        let e = DMatrix::<f64>::zeros(0, 0);
+        let shape = |res: Result<RiccatiSolution, LqrError>, name: &str| match res {
+            Err(LqrError::Shape { matrix, .. }) => assert_eq!(matrix, name),
+            other => panic!("expected shape error for {name}, got {other:?}"),
+        };
+        shape(solve_care(&e, &b, &q, &r), "A");
+        shape(solve_dare(&e, &DMatrix::zeros(0, 1), &e, &r), "A");
+        shape(solve_care(&DMatrix::zeros(2, 3), &b, &q, &r), "A");
+        shape(solve_care(&a, &DMatrix::zeros(3, 1), &q, &r), "B");
+        shape(solve_care(&a, &DMatrix::zeros(2, 0), &q, &e), "B");
+        shape(solve_dare(&a, &b, &DMatrix::identity(3, 3), &r), "Q");
+        shape(solve_care(&a, &b, &q, &DMatrix::identity(2, 2)), "R");
+        shape(solve_dare(&a, &b, &q, &e), "R");
+        let err = solve_care(&a, &b, &q, &DMatrix::identity(2, 2)).unwrap_err();
+        assert_eq!(err.to_string(), "matrix R has shape 2x2, expected 1x1");
+        let err = solve_care(&e, &b, &q, &r).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "matrix A has shape 0x0, expected n x n with n >= 1"
+        );
+        assert!(lqr_gain(&a, &b, &q, &e).is_err());
+        assert!(dlqr_gain(&a, &b, &q, &e).is_err());
+    }
+
+    #[test]
+    fn garbage_inputs_never_panic() {
+        // Extreme scales, zero and rank-deficient data, random signs: every call must return
+        // (any verified solution or an error), never panic or hang.
+        let mut rng = Rng::new(4242);
+        let mut solved = 0;
+        for idx in 0..300 {
+            let n = rng.int(1, 5);
+            let m = rng.int(1, 3);
+            let pick = |rng: &mut Rng, r: usize, c: usize| -> DMatrix<f64> {
+                match rng.int(0, 5) {
+                    0 => DMatrix::zeros(r, c),
+                    1 => rng.matrix(r, c) * 10f64.powf(rng.uniform(-150.0, 150.0)),
+                    2 => DMatrix::from_fn(r, c, |_, _| rng.int(0, 2) as f64 - 1.0),
+                    3 => DMatrix::from_element(r, c, 1.0),
+                    _ => rng.matrix(r, c),
+                }
+            };
+            let a = pick(&mut rng, n, n);
+            let b = pick(&mut rng, n, m);
+            let q0 = pick(&mut rng, n, n);
+            let q = if idx % 3 == 0 { q0 } else { &q0 * q0.transpose() };
+            let r0 = pick(&mut rng, m, m);
+            let r = if idx % 4 == 0 { r0 } else { &r0 * r0.transpose() };
+            for time in [Time::Continuous, Time::Discrete] {
+                let res = match time {
+                    Time::Continuous => solve_care(&a, &b, &q, &r),
+                    Time::Discrete => solve_dare(&a, &b, &q, &r),
+                };
+                if let Ok(sol) = res {
+                    assert!(sol.residual <= ACCEPT_RESIDUAL);
+                    assert!(all_finite(&sol.p) && all_finite(&sol.k));
+                    solved += 1;
+                }
+            }
+        }
+        println!("garbage inputs: {solved} of 600 solved");
+    }
+
+    #[test]
+    fn scalar_cases_match_closed_form() {
+        // CARE, n = m = 1: 2 a p − p² b²/r + q = 0 → p = r (a + sqrt(a² + b² q / r)) / b².
+        for (a, b, q, r) in [
+            (1.0, 1.0, 1.0, 1.0),
+            (-3.0, 0.5, 2.0, 0.1),
+            (1e3, 1e-2, 1e-4, 1e2),
+        ] {
+            let sol =
+                solve_care(&mat(&[&[a]]), &mat(&[&[b]]), &mat(&[&[q]]), &mat(&[&[r]])).expect("scalar CARE");
+            let p = r * (a + (a * a + b * b * q / r).sqrt()) / (b * b);
+            assert!((sol.p[(0, 0)] - p).abs() <= 1e-12 * p.abs(), "{} vs {p}", sol.p);
+        }
+        // DARE, n = m = 1, a = 2, b = 1, q = 0, r = 1: p = a² p − a² p² / (1 + p)
+        // → p = a² − 1 = 3.
+        let sol = solve_dare(&mat(&[&[2.0]]), &mat(&[&[1.0]]), &mat(&[&[0.0]]), &mat(&[&[1.0]]))
+            .expect("scalar DARE");
+        assert!((sol.p[(0, 0)] - 3.0).abs() < 1e-13, "{}", sol.p);
+    }
+
+    /// Writes random cases and this module's solutions to a file for an external
+    /// cross-check (run explicitly with `--ignored`; LQR_CROSSCHECK_OUT names the file).
+    #[test]
+    #[ignore]
+    fn dump_crosscheck_cases() {
+        use std::fmt::Write as _;
+        let path =
+            std::env::var("LQR_CROSSCHECK_OUT").unwrap_or_else(|_| "/tmp/lqr_crosscheck.txt".to_string());
+        let mut out = String::new();
+        let fmt = |m: &DMatrix<f64>| {
+            let rows: Vec<String> = (0..m.nrows())
+                .map(|i| {
+                    let cols: Vec<String> = (0..m.ncols()).map(|j| format!("{:e}", m[(i, j)])).collect();
+                    format!("[{}]", cols.join(","))
+                })
+                .collect();
+            format!("[{}]", rows.join(","))
+        };
+        for time in [Time::Continuous, Time::Discrete] {
+            let mut rng = Rng::new(99);
+            for idx in 0..70 {
+                let (name, a, b, q, r) = random_case(&mut rng, idx, time);
+                let res = match time {
+                    Time::Continuous => solve_care(&a, &b, &q, &r),
+                    Time::Discrete => solve_dare(&a, &b, &q, &r),
+                };
+                let Ok(sol) = res else { continue };
+                let _ = writeln!(
+                    out,
+                    "{{\"time\":\"{}\",\"name\":\"{}\",\"a\":{},\"b\":{},\"q\":{},\"r\":{},\"p\":{},\"k\":{}}}",
+                    time.name(),
+                    name,
+                    fmt(&a),
+                    fmt(&b),
+                    fmt(&q),
+                    fmt(&r),
+                    fmt(&sol.p),
+                    fmt(&sol.k)
+                );
+            }
+        }
+        std::fs::write(&path, out).expect("write cross-check file");
+    }
 }

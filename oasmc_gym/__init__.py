@@ -1,0 +1,40 @@
+"""oasmc-gym: the plants and controllers of the OASMC paper as Gymnasium environments.
+
+Importing the package registers ``OasmcPendulum-v0`` and ``OasmcCartPole-v0``;
+``gymnasium.make("oasmc_gym:OasmcCartPole-v0")`` imports it for you.
+"""
+
+from __future__ import annotations
+
+from gymnasium.envs.registration import register, registry
+
+from oasmc_gym._core import __version__
+from oasmc_gym.envs import (
+    PAPER_CARTPOLE_STATE,
+    PAPER_PENDULUM_STATE,
+    OasmcCartPoleEnv,
+    OasmcEnv,
+    OasmcPendulumEnv,
+    gym_to_paper_order,
+    paper_to_gym_order,
+)
+
+__all__ = [
+    "__version__",
+    "OasmcEnv",
+    "OasmcPendulumEnv",
+    "OasmcCartPoleEnv",
+    "PAPER_PENDULUM_STATE",
+    "PAPER_CARTPOLE_STATE",
+    "paper_to_gym_order",
+    "gym_to_paper_order",
+]
+
+_ENVS = {
+    "OasmcPendulum-v0": ("oasmc_gym.envs.pendulum:OasmcPendulumEnv", OasmcPendulumEnv.default_max_episode_steps),
+    "OasmcCartPole-v0": ("oasmc_gym.envs.cartpole:OasmcCartPoleEnv", OasmcCartPoleEnv.default_max_episode_steps),
+}
+
+for _id, (_entry, _steps) in _ENVS.items():
+    if _id not in registry:
+        register(id=_id, entry_point=_entry, max_episode_steps=_steps)

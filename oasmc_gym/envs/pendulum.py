@@ -1,0 +1,168 @@
+"""The disturbed damped pendulum of the OASMC paper, eq. (27)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from numpy.typing import ArrayLike
+
+from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv
+
+__all__ = ["OasmcPendulumEnv", "PAPER_PENDULUM_STATE"]
+
+#: The paper's initial state x(0) = [-1, 1] (section 3.1), in this env's order [θ, θ̇].
+PAPER_PENDULUM_STATE = (-1.0, 1.0)
+
+_DEFAULT_DISTURBANCE = {"kind": "sine", "amplitude": 2.0, "frequency": 1.0, "phase": 0.0}
+
+
+class OasmcPendulumEnv(OasmcEnv):
+    r"""
+    ## Description
+
+    The disturbed damped pendulum of *Optimal Adaptive Sliding Mode Control for a
+    Class of Nonlinear Affine Systems*, eq. (27), simulated by a Rust core:
+
+    $$\ddot\theta = -\frac{g}{l}\sin\theta - \frac{b}{m l^2}\dot\theta + \frac{u}{m l^2} + d(t)$$
+
+    θ is measured from the **downward**, stable equilibrium: this is a regulation
+    task around a stable point, not a swing-up. The damping term is the physical
+    $b/(m l^2)$ (the paper prints $b/(l m^2)$ in eq. (27); NOTES item 1), and the
+    torque enters as $u/(m l^2)$ (the paper's $g(x) = [0, 1]^T$ with its
+    $m = l = 1$). The default disturbance is the paper's $d(t) = 2\sin t$.
+
+    ## Action Space
+
+    `Box(-1, 1, (1,), float32)`: the normalized torque. Values outside [-1, 1]
+    are clipped (actuator saturation); `u = action · max_torque`.
+
+    | Num | Action            | Min | Max | Unit (after scaling) |
+    |-----|-------------------|-----|-----|----------------------|
+    | 0   | normalized torque | -1  | 1   | N·m (× `max_torque`) |
+
+    ## Observation Space
+
+    `Box(-high, high, (2,), float32)`, the state itself:
+
+    | Num | Observation | Min        | Max       | Unit  |
+    |-----|-------------|------------|-----------|-------|
+    | 0   | θ (wrapped) | -π         | π         | rad   |
+    | 1   | θ̇           | -2·max_speed | 2·max_speed | rad/s |
+
+    θ is kept in [-π, π) (the pendulum's configuration space is a circle).
+
+    ## Rewards
+
+    $r_k = -(e_k^T Q e_k + R u_k^2)\,dt$ with $e_k = x_k - x_{ref}(t_k)$ (angle
+    wrapped): the sampled LQR cost, eq. (19), with the paper's $Q = 3I$, $R = 1$.
+    A termination (below) adds the fall penalty (see `fall_penalty`).
+
+    ## Starting State
+
+    θ ~ U[-π, π], θ̇ ~ U[-2, 2] (change with `init_low` / `init_high` or
+    `reset(options={"low": ..., "high": ...})`). The paper's start is
+    `reset(options={"state": PAPER_PENDULUM_STATE})`.
+
+    ## Episode End
+
+    1. Termination: |θ̇| > `max_speed`, or the integration produced a non-finite
+       state (`info["diverged"]`; the observation is then the last finite state).
+    2. Truncation: 1000 steps (10 s at the default `dt`), set by the registration.
+
+    ## Info
+
+    `t` (time of the returned observation, s), `u` (the torque applied over the
+    step, after saturation, N·m), `d` (the disturbance at the start of the step),
+    `x_ref` (the reference at `t`), `diverged`.
+
+    ## Arguments
+
+    ```python
+    gymnasium.make("OasmcPendulum-v0", g=10.0, l=1.0, m=1.0, b=2.0, dt=0.01, substeps=10,
+                   integrator="rk4", disturbance={"kind": "sine", "amplitude": 2.0},
+                   max_torque=20.0, Q=3.0, R=1.0)
+    ```
+
+    * `g`, `l`, `m`, `b`: gravity (m/s², ≥ 0), length (m, > 0), mass (kg, > 0),
+      viscous friction (N·m·s/rad, ≥ 0); the paper's values are the defaults.
+    * `dt`: control period (s, > 0); `substeps`: physics steps per control
+      period (≥ 1), under a zero-order hold of `u`; `integrator`: `"rk4"` or `"euler"`.
+    * `disturbance`: `None`, a spec dict or a list of them (summed). Kinds:
+      `sine` (amplitude, frequency [rad/s], phase), `constant` (value),
+      `step` (amplitude, time), `impulse` (amplitude, time, duration),
+      `white_noise` (std), `ou` (std, tau). Random kinds draw from the seeded RNG.
+    * `reference`: `None` (regulation to 0), or spec dicts `constant` (value),
+      `sine` (amplitude, frequency, phase, offset), `step` (amplitude, time)
+      driving θ (its rate follows).
+    * `param_ranges`: e.g. `{"m": (0.8, 1.2)}`: the true plant's parameters drawn
+      uniformly per episode; `env.unwrapped.nominal_params` stays nominal.
+    * `max_torque` (> 0), `Q` (number, diagonal or 2×2 PSD), `R` (> 0),
+      `max_speed` (rad/s), `init_low` / `init_high`.
+    * `fall_penalty`: `"auto"` (remaining-horizon penalty, see the README) or a number ≥ 0;
+      `horizon_steps`: the horizon for `"auto"` (default: the registered time limit).
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    plant: ClassVar[str] = "pendulum"
+    state_names_default: ClassVar[tuple[str, ...]] = ("theta", "theta_dot")
+    default_max_episode_steps: ClassVar[int] = 1000
+
+    def __init__(
+        self,
+        render_mode: str | None = None,
+        *,
+        g: float = 10.0,
+        l: float = 1.0,  # noqa: E741 (the paper's symbol)
+        m: float = 1.0,
+        b: float = 2.0,
+        dt: float = 0.01,
+        substeps: int = 10,
+        integrator: str = "rk4",
+        disturbance: DisturbanceArg = _DEFAULT_DISTURBANCE,
+        reference: DisturbanceArg = None,
+        max_torque: float = 20.0,
+        Q: ArrayLike = 3.0,  # noqa: N803
+        R: ArrayLike = 1.0,  # noqa: N803
+        param_ranges: Mapping[str, tuple[float, float]] | None = None,
+        max_speed: float = 50.0,
+        init_low: ArrayLike = (-math.pi, -2.0),
+        init_high: ArrayLike = (math.pi, 2.0),
+        fall_penalty: float | str = "auto",
+        horizon_steps: int | None = None,
+    ) -> None:
+        speed = float(max_speed)
+        super().__init__(
+            params={"g": g, "l": l, "m": m, "b": b},
+            model=None,
+            dt=dt,
+            substeps=substeps,
+            integrator=integrator,
+            disturbance=disturbance,
+            reference=reference,
+            max_input=max_torque,
+            Q=Q,
+            R=R,
+            param_ranges=param_ranges,
+            init_low=init_low,
+            init_high=init_high,
+            limits=(math.inf, speed),
+            obs_high=(math.pi, 2.0 * speed),
+            wrap_angle=0,
+            fall_penalty=fall_penalty,
+            horizon_steps=horizon_steps,
+            render_mode=render_mode,
+        )
+
+    @property
+    def max_torque(self) -> float:
+        """Actuator limit (N·m)."""
+        return self.max_input
+
+    def __repr__(self) -> str:
+        return f"<OasmcPendulumEnv params={self.nominal_params} dt={self.dt}>"
+
