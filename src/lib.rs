@@ -13,8 +13,10 @@
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
+//! | [`control`] | LQR (CARE, DARE), SMC and OASMC |
 //! | [`error`] | the error type; nothing here panics on user input |
 
+pub mod control;
 pub mod disturbance;
 pub mod episode;
 pub mod error;

@@ -1913,48 +1913,4 @@ mod tests {
             .expect("scalar DARE");
         assert!((sol.p[(0, 0)] - 3.0).abs() < 1e-13, "{}", sol.p);
     }
-
-    /// Writes random cases and this module's solutions to a file for an external
-    /// cross-check (run explicitly with `--ignored`; LQR_CROSSCHECK_OUT names the file).
-    #[test]
-    #[ignore]
-    fn dump_crosscheck_cases() {
-        use std::fmt::Write as _;
-        let path =
-            std::env::var("LQR_CROSSCHECK_OUT").unwrap_or_else(|_| "/tmp/lqr_crosscheck.txt".to_string());
-        let mut out = String::new();
-        let fmt = |m: &DMatrix<f64>| {
-            let rows: Vec<String> = (0..m.nrows())
-                .map(|i| {
-                    let cols: Vec<String> = (0..m.ncols()).map(|j| format!("{:e}", m[(i, j)])).collect();
-                    format!("[{}]", cols.join(","))
-                })
-                .collect();
-            format!("[{}]", rows.join(","))
-        };
-        for time in [Time::Continuous, Time::Discrete] {
-            let mut rng = Rng::new(99);
-            for idx in 0..70 {
-                let (name, a, b, q, r) = random_case(&mut rng, idx, time);
-                let res = match time {
-                    Time::Continuous => solve_care(&a, &b, &q, &r),
-                    Time::Discrete => solve_dare(&a, &b, &q, &r),
-                };
-                let Ok(sol) = res else { continue };
-                let _ = writeln!(
-                    out,
-                    "{{\"time\":\"{}\",\"name\":\"{}\",\"a\":{},\"b\":{},\"q\":{},\"r\":{},\"p\":{},\"k\":{}}}",
-                    time.name(),
-                    name,
-                    fmt(&a),
-                    fmt(&b),
-                    fmt(&q),
-                    fmt(&r),
-                    fmt(&sol.p),
-                    fmt(&sol.k)
-                );
-            }
-        }
-        std::fs::write(&path, out).expect("write cross-check file");
-    }
 }

@@ -5,7 +5,10 @@
 
 use nalgebra::{SMatrix, SVector};
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArrayDyn, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyArrayDescrMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
@@ -59,9 +62,9 @@ fn parse_spec(obj: &Bound<'_, PyAny>, label: &str) -> PyResult<(String, Vec<(Str
     let mut kind = None;
     let mut params = Vec::new();
     for (k, v) in dict.iter() {
-        let key: String = k
-            .extract()
-            .map_err(|_| PyTypeError::new_err(format!("{label}: keys must be strings, got {}", type_name(&k))))?;
+        let key: String = k.extract().map_err(|_| {
+            PyTypeError::new_err(format!("{label}: keys must be strings, got {}", type_name(&k)))
+        })?;
         if key == "kind" {
             kind = Some(v.extract::<String>().map_err(|_| {
                 PyTypeError::new_err(format!("{label}.kind must be a string, got {}", type_name(&v)))
@@ -84,7 +87,10 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
 /// A real number (int, float or a numpy scalar; not bool, not str).
 fn extract_number(v: &Bound<'_, PyAny>, label: &str) -> PyResult<f64> {
     if v.is_instance_of::<pyo3::types::PyBool>() || v.is_instance_of::<PyString>() || v.is_none() {
-        return Err(PyTypeError::new_err(format!("{label} must be a real number, got {}", type_name(v))));
+        return Err(PyTypeError::new_err(format!(
+            "{label} must be a real number, got {}",
+            type_name(v)
+        )));
     }
     v.extract::<f64>()
         .map_err(|_| PyTypeError::new_err(format!("{label} must be a real number, got {}", type_name(v))))
@@ -255,17 +261,20 @@ fn extract_action(action: &Bound<'_, PyAny>) -> PyResult<f64> {
         }
         let dtype = arr.dtype();
         if dtype.is_equiv_to(&numpy::dtype::<bool>(action.py())) {
-            return Err(PyTypeError::new_err("action must be a real number, got a bool array"));
+            return Err(PyTypeError::new_err(
+                "action must be a real number, got a bool array",
+            ));
         }
-        return action
-            .call_method0("item")?
-            .extract::<f64>()
-            .map_err(|_| PyTypeError::new_err(format!("action must be a real number, got an array of {dtype}")));
+        return action.call_method0("item")?.extract::<f64>().map_err(|_| {
+            PyTypeError::new_err(format!("action must be a real number, got an array of {dtype}"))
+        });
     }
     if action.is_instance_of::<PyList>() || action.is_instance_of::<PyTuple>() {
         let n = action.len()?;
         if n != 1 {
-            return Err(PyValueError::new_err(format!("action must have shape (1,), got a sequence of length {n}")));
+            return Err(PyValueError::new_err(format!(
+                "action must have shape (1,), got a sequence of length {n}"
+            )));
         }
         return extract_number(&action.get_item(0)?, "action");
     }
@@ -275,7 +284,10 @@ fn extract_action(action: &Bound<'_, PyAny>) -> PyResult<f64> {
     )))
 }
 
-fn mat_to_py<'py, const R: usize, const C: usize>(py: Python<'py>, m: &SMatrix<f64, R, C>) -> Bound<'py, PyArray2<f64>> {
+fn mat_to_py<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: &SMatrix<f64, R, C>,
+) -> Bound<'py, PyArray2<f64>> {
     Array2::from_shape_fn((R, C), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
@@ -377,7 +389,11 @@ impl PyEnvCore {
             disturbance,
             reference,
             max_input,
-            q: q.unwrap_or_else(|| (0..n * n).map(|i| if i % (n + 1) == 0 { 1.0 } else { 0.0 }).collect()),
+            q: q.unwrap_or_else(|| {
+                (0..n * n)
+                    .map(|i| if i % (n + 1) == 0 { 1.0 } else { 0.0 })
+                    .collect()
+            }),
             r,
             param_ranges: ranges,
             init_low: init_low.unwrap_or_else(|| ones.iter().map(|v| -0.05 * v).collect()),
@@ -641,7 +657,11 @@ impl PyEnvCore {
     }
 
     /// `(x_d(t), ẋ_d(t))`.
-    fn reference_at<'py>(&self, py: Python<'py>, t: f64) -> (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>) {
+    fn reference_at<'py>(
+        &self,
+        py: Python<'py>,
+        t: f64,
+    ) -> (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>) {
         with_env!(self, e => {
             let (x, xd) = e.reference_at(t);
             (PyArray1::from_slice(py, x.as_slice()), PyArray1::from_slice(py, xd.as_slice()))
@@ -665,7 +685,9 @@ impl PyEnvCore {
         Ok(PyEnvCore { inner })
     }
 
-    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (String, Bound<'py, PyBytes>))> {
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (String, Bound<'py, PyBytes>))> {
         let py = slf.py();
         let this = slf.borrow();
         let ctor = slf.get_type().getattr("from_bytes")?;
