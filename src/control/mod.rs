@@ -1,4 +1,16 @@
 //! The paper's controllers: LQR (eqs. 19–21), sliding mode control
 //! (eqs. 2–6, 23–24, 33–34, 44–48) and OASMC (eqs. 22, 25–26, 35–41, 49–50).
+//!
+//! * [`lqr`]: CARE / DARE solvers and gains.
+//! * [`smc`]: sliding surfaces and switching functions of each plant.
+//! * [`controller`]: the four controllers behind one type, with their
+//!   per-episode adaptive state.
 
+pub mod controller;
 pub mod lqr;
+pub mod smc;
+
+pub use controller::{
+    AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Diagnostics,
+};
+pub use smc::{Equivalent, SlidingPlant, Switching};

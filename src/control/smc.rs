@@ -1,0 +1,419 @@
+//! Sliding surfaces and the affine form of `ṡ` for each plant.
+//!
+//! For every plant we write the surface's derivative as
+//!
+//! ```text
+//! ṡ = α(x, t) + β(x)·u + γ_d·d(t)
+//! ```
+//!
+//! with the *nominal* model. The equivalent control (eq. 4: from `ṡ = 0`) is
+//! `u_eq = −α/β`, and the SMC law `u = (−α − k1·sw(s)) / β` gives
+//! `ṡ = −k1·sw(s) + γ_d·d`, the form of eq. (15) that Theorem 2 reasons about.
+//! Dividing the switching term by `β` as well (eq. 5 writes `g⁻¹{…} − k1 sgn s`,
+//! the same thing when `g = 1` as in the paper) makes `k1` comparable with the
+//! disturbance bound `γ` in the units of `ṡ` for any plant.
+
+use nalgebra::SVector;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::plant::{CartPole, Pendulum, Plant};
+
+/// The switching function `sw(s)` of the discontinuous term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Switching {
+    /// `sgn(s)` (eq. 5): ideal sliding, chattering in a sampled loop.
+    Sign,
+    /// `sat(s/φ)` (eq. 24): boundary layer of thickness φ.
+    Sat,
+    /// `tanh(s/φ)`: a smooth boundary layer.
+    Tanh,
+}
+
+impl Switching {
+    /// Parses `"sign"`, `"sat"` or `"tanh"`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "sign" => Ok(Switching::Sign),
+            "sat" => Ok(Switching::Sat),
+            "tanh" => Ok(Switching::Tanh),
+            _ => Err(Error::Unknown {
+                what: "switching function".into(),
+                name: s.into(),
+                allowed: "sign, sat, tanh".into(),
+            }),
+        }
+    }
+
+    /// The name [`Switching::parse`] accepts.
+    pub fn name(self) -> &'static str {
+        match self {
+            Switching::Sign => "sign",
+            Switching::Sat => "sat",
+            Switching::Tanh => "tanh",
+        }
+    }
+
+    /// `sw(s)` with boundary layer `φ >= 0`; at `φ = 0` the layered functions
+    /// take their limit `sgn(s)` instead of dividing by zero.
+    #[inline]
+    pub fn eval(self, s: f64, phi: f64) -> f64 {
+        match self {
+            Switching::Sign => sgn(s),
+            Switching::Sat => sat(s, phi),
+            Switching::Tanh => {
+                if phi > 0.0 {
+                    (s / phi).tanh()
+                } else {
+                    sgn(s)
+                }
+            }
+        }
+    }
+}
+
+/// `sgn(s)` with `sgn(0) = 0`.
+#[inline]
+pub fn sgn(s: f64) -> f64 {
+    if s > 0.0 {
+        1.0
+    } else if s < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// `sat(s/φ)` (eq. 24), `sgn(s)` at `φ = 0`.
+#[inline]
+pub fn sat(s: f64, phi: f64) -> f64 {
+    if phi > 0.0 {
+        (s / phi).clamp(-1.0, 1.0)
+    } else {
+        sgn(s)
+    }
+}
+
+/// Which model the equivalent control uses (cart-pole only; the pendulum's
+/// eq. 33 is already the nonlinear model).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum Equivalent {
+    /// The full nonlinear nominal model `f(x)`, `g(x)`. The default.
+    #[default]
+    Nonlinear,
+    /// The linearization at the equilibrium (eq. 43's `a1 … a4`).
+    Linear,
+}
+
+impl Equivalent {
+    /// Parses `"nonlinear"` or `"linear"`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "nonlinear" => Ok(Equivalent::Nonlinear),
+            "linear" => Ok(Equivalent::Linear),
+            _ => Err(Error::Unknown {
+                what: "equivalent-control model".into(),
+                name: s.into(),
+                allowed: "nonlinear, linear".into(),
+            }),
+        }
+    }
+
+    /// The name [`Equivalent::parse`] accepts.
+    pub fn name(self) -> &'static str {
+        match self {
+            Equivalent::Nonlinear => "nonlinear",
+            Equivalent::Linear => "linear",
+        }
+    }
+}
+
+/// `α`, `β` of `ṡ = α + β u + γ_d d` at one state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceTerms {
+    /// The sliding variable `s`.
+    pub s: f64,
+    /// Drift of `ṡ`.
+    pub alpha: f64,
+    /// Input gain of `ṡ` (never 0: see [`SlidingPlant::terms`]).
+    pub beta: f64,
+}
+
+/// A plant with a sliding surface for SMC.
+pub trait SlidingPlant<const N: usize>: Plant<N> {
+    /// How many surface coefficients λ the plant takes (pendulum 1, cart-pole 3).
+    const N_LAMBDA: usize;
+    /// Default λ.
+    fn default_lambda() -> Vec<f64>;
+    /// Checks λ (count, positivity, and for the cart-pole Hurwitz sliding dynamics).
+    fn validate_lambda(lam: &[f64]) -> Result<()> {
+        if lam.len() != Self::N_LAMBDA {
+            return Err(Error::Shape {
+                name: "lam".into(),
+                expected: format!("{} coefficient(s)", Self::N_LAMBDA),
+                got: format!("{}", lam.len()),
+            });
+        }
+        for (i, &l) in lam.iter().enumerate() {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(Error::param(format!("lam[{i}]"), l, "must be finite and > 0"));
+            }
+        }
+        Ok(())
+    }
+    /// The coefficient `γ_d` of `d(t)` in `ṡ`.
+    fn disturbance_gain(&self, lam: &[f64]) -> f64;
+    /// `s`, `α`, `β` at state `x` with error `e = x − x_d` and reference
+    /// derivative `ẋ_d`. `|β|` is kept at least `1e-9 · |β(0)|` (with the sign
+    /// of `β(0)`), so the law never divides by zero; the cart-pole's nonlinear
+    /// `β(x)` vanishes near `|θ| ≈ 85°` (λ-dependent), beyond the region where
+    /// this SMC is meaningful.
+    fn terms(
+        &self,
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, N>,
+        e: &SVector<f64, N>,
+        xd_dot: &SVector<f64, N>,
+    ) -> SurfaceTerms;
+    /// The factor the paper's cart-pole adaptation laws (eqs. 49–50) carry
+    /// (`c = a2 − a1 a4/a3`); 1 for the pendulum (eqs. 38, 41).
+    fn paper_adaptation_factor(&self) -> f64 {
+        1.0
+    }
+}
+
+impl SlidingPlant<2> for Pendulum {
+    const N_LAMBDA: usize = 1;
+
+    fn default_lambda() -> Vec<f64> {
+        // NOTES item 3: λ = 1 makes s(0) = 0 at the paper's x(0) = [−1, 1] (no
+        // reaching phase). λ = 2 keeps a reaching phase (s(0) = −1).
+        vec![2.0]
+    }
+
+    fn disturbance_gain(&self, _lam: &[f64]) -> f64 {
+        1.0
+    }
+
+    /// Eqs. (30)–(33): `s = e2 + λ e1`,
+    /// `ṡ = f2(x) + g2 u + d − ẍ_{1d} + λ e2`.
+    #[inline]
+    fn terms(
+        &self,
+        lam: &[f64],
+        _equivalent: Equivalent,
+        x: &SVector<f64, 2>,
+        e: &SVector<f64, 2>,
+        xd_dot: &SVector<f64, 2>,
+    ) -> SurfaceTerms {
+        let l = lam[0];
+        let f = self.drift(x);
+        let g = self.input_gain(x);
+        SurfaceTerms {
+            s: e[1] + l * e[0],
+            alpha: f[1] - xd_dot[1] + l * e[1],
+            beta: g[1],
+        }
+    }
+}
+
+impl SlidingPlant<4> for CartPole {
+    const N_LAMBDA: usize = 3;
+
+    fn default_lambda() -> Vec<f64> {
+        // (p + 1.5)³: λ1 = 1.5³, λ2 = 3·1.5², λ3 = 3·1.5, a triple pole at −1.5
+        // for the sliding dynamics of (z1, z2, z3).
+        vec![3.375, 6.75, 4.5]
+    }
+
+    fn validate_lambda(lam: &[f64]) -> Result<()> {
+        if lam.len() != 3 {
+            return Err(Error::Shape {
+                name: "lam".into(),
+                expected: "3 coefficients (lam1, lam2, lam3)".into(),
+                got: format!("{}", lam.len()),
+            });
+        }
+        for (i, &l) in lam.iter().enumerate() {
+            if !(l.is_finite() && l > 0.0) {
+                return Err(Error::param(format!("lam[{i}]"), l, "must be finite and > 0"));
+            }
+        }
+        // On s = 0: z⃛1 + λ3 z̈1 + λ2 ż1 + λ1 z1 = 0, Hurwitz iff λ2 λ3 > λ1.
+        if lam[1] * lam[2] <= lam[0] {
+            return Err(Error::param(
+                "lam",
+                format!("{lam:?}"),
+                "must satisfy lam2 * lam3 > lam1 (Routh–Hurwitz: stable sliding dynamics)",
+            ));
+        }
+        Ok(())
+    }
+
+    fn disturbance_gain(&self, lam: &[f64]) -> f64 {
+        let (a1, a2, a3, a4) = self.upright_coefficients();
+        let c = a2 - a1 * a4 / a3;
+        c - lam[1] * a4 / a3
+    }
+
+    /// NOTES items 9–10: with `r = a4/a3` and `c = a2 − a1 a4/a3` (= g), the
+    /// normal-form coordinates of the error are `z1 = e_x − r e_θ`,
+    /// `z2 = e_ẋ − r e_θ̇`, `z3 = c e_θ`, `z4 = c e_θ̇`, and eq. (46) is
+    /// `s = λ1 z1 + λ2 z2 + λ3 z3 + z4`. Then
+    /// `ṡ = λ1 z2 + λ2 (ë_x − r ë_θ) + λ3 c e_θ̇ + c ë_θ`, with
+    /// `ẍ = f2 + g2 u`, `θ̈ = f4 + g4 u + d` from the nominal nonlinear model,
+    /// or `f2 = a2 θ`, `f4 = a1 θ`, `g2 = a4`, `g4 = a3` from eq. (43).
+    #[inline]
+    fn terms(
+        &self,
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, 4>,
+        e: &SVector<f64, 4>,
+        xd_dot: &SVector<f64, 4>,
+    ) -> SurfaceTerms {
+        let (a1, a2, a3, a4) = self.upright_coefficients();
+        let r = a4 / a3;
+        let c = a2 - a1 * r;
+        let (f2, f4, g2, g4) = match equivalent {
+            Equivalent::Nonlinear => {
+                let f = self.drift(x);
+                let g = self.input_gain(x);
+                (f[1], f[3], g[1], g[3])
+            }
+            Equivalent::Linear => (a2 * x[2], a1 * x[2], a4, a3),
+        };
+        let z1 = e[0] - r * e[2];
+        let z2 = e[1] - r * e[3];
+        let z3 = c * e[2];
+        let z4 = c * e[3];
+        let s = lam[0] * z1 + lam[1] * z2 + lam[2] * z3 + z4;
+        let exdd = f2 - xd_dot[1];
+        let etdd = f4 - xd_dot[3];
+        let alpha = lam[0] * z2 + lam[1] * (exdd - r * etdd) + lam[2] * c * e[3] + c * etdd;
+        let beta0 = c * a3;
+        let mut beta = lam[1] * (g2 - r * g4) + c * g4;
+        let floor = 1e-9 * beta0.abs();
+        if beta.abs() < floor || beta.signum() != beta0.signum() {
+            beta = floor.copysign(beta0);
+        }
+        SurfaceTerms { s, alpha, beta }
+    }
+
+    fn paper_adaptation_factor(&self) -> f64 {
+        let (a1, a2, a3, a4) = self.upright_coefficients();
+        a2 - a1 * a4 / a3
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::integrate::Integrator;
+
+    #[test]
+    fn switching_functions() {
+        assert_eq!(sat(0.5, 1.0), 0.5);
+        assert_eq!(sat(5.0, 1.0), 1.0);
+        assert_eq!(sat(-5.0, 0.0), -1.0);
+        assert_eq!(Switching::Tanh.eval(1.0, 0.0), 1.0);
+        assert_eq!(Switching::Sign.eval(0.0, 1.0), 0.0);
+        assert!((Switching::Tanh.eval(0.3, 0.5) - 0.6f64.tanh()).abs() < 1e-15);
+        for n in ["sign", "sat", "tanh"] {
+            assert_eq!(Switching::parse(n).unwrap().name(), n);
+        }
+        assert!(Switching::parse("sgn").is_err());
+    }
+
+    #[test]
+    fn cartpole_c_equals_g() {
+        // NOTES item 9: c = a2 − a1 a4/a3 equals g for (43)'s coefficients.
+        for model in [
+            crate::plant::CartPoleModel::RigidRod,
+            crate::plant::CartPoleModel::PointMass,
+        ] {
+            let p = CartPole {
+                model,
+                ..CartPole::default()
+            };
+            assert!((p.paper_adaptation_factor() - 9.8).abs() < 1e-12);
+        }
+    }
+
+    /// α and β must predict ṡ: compare with a finite difference of s along the
+    /// nominal dynamics (d = 0, regulation).
+    fn check_sdot<P: SlidingPlant<N>, const N: usize>(
+        p: &P,
+        lam: &[f64],
+        eqv: Equivalent,
+        x: SVector<f64, N>,
+        u: f64,
+    ) {
+        let z = SVector::<f64, N>::zeros();
+        let h = 1e-6;
+        let terms = p.terms(lam, eqv, &x, &x, &z);
+        let xp = Integrator::Rk4.step(p, &x, u, 0.0, h, &|_| 0.0);
+        let xm = Integrator::Rk4.step(p, &x, u, 0.0, -h, &|_| 0.0);
+        let sp = p.terms(lam, eqv, &xp, &xp, &z).s;
+        let sm = p.terms(lam, eqv, &xm, &xm, &z).s;
+        let fd = (sp - sm) / (2.0 * h);
+        let pred = terms.alpha + terms.beta * u;
+        assert!(
+            (fd - pred).abs() < 1e-6 * (1.0 + fd.abs()),
+            "fd {fd} vs α + βu {pred}"
+        );
+    }
+
+    #[test]
+    fn surface_derivative_matches_dynamics() {
+        check_sdot(
+            &Pendulum::default(),
+            &[2.0],
+            Equivalent::Nonlinear,
+            SVector::from([-1.0, 1.0]),
+            0.7,
+        );
+        check_sdot(
+            &Pendulum {
+                m: 2.0,
+                l: 0.5,
+                ..Pendulum::default()
+            },
+            &[1.3],
+            Equivalent::Nonlinear,
+            SVector::from([2.0, -3.0]),
+            -4.0,
+        );
+        let cp = CartPole::default();
+        let lam = CartPole::default_lambda();
+        for x in [
+            SVector::from([5.0, 0.3, -1.0, 0.4]),
+            SVector::from([-0.2, 0.0, 0.3, -2.0]),
+        ] {
+            check_sdot(&cp, &lam, Equivalent::Nonlinear, x, 3.0);
+        }
+    }
+
+    #[test]
+    fn linear_and_nonlinear_agree_at_the_origin() {
+        let cp = CartPole::default();
+        let lam = CartPole::default_lambda();
+        let x = SVector::from([0.4, -0.1, 1e-7, 0.0]);
+        let a = cp.terms(&lam, Equivalent::Linear, &x, &x, &SVector::zeros());
+        let b = cp.terms(&lam, Equivalent::Nonlinear, &x, &x, &SVector::zeros());
+        assert!((a.alpha - b.alpha).abs() < 1e-6 && (a.beta - b.beta).abs() < 1e-9);
+        let (a1, a2, a3, a4) = cp.upright_coefficients();
+        assert!((a.beta - (a2 - a1 * a4 / a3) * a3).abs() < 1e-12);
+    }
+
+    #[test]
+    fn lambda_validation() {
+        assert!(CartPole::validate_lambda(&[1.0, 1.0, 0.5]).is_err());
+        assert!(CartPole::validate_lambda(&[1.0, 3.0, 3.0]).is_ok());
+        assert!(CartPole::validate_lambda(&[1.0, 3.0]).is_err());
+        assert!(Pendulum::validate_lambda(&[0.0]).is_err());
+        assert!(Pendulum::validate_lambda(&[f64::NAN]).is_err());
+        assert!(Pendulum::validate_lambda(&[1.0]).is_ok());
+    }
+}
