@@ -19,8 +19,14 @@ from oasmc_gym.envs import (
     paper_to_gym_order,
 )
 
+from oasmc_gym import control  # noqa: E402  (after the envs: it builds on them)
+from oasmc_gym.rollout import Trajectory, rollout  # noqa: E402
+
 __all__ = [
     "__version__",
+    "control",
+    "rollout",
+    "Trajectory",
     "OasmcEnv",
     "OasmcPendulumEnv",
     "OasmcCartPoleEnv",

@@ -12,6 +12,7 @@
 //! | [`integrate`] | RK4 / Euler, substeps, zero-order hold of `u` |
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
+//! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
 //! | [`control`] | LQR (CARE, DARE), SMC and OASMC |
 //! | [`error`] | the error type; nothing here panics on user input |
@@ -23,6 +24,7 @@ pub mod error;
 pub mod integrate;
 pub mod plant;
 pub mod reference;
+pub mod rollout;
 
 #[cfg(feature = "python")]
 mod python;

@@ -1,0 +1,313 @@
+"""The paper's controllers as policies, and the Riccati solvers.
+
+Every controller is written in Rust (``oasmc_gym._core.ControllerCore``) and
+built from an environment's *nominal* model, control period, actuator limit
+and reference. They follow the stable-baselines3 policy convention, so
+``stable_baselines3.common.evaluation.evaluate_policy(controller, env)`` scores
+them like any trained agent:
+
+>>> import gymnasium, oasmc_gym
+>>> from oasmc_gym.control import OASMC
+>>> env = gymnasium.make("OasmcPendulum-v0")
+>>> ctrl = OASMC.from_env(env)
+>>> obs, _ = env.reset(seed=0)
+>>> action, _ = ctrl.predict(obs)
+
+=========  ===========================================  ==================
+class      law                                          paper
+=========  ===========================================  ==================
+``LQR``    u = −K e                                     eqs. (19)–(21)
+``SMC``    u = u_eq − k1·sw(s)/β                        eqs. (4)–(5), (33)–(34), (44)–(48) corrected
+``OSMC``   u = u_LQR + u_SMC                            eq. (22)
+``OASMC``  OSMC with k1, φ adapted by gradient descent  eqs. (25)–(26), (35)–(41), (49)–(50)
+=========  ===========================================  ==================
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+import gymnasium as gym
+
+from oasmc_gym import _core
+from oasmc_gym.envs.base import OasmcEnv
+
+__all__ = [
+    "Controller",
+    "LQR",
+    "SMC",
+    "OSMC",
+    "OASMC",
+    "solve_care",
+    "solve_dare",
+    "lqr_gain",
+    "dlqr_gain",
+]
+
+
+def _matrix(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be an array of real numbers: {exc}") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    elif arr.ndim == 1:
+        raise ValueError(f"{name} must be a 2-D array (or a scalar for 1x1), got shape {arr.shape}")
+    if arr.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D array, got shape {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
+def _abqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[NDArray[np.float64], ...]:  # noqa: N803
+    return tuple(_matrix(m, n) for m, n in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
+
+
+def solve_care(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    """Stabilizing solution P of A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
+
+    Matrix sign function of the Hamiltonian refined by Newton–Kleinman, in Rust.
+    Raises ValueError for wrong shapes, non-finite entries, R not positive
+    definite, Q not positive semidefinite, or an unstabilizable (A, B).
+    """
+    return _core.solve_care(*_abqr(A, B, Q, R))
+
+
+def solve_dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    """Stabilizing solution P of P = A'PA − A'PB(R + B'PB)⁻¹B'PA + Q (the sampled loop)."""
+    return _core.solve_dare(*_abqr(A, B, Q, R))
+
+
+def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    """Continuous LQR gain K = R⁻¹B'P (eq. 20), for u = −Kx; shape (m, n)."""
+    return _core.lqr_gain(*_abqr(A, B, Q, R))
+
+
+def dlqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+    """Discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k]; shape (m, n)."""
+    return _core.dlqr_gain(*_abqr(A, B, Q, R))
+
+
+def _oasmc_env(env: Any) -> OasmcEnv:
+    unwrapped = getattr(env, "unwrapped", None)
+    if not isinstance(unwrapped, OasmcEnv):
+        raise TypeError(
+            f"expected an oasmc-gym environment (e.g. gymnasium.make('OasmcPendulum-v0')), got {type(env).__name__}"
+        )
+    return unwrapped
+
+
+def _floats(value: ArrayLike, name: str) -> list[float]:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number or an array of numbers, got {type(value).__name__}") from None
+    return [float(v) for v in arr.reshape(-1)]
+
+
+def _number(value: Any, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    return float(value)
+
+
+class Controller:
+    """A reference controller (Rust) acting as a policy.
+
+    Args:
+        env: an oasmc-gym env (wrapped or not); the controller uses its nominal
+            model, ``dt``, actuator limit and reference.
+        **params: see the subclasses.
+
+    ``predict`` takes observations of shape (obs_dim,) or (n_envs, obs_dim) and
+    keeps one adaptive state per env of the batch (a batch of another size
+    starts fresh states); ``episode_start`` resets the states of the envs whose
+    episode starts. The controller's clock is its own step count times ``dt``
+    (observations carry no time), so call ``predict`` once per env step.
+    """
+
+    kind: ClassVar[str]
+
+    def __init__(self, env: gym.Env | OasmcEnv, **params: Any) -> None:
+        self._env = _oasmc_env(env)
+        kwargs: dict[str, Any] = {}
+        for key, value in params.items():
+            if value is None:
+                continue
+            if key == "lam":
+                kwargs["lam"] = _floats(value, "lam")
+            elif key in ("Q", "gain"):
+                kwargs[key.lower() if key == "Q" else key] = _floats(value, key)
+            elif key == "R":
+                r = _floats(value, "R")
+                if len(r) != 1:
+                    raise ValueError(f"R must be a number (one input), got {len(r)} values")
+                kwargs["r"] = r[0]
+            elif key in ("k1", "phi", "psi1", "psi2", "k1_min", "k1_max", "phi_min", "phi_max"):
+                kwargs[key] = _number(value, key)
+            elif key == "k1_bounds":
+                lo, hi = (_number(v, "k1_bounds") for v in value)
+                kwargs["k1_min"], kwargs["k1_max"] = lo, hi
+            elif key in ("switching", "equivalent", "mode"):
+                if not isinstance(value, str):
+                    raise TypeError(f"{key} must be a string, got {type(value).__name__}")
+                kwargs[key] = value
+            elif key in ("known_disturbance", "discrete"):
+                if not isinstance(value, (bool, np.bool_)):
+                    raise TypeError(f"{key} must be True or False, got {value!r}")
+                kwargs[key] = bool(value)
+            else:
+                raise TypeError(f"{type(self).__name__} got an unexpected parameter {key!r}")
+        self._core = _core.ControllerCore(self._env._core, self.kind, **kwargs)
+
+    @classmethod
+    def from_env(cls, env: gym.Env | OasmcEnv, **params: Any) -> Controller:
+        """Build the controller from an env's nominal model (same as the constructor)."""
+        return cls(env, **params)
+
+    # -- policy API (stable-baselines3 convention) ---------------------------
+    def predict(
+        self,
+        observation: ArrayLike,
+        state: Any = None,
+        episode_start: ArrayLike | None = None,
+        deterministic: bool = True,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """Actions in the env's normalized action space [-1, 1] (float32).
+
+        Returns ``(actions, state)``: shape (1,) for one observation, (n, 1) for
+        a batch; ``state`` is passed through (the adaptive state lives here).
+        """
+        obs = np.asarray(observation, dtype=np.float64)
+        single = obs.ndim == 1
+        if single:
+            obs = obs[None, :]
+        if obs.ndim != 2 or obs.shape[1] != self._core.dim:
+            raise ValueError(
+                f"observation must have shape ({self._core.dim},) or (n_envs, {self._core.dim}), "
+                f"got {np.shape(observation)}"
+            )
+        if episode_start is not None:
+            starts = np.asarray(episode_start, dtype=bool).reshape(-1)
+            if starts.shape[0] == obs.shape[0] == self._core.n_states and starts.any():
+                self._core.reset_mask([bool(s) for s in starts])
+        actions = self._core.predict(np.ascontiguousarray(obs))
+        return (actions[0] if single else actions), state
+
+    def reset(self, n_envs: int | None = None) -> None:
+        """Fresh adaptive states (k1(0), φ(0), clock 0) for ``n_envs`` envs."""
+        self._core.reset(n_envs)
+
+    def control(self, t: float, x: ArrayLike) -> float:
+        """The raw law: command u in physical units (before saturation) at time t, state x.
+
+        Advances env 0's adaptive state by one period.
+        """
+        return self._core.control(_number(t, "t"), _floats(x, "x"))
+
+    def surface(self, t: float, x: ArrayLike) -> float:
+        """The sliding variable s(t, x) of this controller's surface."""
+        return self._core.surface(_number(t, "t"), _floats(x, "x"))
+
+    @property
+    def diagnostics(self) -> dict[str, float]:
+        """The last step of env 0: s, u_eq, u_sw, u_lqr, u, k1, phi, phi_collapsed, t."""
+        return self._core.diagnostics(0)
+
+    def diagnostics_of(self, i: int) -> dict[str, float]:
+        """The last step of env ``i`` of the batch."""
+        return self._core.diagnostics(int(i))
+
+    @property
+    def adaptive_state(self) -> dict[str, NDArray[np.float64]]:
+        """``k1`` and ``phi`` of every env of the batch."""
+        return self._core.adaptive_state()
+
+    @property
+    def params(self) -> dict[str, Any]:
+        """The resolved parameters, defaults filled in."""
+        return self._core.params
+
+    @property
+    def gain(self) -> NDArray[np.float64]:
+        """The LQR gain K, shape (N,), for u_LQR = −K e (zeros for pure SMC)."""
+        return self._core.gain
+
+    @property
+    def dt(self) -> float:
+        """The control period the controller was built for."""
+        return self._core.dt
+
+    def closed_loop_eigenvalues(self) -> NDArray[np.complex128]:
+        """Eigenvalues of A − BK of the nominal linearization at the origin."""
+        return np.linalg.eigvals(self._core.closed_loop_matrix())
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self._core.plant}, {self.params})"
+
+
+class LQR(Controller):
+    """Linear-quadratic regulator u = −K e (eq. 20).
+
+    K solves the CARE (eq. 21) of the nominal model linearized at the origin,
+    with the env's Q and R by default (the paper's: pendulum Q = 3I, cart-pole
+    Q = I4, R = 1). It reproduces the paper's printed gains.
+
+    Args:
+        Q, R: weights of the design (default: the env's reward weights).
+        gain: an explicit K (N numbers) instead of solving the CARE.
+        discrete: design for the sampled loop (DARE on the zero-order-hold
+            discretization at the env's ``dt``).
+    """
+
+    kind: ClassVar[str] = "lqr"
+
+
+class SMC(Controller):
+    """Sliding mode control u = (−α − k1·sw(s))/β, so that ṡ = −k1·sw(s) + γ_d·d.
+
+    Pendulum: s = e2 + λ e1 (eq. 30) and u_eq of eq. (33). Cart-pole: the
+    normal-form surface s = λ1 z1 + λ2 z2 + λ3 z3 + z4 with the corrected law
+    (NOTES items 9–10).
+
+    Args:
+        lam: λ (pendulum, default 2; λ = 1 gives s(0) = 0 at the paper's x(0))
+            or (λ1, λ2, λ3) (cart-pole, default (3.375, 6.75, 4.5); needs λ2 λ3 > λ1).
+        k1: sliding gain (default: the paper's, 2 and 0.2).
+        phi: boundary layer for ``sat`` / ``tanh`` (default 0.5 and 1.0).
+        switching: ``"sign"`` (default, eq. 5), ``"sat"`` (eq. 24) or ``"tanh"``.
+        equivalent: cart-pole ``"nonlinear"`` (default) or ``"linear"`` (eq. 43) model.
+        known_disturbance: cancel d(t) in u_eq (eq. 48's assumption; default False).
+    """
+
+    kind: ClassVar[str] = "smc"
+
+
+class OSMC(SMC):
+    """LQR + SMC, u = u_LQR + u_SMC (eq. 22). Takes SMC's and LQR's parameters."""
+
+    kind: ClassVar[str] = "osmc"
+
+
+class OASMC(OSMC):
+    """Optimal adaptive SMC: OSMC whose k1 and φ follow gradient descent on s·ṡ.
+
+    Args:
+        mode: ``"corrected"`` (default): φ̇ = −ψ1 k1 s²/φ² inside the layer,
+            k̇1 = ψ2 s sat(s/φ) (the true gradient; eq. 41 drops the s, NOTES
+            item 4), φ kept in [phi_min, phi_max] and k1 in [k1_min, k1_max]
+            by projection. ``"paper"``: eqs. (38), (41) (pendulum) or (49), (50)
+            (cart-pole) exactly as printed, no floor on φ (it may reach 0, where
+            sat(s/φ) becomes sgn(s)) and no bounds on k1.
+        psi1, psi2: learning rates (default 0.5, 1.0).
+        k1_min, k1_max (or k1_bounds=(lo, hi)): default 0 and 10·k1(0).
+        phi_min: default k1_max·dt (keeps the sampled layer's loop gain ≤ 1);
+        phi_max: default φ(0).
+        Plus every OSMC parameter; ``switching`` must be ``"sat"``.
+    """
+
+    kind: ClassVar[str] = "oasmc"

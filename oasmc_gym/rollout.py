@@ -1,0 +1,92 @@
+"""Closed-loop episodes of a Rust controller, run entirely in Rust."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+import gymnasium as gym
+
+from oasmc_gym.control import Controller, _oasmc_env
+
+__all__ = ["Trajectory", "rollout", "time_limit"]
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One closed-loop episode. Arrays over steps have length ``steps``; ``t``
+    and ``x`` have ``steps + 1`` entries (the initial state first)."""
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    action: NDArray[np.float32]
+    u: NDArray[np.float64]
+    d: NDArray[np.float64]
+    reward: NDArray[np.float64]
+    s: NDArray[np.float64]
+    u_eq: NDArray[np.float64]
+    u_sw: NDArray[np.float64]
+    u_lqr: NDArray[np.float64]
+    u_cmd: NDArray[np.float64]
+    k1: NDArray[np.float64]
+    phi: NDArray[np.float64]
+    steps: int
+    terminated: bool
+    truncated: bool
+    diverged: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields as a plain dict."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def time_limit(env: gym.Env) -> int:
+    """The episode's step limit: the TimeLimit wrapper's, else the spec's, else the env class default."""
+    e: Any = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            return int(e._max_episode_steps)
+        e = e.env
+    spec = getattr(env, "spec", None)
+    if spec is not None and spec.max_episode_steps is not None:
+        return int(spec.max_episode_steps)
+    return int(_oasmc_env(env).default_max_episode_steps)
+
+
+def rollout(
+    env: gym.Env,
+    controller: Controller,
+    steps: int | None = None,
+    state: ArrayLike | None = None,
+    *,
+    seed: int | None = None,
+) -> Trajectory:
+    """Run ``controller`` on ``env`` for one episode, in Rust.
+
+    Resets ``env`` (``env.reset(seed=seed, options={"state": state})``; a random
+    initial state from the env's distribution when ``state`` is None) and the
+    controller, then steps the env's core until it terminates or ``steps``
+    steps have passed (``None``: the env's time limit, see :func:`time_limit`).
+    The trajectory equals stepping ``env`` from Python with
+    ``controller.predict``, to the last bit. Wrappers are reset but not
+    stepped (the core is driven directly).
+    """
+    core_env = _oasmc_env(env)
+    if not isinstance(controller, Controller):
+        raise TypeError(f"controller must be an oasmc_gym.control controller, got {type(controller).__name__}")
+    limit = time_limit(env)
+    if steps is None:
+        n = limit
+    else:
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ValueError(f"steps must be an integer >= 1 or None, got {steps!r}")
+        n = int(steps)
+    options = None if state is None else {"state": state}
+    env.reset(seed=seed, options=options)
+    controller.reset(1)
+    out = controller._core.rollout(core_env._core, n)
+    truncated = (not out["terminated"]) and out["steps"] >= limit
+    return Trajectory(truncated=truncated, **out)

@@ -1,0 +1,544 @@
+//! `ControllerCore` (the paper's controllers over a batch of per-env states)
+//! and the Riccati solvers.
+
+use nalgebra::{DMatrix, SVector};
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict};
+use serde::{Deserialize, Serialize};
+
+use super::env::{mat_to_py, vec_n, AnyEnv, PyEnvCore};
+use crate::control::lqr;
+use crate::control::{
+    AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Equivalent, SlidingPlant,
+    Switching,
+};
+use crate::error::Error;
+use crate::plant::{CartPole, Pendulum};
+use crate::rollout::{rollout, Trajectory};
+
+#[derive(Clone, Serialize, Deserialize)]
+enum AnyCtrl {
+    Pendulum(Box<Controller<Pendulum, 2>>),
+    CartPole(Box<Controller<CartPole, 4>>),
+}
+
+macro_rules! with_ctrl {
+    ($self:expr, $c:ident => $body:expr) => {
+        match &$self.inner {
+            AnyCtrl::Pendulum($c) => $body,
+            AnyCtrl::CartPole($c) => $body,
+        }
+    };
+}
+
+/// The paper's controllers (LQR, SMC, OSMC, OASMC) for one plant, with one
+/// adaptive state per environment of a batch. The Python classes in
+/// `oasmc_gym.control` wrap it.
+#[pyclass(module = "oasmc_gym._core", name = "ControllerCore", from_py_object)]
+#[derive(Clone, Serialize, Deserialize)]
+pub struct PyControllerCore {
+    inner: AnyCtrl,
+    states: Vec<ControllerState>,
+}
+
+fn lqr_err(e: lqr::LqrError) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+fn to_dmatrix(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
+    let v = a.as_array();
+    let (r, c) = (v.nrows(), v.ncols());
+    DMatrix::from_fn(r, c, |i, j| v[(i, j)])
+}
+
+fn dmatrix_to_py<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<f64>> {
+    Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
+}
+
+type Mats<'py> = (
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray2<'py, f64>,
+    PyReadonlyArray2<'py, f64>,
+);
+
+fn riccati<'py>(
+    py: Python<'py>,
+    (a, b, q, r): Mats<'py>,
+    f: impl Fn(&DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>) -> Result<DMatrix<f64>, lqr::LqrError>
+        + Send
+        + Sync,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let (a, b, q, r) = (to_dmatrix(&a), to_dmatrix(&b), to_dmatrix(&q), to_dmatrix(&r));
+    let out = py.detach(|| f(&a, &b, &q, &r)).map_err(lqr_err)?;
+    Ok(dmatrix_to_py(py, &out))
+}
+
+/// The stabilizing solution P of the continuous algebraic Riccati equation
+/// A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
+#[pyfunction]
+#[pyo3(name = "solve_care")]
+pub fn solve_care<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    riccati(py, (a, b, q, r), |a, b, q, r| {
+        lqr::solve_care(a, b, q, r).map(|s| s.p)
+    })
+}
+
+/// The stabilizing solution P of the discrete algebraic Riccati equation.
+#[pyfunction]
+pub fn solve_dare<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    riccati(py, (a, b, q, r), |a, b, q, r| {
+        lqr::solve_dare(a, b, q, r).map(|s| s.p)
+    })
+}
+
+/// The continuous LQR gain K = R⁻¹B'P (eq. 20), for u = −Kx.
+#[pyfunction]
+pub fn lqr_gain<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    riccati(py, (a, b, q, r), lqr::lqr_gain)
+}
+
+/// The discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k].
+#[pyfunction]
+pub fn dlqr_gain<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    riccati(py, (a, b, q, r), lqr::dlqr_gain)
+}
+
+fn diag_dict<'py>(py: Python<'py>, st: &ControllerState, dt: f64) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let l = &st.last;
+    d.set_item("s", l.s)?;
+    d.set_item("u_eq", l.u_eq)?;
+    d.set_item("u_sw", l.u_sw)?;
+    d.set_item("u_lqr", l.u_lqr)?;
+    d.set_item("u", l.u)?;
+    d.set_item("k1", l.k1)?;
+    d.set_item("phi", l.phi)?;
+    d.set_item("phi_collapsed", st.phi_collapsed)?;
+    d.set_item("t", st.steps.saturating_sub(1) as f64 * dt)?;
+    Ok(d)
+}
+
+fn trajectory_dict<'py, const N: usize>(py: Python<'py>, tr: Trajectory<N>) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let steps = tr.steps();
+    let x: Vec<f64> = tr.x.iter().flat_map(|v| v.iter().copied()).collect();
+    let x = Array2::from_shape_vec((tr.x.len(), N), x).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let col =
+        |f: &dyn Fn(&crate::control::Diagnostics) -> f64| -> Vec<f64> { tr.diag.iter().map(f).collect() };
+    d.set_item("s", PyArray1::from_vec(py, col(&|g| g.s)))?;
+    d.set_item("u_eq", PyArray1::from_vec(py, col(&|g| g.u_eq)))?;
+    d.set_item("u_sw", PyArray1::from_vec(py, col(&|g| g.u_sw)))?;
+    d.set_item("u_lqr", PyArray1::from_vec(py, col(&|g| g.u_lqr)))?;
+    d.set_item("u_cmd", PyArray1::from_vec(py, col(&|g| g.u)))?;
+    d.set_item("k1", PyArray1::from_vec(py, col(&|g| g.k1)))?;
+    d.set_item("phi", PyArray1::from_vec(py, col(&|g| g.phi)))?;
+    d.set_item("t", PyArray1::from_vec(py, tr.t))?;
+    d.set_item("x", x.into_pyarray(py))?;
+    d.set_item("action", PyArray1::from_vec(py, tr.action))?;
+    d.set_item("u", PyArray1::from_vec(py, tr.u))?;
+    d.set_item("d", PyArray1::from_vec(py, tr.d))?;
+    d.set_item("reward", PyArray1::from_vec(py, tr.reward))?;
+    d.set_item("terminated", tr.terminated)?;
+    d.set_item("diverged", tr.diverged)?;
+    d.set_item("steps", steps)?;
+    Ok(d)
+}
+
+fn predict_rows<P: SlidingPlant<N>, const N: usize>(
+    c: &Controller<P, N>,
+    states: &mut [ControllerState],
+    obs: &[f64],
+    out: &mut [f32],
+) {
+    for ((st, row), o) in states.iter_mut().zip(obs.chunks_exact(N)).zip(out.iter_mut()) {
+        let x = SVector::<f64, N>::from_column_slice(row);
+        *o = c.action(c.control_step(st, &x));
+    }
+}
+
+#[pymethods]
+impl PyControllerCore {
+    /// `ControllerCore(env, kind, **params)`: `kind` is `"lqr"`, `"smc"`,
+    /// `"osmc"` or `"oasmc"`; the nominal model, `dt`, actuator limit,
+    /// reference and disturbance come from `env` (an `EnvCore`).
+    #[new]
+    #[pyo3(signature = (
+        env, kind, *, lam=None, switching=None, equivalent="nonlinear", k1=None, phi=None,
+        psi1=None, psi2=None, mode="corrected", k1_min=None, k1_max=None, phi_min=None,
+        phi_max=None, known_disturbance=false, q=None, r=None, gain=None, discrete=false
+    ))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        env: PyRef<'_, PyEnvCore>,
+        kind: &str,
+        lam: Option<Vec<f64>>,
+        switching: Option<&str>,
+        equivalent: &str,
+        k1: Option<f64>,
+        phi: Option<f64>,
+        psi1: Option<f64>,
+        psi2: Option<f64>,
+        mode: &str,
+        k1_min: Option<f64>,
+        k1_max: Option<f64>,
+        phi_min: Option<f64>,
+        phi_max: Option<f64>,
+        known_disturbance: bool,
+        q: Option<Vec<f64>>,
+        r: Option<f64>,
+        gain: Option<Vec<f64>>,
+        discrete: bool,
+    ) -> PyResult<Self> {
+        let kind = ControllerKind::parse(kind)?;
+        let params = ControllerParams {
+            lam,
+            switching: switching.map(Switching::parse).transpose()?,
+            equivalent: Equivalent::parse(equivalent)?,
+            k1,
+            phi,
+            psi1,
+            psi2,
+            mode: AdaptationMode::parse(mode)?,
+            k1_min,
+            k1_max,
+            phi_min,
+            phi_max,
+            known_disturbance,
+            q,
+            r,
+            gain,
+            discrete,
+        };
+        let inner = match &env.inner {
+            AnyEnv::Pendulum(e) => AnyCtrl::Pendulum(Box::new(Controller::new(kind, &params, e)?)),
+            AnyEnv::CartPole(e) => AnyCtrl::CartPole(Box::new(Controller::new(kind, &params, e)?)),
+        };
+        let states = vec![
+            with_ctrl!((PyControllerCore { inner: inner.clone(), states: vec![] }), c => c.initial_state()),
+        ];
+        Ok(PyControllerCore { inner, states })
+    }
+
+    /// `"lqr"`, `"smc"`, `"osmc"` or `"oasmc"`.
+    #[getter]
+    fn kind(&self) -> &'static str {
+        with_ctrl!(self, c => c.params().kind.name())
+    }
+
+    /// `"pendulum"` or `"cartpole"`.
+    #[getter]
+    fn plant(&self) -> &'static str {
+        match self.inner {
+            AnyCtrl::Pendulum(_) => "pendulum",
+            AnyCtrl::CartPole(_) => "cartpole",
+        }
+    }
+
+    /// State dimension.
+    #[getter]
+    fn dim(&self) -> usize {
+        match self.inner {
+            AnyCtrl::Pendulum(_) => 2,
+            AnyCtrl::CartPole(_) => 4,
+        }
+    }
+
+    /// The control period the controller was built for.
+    #[getter]
+    fn dt(&self) -> f64 {
+        with_ctrl!(self, c => c.dt())
+    }
+
+    /// The actuator limit of the env it was built for.
+    #[getter]
+    fn max_input(&self) -> f64 {
+        with_ctrl!(self, c => c.max_input())
+    }
+
+    /// The coefficient of d(t) in ṡ.
+    #[getter]
+    fn disturbance_gain(&self) -> f64 {
+        with_ctrl!(self, c => c.disturbance_gain())
+    }
+
+    /// The resolved parameters (defaults filled in).
+    #[getter]
+    fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let p = with_ctrl!(self, c => c.params().clone());
+        let d = PyDict::new(py);
+        d.set_item("kind", p.kind.name())?;
+        d.set_item("lam", p.lam)?;
+        d.set_item("switching", p.switching.name())?;
+        d.set_item("equivalent", p.equivalent.name())?;
+        d.set_item("k1", p.k1)?;
+        d.set_item("phi", p.phi)?;
+        d.set_item("psi1", p.psi1)?;
+        d.set_item("psi2", p.psi2)?;
+        d.set_item("mode", p.mode.name())?;
+        d.set_item("k1_min", p.k1_min)?;
+        d.set_item("k1_max", p.k1_max)?;
+        d.set_item("phi_min", p.phi_min)?;
+        d.set_item("phi_max", p.phi_max)?;
+        d.set_item("known_disturbance", p.known_disturbance)?;
+        d.set_item("gain", p.gain)?;
+        Ok(d)
+    }
+
+    /// The LQR gain K (`u_LQR = −K e`), shape (N,); zeros for SMC.
+    #[getter]
+    fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        with_ctrl!(self, c => PyArray1::from_slice(py, c.gain().as_slice()))
+    }
+
+    /// `A − BK` of the nominal linearization at the origin.
+    fn closed_loop_matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        with_ctrl!(self, c => mat_to_py(py, &c.closed_loop_matrix()))
+    }
+
+    /// How many per-env states the controller holds.
+    #[getter]
+    fn n_states(&self) -> usize {
+        self.states.len()
+    }
+
+    /// Fresh adaptive states (k1(0), φ(0), clock 0) for `n` envs (default:
+    /// as many as now).
+    #[pyo3(signature = (n=None))]
+    fn reset(&mut self, n: Option<usize>) -> PyResult<()> {
+        let n = n.unwrap_or(self.states.len()).max(1);
+        if n > 10_000_000 {
+            return Err(Error::param("n", n, "must be <= 10_000_000").into());
+        }
+        let init = with_ctrl!(self, c => c.initial_state());
+        self.states = vec![init; n];
+        Ok(())
+    }
+
+    /// Resets the states where `mask` is true (episode starts).
+    fn reset_mask(&mut self, mask: Vec<bool>) -> PyResult<()> {
+        if mask.len() != self.states.len() {
+            return Err(Error::Shape {
+                name: "episode_start".into(),
+                expected: format!("({},)", self.states.len()),
+                got: format!("({},)", mask.len()),
+            }
+            .into());
+        }
+        let init = with_ctrl!(self, c => c.initial_state());
+        for (st, m) in self.states.iter_mut().zip(mask) {
+            if m {
+                *st = init;
+            }
+        }
+        Ok(())
+    }
+
+    /// Normalized actions (n, 1) float32 for observations (n, N): one step of
+    /// every env's controller, run with the interpreter released. A batch of a
+    /// different size than the held states starts fresh states.
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n_dim = self.dim();
+        let shape = obs.shape();
+        if shape[1] != n_dim {
+            return Err(Error::Shape {
+                name: "observation".into(),
+                expected: format!("(n, {n_dim})"),
+                got: format!("{shape:?}"),
+            }
+            .into());
+        }
+        let n = shape[0];
+        if n != self.states.len() {
+            self.reset(Some(n))?;
+        }
+        let owned;
+        let flat: &[f64] = match obs.as_slice() {
+            Ok(s) => s,
+            Err(_) => {
+                owned = obs.as_array().iter().copied().collect::<Vec<f64>>();
+                &owned
+            }
+        };
+        if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
+            return Err(Error::param(
+                format!("observation[{}, {}]", i / n_dim, i % n_dim),
+                flat[i],
+                "must be finite",
+            )
+            .into());
+        }
+        let mut out = vec![0f32; n];
+        let states = &mut self.states;
+        let inner = &self.inner;
+        py.detach(|| match inner {
+            AnyCtrl::Pendulum(c) => predict_rows(c, states, flat, &mut out),
+            AnyCtrl::CartPole(c) => predict_rows(c, states, flat, &mut out),
+        });
+        Array2::from_shape_vec((n, 1), out)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyValueError::new_err(e.to_string()))
+    }
+
+    /// The raw law: the command u (physical units, before saturation) at time
+    /// `t` and state `x`, on env 0's state (which it advances).
+    fn control(&mut self, t: f64, x: Vec<f64>) -> PyResult<f64> {
+        crate::error::finite("t", t)?;
+        if self.states.is_empty() {
+            self.reset(Some(1))?;
+        }
+        let st = &mut self.states[0];
+        match &self.inner {
+            AnyCtrl::Pendulum(c) => {
+                let x = vec_n::<2>(&x, "x")?;
+                check_finite(&x)?;
+                Ok(c.control(st, t, &x))
+            }
+            AnyCtrl::CartPole(c) => {
+                let x = vec_n::<4>(&x, "x")?;
+                check_finite(&x)?;
+                Ok(c.control(st, t, &x))
+            }
+        }
+    }
+
+    /// The sliding variable s at `(t, x)` (for any controller: the common surface).
+    fn surface(&self, t: f64, x: Vec<f64>) -> PyResult<f64> {
+        crate::error::finite("t", t)?;
+        match &self.inner {
+            AnyCtrl::Pendulum(c) => Ok(c.surface(t, &vec_n::<2>(&x, "x")?)),
+            AnyCtrl::CartPole(c) => Ok(c.surface(t, &vec_n::<4>(&x, "x")?)),
+        }
+    }
+
+    /// The last step's diagnostics of env `i`: s, u_eq, u_sw, u_lqr, u, k1, phi,
+    /// phi_collapsed, t.
+    #[pyo3(signature = (i=0))]
+    fn diagnostics<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        let st = self.states.get(i).ok_or_else(|| {
+            Error::param(
+                "i",
+                i,
+                format!("must be < {} (the number of states)", self.states.len()),
+            )
+        })?;
+        diag_dict(py, st, self.dt())
+    }
+
+    /// The adaptive state of every env: arrays `k1`, `phi`.
+    fn adaptive_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        d.set_item(
+            "k1",
+            PyArray1::from_vec(py, self.states.iter().map(|s| s.k1).collect()),
+        )?;
+        d.set_item(
+            "phi",
+            PyArray1::from_vec(py, self.states.iter().map(|s| s.phi).collect()),
+        )?;
+        Ok(d)
+    }
+
+    /// A closed-loop episode from `env`'s current state, at most `max_steps`
+    /// steps, with a fresh controller state (left in slot 0 afterwards), run
+    /// in Rust with the interpreter released. Returns a dict of arrays.
+    fn rollout<'py>(
+        &mut self,
+        py: Python<'py>,
+        mut env: PyRefMut<'py, PyEnvCore>,
+        max_steps: usize,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        if max_steps > 100_000_000 {
+            return Err(Error::param("steps", max_steps, "must be <= 100_000_000").into());
+        }
+        let inner = &self.inner;
+        match (inner, &mut env.inner) {
+            (AnyCtrl::Pendulum(c), AnyEnv::Pendulum(e)) => {
+                let mut st = c.initial_state();
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                self.states = vec![st];
+                trajectory_dict(py, tr)
+            }
+            (AnyCtrl::CartPole(c), AnyEnv::CartPole(e)) => {
+                let mut st = c.initial_state();
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                self.states = vec![st];
+                trajectory_dict(py, tr)
+            }
+            _ => Err(PyValueError::new_err(format!(
+                "the controller is for the {} plant but the env simulates another",
+                self.plant()
+            ))),
+        }
+    }
+
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let b = postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))?;
+        Ok(PyBytes::new(py, &b))
+    }
+
+    #[staticmethod]
+    fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        Ok(postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?)
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let ctor = slf.get_type().getattr("from_bytes")?;
+        Ok((ctor, (slf.borrow().to_bytes(slf.py())?,)))
+    }
+
+    fn __copy__(&self) -> Self {
+        self.clone()
+    }
+
+    fn __deepcopy__(&self, _memo: &Bound<'_, PyAny>) -> Self {
+        self.clone()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "ControllerCore(kind={:?}, plant={:?}, n_states={})",
+            self.kind(),
+            self.plant(),
+            self.states.len()
+        )
+    }
+}
+
+fn check_finite<const N: usize>(x: &SVector<f64, N>) -> PyResult<()> {
+    if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        return Err(Error::param(format!("x[{i}]"), x[i], "must be finite").into());
+    }
+    Ok(())
+}
