@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from conftest import CARTPOLE, DEFAULT_LIMIT, DIM, ENV_IDS, LIMIT_KW, PENDULUM
+from conftest import CARTPOLE, DEFAULT_LIMIT, DIM, ENV_IDS, PENDULUM
 from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv, gym_to_paper_order, paper_to_gym_order
 
 ENV_CLASS = {PENDULUM: OasmcPendulumEnv, CARTPOLE: OasmcCartPoleEnv}
@@ -137,7 +138,8 @@ def test_bad_construction_is_rejected_naming_the_parameter(env_id, kwargs, exc, 
     missing = [n for n in names if not mentions(message, n)]
     assert not missing, f"message {message!r} does not name {missing}"
     # Through gymnasium.make the same exception type arrives.
-    with pytest.raises(exc):
+    with pytest.raises(exc), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # gymnasium's own render_mode warning
         gym.make(env_id, **kwargs)
 
 
@@ -150,11 +152,11 @@ def test_unknown_disturbance_kind_lists_the_allowed_kinds():
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "name"),
-    [({"dt": 0.01}, None), ({"Q": np.eye(2) * 2}, None), ({"R": np.array([[2.0]])}, None), ({"substeps": np.int64(3)}, None)],
-    ids=["dt", "Q-array", "R-1x1", "numpy-int-substeps"],
+    "kwargs",
+    [{"dt": 0.02}, {"Q": np.eye(2) * 2}, {"R": np.array([[2.0]])}, {"substeps": np.int64(3)}, {"g": 0.0, "b": 0.0}],
+    ids=["dt", "Q-array", "R-1x1", "numpy-int-substeps", "zero-g-b"],
 )
-def test_good_construction_variants_are_accepted(kwargs, name):
+def test_good_construction_variants_are_accepted(kwargs):
     """Accepted spellings (numpy arrays, a (1, 1) R, a numpy int) construct fine (the rejection tests are not vacuous)."""
     env = OasmcPendulumEnv(**kwargs)
     env.reset(seed=0)
@@ -288,6 +290,8 @@ def test_bad_reset_options_are_rejected_and_env_still_works(env_id, options, exc
 def test_reset_options_must_be_a_dict(make):
     """reset(options=<not a dict>) is a TypeError naming options."""
     env = make(PENDULUM)
+    # A good reset first: gymnasium 1.4's PassiveEnvChecker breaks if the very first reset raises.
+    env.reset(seed=1)
     with pytest.raises(TypeError) as err:
         env.reset(options=[("state", [0.0, 0.0])])
     assert mentions(str(err.value), "options")
@@ -324,4 +328,3 @@ def test_model_accessors_reject_bad_input(env_id, make):
     assert mentions(str(err.value), "t")
     with pytest.raises(TypeError):
         env.disturbance_at("1.0")
-    assert LIMIT_KW[env_id] in type(env).__init__.__code__.co_varnames

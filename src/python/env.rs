@@ -122,12 +122,18 @@ pub(crate) fn vec_n<const N: usize>(v: &[f64], name: &str) -> PyResult<SVector<f
 }
 
 /// Everything `EnvCore(...)` takes, before the plant's dimension is known.
+/// A reference term before the plant is known: kind, (key, value) pairs, label.
+type RawReference = (String, Vec<(String, f64)>, String);
+
+/// An (N, N) and an (N, 1) array.
+type MatPair<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 struct RawConfig<'py> {
     dt: f64,
     substeps: u32,
     integrator: Integrator,
     disturbance: Vec<DisturbanceSpec>,
-    reference: Vec<(String, Vec<(String, f64)>, String)>,
+    reference: Vec<RawReference>,
     max_input: f64,
     q: Vec<f64>,
     r: f64,
@@ -623,12 +629,7 @@ impl PyEnvCore {
 
     /// The nominal Jacobian linearization `(A, B)` at `(x, u)`, `B` of shape (N, 1).
     #[pyo3(signature = (x, u=0.0))]
-    fn linearize<'py>(
-        &self,
-        py: Python<'py>,
-        x: Vec<f64>,
-        u: f64,
-    ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    fn linearize<'py>(&self, py: Python<'py>, x: Vec<f64>, u: f64) -> PyResult<MatPair<'py>> {
         with_env!(self, e => {
             let xv = vec_n(&x, "x")?;
             crate::error::finite("u", u)?;
