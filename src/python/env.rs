@@ -125,6 +125,9 @@ pub(crate) fn vec_n<const N: usize>(v: &[f64], name: &str) -> PyResult<SVector<f
 /// A reference term before the plant is known: kind, (key, value) pairs, label.
 type RawReference = (String, Vec<(String, f64)>, String);
 
+/// What `__reduce__` returns: the constructor and its arguments.
+type Reduced<'py> = (Bound<'py, PyAny>, (String, Bound<'py, PyBytes>));
+
 /// An (N, N) and an (N, 1) array.
 type MatPair<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 
@@ -677,9 +680,7 @@ impl PyEnvCore {
         Ok(PyEnvCore { inner })
     }
 
-    fn __reduce__<'py>(
-        slf: &Bound<'py, Self>,
-    ) -> PyResult<(Bound<'py, PyAny>, (String, Bound<'py, PyBytes>))> {
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Reduced<'py>> {
         let py = slf.py();
         let this = slf.borrow();
         let ctor = slf.get_type().getattr("from_bytes")?;
