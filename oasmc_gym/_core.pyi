@@ -110,7 +110,7 @@ class ControllerCore:
     def __init__(
         self,
         env: EnvCore,
-        kind: Literal["lqr", "smc", "osmc", "oasmc"],
+        kind: Literal["lqr", "smc", "osmc", "oasmc", "zero"],
         *,
         lam: Sequence[float] | None = None,
         switching: Literal["sign", "sat", "tanh"] | None = None,

@@ -42,6 +42,8 @@ __all__ = [
     "SMC",
     "OSMC",
     "OASMC",
+    "ZeroInput",
+    "CONTROLLERS",
     "solve_care",
     "solve_dare",
     "lqr_gain",
@@ -311,3 +313,24 @@ class OASMC(OSMC):
     """
 
     kind: ClassVar[str] = "oasmc"
+
+
+class ZeroInput(Controller):
+    """The zero-input baseline u = 0, reported beside every controller.
+
+    The paper's pendulum is damped and stable at x = 0, so doing nothing already
+    costs little; this baseline shows how much each controller actually adds.
+    Its diagnostics still carry the sliding variable s (default λ) for metrics.
+    """
+
+    kind: ClassVar[str] = "zero"
+
+
+#: The controllers by name, as the benchmark and the CLI spell them.
+CONTROLLERS: dict[str, type[Controller]] = {
+    "zero": ZeroInput,
+    "lqr": LQR,
+    "smc": SMC,
+    "osmc": OSMC,
+    "oasmc": OASMC,
+}

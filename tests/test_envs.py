@@ -14,14 +14,12 @@ import subprocess
 import sys
 import warnings
 
-import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium import spaces
 
 import oasmc_gym
 from conftest import (
-    CALM_BOX,
     CARTPOLE,
     DEFAULT_DT,
     DEFAULT_LIMIT,
@@ -505,7 +503,7 @@ def test_time_is_step_count_times_dt(env_id, dt):
     running = 0.0
     for _ in range(1234):
         running += dt
-    assert running != 1234 * dt or dt == 0.01  # the premise: a running sum would drift for 0.003
+    assert running != 1234 * dt  # the premise: an accumulated t += dt would fail this test
 
 
 def test_pendulum_default_disturbance_is_2_sin_t(make):

@@ -32,6 +32,9 @@ pub enum ControllerKind {
     Osmc,
     /// OSMC with `k1` and `φ` adapted online by gradient descent on `s·ṡ`.
     Oasmc,
+    /// `u = 0`: the baseline every controller is compared with (the paper's
+    /// pendulum is stable at the origin, so doing nothing costs little).
+    Zero,
 }
 
 impl ControllerKind {
@@ -42,10 +45,11 @@ impl ControllerKind {
             "smc" => Ok(ControllerKind::Smc),
             "osmc" => Ok(ControllerKind::Osmc),
             "oasmc" => Ok(ControllerKind::Oasmc),
+            "zero" => Ok(ControllerKind::Zero),
             _ => Err(Error::Unknown {
                 what: "controller".into(),
                 name: s.into(),
-                allowed: "lqr, smc, osmc, oasmc".into(),
+                allowed: "lqr, smc, osmc, oasmc, zero".into(),
             }),
         }
     }
@@ -57,6 +61,7 @@ impl ControllerKind {
             ControllerKind::Smc => "smc",
             ControllerKind::Osmc => "osmc",
             ControllerKind::Oasmc => "oasmc",
+            ControllerKind::Zero => "zero",
         }
     }
 
@@ -68,7 +73,10 @@ impl ControllerKind {
     }
 
     fn has_smc(self) -> bool {
-        !matches!(self, ControllerKind::Lqr)
+        matches!(
+            self,
+            ControllerKind::Smc | ControllerKind::Osmc | ControllerKind::Oasmc
+        )
     }
 }
 
