@@ -103,6 +103,12 @@ pub struct StepOutcome<const N: usize> {
 /// Wraps an angle into `[−π, π)`.
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
+    // Angles already in range are returned untouched: the round trip through
+    // `rem_euclid` would cost up to an ulp of π, a large relative error for
+    // the small angles near the equilibrium.
+    if (-std::f64::consts::PI..std::f64::consts::PI).contains(&a) {
+        return a;
+    }
     let two_pi = std::f64::consts::TAU;
     let w = (a + std::f64::consts::PI).rem_euclid(two_pi) - std::f64::consts::PI;
     // rem_euclid can return exactly 2π for tiny negative inputs.
@@ -192,9 +198,12 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
         check_vec("limits", &self.limits, "must be > 0 (inf for no limit)", |v| {
             v > 0.0
         })?;
-        check_vec("obs_high", &self.obs_high, "must be finite and > 0", |v| {
-            v.is_finite() && v > 0.0
-        })?;
+        check_vec(
+            "obs_high",
+            &self.obs_high,
+            "must be > 0 and at most 3.4e38 (observations are float32)",
+            |v| v > 0.0 && v <= f64::from(f32::MAX),
+        )?;
         if let Some(i) = self.wrap_angle {
             if i >= N {
                 return Err(Error::param(
@@ -222,6 +231,11 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
                     Error::InvalidParameter { allowed, .. } => {
                         Error::param(&label, format!("({lo}, {hi})"), allowed)
                     }
+                    Error::Unknown { what, name, allowed } => Error::Unknown {
+                        what: format!("param_ranges key ({what})"),
+                        name,
+                        allowed,
+                    },
                     other => other,
                 })?;
             }

@@ -101,13 +101,14 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         fall_penalty: float | str,
         horizon_steps: int | None,
         render_mode: str | None,
+        input_name: str,
     ) -> None:
         n = len(self.state_names_default)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode={render_mode!r} is not supported: expected None "
-                f"(rendering arrives with the rendering issue)"
-            )
+        if render_mode is not None and not isinstance(render_mode, str):
+            raise TypeError(f"render_mode must be None or a string, got {type(render_mode).__name__}")
+        # Like Gymnasium's classic-control envs, an unsupported mode is stored
+        # (gymnasium.make warns about it) and only `render()` complains: SB3's
+        # make_vec_env asks every env for render_mode="rgb_array".
         self.render_mode = render_mode
         if isinstance(fall_penalty, str):
             if fall_penalty != "auto":
@@ -141,7 +142,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             integrator=integrator,
             disturbance=disturbance,
             reference=reference,
-            max_input=_real("max_input", max_input),
+            max_input=positive_limit(input_name, max_input),
             q=_weight_matrix(Q, n, "Q"),
             r=_scalar_weight(R, "R"),
             param_ranges=dict(param_ranges) if param_ranges is not None else None,
@@ -287,8 +288,26 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._core.disturbance
 
     def render(self) -> None:
-        """Rendering is not available yet (``render_mode`` must be None)."""
-        return None
+        """No renderer yet: ``metadata["render_modes"]`` is empty."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; oasmc-gym has no renderer yet")
+            return None
+        raise NotImplementedError(
+            f"render_mode={self.render_mode!r} is not supported: oasmc-gym has no renderer yet "
+            f"(supported modes: {self.metadata['render_modes']})"
+        )
+
+
+#: The largest limit whose doubled observation bound still fits in float32.
+MAX_LIMIT = 1.0e38
+
+
+def positive_limit(name: str, value: SupportsFloat) -> float:
+    """A finite limit in (0, 1e38]: observation bounds are 2× limits in float32."""
+    v = _real(name, value)
+    if not (0.0 < v <= MAX_LIMIT):
+        raise ValueError(f"{name} = {v} is invalid: must be > 0 and <= {MAX_LIMIT:g}")
+    return v
 
 
 def _real(name: str, value: SupportsFloat) -> float:

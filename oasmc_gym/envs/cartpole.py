@@ -8,7 +8,7 @@ from typing import ClassVar
 
 from numpy.typing import ArrayLike
 
-from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv
+from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
 
 __all__ = ["OasmcCartPoleEnv", "PAPER_CARTPOLE_STATE", "paper_to_gym_order", "gym_to_paper_order"]
 
@@ -161,10 +161,8 @@ class OasmcCartPoleEnv(OasmcEnv):
     ) -> None:
         if not isinstance(model, str):
             raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
-        lim = [x_threshold, max_speed, theta_threshold, max_speed]
-        for name, v in zip(("x_threshold", "max_speed", "theta_threshold"), lim[:3]):
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
-                raise ValueError(f"{name} = {v!r} is invalid: must be finite and > 0")
+        speed = positive_limit("max_speed", max_speed)
+        lim = [positive_limit("x_threshold", x_threshold), speed, positive_limit("theta_threshold", theta_threshold), speed]
         super().__init__(
             params={"g": g, "M": M, "m": m, "L": L},
             model=model,
@@ -185,6 +183,7 @@ class OasmcCartPoleEnv(OasmcEnv):
             fall_penalty=fall_penalty,
             horizon_steps=horizon_steps,
             render_mode=render_mode,
+            input_name="max_force",
         )
 
     @property

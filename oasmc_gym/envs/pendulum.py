@@ -8,7 +8,7 @@ from typing import Any, ClassVar
 
 from numpy.typing import ArrayLike
 
-from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv
+from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
 
 __all__ = ["OasmcPendulumEnv", "PAPER_PENDULUM_STATE"]
 
@@ -135,7 +135,7 @@ class OasmcPendulumEnv(OasmcEnv):
         fall_penalty: float | str = "auto",
         horizon_steps: int | None = None,
     ) -> None:
-        speed = float(max_speed)
+        speed = positive_limit("max_speed", max_speed)
         super().__init__(
             params={"g": g, "l": l, "m": m, "b": b},
             model=None,
@@ -156,6 +156,7 @@ class OasmcPendulumEnv(OasmcEnv):
             fall_penalty=fall_penalty,
             horizon_steps=horizon_steps,
             render_mode=render_mode,
+            input_name="max_torque",
         )
 
     @property
