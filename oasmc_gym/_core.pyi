@@ -103,6 +103,13 @@ def lqr_gain(
 def dlqr_gain(
     a: NDArray[np.float64], b: NDArray[np.float64], q: NDArray[np.float64], r: NDArray[np.float64]
 ) -> NDArray[np.float64]: ...
+def solve_riccati(
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    q: NDArray[np.float64],
+    r: NDArray[np.float64],
+    discrete: bool = False,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, int]: ...
 
 class ControllerCore:
     """The paper's controllers for one plant, one adaptive state per env of a batch."""

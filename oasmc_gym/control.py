@@ -25,8 +25,7 @@ class      law                                          paper
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,6 +43,7 @@ __all__ = [
     "OASMC",
     "ZeroInput",
     "CONTROLLERS",
+    "RiccatiSolution",
     "solve_care",
     "solve_dare",
     "lqr_gain",
@@ -69,18 +69,41 @@ def _abqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[NDArr
     return tuple(_matrix(m, n) for m, n in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
 
 
-def solve_care(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+class RiccatiSolution(NamedTuple):
+    """A Riccati solution with its gain and accuracy (``solve_care(..., full=True)``)."""
+
+    P: NDArray[np.float64]
+    K: NDArray[np.float64]
+    #: Relative Frobenius residual of the Riccati equation at P.
+    residual: float
+    #: Sign-function / doubling iterations plus Newton refinement steps.
+    iterations: int
+
+
+def solve_care(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False  # noqa: N803
+) -> Any:
     """Stabilizing solution P of A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
 
     Matrix sign function of the Hamiltonian refined by Newton–Kleinman, in Rust.
-    Raises ValueError for wrong shapes, non-finite entries, R not positive
-    definite, Q not positive semidefinite, or an unstabilizable (A, B).
+    With ``full=True`` returns a :class:`RiccatiSolution` (P, K, residual,
+    iterations). Raises ValueError for wrong shapes, non-finite entries, R not
+    positive definite, Q not positive semidefinite, or an unstabilizable (A, B).
     """
+    if full:
+        return RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), False))
     return _core.solve_care(*_abqr(A, B, Q, R))
 
 
-def solve_dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
-    """Stabilizing solution P of P = A'PA − A'PB(R + B'PB)⁻¹B'PA + Q (the sampled loop)."""
+def solve_dare(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False  # noqa: N803
+) -> Any:
+    """Stabilizing solution P of P = A'PA − A'PB(R + B'PB)⁻¹B'PA + Q (the sampled loop).
+
+    Structure-preserving doubling refined by Hewer's Newton steps; ``full`` as for :func:`solve_care`.
+    """
+    if full:
+        return RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), True))
     return _core.solve_dare(*_abqr(A, B, Q, R))
 
 

@@ -119,6 +119,36 @@ pub fn lqr_gain<'py>(
     riccati(py, (a, b, q, r), lqr::lqr_gain)
 }
 
+/// `(P, K, residual, iterations)` of the CARE (`discrete=False`) or the DARE.
+#[pyfunction]
+#[pyo3(signature = (a, b, q, r, discrete=false))]
+#[allow(clippy::type_complexity)]
+pub fn solve_riccati<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray2<'py, f64>,
+    b: PyReadonlyArray2<'py, f64>,
+    q: PyReadonlyArray2<'py, f64>,
+    r: PyReadonlyArray2<'py, f64>,
+    discrete: bool,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, f64, usize)> {
+    let (a, b, q, r) = (to_dmatrix(&a), to_dmatrix(&b), to_dmatrix(&q), to_dmatrix(&r));
+    let sol = py
+        .detach(|| {
+            if discrete {
+                lqr::solve_dare(&a, &b, &q, &r)
+            } else {
+                lqr::solve_care(&a, &b, &q, &r)
+            }
+        })
+        .map_err(lqr_err)?;
+    Ok((
+        dmatrix_to_py(py, &sol.p),
+        dmatrix_to_py(py, &sol.k),
+        sol.residual,
+        sol.iterations,
+    ))
+}
+
 /// The discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k].
 #[pyfunction]
 pub fn dlqr_gain<'py>(
