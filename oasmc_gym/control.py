@@ -218,7 +218,11 @@ class Controller:
             )
         if episode_start is not None:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
-            if starts.shape[0] == obs.shape[0] == self._core.n_states and starts.any():
+            if starts.shape[0] != obs.shape[0]:
+                raise ValueError(
+                    f"episode_start must have one flag per observation ({obs.shape[0]}), got shape {np.shape(episode_start)}"
+                )
+            if starts.shape[0] == self._core.n_states and starts.any():
                 self._core.reset_mask([bool(s) for s in starts])
         actions = self._core.predict(np.ascontiguousarray(obs))
         return (actions[0] if single else actions), state

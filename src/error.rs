@@ -37,6 +37,14 @@ pub enum Error {
         /// The known names.
         allowed: String,
     },
+    /// A controller design that has no solution (e.g. an unstabilizable LQR problem).
+    #[error("{what} failed: {why}")]
+    Design {
+        /// What was being designed (e.g. "LQR gain (Q, R)").
+        what: String,
+        /// Why it failed.
+        why: String,
+    },
     /// Data that cannot be decoded (e.g. a corrupted pickle state).
     #[error("invalid state data: {0}")]
     State(String),

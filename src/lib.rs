@@ -12,11 +12,13 @@
 //! | [`integrate`] | RK4 / Euler, substeps, zero-order hold of `u` |
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
+//! | [`batch`] | N envs stepped together, Gymnasium vector semantics, optional threads |
 //! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
 //! | [`control`] | LQR (CARE, DARE), SMC and OASMC |
 //! | [`error`] | the error type; nothing here panics on user input |
 
+pub mod batch;
 pub mod control;
 pub mod disturbance;
 pub mod episode;

@@ -312,3 +312,19 @@ def test_error_messages_name_the_problem():
             solve_care(*BAD_VALUES[case])
         for w in words:
             assert w in str(info.value), (case, str(info.value))
+
+
+def test_full_solution_reports_gain_and_residual():
+    """solve_care/solve_dare(full=True) return P, K, the relative residual and iterations, consistent with scipy."""
+    a = np.array([[0.0, 1.0], [-10.0, -2.0]])
+    b = np.array([[0.0], [1.0]])
+    q, r = 3.0 * np.eye(2), np.array([[1.0]])
+    sol = solve_care(a, b, q, r, full=True)
+    p = sla.solve_continuous_are(a, b, q, r)
+    assert np.allclose(sol.P, p, rtol=1e-10)
+    assert np.allclose(sol.K, np.linalg.solve(r, b.T @ p), rtol=1e-10)
+    resid = a.T @ sol.P + sol.P @ a - sol.P @ b @ np.linalg.solve(r, b.T) @ sol.P + q
+    assert 0.0 <= sol.residual < 1e-12 and np.linalg.norm(resid) < 1e-10
+    assert sol.iterations >= 1
+    dsol = solve_dare(a * 0.01 + np.eye(2), b * 0.01, q, r, full=True)
+    assert np.allclose(dsol.P, sla.solve_discrete_are(a * 0.01 + np.eye(2), b * 0.01, q, r), rtol=1e-8)

@@ -373,7 +373,10 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             } else {
                 lqr::lqr_gain(&a, &b, &q, &r)
             }
-            .map_err(|e| Error::param("LQR design", "", e.to_string()))?;
+            .map_err(|e| Error::Design {
+                what: "the LQR design from Q, R and the nominal linearization".into(),
+                why: e.to_string(),
+            })?;
             SVector::<f64, N>::from_iterator(k.iter().copied())
         } else {
             SVector::zeros()

@@ -512,6 +512,18 @@ impl PyControllerCore {
         if max_steps > 100_000_000 {
             return Err(Error::param("steps", max_steps, "must be <= 100_000_000").into());
         }
+        let (dt, max_input) = match &env.inner {
+            AnyEnv::Pendulum(e) => (e.config().dt, e.config().max_input),
+            AnyEnv::CartPole(e) => (e.config().dt, e.config().max_input),
+        };
+        if dt != self.dt() || max_input != self.max_input() {
+            return Err(PyValueError::new_err(format!(
+                "the controller was built for dt = {} and an actuator limit of {}, the env has dt = {dt} \
+                 and {max_input}: build the controller from an env with the same control period and limit",
+                self.dt(),
+                self.max_input()
+            )));
+        }
         let inner = &self.inner;
         match (inner, &mut env.inner) {
             (AnyCtrl::Pendulum(c), AnyEnv::Pendulum(e)) => {

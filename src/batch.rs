@@ -1,0 +1,517 @@
+//! A batch of environments stepped together: Gymnasium's vector semantics
+//! (autoreset modes, time-limit truncation) over the single-env core.
+//!
+//! Sub-env `i` behaves exactly like a single [`Env`] wrapped in a time limit
+//! and driven by Gymnasium's `SyncVectorEnv`: the same seed, parameters and
+//! actions give the same trajectory, bit for bit, across autoresets (an
+//! autoreset draws from the sub-env's own RNG stream, like `env.reset()`
+//! without a seed). Stepping can be spread over a thread pool; every sub-env
+//! is independent, so the result does not depend on the number of threads.
+
+use std::sync::Arc;
+
+use nalgebra::SVector;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::episode::Env;
+use crate::error::{Error, Result};
+use crate::plant::Plant;
+
+/// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub enum AutoresetMode {
+    /// On the step after the one that ended the episode: that step ignores
+    /// the action and returns the reset observation with reward 0 (the default).
+    #[default]
+    NextStep,
+    /// In the step that ended the episode: the returned observation is the
+    /// reset one; the terminal observation is reported separately.
+    SameStep,
+    /// Never: the user resets finished sub-envs with a reset mask.
+    Disabled,
+}
+
+impl AutoresetMode {
+    /// Parses Gymnasium's names `"NextStep"`, `"SameStep"`, `"Disabled"`.
+    pub fn parse(s: &str) -> Result<Self> {
+        match s {
+            "NextStep" | "next_step" => Ok(AutoresetMode::NextStep),
+            "SameStep" | "same_step" => Ok(AutoresetMode::SameStep),
+            "Disabled" | "disabled" => Ok(AutoresetMode::Disabled),
+            _ => Err(Error::Unknown {
+                what: "autoreset mode".into(),
+                name: s.into(),
+                allowed: "NextStep, SameStep, Disabled".into(),
+            }),
+        }
+    }
+
+    /// Gymnasium's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            AutoresetMode::NextStep => "NextStep",
+            AutoresetMode::SameStep => "SameStep",
+            AutoresetMode::Disabled => "Disabled",
+        }
+    }
+}
+
+/// What one sub-env did in one batch step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SubStep<const N: usize> {
+    /// The observation returned (after an autoreset: the reset one).
+    pub obs: [f32; N],
+    /// Reward (0 on a NextStep autoreset step).
+    pub reward: f64,
+    /// Terminated.
+    pub terminated: bool,
+    /// Truncated by the time limit.
+    pub truncated: bool,
+    /// `info`: time of `obs`.
+    pub t: f64,
+    /// `info`: applied input (0 on a reset).
+    pub u: f64,
+    /// `info`: disturbance at the start of the step (`d(0)` on a reset).
+    pub d: f64,
+    /// `info`: the state diverged.
+    pub diverged: bool,
+    /// `info`: the reference at `t`.
+    pub x_ref: SVector<f64, N>,
+    /// Whether this step was a NextStep autoreset (the action was ignored).
+    pub was_reset: bool,
+    /// SameStep: the terminal step's observation and info, before the reset.
+    pub final_step: Option<FinalStep<N>>,
+}
+
+/// The terminal observation and info of a SameStep autoreset.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FinalStep<const N: usize> {
+    /// Terminal observation.
+    pub obs: [f32; N],
+    /// Its time.
+    pub t: f64,
+    /// The input applied in the terminal step.
+    pub u: f64,
+    /// The disturbance at the start of the terminal step.
+    pub d: f64,
+    /// Whether the terminal step diverged.
+    pub diverged: bool,
+    /// The reference at `t`.
+    pub x_ref: SVector<f64, N>,
+}
+
+/// N environments with Gymnasium's vector semantics.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BatchEnv<P, const N: usize> {
+    envs: Vec<Env<P, N>>,
+    mode: AutoresetMode,
+    /// Truncation limit in steps (Gymnasium's `TimeLimit`), if any.
+    max_episode_steps: Option<u64>,
+    /// Sub-envs whose last step ended the episode.
+    done: Vec<bool>,
+    /// Steps since each sub-env's reset (the time limit's counter).
+    elapsed: Vec<u64>,
+    #[serde(skip)]
+    pool: Option<Arc<rayon::ThreadPool>>,
+    threads: usize,
+}
+
+impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
+    /// A batch of `envs` (at least one), all of the same plant type.
+    pub fn new(envs: Vec<Env<P, N>>, mode: AutoresetMode, max_episode_steps: Option<u64>) -> Result<Self> {
+        if envs.is_empty() {
+            return Err(Error::param("num_envs", 0, "must be >= 1"));
+        }
+        if max_episode_steps == Some(0) {
+            return Err(Error::param("max_episode_steps", 0, "must be >= 1 or None"));
+        }
+        let n = envs.len();
+        Ok(BatchEnv {
+            envs,
+            mode,
+            max_episode_steps,
+            done: vec![false; n],
+            elapsed: vec![0; n],
+            pool: None,
+            threads: 1,
+        })
+    }
+
+    /// Spreads stepping over `threads` worker threads (1: the calling thread only).
+    pub fn set_threads(&mut self, threads: usize) -> Result<()> {
+        if threads == 0 || threads > 1024 {
+            return Err(Error::param("num_threads", threads, "must be in [1, 1024]"));
+        }
+        self.pool = if threads == 1 {
+            None
+        } else {
+            Some(Arc::new(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .map_err(|e| Error::param("num_threads", threads, e.to_string()))?,
+            ))
+        };
+        self.threads = threads;
+        Ok(())
+    }
+
+    /// Worker threads used by [`BatchEnv::step`].
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Number of sub-envs.
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Always false (a batch has at least one sub-env).
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    /// The autoreset mode.
+    pub fn mode(&self) -> AutoresetMode {
+        self.mode
+    }
+
+    /// The time limit.
+    pub fn max_episode_steps(&self) -> Option<u64> {
+        self.max_episode_steps
+    }
+
+    /// The sub-envs.
+    pub fn envs(&self) -> &[Env<P, N>] {
+        &self.envs
+    }
+
+    /// Sub-env `i`, mutably (e.g. to seed it).
+    pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
+        self.envs.get_mut(i)
+    }
+
+    /// Which sub-envs finished their episode in the last step.
+    pub fn done(&self) -> &[bool] {
+        &self.done
+    }
+
+    /// Resets the sub-envs where `mask` is true (all when `None`), each from
+    /// its own RNG stream; `states` optionally gives initial states (one per
+    /// sub-env, used where the mask is true). Returns the sub-steps of the reset
+    /// envs (reward 0, info of the reset) in index order.
+    pub fn reset(
+        &mut self,
+        mask: Option<&[bool]>,
+        states: Option<&[SVector<f64, N>]>,
+    ) -> Result<Vec<Option<SubStep<N>>>> {
+        let n = self.envs.len();
+        if let Some(m) = mask {
+            if m.len() != n {
+                return Err(Error::Shape {
+                    name: "reset_mask".into(),
+                    expected: format!("({n},)"),
+                    got: format!("({},)", m.len()),
+                });
+            }
+        }
+        if let Some(s) = states {
+            if s.len() != n {
+                return Err(Error::Shape {
+                    name: "state".into(),
+                    expected: format!("({n}, {N})"),
+                    got: format!("({}, {N})", s.len()),
+                });
+            }
+        }
+        let mut out = Vec::with_capacity(n);
+        for i in 0..n {
+            if mask.is_some_and(|m| !m[i]) {
+                out.push(None);
+                continue;
+            }
+            let x = self.envs[i].reset(states.map(|s| s[i]), None)?;
+            self.done[i] = false;
+            self.elapsed[i] = 0;
+            out.push(Some(reset_substep(&self.envs[i], &x)));
+        }
+        Ok(out)
+    }
+
+    /// One step of every sub-env with normalized actions (one per sub-env).
+    /// Non-finite actions and (with autoreset disabled) stepping a finished
+    /// sub-env are errors, checked before anything moves.
+    pub fn step(&mut self, actions: &[f64]) -> Result<Vec<SubStep<N>>> {
+        let n = self.envs.len();
+        if actions.len() != n {
+            return Err(Error::Shape {
+                name: "actions".into(),
+                expected: format!("({n},) or ({n}, 1)"),
+                got: format!("{} values", actions.len()),
+            });
+        }
+        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+            return Err(Error::param(
+                format!("actions[{i}]"),
+                actions[i],
+                "must be a finite number in [-1, 1]",
+            ));
+        }
+        if self.mode == AutoresetMode::Disabled {
+            if let Some(i) = self.done.iter().position(|&d| d) {
+                return Err(Error::param(
+                    format!("sub-env {i}"),
+                    "finished",
+                    "must be reset first (autoreset is disabled): reset(options={'reset_mask': mask})",
+                ));
+            }
+        }
+        let (mode, limit) = (self.mode, self.max_episode_steps);
+        let mut out: Vec<Option<SubStep<N>>> = vec![None; n];
+        let work = |((env, (done, elapsed)), (a, o)): (
+            (&mut Env<P, N>, (&mut bool, &mut u64)),
+            (&f64, &mut Option<SubStep<N>>),
+        )| {
+            *o = Some(step_one(env, done, elapsed, *a, mode, limit));
+        };
+        let envs = self
+            .envs
+            .iter_mut()
+            .zip(self.done.iter_mut().zip(self.elapsed.iter_mut()));
+        match &self.pool {
+            Some(pool) if n >= 2 => {
+                let chunk = n.div_ceil(self.threads * 4).max(64);
+                let envs = &mut self.envs;
+                let done = &mut self.done;
+                let elapsed = &mut self.elapsed;
+                pool.install(|| {
+                    envs.par_chunks_mut(chunk)
+                        .zip(done.par_chunks_mut(chunk))
+                        .zip(elapsed.par_chunks_mut(chunk))
+                        .zip(actions.par_chunks(chunk))
+                        .zip(out.par_chunks_mut(chunk))
+                        .for_each(|((((e, d), el), a), o)| {
+                            e.iter_mut()
+                                .zip(d.iter_mut().zip(el.iter_mut()))
+                                .zip(a.iter().zip(o.iter_mut()))
+                                .for_each(work);
+                        });
+                });
+            }
+            _ => envs.zip(actions.iter().zip(out.iter_mut())).for_each(work),
+        }
+        // Every slot was written above; `flatten` cannot drop any.
+        Ok(out.into_iter().flatten().collect())
+    }
+}
+
+fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>, x: &SVector<f64, N>) -> SubStep<N> {
+    SubStep {
+        obs: env.observe(x),
+        reward: 0.0,
+        terminated: false,
+        truncated: false,
+        t: 0.0,
+        u: 0.0,
+        d: env.disturbance_at(0.0),
+        diverged: false,
+        x_ref: env.reference_at(0.0).0,
+        was_reset: true,
+        final_step: None,
+    }
+}
+
+fn step_one<P: Plant<N>, const N: usize>(
+    env: &mut Env<P, N>,
+    done: &mut bool,
+    elapsed: &mut u64,
+    action: f64,
+    mode: AutoresetMode,
+    limit: Option<u64>,
+) -> SubStep<N> {
+    if mode == AutoresetMode::NextStep && *done {
+        // The default distribution; a reset of a validated env cannot fail.
+        let x = env.reset(None, None).unwrap_or_else(|_| env.state());
+        *done = false;
+        *elapsed = 0;
+        return reset_substep(env, &x);
+    }
+    // `action` is finite (checked by the caller), so `step` cannot fail.
+    let out = env.step_input(action.clamp(-1.0, 1.0) * env.config().max_input);
+    *elapsed += 1;
+    let truncated = limit.is_some_and(|m| *elapsed >= m);
+    *done = out.terminated || truncated;
+    let obs = env.observe(&out.state);
+    let x_ref = env.reference_at(out.t).0;
+    let mut sub = SubStep {
+        obs,
+        reward: out.reward,
+        terminated: out.terminated,
+        truncated,
+        t: out.t,
+        u: out.u,
+        d: out.d,
+        diverged: out.diverged,
+        x_ref,
+        was_reset: false,
+        final_step: None,
+    };
+    if mode == AutoresetMode::SameStep && *done {
+        sub.final_step = Some(FinalStep {
+            obs,
+            t: out.t,
+            u: out.u,
+            d: out.d,
+            diverged: out.diverged,
+            x_ref,
+        });
+        let x = env.reset(None, None).unwrap_or_else(|_| env.state());
+        *done = false;
+        *elapsed = 0;
+        let r = reset_substep(env, &x);
+        sub.obs = r.obs;
+        sub.t = r.t;
+        sub.u = r.u;
+        sub.d = r.d;
+        sub.diverged = r.diverged;
+        sub.x_ref = r.x_ref;
+    }
+    sub
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::disturbance::DisturbanceSpec;
+    use crate::episode::{EnvConfig, FallPenalty};
+    use crate::integrate::Integrator;
+    use crate::plant::CartPole;
+    use nalgebra::SMatrix;
+
+    fn env(seed: u64) -> Env<CartPole, 4> {
+        Env::new(
+            EnvConfig {
+                nominal: CartPole::default(),
+                dt: 0.02,
+                substeps: 2,
+                integrator: Integrator::Rk4,
+                disturbance: vec![DisturbanceSpec::OrnsteinUhlenbeck { std: 0.5, tau: 0.3 }],
+                reference: vec![],
+                max_input: 10.0,
+                q: SMatrix::<f64, 4, 4>::identity(),
+                r: 1.0,
+                param_ranges: vec![("m".into(), 0.05, 0.2)],
+                init_low: SVector::from([-0.1; 4]),
+                init_high: SVector::from([0.1; 4]),
+                limits: SVector::from([2.4, 30.0, 0.21, 30.0]),
+                obs_high: SVector::from([4.8, 60.0, 0.42, 60.0]),
+                wrap_angle: None,
+                fall_penalty: FallPenalty::RemainingHorizon,
+                horizon_steps: 50,
+            },
+            seed,
+        )
+        .unwrap()
+    }
+
+    /// Runs `steps` batch steps with pseudo-random actions; returns every sub-step.
+    fn run(mode: AutoresetMode, threads: usize, steps: usize) -> Vec<Vec<SubStep<4>>> {
+        let mut b = BatchEnv::new((0..37).map(env).collect(), mode, Some(50)).unwrap();
+        b.set_threads(threads).unwrap();
+        b.reset(None, None).unwrap();
+        let mut all = Vec::new();
+        for k in 0..steps {
+            let acts: Vec<f64> = (0..37).map(|i| ((k * 7 + i * 13) as f64).sin()).collect();
+            if mode == AutoresetMode::Disabled && b.done().iter().any(|&d| d) {
+                let mask: Vec<bool> = b.done().to_vec();
+                b.reset(Some(&mask), None).unwrap();
+            }
+            all.push(b.step(&acts).unwrap());
+        }
+        all
+    }
+
+    #[test]
+    fn sub_env_equals_a_single_env_across_autoresets() {
+        let batch = run(AutoresetMode::NextStep, 1, 300);
+        for i in [0usize, 5, 36] {
+            let mut e = env(i as u64);
+            e.reset(None, None).unwrap();
+            let (mut elapsed, mut done) = (0u64, false);
+            let mut resets = 0;
+            for (k, step) in batch.iter().enumerate() {
+                let s = &step[i];
+                if done {
+                    let x = e.reset(None, None).unwrap();
+                    assert!(s.was_reset && s.reward == 0.0 && s.obs == e.observe(&x));
+                    elapsed = 0;
+                    done = false;
+                    resets += 1;
+                    continue;
+                }
+                let a = ((k * 7 + i * 13) as f64).sin();
+                let out = e.step(a).unwrap();
+                elapsed += 1;
+                assert_eq!(s.obs, e.observe(&out.state), "sub-env {i} step {k}");
+                assert_eq!(s.reward.to_bits(), out.reward.to_bits());
+                assert_eq!(s.terminated, out.terminated);
+                assert_eq!(s.truncated, elapsed >= 50);
+                done = out.terminated || elapsed >= 50;
+            }
+            assert!(resets >= 2, "the test must cross autoresets");
+        }
+    }
+
+    #[test]
+    fn threads_do_not_change_results() {
+        for mode in [
+            AutoresetMode::NextStep,
+            AutoresetMode::SameStep,
+            AutoresetMode::Disabled,
+        ] {
+            assert_eq!(run(mode, 1, 120), run(mode, 3, 120), "{mode:?}");
+        }
+    }
+
+    #[test]
+    fn same_step_reports_the_terminal_observation() {
+        let steps = run(AutoresetMode::SameStep, 1, 200);
+        let finals: Vec<_> = steps
+            .iter()
+            .flatten()
+            .filter(|s| s.final_step.is_some())
+            .collect();
+        assert!(!finals.is_empty());
+        for s in finals {
+            assert!(s.terminated || s.truncated);
+            assert_eq!(s.t, 0.0);
+            assert!(s.final_step.unwrap().t > 0.0);
+        }
+    }
+
+    #[test]
+    fn disabled_mode_refuses_to_step_a_finished_env() {
+        let mut b = BatchEnv::new(vec![env(0)], AutoresetMode::Disabled, Some(3)).unwrap();
+        b.reset(None, None).unwrap();
+        for _ in 0..3 {
+            b.step(&[0.0]).unwrap();
+        }
+        assert!(b.done()[0]);
+        assert!(b.step(&[0.0]).is_err());
+        b.reset(Some(&[true]), None).unwrap();
+        assert!(b.step(&[0.0]).is_ok());
+    }
+
+    #[test]
+    fn bad_inputs() {
+        assert!(BatchEnv::<CartPole, 4>::new(vec![], AutoresetMode::NextStep, None).is_err());
+        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None).unwrap();
+        assert!(b.step(&[0.0]).is_err());
+        assert!(b.step(&[0.0, f64::NAN]).is_err());
+        assert!(b.set_threads(0).is_err());
+        assert!(b.reset(Some(&[true]), None).is_err());
+        assert_eq!(AutoresetMode::parse("SameStep").unwrap(), AutoresetMode::SameStep);
+        assert!(AutoresetMode::parse("same").is_err());
+    }
+}
