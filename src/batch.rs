@@ -269,40 +269,43 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
         let mut out: Vec<Option<SubStep<N>>> = vec![None; n];
-        let work = |((env, (done, elapsed)), (a, o)): (
-            (&mut Env<P, N>, (&mut bool, &mut u64)),
-            (&f64, &mut Option<SubStep<N>>),
-        )| {
-            *o = Some(step_one(env, done, elapsed, *a, mode, limit));
-        };
-        let envs = self
-            .envs
-            .iter_mut()
-            .zip(self.done.iter_mut().zip(self.elapsed.iter_mut()));
+        let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         match &self.pool {
             Some(pool) if n >= 2 => {
                 let chunk = n.div_ceil(self.threads * 4).max(64);
-                let envs = &mut self.envs;
-                let done = &mut self.done;
-                let elapsed = &mut self.elapsed;
                 pool.install(|| {
                     envs.par_chunks_mut(chunk)
                         .zip(done.par_chunks_mut(chunk))
                         .zip(elapsed.par_chunks_mut(chunk))
                         .zip(actions.par_chunks(chunk))
                         .zip(out.par_chunks_mut(chunk))
-                        .for_each(|((((e, d), el), a), o)| {
-                            e.iter_mut()
-                                .zip(d.iter_mut().zip(el.iter_mut()))
-                                .zip(a.iter().zip(o.iter_mut()))
-                                .for_each(work);
-                        });
+                        .for_each(|((((e, d), el), a), o)| step_range(e, d, el, a, o, mode, limit));
                 });
             }
-            _ => envs.zip(actions.iter().zip(out.iter_mut())).for_each(work),
+            _ => step_range(envs, done, elapsed, actions, &mut out, mode, limit),
         }
         // Every slot was written above; `flatten` cannot drop any.
         Ok(out.into_iter().flatten().collect())
+    }
+}
+
+/// Steps a contiguous range of sub-envs (one rayon task, or the whole batch).
+#[allow(clippy::too_many_arguments)]
+fn step_range<P: Plant<N>, const N: usize>(
+    envs: &mut [Env<P, N>],
+    done: &mut [bool],
+    elapsed: &mut [u64],
+    actions: &[f64],
+    out: &mut [Option<SubStep<N>>],
+    mode: AutoresetMode,
+    limit: Option<u64>,
+) {
+    for ((env, (d, el)), (a, o)) in envs
+        .iter_mut()
+        .zip(done.iter_mut().zip(elapsed.iter_mut()))
+        .zip(actions.iter().zip(out.iter_mut()))
+    {
+        *o = Some(step_one(env, d, el, *a, mode, limit));
     }
 }
 
