@@ -37,10 +37,15 @@ __all__ = [
 ]
 
 _ENVS = {
-    "OasmcPendulum-v0": ("oasmc_gym.envs.pendulum:OasmcPendulumEnv", OasmcPendulumEnv.default_max_episode_steps),
-    "OasmcCartPole-v0": ("oasmc_gym.envs.cartpole:OasmcCartPoleEnv", OasmcCartPoleEnv.default_max_episode_steps),
+    "OasmcPendulum-v0": ("pendulum:OasmcPendulumEnv", "OasmcPendulumVectorEnv", OasmcPendulumEnv),
+    "OasmcCartPole-v0": ("cartpole:OasmcCartPoleEnv", "OasmcCartPoleVectorEnv", OasmcCartPoleEnv),
 }
 
-for _id, (_entry, _steps) in _ENVS.items():
+for _id, (_entry, _vector, _cls) in _ENVS.items():
     if _id not in registry:
-        register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+        register(
+            id=_id,
+            entry_point=f"oasmc_gym.envs.{_entry}",
+            vector_entry_point=f"oasmc_gym.vector:{_vector}",
+            max_episode_steps=_cls.default_max_episode_steps,
+        )

@@ -12,6 +12,7 @@ use crate::error::Error;
 
 mod control;
 mod env;
+mod vector;
 
 impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
@@ -24,6 +25,7 @@ impl From<Error> for PyErr {
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<env::PyEnvCore>()?;
     m.add_class::<control::PyControllerCore>()?;
+    m.add_class::<vector::PyBatchCore>()?;
     m.add_function(wrap_pyfunction!(control::solve_care, m)?)?;
     m.add_function(wrap_pyfunction!(control::solve_dare, m)?)?;
     m.add_function(wrap_pyfunction!(control::lqr_gain, m)?)?;

@@ -1,0 +1,130 @@
+"""A stable-baselines3 ``VecEnv`` over the native batch (SB3 does not accept
+Gymnasium's ``VectorEnv``).
+
+>>> from stable_baselines3 import PPO
+>>> import oasmc_gym.sb3
+>>> venv = oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0)
+>>> model = PPO("MlpPolicy", venv)
+
+Finished sub-envs reset in the same step (SB3's convention); the terminal
+observation is in ``infos[i]["terminal_observation"]`` and a time-limit
+truncation is flagged by ``infos[i]["TimeLimit.truncated"]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+import gymnasium as gym
+
+try:
+    from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError(
+        "oasmc_gym.sb3 needs stable-baselines3: pip install 'oasmc-gym[rl]'"
+    ) from exc
+
+from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv
+
+__all__ = ["OasmcSB3VecEnv", "make_vec_env"]
+
+_VECTOR = {
+    "OasmcPendulum-v0": OasmcPendulumVectorEnv,
+    "OasmcCartPole-v0": OasmcCartPoleVectorEnv,
+}
+
+
+class OasmcSB3VecEnv(VecEnv):
+    """SB3 ``VecEnv`` over an :class:`oasmc_gym.vector.OasmcVectorEnv` (SameStep autoreset)."""
+
+    def __init__(self, vec: OasmcVectorEnv) -> None:
+        if vec.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
+            raise ValueError("OasmcSB3VecEnv needs a vector env with autoreset_mode=SAME_STEP")
+        self.vec = vec
+        self._actions: np.ndarray | None = None
+        super().__init__(vec.num_envs, vec.single_observation_space, vec.single_action_space)
+
+    def reset(self) -> VecEnvObs:
+        seeds = None if all(s is None for s in self._seeds) else list(self._seeds)
+        if any(self._options):
+            raise ValueError("per-env reset options are not supported by OasmcSB3VecEnv; use the Gymnasium vector env")
+        obs, _ = self.vec.reset(seed=seeds)
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        obs, rew, term, trunc, info = self.vec.step(np.asarray(self._actions).reshape(self.num_envs, -1))
+        self._actions = None
+        dones = term | trunc
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for i in np.flatnonzero(dones):
+            infos[i]["terminal_observation"] = info["final_obs"][i]
+            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+            if info["final_info"]["diverged"][i]:
+                infos[i]["diverged"] = True
+        return obs, rew.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        self.vec.close()
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attributes of the sub-envs' configuration (shared by all sub-envs)."""
+        value = getattr(self.vec.single_env, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        raise NotImplementedError("the sub-envs live in Rust; build a new vec env with other keyword arguments")
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+        raise NotImplementedError(f"env_method({method_name!r}) is not available: the sub-envs live in Rust")
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+def make_vec_env(
+    env_id: str,
+    n_envs: int = 1,
+    seed: int | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    *,
+    per_env_kwargs: Sequence[Mapping[str, Any]] | None = None,
+    max_episode_steps: int | None = None,
+    num_threads: int = 1,
+    monitor: bool = True,
+) -> VecEnv:
+    """The SB3 counterpart of ``stable_baselines3.common.env_util.make_vec_env`` on the native batch.
+
+    ``env_id`` is ``"OasmcPendulum-v0"`` or ``"OasmcCartPole-v0"`` (optionally
+    prefixed ``"oasmc_gym:"``); ``seed`` seeds sub-env ``i`` with ``seed + i``;
+    ``monitor`` wraps the result in SB3's ``VecMonitor`` (episode returns and
+    lengths for logging), as SB3's own helper wraps each env in ``Monitor``.
+    """
+    key = env_id.split(":", 1)[1] if env_id.startswith("oasmc_gym:") else env_id
+    if key not in _VECTOR:
+        raise ValueError(f"unknown env id {env_id!r}: expected one of {sorted(_VECTOR)}")
+    vec = _VECTOR[key](
+        n_envs,
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+        max_episode_steps=max_episode_steps,
+        num_threads=num_threads,
+        per_env_kwargs=per_env_kwargs,
+        **dict(env_kwargs or {}),
+    )
+    venv: VecEnv = OasmcSB3VecEnv(vec)
+    if seed is not None:
+        venv.seed(seed)
+    if monitor:
+        venv = VecMonitor(venv)
+    return venv

@@ -1,0 +1,230 @@
+"""Native vectorized environments: N sub-envs stepped in one Rust call.
+
+``gymnasium.make_vec("OasmcCartPole-v0", num_envs=N)`` builds these (they are
+the ids' ``vector_entry_point``). Sub-env ``i`` equals a single env made with
+the same keyword arguments and seed ``seed + i``, step for step and bit for
+bit, across autoresets; they follow :class:`gymnasium.vector.SyncVectorEnv`'s
+conventions for seeding, autoreset and ``info``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+import gymnasium as gym
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from oasmc_gym import _core
+from oasmc_gym.envs.base import OasmcEnv
+from oasmc_gym.envs.cartpole import OasmcCartPoleEnv
+from oasmc_gym.envs.pendulum import OasmcPendulumEnv
+
+__all__ = ["OasmcVectorEnv", "OasmcPendulumVectorEnv", "OasmcCartPoleVectorEnv", "rust_seed"]
+
+
+def rust_seed(seed: int) -> int:
+    """The core RNG seed a single env derives from ``reset(seed=seed)``."""
+    rng, _ = seeding.np_random(seed)
+    return int(rng.integers(0, 2**63, dtype=np.int64))
+
+
+class OasmcVectorEnv(VectorEnv):
+    """A batch of oasmc-gym environments in one Rust object.
+
+    Args:
+        num_envs: number of sub-envs (>= 1).
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
+            ``DISABLED`` (then reset finished sub-envs with
+            ``reset(options={"reset_mask": mask})``).
+        max_episode_steps: truncation limit in steps (default: the id's);
+            ``-1`` for none. Also the horizon of the remaining-horizon fall
+            penalty unless ``horizon_steps`` is given.
+        num_threads: worker threads for ``step`` (default 1). Threads pay off
+            only for large batches: see ``benchmarks/throughput.py``.
+        per_env_kwargs: optional list of ``num_envs`` dicts overriding the
+            keyword arguments per sub-env (a different mass, disturbance phase,
+            ...). They must not change the observation bounds.
+        **kwargs: the single env's keyword arguments, shared by every sub-env.
+    """
+
+    env_cls: ClassVar[type[OasmcEnv]]
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": [],
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        *,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        max_episode_steps: int | None = None,
+        num_threads: int = 1,
+        per_env_kwargs: Sequence[Mapping[str, Any]] | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = int(num_envs)
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(
+                f"autoreset_mode must be one of {[m.value for m in AutoresetMode]}, got {autoreset_mode!r}"
+            ) from None
+        if max_episode_steps is None:
+            max_episode_steps = self.env_cls.default_max_episode_steps
+        if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)):
+            raise TypeError(f"max_episode_steps must be an integer >= 1 or -1, got {max_episode_steps!r}")
+        if max_episode_steps == 0 or max_episode_steps < -1:
+            raise ValueError(f"max_episode_steps must be >= 1 or -1 (no limit), got {max_episode_steps}")
+        limit = None if max_episode_steps == -1 else int(max_episode_steps)
+        if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)) or num_threads < 1:
+            raise ValueError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+        if per_env_kwargs is not None:
+            if isinstance(per_env_kwargs, Mapping) or len(per_env_kwargs) != num_envs:
+                raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
+        if limit is not None:
+            kwargs.setdefault("horizon_steps", limit)
+        envs = []
+        for i in range(num_envs):
+            extra = dict(per_env_kwargs[i]) if per_env_kwargs is not None else {}
+            envs.append(self.env_cls(render_mode=render_mode, **{**kwargs, **extra}))
+        first = envs[0]
+        for i, e in enumerate(envs[1:], start=1):
+            if e.observation_space != first.observation_space:
+                raise ValueError(
+                    f"per_env_kwargs[{i}] changes the observation bounds; every sub-env must share them"
+                )
+        self._batch = _core.BatchCore(
+            [e._core for e in envs],
+            autoreset_mode=mode.value,
+            max_episode_steps=limit,
+            num_threads=int(num_threads),
+        )
+        self._template = first
+        self.num_envs = num_envs
+        self.render_mode = render_mode
+        self.single_observation_space = first.observation_space
+        self.single_action_space = first.action_space
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.metadata = {
+            **type(self).metadata,
+            "autoreset_mode": mode,
+            "render_fps": first.metadata["render_fps"],
+        }
+        self._seeded = np.zeros(num_envs, dtype=bool)
+
+    # -- Gymnasium VectorEnv API ----------------------------------------------
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Reset all sub-envs (or those in ``options["reset_mask"]``).
+
+        ``seed``: ``None``, an int (sub-env ``i`` gets ``seed + i``) or a list of
+        ints/None. ``options``: ``reset_mask`` (bool array of shape (num_envs,)),
+        ``state`` (initial states, shape (num_envs, obs_dim)).
+        """
+        if seed is None:
+            seeds: list[int | None] = [None] * self.num_envs
+        elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+            super().reset(seed=int(seed))
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed lists must have num_envs={self.num_envs} entries, got {len(seeds)}")
+        mask = state = None
+        if options:
+            unknown = set(options) - {"reset_mask", "state"}
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {sorted(unknown)}: expected 'reset_mask', 'state'")
+            if "reset_mask" in options:
+                mask = options["reset_mask"]
+                if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                    raise ValueError(
+                        f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)"
+                    )
+                if not mask.any():
+                    raise ValueError("options['reset_mask'] must contain at least one True value")
+            if options.get("state") is not None:
+                state = np.ascontiguousarray(options["state"], dtype=np.float64)
+                if state.shape != (self.num_envs, self._batch.dim):
+                    raise ValueError(
+                        f"options['state'] must have shape ({self.num_envs}, {self._batch.dim}), got {state.shape}"
+                    )
+        for i, s in enumerate(seeds):
+            if mask is not None and not mask[i]:
+                continue
+            if s is not None:
+                self._batch.seed(i, rust_seed(s))
+                self._seeded[i] = True
+            elif not self._seeded[i]:
+                self._batch.seed(i, int(self.np_random.integers(0, 2**63, dtype=np.int64)))
+                self._seeded[i] = True
+        return self._batch.reset(mask=mask, state=state)
+
+    def step(
+        self, actions: Any
+    ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """Step every sub-env with ``actions`` of shape (num_envs, 1) or (num_envs,)."""
+        acts = np.asarray(actions, dtype=np.float64)
+        if acts.shape not in ((self.num_envs, 1), (self.num_envs,)):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 1), got {np.shape(actions)}")
+        obs, rew, term, trunc, info, extra = self._batch.step(np.ascontiguousarray(acts.reshape(-1)))
+        if "final_obs" in extra:
+            fmask = extra["final_mask"]
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(fmask):
+                final_obs[i] = extra["final_obs"][i]
+            info["final_obs"] = final_obs
+            info["_final_obs"] = fmask
+            info["final_info"] = extra["final_info"]
+            info["_final_info"] = fmask
+        return obs, rew, term, trunc, info
+
+    def render(self) -> tuple[Any, ...] | None:
+        """No renderer yet (``metadata["render_modes"]`` is empty)."""
+        if self.render_mode is None:
+            return None
+        raise NotImplementedError(f"render_mode={self.render_mode!r} is not supported: no renderer yet")
+
+    # -- extras -------------------------------------------------------------
+    @property
+    def states(self) -> NDArray[np.float64]:
+        """True states of every sub-env, (num_envs, obs_dim), float64."""
+        return self._batch.states
+
+    @property
+    def num_threads(self) -> int:
+        """Worker threads used by ``step``."""
+        return self._batch.num_threads
+
+    def true_params(self, i: int) -> dict[str, float]:
+        """The true plant parameters of sub-env ``i``'s current episode."""
+        return self._batch.true_params(int(i))
+
+    @property
+    def single_env(self) -> OasmcEnv:
+        """A single env with sub-env 0's configuration (for controllers' ``from_env``)."""
+        return self._template
+
+
+class OasmcPendulumVectorEnv(OasmcVectorEnv):
+    """``OasmcPendulum-v0`` vectorized (see :class:`OasmcVectorEnv`)."""
+
+    env_cls: ClassVar[type[OasmcEnv]] = OasmcPendulumEnv
+
+
+class OasmcCartPoleVectorEnv(OasmcVectorEnv):
+    """``OasmcCartPole-v0`` vectorized (see :class:`OasmcVectorEnv`)."""
+
+    env_cls: ClassVar[type[OasmcEnv]] = OasmcCartPoleEnv

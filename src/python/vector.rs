@@ -1,0 +1,406 @@
+//! `BatchCore`: N environments stepped in one call with the interpreter
+//! released; observations, rewards, flags and info come back as numpy arrays.
+
+use nalgebra::SVector;
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyTuple};
+use serde::{Deserialize, Serialize};
+
+use super::env::{AnyEnv, PyEnvCore};
+use crate::batch::{AutoresetMode, BatchEnv, SubStep};
+use crate::error::Error;
+use crate::plant::{CartPole, Pendulum, Plant};
+
+#[derive(Clone, Serialize, Deserialize)]
+enum AnyBatch {
+    Pendulum(BatchEnv<Pendulum, 2>),
+    CartPole(BatchEnv<CartPole, 4>),
+}
+
+macro_rules! with_batch {
+    ($self:expr, $b:ident => $body:expr) => {
+        match &$self.inner {
+            AnyBatch::Pendulum($b) => $body,
+            AnyBatch::CartPole($b) => $body,
+        }
+    };
+}
+
+macro_rules! with_batch_mut {
+    ($self:expr, $b:ident => $body:expr) => {
+        match &mut $self.inner {
+            AnyBatch::Pendulum($b) => $body,
+            AnyBatch::CartPole($b) => $body,
+        }
+    };
+}
+
+/// A batch of environments of one plant (Gymnasium vector semantics). The
+/// `oasmc_gym.vector` classes wrap it.
+#[pyclass(module = "oasmc_gym._core", name = "BatchCore", from_py_object)]
+#[derive(Clone, Serialize, Deserialize)]
+pub struct PyBatchCore {
+    inner: AnyBatch,
+    /// The last observation of every sub-env, row-major (n, N).
+    obs: Vec<f32>,
+    threads: usize,
+}
+
+fn arr2_f32<'py>(
+    py: Python<'py>,
+    rows: usize,
+    cols: usize,
+    v: Vec<f32>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    Array2::from_shape_vec((rows, cols), v)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+fn arr2_f64<'py>(
+    py: Python<'py>,
+    rows: usize,
+    cols: usize,
+    v: Vec<f64>,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    Array2::from_shape_vec((rows, cols), v)
+        .map(|a| a.into_pyarray(py))
+        .map_err(|e| PyValueError::new_err(e.to_string()))
+}
+
+/// Info arrays of the given sub-steps (`None`: that sub-env has no entry).
+fn info_arrays<'py, const N: usize>(
+    py: Python<'py>,
+    subs: &[Option<SubStep<N>>],
+) -> PyResult<Bound<'py, PyDict>> {
+    let n = subs.len();
+    let mask: Vec<bool> = subs.iter().map(|s| s.is_some()).collect();
+    let get = |f: &dyn Fn(&SubStep<N>) -> f64| -> Vec<f64> {
+        subs.iter().map(|s| s.as_ref().map_or(0.0, f)).collect()
+    };
+    let info = PyDict::new(py);
+    for (key, vals) in [("t", get(&|s| s.t)), ("u", get(&|s| s.u)), ("d", get(&|s| s.d))] {
+        info.set_item(key, PyArray1::from_vec(py, vals))?;
+        info.set_item(format!("_{key}"), PyArray1::from_slice(py, &mask))?;
+    }
+    let x_ref: Vec<f64> = subs
+        .iter()
+        .flat_map(|s| {
+            s.as_ref()
+                .map_or([0.0; N], |s| std::array::from_fn(|i| s.x_ref[i]))
+        })
+        .collect();
+    info.set_item("x_ref", arr2_f64(py, n, N, x_ref)?)?;
+    info.set_item("_x_ref", PyArray1::from_slice(py, &mask))?;
+    let div: Vec<bool> = subs
+        .iter()
+        .map(|s| s.as_ref().is_some_and(|s| s.diverged))
+        .collect();
+    info.set_item("diverged", PyArray1::from_vec(py, div))?;
+    info.set_item("_diverged", PyArray1::from_vec(py, mask))?;
+    Ok(info)
+}
+
+/// `(obs, rewards, terminated, truncated, info, extra)` of a batch step;
+/// `extra` holds the autoreset flags and SameStep's final observations.
+fn step_outputs<'py, const N: usize>(
+    py: Python<'py>,
+    obs_store: &mut Vec<f32>,
+    subs: Vec<SubStep<N>>,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let n = subs.len();
+    obs_store.clear();
+    obs_store.extend(subs.iter().flat_map(|s| s.obs));
+    let rewards: Vec<f64> = subs.iter().map(|s| s.reward).collect();
+    let term: Vec<bool> = subs.iter().map(|s| s.terminated).collect();
+    let trunc: Vec<bool> = subs.iter().map(|s| s.truncated).collect();
+    let extra = PyDict::new(py);
+    extra.set_item(
+        "autoreset",
+        PyArray1::from_vec(py, subs.iter().map(|s| s.was_reset).collect()),
+    )?;
+    let final_mask: Vec<bool> = subs.iter().map(|s| s.final_step.is_some()).collect();
+    if final_mask.iter().any(|&m| m) {
+        let fin: Vec<Option<SubStep<N>>> = subs
+            .iter()
+            .map(|s| {
+                s.final_step.map(|f| SubStep {
+                    obs: f.obs,
+                    t: f.t,
+                    u: f.u,
+                    d: f.d,
+                    diverged: f.diverged,
+                    x_ref: f.x_ref,
+                    ..*s
+                })
+            })
+            .collect();
+        let fobs: Vec<f32> = fin
+            .iter()
+            .flat_map(|s| s.as_ref().map_or([0.0; N], |s| s.obs))
+            .collect();
+        extra.set_item("final_obs", arr2_f32(py, n, N, fobs)?)?;
+        extra.set_item("final_info", info_arrays(py, &fin)?)?;
+    }
+    extra.set_item("final_mask", PyArray1::from_vec(py, final_mask))?;
+    let wrapped: Vec<Option<SubStep<N>>> = subs.into_iter().map(Some).collect();
+    let info = info_arrays(py, &wrapped)?;
+    PyTuple::new(
+        py,
+        [
+            arr2_f32(py, n, N, obs_store.clone())?.into_any(),
+            PyArray1::from_vec(py, rewards).into_any(),
+            PyArray1::from_vec(py, term).into_any(),
+            PyArray1::from_vec(py, trunc).into_any(),
+            info.into_any(),
+            extra.into_any(),
+        ],
+    )
+}
+
+fn build<P: Plant<N>, const N: usize>(
+    envs: Vec<crate::episode::Env<P, N>>,
+    mode: AutoresetMode,
+    max_steps: Option<u64>,
+    threads: usize,
+) -> PyResult<BatchEnv<P, N>> {
+    let mut b = BatchEnv::new(envs, mode, max_steps)?;
+    b.set_threads(threads)?;
+    Ok(b)
+}
+
+fn reset_impl<'py, P: Plant<N>, const N: usize>(
+    py: Python<'py>,
+    b: &mut BatchEnv<P, N>,
+    obs_store: &mut [f32],
+    mask: Option<Vec<bool>>,
+    states: Option<PyReadonlyArray2<'py, f64>>,
+) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyDict>)> {
+    let n = b.len();
+    let states: Option<Vec<SVector<f64, N>>> = match states {
+        None => None,
+        Some(s) => {
+            let shape = s.shape();
+            if shape != [n, N] {
+                return Err(Error::Shape {
+                    name: "options['state']".into(),
+                    expected: format!("({n}, {N})"),
+                    got: format!("{shape:?}"),
+                }
+                .into());
+            }
+            let a = s.as_array();
+            Some(
+                (0..n)
+                    .map(|i| SVector::<f64, N>::from_fn(|j, _| a[(i, j)]))
+                    .collect(),
+            )
+        }
+    };
+    let subs = b.reset(mask.as_deref(), states.as_deref())?;
+    for (i, s) in subs.iter().enumerate() {
+        if let Some(s) = s {
+            obs_store[i * N..(i + 1) * N].copy_from_slice(&s.obs);
+        }
+    }
+    let info = info_arrays(py, &subs)?;
+    Ok((arr2_f32(py, n, N, obs_store.to_vec())?, info))
+}
+
+#[pymethods]
+impl PyBatchCore {
+    /// `BatchCore(envs, autoreset_mode="NextStep", max_episode_steps=None,
+    /// num_threads=1)`: a batch over copies of `envs` (EnvCore objects of one
+    /// plant, each with its own parameters, disturbance and RNG).
+    #[new]
+    #[pyo3(signature = (envs, autoreset_mode="NextStep", max_episode_steps=None, num_threads=1))]
+    fn new(
+        envs: Vec<PyRef<'_, PyEnvCore>>,
+        autoreset_mode: &str,
+        max_episode_steps: Option<u64>,
+        num_threads: usize,
+    ) -> PyResult<Self> {
+        let mode = AutoresetMode::parse(autoreset_mode)?;
+        let first = envs
+            .first()
+            .ok_or_else(|| Error::param("num_envs", 0, "must be >= 1"))?;
+        let inner = match &first.inner {
+            AnyEnv::Pendulum(_) => {
+                let mut v = Vec::with_capacity(envs.len());
+                for e in &envs {
+                    match &e.inner {
+                        AnyEnv::Pendulum(x) => v.push((**x).clone()),
+                        _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
+                    }
+                }
+                AnyBatch::Pendulum(build(v, mode, max_episode_steps, num_threads)?)
+            }
+            AnyEnv::CartPole(_) => {
+                let mut v = Vec::with_capacity(envs.len());
+                for e in &envs {
+                    match &e.inner {
+                        AnyEnv::CartPole(x) => v.push((**x).clone()),
+                        _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
+                    }
+                }
+                AnyBatch::CartPole(build(v, mode, max_episode_steps, num_threads)?)
+            }
+        };
+        let dim = if matches!(inner, AnyBatch::Pendulum(_)) {
+            2
+        } else {
+            4
+        };
+        Ok(PyBatchCore {
+            obs: vec![0.0; envs.len() * dim],
+            inner,
+            threads: num_threads,
+        })
+    }
+
+    /// Number of sub-envs.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        with_batch!(self, b => b.len())
+    }
+
+    /// State dimension.
+    #[getter]
+    fn dim(&self) -> usize {
+        match self.inner {
+            AnyBatch::Pendulum(_) => 2,
+            AnyBatch::CartPole(_) => 4,
+        }
+    }
+
+    /// `"NextStep"`, `"SameStep"` or `"Disabled"`.
+    #[getter]
+    fn autoreset_mode(&self) -> &'static str {
+        with_batch!(self, b => b.mode().name())
+    }
+
+    /// The time limit (steps), or None.
+    #[getter]
+    fn max_episode_steps(&self) -> Option<u64> {
+        with_batch!(self, b => b.max_episode_steps())
+    }
+
+    /// Worker threads used by `step`.
+    #[getter]
+    fn num_threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Which sub-envs finished their episode in the last step.
+    #[getter]
+    fn done<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<bool>> {
+        with_batch!(self, b => PyArray1::from_slice(py, b.done()))
+    }
+
+    /// True states (n, N), float64.
+    #[getter]
+    fn states<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        with_batch!(self, b => {
+            let n = b.len();
+            let dim = self.dim();
+            let v: Vec<f64> = b.envs().iter().flat_map(|e| e.state().iter().copied().collect::<Vec<_>>()).collect();
+            arr2_f64(py, n, dim, v)
+        })
+    }
+
+    /// The true plant parameters of sub-env `i`'s current episode.
+    fn true_params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        with_batch!(self, b => {
+            let e = b.envs().get(i).ok_or_else(|| Error::param("i", i, format!("must be < {}", b.len())))?;
+            for (k, v) in e.plant().params() {
+                d.set_item(k, v)?;
+            }
+        });
+        Ok(d)
+    }
+
+    /// Seeds sub-env `i`'s RNG stream (used by its next reset and autoresets).
+    fn seed(&mut self, i: usize, seed: u64) -> PyResult<()> {
+        with_batch_mut!(self, b => {
+            let n = b.len();
+            b.env_mut(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?.seed(seed);
+        });
+        Ok(())
+    }
+
+    /// Resets the sub-envs where `mask` is true (all when None); `state`
+    /// (n, N) gives exact initial states. Returns `(obs, info)`.
+    #[pyo3(signature = (mask=None, state=None))]
+    fn reset<'py>(
+        &mut self,
+        py: Python<'py>,
+        mask: Option<PyReadonlyArray1<'py, bool>>,
+        state: Option<PyReadonlyArray2<'py, f64>>,
+    ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyDict>)> {
+        let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
+        let obs = &mut self.obs;
+        match &mut self.inner {
+            AnyBatch::Pendulum(b) => reset_impl(py, b, obs, mask, state),
+            AnyBatch::CartPole(b) => reset_impl(py, b, obs, mask, state),
+        }
+    }
+
+    /// One step of every sub-env: `actions` (n,) or (n, 1), normalized.
+    /// Returns `(obs, rewards, terminated, truncated, info, extra)`.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        let owned;
+        let acts: &[f64] = match actions.as_slice() {
+            Ok(s) => s,
+            Err(_) => {
+                owned = actions.as_array().iter().copied().collect::<Vec<f64>>();
+                &owned
+            }
+        };
+        let obs = &mut self.obs;
+        match &mut self.inner {
+            AnyBatch::Pendulum(b) => {
+                let subs = py.detach(|| b.step(acts))?;
+                step_outputs(py, obs, subs)
+            }
+            AnyBatch::CartPole(b) => {
+                let subs = py.detach(|| b.step(acts))?;
+                step_outputs(py, obs, subs)
+            }
+        }
+    }
+
+    fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        let b = postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))?;
+        Ok(PyBytes::new(py, &b))
+    }
+
+    #[staticmethod]
+    fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
+        let threads = me.threads;
+        with_batch_mut!(me, b => b.set_threads(threads))?;
+        Ok(me)
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+        let ctor = slf.get_type().getattr("from_bytes")?;
+        Ok((ctor, (slf.borrow().to_bytes(slf.py())?,)))
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "BatchCore(num_envs={}, autoreset_mode={:?}, num_threads={})",
+            self.num_envs(),
+            self.autoreset_mode(),
+            self.threads
+        )
+    }
+}
