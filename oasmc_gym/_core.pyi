@@ -198,9 +198,14 @@ class BatchCore:
         self, mask: NDArray[np.bool_] | None = None, state: NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]: ...
     def step(
-        self, actions: NDArray[np.float64]
+        self, actions: NDArray[np.float32] | NDArray[np.float64]
     ) -> tuple[
-        NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any], dict[str, Any]
+        NDArray[np.float32],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        dict[str, Any],
+        dict[str, Any] | None,
     ]: ...
     def to_bytes(self) -> bytes: ...
     @staticmethod

@@ -176,11 +176,13 @@ class OasmcVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step every sub-env with ``actions`` of shape (num_envs, 1) or (num_envs,)."""
-        acts = np.asarray(actions, dtype=np.float64)
-        if acts.shape not in ((self.num_envs, 1), (self.num_envs,)):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 1), got {np.shape(actions)}")
-        obs, rew, term, trunc, info, extra = self._batch.step(np.ascontiguousarray(acts.reshape(-1)))
-        if "final_obs" in extra:
+        if not (isinstance(actions, np.ndarray) and actions.dtype in (np.float32, np.float64)):
+            try:
+                actions = np.asarray(actions, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(f"actions must be an array of numbers, got {type(actions).__name__}") from None
+        obs, rew, term, trunc, info, extra = self._batch.step(actions)
+        if extra is not None:
             fmask = extra["final_mask"]
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(fmask):

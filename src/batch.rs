@@ -115,6 +115,9 @@ pub struct BatchEnv<P, const N: usize> {
     #[serde(skip)]
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
+    /// The last step's results, one per sub-env (reused: no allocation per step).
+    #[serde(skip)]
+    out: Vec<SubStep<N>>,
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
@@ -135,6 +138,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             elapsed: vec![0; n],
             pool: None,
             threads: 1,
+            out: Vec::new(),
         })
     }
 
@@ -192,6 +196,11 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         self.envs.get_mut(i)
     }
 
+    /// The last [`BatchEnv::step`]'s results (empty before the first step).
+    pub fn last_step(&self) -> &[SubStep<N>] {
+        &self.out
+    }
+
     /// Which sub-envs finished their episode in the last step.
     pub fn done(&self) -> &[bool] {
         &self.done
@@ -242,7 +251,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// One step of every sub-env with normalized actions (one per sub-env).
     /// Non-finite actions and (with autoreset disabled) stepping a finished
     /// sub-env are errors, checked before anything moves.
-    pub fn step(&mut self, actions: &[f64]) -> Result<Vec<SubStep<N>>> {
+    pub fn step(&mut self, actions: &[f64]) -> Result<&[SubStep<N>]> {
         let n = self.envs.len();
         if actions.len() != n {
             return Err(Error::Shape {
@@ -268,7 +277,11 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
-        let mut out: Vec<Option<SubStep<N>>> = vec![None; n];
+        let out = &mut self.out;
+        if out.len() != n {
+            out.clear();
+            out.extend(self.envs.iter().map(|e| reset_substep(e, &e.state())));
+        }
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         match &self.pool {
             Some(pool) if n >= 2 => {
@@ -282,10 +295,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                         .for_each(|((((e, d), el), a), o)| step_range(e, d, el, a, o, mode, limit));
                 });
             }
-            _ => step_range(envs, done, elapsed, actions, &mut out, mode, limit),
+            _ => step_range(envs, done, elapsed, actions, out, mode, limit),
         }
-        // Every slot was written above; `flatten` cannot drop any.
-        Ok(out.into_iter().flatten().collect())
+        Ok(&self.out)
     }
 }
 
@@ -296,7 +308,7 @@ fn step_range<P: Plant<N>, const N: usize>(
     done: &mut [bool],
     elapsed: &mut [u64],
     actions: &[f64],
-    out: &mut [Option<SubStep<N>>],
+    out: &mut [SubStep<N>],
     mode: AutoresetMode,
     limit: Option<u64>,
 ) {
@@ -305,7 +317,7 @@ fn step_range<P: Plant<N>, const N: usize>(
         .zip(done.iter_mut().zip(elapsed.iter_mut()))
         .zip(actions.iter().zip(out.iter_mut()))
     {
-        *o = Some(step_one(env, d, el, *a, mode, limit));
+        *o = step_one(env, d, el, *a, mode, limit);
     }
 }
 
@@ -430,7 +442,7 @@ mod tests {
                 let mask: Vec<bool> = b.done().to_vec();
                 b.reset(Some(&mask), None).unwrap();
             }
-            all.push(b.step(&acts).unwrap());
+            all.push(b.step(&acts).unwrap().to_vec());
         }
         all
     }

@@ -164,6 +164,19 @@ impl Plant<4> for CartPole {
         SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
     }
 
+    /// `f + g·u + e·d` in one pass (one `sin_cos`, one division): the hot
+    /// path of every integrator stage.
+    #[inline]
+    fn deriv(&self, x: &SVector<f64, 4>, u: f64, d: f64) -> SVector<f64, 4> {
+        let c = self.consts();
+        let (s, co) = x[2].sin_cos();
+        let inv_d = 1.0 / (c.mt * c.j - c.m2l2 * co * co);
+        let push = u + c.ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
+        let xdd = (c.j * push - c.m2l2 * self.g * s * co) * inv_d;
+        let tdd = (c.mt * c.mgl * s - c.ml * co * push) * inv_d + d;
+        SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
+    }
+
     #[inline]
     fn input_gain(&self, x: &SVector<f64, 4>) -> SVector<f64, 4> {
         let c = self.consts();
@@ -282,6 +295,26 @@ mod tests {
             let dx = p.deriv(&x, u, 0.0);
             assert_relative_eq!(dx[1], xdd, epsilon = 1e-12);
             assert_relative_eq!(dx[3], tdd, epsilon = 1e-12);
+        }
+    }
+
+    #[test]
+    fn fused_deriv_equals_f_plus_g_u() {
+        for model in [CartPoleModel::RigidRod, CartPoleModel::PointMass] {
+            let p = CartPole {
+                model,
+                ..CartPole::default()
+            };
+            for &(t, w, u, d) in &[
+                (0.4, 1.3, 2.0, 0.1),
+                (-2.1, -5.0, -7.0, 0.0),
+                (3.0, 0.2, 30.0, -2.0),
+            ] {
+                let x = SVector::<f64, 4>::new(0.7, -0.2, t, w);
+                let mut slow = p.drift(&x) + p.input_gain(&x) * u;
+                slow[3] += d;
+                assert_relative_eq!(p.deriv(&x, u, d), slow, epsilon = 1e-12, max_relative = 1e-12);
+            }
         }
     }
 

@@ -3,7 +3,10 @@
 
 use nalgebra::SVector;
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyTuple};
@@ -44,8 +47,6 @@ macro_rules! with_batch_mut {
 #[derive(Clone, Serialize, Deserialize)]
 pub struct PyBatchCore {
     inner: AnyBatch,
-    /// The last observation of every sub-env, row-major (n, N).
-    obs: Vec<f32>,
     threads: usize,
 }
 
@@ -104,26 +105,60 @@ fn info_arrays<'py, const N: usize>(
     Ok(info)
 }
 
-/// `(obs, rewards, terminated, truncated, info, extra)` of a batch step;
-/// `extra` holds the autoreset flags and SameStep's final observations.
-fn step_outputs<'py, const N: usize>(
-    py: Python<'py>,
-    obs_store: &mut Vec<f32>,
-    subs: Vec<SubStep<N>>,
-) -> PyResult<Bound<'py, PyTuple>> {
+/// Info arrays of a step in which every sub-env has an entry: one pass over
+/// the sub-steps, and one mask array shared by every `_key` (all true).
+fn full_info<'py, const N: usize>(py: Python<'py>, subs: &[SubStep<N>]) -> PyResult<Bound<'py, PyDict>> {
     let n = subs.len();
-    obs_store.clear();
-    obs_store.extend(subs.iter().flat_map(|s| s.obs));
-    let rewards: Vec<f64> = subs.iter().map(|s| s.reward).collect();
-    let term: Vec<bool> = subs.iter().map(|s| s.terminated).collect();
-    let trunc: Vec<bool> = subs.iter().map(|s| s.truncated).collect();
-    let extra = PyDict::new(py);
-    extra.set_item(
-        "autoreset",
-        PyArray1::from_vec(py, subs.iter().map(|s| s.was_reset).collect()),
-    )?;
-    let final_mask: Vec<bool> = subs.iter().map(|s| s.final_step.is_some()).collect();
-    if final_mask.iter().any(|&m| m) {
+    let (mut t, mut u, mut d) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    let mut x_ref = Vec::with_capacity(n * N);
+    let mut div = Vec::with_capacity(n);
+    for s in subs {
+        t.push(s.t);
+        u.push(s.u);
+        d.push(s.d);
+        x_ref.extend_from_slice(s.x_ref.as_slice());
+        div.push(s.diverged);
+    }
+    let mask = PyArray1::from_vec(py, vec![true; n]);
+    let info = PyDict::new(py);
+    info.set_item("t", PyArray1::from_vec(py, t))?;
+    info.set_item("_t", &mask)?;
+    info.set_item("u", PyArray1::from_vec(py, u))?;
+    info.set_item("_u", &mask)?;
+    info.set_item("d", PyArray1::from_vec(py, d))?;
+    info.set_item("_d", &mask)?;
+    info.set_item("x_ref", arr2_f64(py, n, N, x_ref)?)?;
+    info.set_item("_x_ref", &mask)?;
+    info.set_item("diverged", PyArray1::from_vec(py, div))?;
+    info.set_item("_diverged", &mask)?;
+    Ok(info)
+}
+
+/// `(obs, rewards, terminated, truncated, info, final)` of a batch step;
+/// `final` is None, or (SameStep) a dict with the terminal observations
+/// `final_obs`, their `final_info` and the `final_mask`.
+fn step_outputs<'py, const N: usize>(py: Python<'py>, subs: &[SubStep<N>]) -> PyResult<Bound<'py, PyTuple>> {
+    let n = subs.len();
+    let mut obs = Vec::with_capacity(n * N);
+    let (mut rewards, mut term, mut trunc) = (
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+        Vec::with_capacity(n),
+    );
+    let mut any_final = false;
+    for s in subs {
+        obs.extend_from_slice(&s.obs);
+        rewards.push(s.reward);
+        term.push(s.terminated);
+        trunc.push(s.truncated);
+        any_final |= s.final_step.is_some();
+    }
+    let extra = if any_final { Some(PyDict::new(py)) } else { None };
+    if let Some(extra) = &extra {
         let fin: Vec<Option<SubStep<N>>> = subs
             .iter()
             .map(|s| {
@@ -144,19 +179,21 @@ fn step_outputs<'py, const N: usize>(
             .collect();
         extra.set_item("final_obs", arr2_f32(py, n, N, fobs)?)?;
         extra.set_item("final_info", info_arrays(py, &fin)?)?;
+        extra.set_item(
+            "final_mask",
+            PyArray1::from_vec(py, subs.iter().map(|s| s.final_step.is_some()).collect()),
+        )?;
     }
-    extra.set_item("final_mask", PyArray1::from_vec(py, final_mask))?;
-    let wrapped: Vec<Option<SubStep<N>>> = subs.into_iter().map(Some).collect();
-    let info = info_arrays(py, &wrapped)?;
+    let info = full_info(py, subs)?;
     PyTuple::new(
         py,
         [
-            arr2_f32(py, n, N, obs_store.clone())?.into_any(),
+            arr2_f32(py, n, N, obs)?.into_any(),
             PyArray1::from_vec(py, rewards).into_any(),
             PyArray1::from_vec(py, term).into_any(),
             PyArray1::from_vec(py, trunc).into_any(),
             info.into_any(),
-            extra.into_any(),
+            extra.map_or_else(|| py.None().into_bound(py), |e| e.into_any()),
         ],
     )
 }
@@ -175,7 +212,6 @@ fn build<P: Plant<N>, const N: usize>(
 fn reset_impl<'py, P: Plant<N>, const N: usize>(
     py: Python<'py>,
     b: &mut BatchEnv<P, N>,
-    obs_store: &mut [f32],
     mask: Option<Vec<bool>>,
     states: Option<PyReadonlyArray2<'py, f64>>,
 ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyDict>)> {
@@ -201,13 +237,24 @@ fn reset_impl<'py, P: Plant<N>, const N: usize>(
         }
     };
     let subs = b.reset(mask.as_deref(), states.as_deref())?;
-    for (i, s) in subs.iter().enumerate() {
-        if let Some(s) = s {
-            obs_store[i * N..(i + 1) * N].copy_from_slice(&s.obs);
-        }
-    }
+    // Sub-envs outside the mask keep their last observation, which is the
+    // observation of their current state.
+    let obs: Vec<f32> = b.envs().iter().flat_map(|e| e.observe(&e.state())).collect();
     let info = info_arrays(py, &subs)?;
-    Ok((arr2_f32(py, n, N, obs_store.to_vec())?, info))
+    Ok((arr2_f32(py, n, N, obs)?, info))
+}
+
+fn check_action_shape(shape: &[usize], n: usize) -> PyResult<()> {
+    if shape == [n] || shape == [n, 1] {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            name: "actions".into(),
+            expected: format!("({n}, 1) or ({n},)"),
+            got: format!("{shape:?}"),
+        }
+        .into())
+    }
 }
 
 #[pymethods]
@@ -249,13 +296,7 @@ impl PyBatchCore {
                 AnyBatch::CartPole(build(v, mode, max_episode_steps, num_threads)?)
             }
         };
-        let dim = if matches!(inner, AnyBatch::Pendulum(_)) {
-            2
-        } else {
-            4
-        };
         Ok(PyBatchCore {
-            obs: vec![0.0; envs.len() * dim],
             inner,
             threads: num_threads,
         })
@@ -342,37 +383,36 @@ impl PyBatchCore {
         state: Option<PyReadonlyArray2<'py, f64>>,
     ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyDict>)> {
         let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        let obs = &mut self.obs;
         match &mut self.inner {
-            AnyBatch::Pendulum(b) => reset_impl(py, b, obs, mask, state),
-            AnyBatch::CartPole(b) => reset_impl(py, b, obs, mask, state),
+            AnyBatch::Pendulum(b) => reset_impl(py, b, mask, state),
+            AnyBatch::CartPole(b) => reset_impl(py, b, mask, state),
         }
     }
 
     /// One step of every sub-env: `actions` (n,) or (n, 1), normalized.
     /// Returns `(obs, rewards, terminated, truncated, info, extra)`.
-    fn step<'py>(
-        &mut self,
-        py: Python<'py>,
-        actions: PyReadonlyArray1<'py, f64>,
-    ) -> PyResult<Bound<'py, PyTuple>> {
-        let owned;
-        let acts: &[f64] = match actions.as_slice() {
-            Ok(s) => s,
-            Err(_) => {
-                owned = actions.as_array().iter().copied().collect::<Vec<f64>>();
-                &owned
-            }
+    fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+        let n = self.num_envs();
+        let acts: Vec<f64> = if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f32>>() {
+            check_action_shape(a.shape(), n)?;
+            a.as_array().iter().map(|&v| f64::from(v)).collect()
+        } else if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f64>>() {
+            check_action_shape(a.shape(), n)?;
+            a.as_array().iter().copied().collect()
+        } else {
+            return Err(pyo3::exceptions::PyTypeError::new_err(
+                "actions must be a float32 or float64 numpy array of shape (num_envs, 1) or (num_envs,)",
+            ));
         };
-        let obs = &mut self.obs;
+        let acts = &acts[..];
         match &mut self.inner {
             AnyBatch::Pendulum(b) => {
-                let subs = py.detach(|| b.step(acts))?;
-                step_outputs(py, obs, subs)
+                py.detach(|| b.step(acts).map(|_| ()))?;
+                step_outputs(py, b.last_step())
             }
             AnyBatch::CartPole(b) => {
-                let subs = py.detach(|| b.step(acts))?;
-                step_outputs(py, obs, subs)
+                py.detach(|| b.step(acts).map(|_| ()))?;
+                step_outputs(py, b.last_step())
             }
         }
     }
