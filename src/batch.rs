@@ -122,7 +122,11 @@ pub struct BatchEnv<P, const N: usize> {
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// A batch of `envs` (at least one), all of the same plant type.
-    pub fn new(envs: Vec<Env<P, N>>, mode: AutoresetMode, max_episode_steps: Option<u64>) -> Result<Self> {
+    pub fn new(
+        mut envs: Vec<Env<P, N>>,
+        mode: AutoresetMode,
+        max_episode_steps: Option<u64>,
+    ) -> Result<Self> {
         if envs.is_empty() {
             return Err(Error::param("num_envs", 0, "must be >= 1"));
         }
@@ -130,6 +134,10 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             return Err(Error::param("max_episode_steps", 0, "must be >= 1 or None"));
         }
         let n = envs.len();
+        for i in 1..n {
+            let (head, tail) = envs.split_at_mut(i);
+            tail[0].share_config_with(&head[i - 1]);
+        }
         Ok(BatchEnv {
             envs,
             mode,

@@ -12,6 +12,8 @@
 //! non-finite state) adds a one-off *fall penalty* (see [`FallPenalty`]) so that
 //! ending an episode early is never cheaper than finishing it.
 
+use std::sync::Arc;
+
 use nalgebra::{SMatrix, SVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -120,16 +122,22 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 /// One environment: config, true plant, state, time and RNG.
+///
+/// The configuration is shared (`Arc`, copy-on-write) so that a batch of
+/// identically configured envs keeps one copy of it, and the fields a step
+/// touches come first (`repr(C)`), ahead of the large RNG: a batch step then
+/// reads about two cache lines per sub-env.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[repr(C)]
 pub struct Env<P, const N: usize> {
-    cfg: EnvConfig<P, N>,
+    cfg: Arc<EnvConfig<P, N>>,
+    /// Control steps taken in this episode; time is `k · dt`.
+    k: u64,
+    x: SVector<f64, N>,
     /// The true plant of the current episode (differs from `cfg.nominal`
     /// under domain randomization).
     plant: P,
     disturbance: Disturbance,
-    x: SVector<f64, N>,
-    /// Control steps taken in this episode; time is `k · dt`.
-    k: u64,
     rng: ChaCha8Rng,
 }
 
@@ -260,7 +268,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         Ok(Env {
             plant: cfg.nominal.clone(),
             disturbance: Disturbance::new(cfg.disturbance.clone()),
-            cfg,
+            cfg: Arc::new(cfg),
             x: SVector::zeros(),
             k: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -294,7 +302,17 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
 
     /// Sets the horizon used by [`FallPenalty::RemainingHorizon`].
     pub fn set_horizon_steps(&mut self, steps: u64) {
-        self.cfg.horizon_steps = steps;
+        if self.cfg.horizon_steps != steps {
+            Arc::make_mut(&mut self.cfg).horizon_steps = steps;
+        }
+    }
+
+    /// Shares `other`'s configuration when it is equal to this one's (one
+    /// copy for a whole batch).
+    pub fn share_config_with(&mut self, other: &Env<P, N>) {
+        if !Arc::ptr_eq(&self.cfg, &other.cfg) && *self.cfg == *other.cfg {
+            self.cfg = Arc::clone(&other.cfg);
+        }
     }
 
     /// Restarts the RNG stream from `seed`.
