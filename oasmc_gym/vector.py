@@ -4,7 +4,9 @@
 the ids' ``vector_entry_point``). Sub-env ``i`` equals a single env made with
 the same keyword arguments and seed ``seed + i``, step for step and bit for
 bit, across autoresets; they follow :class:`gymnasium.vector.SyncVectorEnv`'s
-conventions for seeding, autoreset and ``info``.
+conventions for seeding, autoreset and ``info``, with one difference: the
+``_key`` masks of a step's ``info`` are one shared array (all true), so do not
+modify them in place.
 """
 
 from __future__ import annotations
@@ -43,8 +45,10 @@ class OasmcVectorEnv(VectorEnv):
             ``DISABLED`` (then reset finished sub-envs with
             ``reset(options={"reset_mask": mask})``).
         max_episode_steps: truncation limit in steps (default: the id's);
-            ``-1`` for none. Also the horizon of the remaining-horizon fall
-            penalty unless ``horizon_steps`` is given.
+            ``-1`` for none. Like ``gymnasium.make(..., max_episode_steps=...)``
+            it does not change the fall penalty's horizon: pass
+            ``horizon_steps`` too when you shorten episodes, so that sub-envs
+            stay equal to single envs made with the same keyword arguments.
         num_threads: worker threads for ``step`` (default 1). Threads pay off
             only for large batches: see ``benchmarks/throughput.py``.
         per_env_kwargs: optional list of ``num_envs`` dicts overriding the
@@ -91,8 +95,6 @@ class OasmcVectorEnv(VectorEnv):
         if per_env_kwargs is not None:
             if isinstance(per_env_kwargs, Mapping) or len(per_env_kwargs) != num_envs:
                 raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
-        if limit is not None:
-            kwargs.setdefault("horizon_steps", limit)
         envs = []
         for i in range(num_envs):
             extra = dict(per_env_kwargs[i]) if per_env_kwargs is not None else {}
@@ -176,6 +178,8 @@ class OasmcVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step every sub-env with ``actions`` of shape (num_envs, 1) or (num_envs,)."""
+        if isinstance(actions, np.ndarray) and actions.dtype == np.bool_:
+            raise TypeError("actions must be real numbers, got a bool array")
         if not (isinstance(actions, np.ndarray) and actions.dtype in (np.float32, np.float64)):
             try:
                 actions = np.asarray(actions, dtype=np.float64)

@@ -242,6 +242,22 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 });
             }
         }
+        // Validate everything before anything moves: a rejected reset leaves
+        // every sub-env as it was.
+        if let Some(s) = states {
+            for (i, x) in s.iter().enumerate() {
+                if mask.is_some_and(|m| !m[i]) {
+                    continue;
+                }
+                if let Some(j) = x.iter().position(|v| !v.is_finite()) {
+                    return Err(Error::param(
+                        format!("state[{i}][{j}] (sub-env {i})"),
+                        x[j],
+                        "must be finite",
+                    ));
+                }
+            }
+        }
         let mut out = Vec::with_capacity(n);
         for i in 0..n {
             if mask.is_some_and(|m| !m[i]) {

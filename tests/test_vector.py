@@ -12,18 +12,21 @@ import copy
 import functools
 import pickle
 import re
+import warnings
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import stable_baselines3 as sb3
 import torch
+from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.utils.env_match import check_environments_match
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import batch_space
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
-import oasmc_gym
+import oasmc_gym  # noqa: F401  (registers the ids)
 from conftest import CARTPOLE, DIM, ENV_IDS, LIMIT_KW, PENDULUM, TIME_LIMIT
 import oasmc_gym.sb3 as osb3
 from oasmc_gym.control import OASMC
@@ -45,6 +48,12 @@ def assert_same(a, b, where: str = "") -> None:
         assert sorted(a) == sorted(b), f"{where}: keys {sorted(a)} vs {sorted(b)}"
         for k in a:
             assert_same(a[k], b[k], f"{where}[{k!r}]")
+        return
+    if isinstance(a, (tuple, list)) or isinstance(b, (tuple, list)):
+        assert isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)), f"{where}: {type(a)} vs {type(b)}"
+        assert len(a) == len(b), f"{where}: length {len(a)} vs {len(b)}"
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same(x, y, f"{where}[{i}]")
         return
     if a is None or b is None:
         assert a is None and b is None, f"{where}: {a!r} vs {b!r}"
@@ -72,16 +81,26 @@ def random_actions(rng: np.random.Generator, n: int) -> np.ndarray:
     return rng.uniform(-1.2, 1.2, (n, 1)).astype(np.float32)
 
 
-def run_against(vec, ref, steps: int, seed, rng: np.random.Generator, disabled: bool = False):
+def run_against(vec, ref, steps: int, seed, rng: np.random.Generator, disabled: bool = False, masked_every: int = 0):
     """Steps `vec` and `ref` with the same random actions, asserting every output equal.
 
-    With `disabled`, finished sub-envs are reset through `reset_mask` in both.
-    Returns (terminations, truncations) counts.
+    With `disabled`, finished sub-envs are reset through `reset_mask` in both;
+    with `masked_every`, a random subset is also reset (with a seed list mixing
+    ints and None) every that many steps. Returns (terminations, truncations).
     """
     n = vec.num_envs
     assert_same(vec.reset(seed=seed), ref.reset(seed=seed), "reset")
     n_term = n_trunc = 0
     for k in range(steps):
+        if masked_every and k % masked_every == masked_every - 1:
+            mask = rng.random(n) < 0.5
+            mask[rng.integers(n)] = True
+            seeds = [int(s) if rng.random() < 0.5 else None for s in rng.integers(0, 10_000, n)]
+            assert_same(
+                vec.reset(seed=seeds, options={"reset_mask": mask.copy()}),
+                ref.reset(seed=list(seeds), options={"reset_mask": mask.copy()}),
+                f"random masked reset before step {k}",
+            )
         a = random_actions(rng, n)
         out_v, out_r = vec.step(a), ref.step(a)
         for name, x, y in zip(STEP_NAMES, out_v, out_r):
@@ -229,7 +248,7 @@ FULL_KWARGS = {
 def test_accepts_single_env_keyword_arguments(env_id):
     """Every single-env keyword (plant params, dt, substeps, integrator, disturbance, limits, Q, R, ...) is accepted and acts the same."""
     kw = FULL_KWARGS[env_id]
-    vec = gym.make_vec(env_id, num_envs=3, autoreset_mode="SameStep", **kw)
+    vec = gym.make_vec(env_id, num_envs=3, autoreset_mode="SameStep", max_episode_steps=150, **kw)
     single = gym.make(env_id, **kw).unwrapped
     tmpl = vec.single_env
     assert tmpl.nominal_params == single.nominal_params
@@ -237,11 +256,14 @@ def test_accepts_single_env_keyword_arguments(env_id):
     assert tmpl.max_input == single.max_input == kw[LIMIT_KW[env_id]]
     assert np.array_equal(tmpl.Q, single.Q) and np.array_equal(tmpl.R, single.R)
     assert vec.single_observation_space == single.observation_space
-    n_term, n_trunc = run_against(vec, sync_env(env_id, 3, "SameStep", **kw), 400, 11, np.random.default_rng(3))
+    ref = sync_env(env_id, 3, "SameStep", max_episode_steps=150, **kw)
+    n_term, n_trunc = run_against(vec, ref, 400, 11, np.random.default_rng(3))
     assert n_term + n_trunc > 0
 
 
 # -- equivalence with Gymnasium's SyncVectorEnv -------------------------------------
+#: Pendulum settings under which random actions exceed the speed limit (terminations).
+FAST_PENDULUM = dict(max_speed=6.0, max_torque=100.0)
 EQUIV_CASES = {
     # cart-pole under random actions falls within tens of steps: many terminations.
     "cartpole-ou-ranges": (CARTPOLE, None, dict(disturbance=OU, param_ranges=RANGES[CARTPOLE])),
@@ -249,21 +271,23 @@ EQUIV_CASES = {
     "cartpole-limit40": (CARTPOLE, 40, dict(disturbance=OU, param_ranges=RANGES[CARTPOLE], horizon_steps=40)),
     # the issue's pendulum case: make_vec(..., max_episode_steps=50) vs make(..., max_episode_steps=50).
     "pendulum-limit50": (PENDULUM, 50, dict(disturbance=OU, param_ranges=RANGES[PENDULUM])),
-    # a low speed limit makes the pendulum terminate too.
-    "pendulum-speed-limit": (PENDULUM, 60, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], max_speed=6.0, horizon_steps=60)),
+    # a strong actuator and a low speed limit make the pendulum terminate too.
+    "pendulum-speed-limit": (PENDULUM, 60, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], horizon_steps=60, **FAST_PENDULUM)),
 }
 
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
 @pytest.mark.parametrize("case", sorted(EQUIV_CASES))
 def test_bit_identical_to_sync_vector_env(case, mode):
-    """Obs, rewards, flags, info (+ masks, final_obs/final_info) equal SyncVectorEnv's bit for bit over 2000 steps across autoresets."""
+    """Obs, rewards, flags, info (+ masks, final_obs/final_info) equal SyncVectorEnv's bit for bit over 2000 steps, autoresets and masked resets."""
     env_id, limit, kw = EQUIV_CASES[case]
     n = 4
     lim = {} if limit is None else {"max_episode_steps": limit}
     vec = gym.make_vec(env_id, num_envs=n, autoreset_mode=mode, **lim, **kw)
     ref = sync_env(env_id, n, mode, **lim, **kw)
-    n_term, n_trunc = run_against(vec, ref, 2000, 123, np.random.default_rng(7), disabled=mode == AutoresetMode.DISABLED)
+    n_term, n_trunc = run_against(
+        vec, ref, 2000, 123, np.random.default_rng(7), disabled=mode == AutoresetMode.DISABLED, masked_every=97
+    )
     if env_id == CARTPOLE or "speed" in case:
         assert n_term >= 10, n_term
     if limit is not None:
@@ -276,7 +300,7 @@ def test_make_vec_time_limit_matches_gymnasium_make(env_id):
     n, limit = 4, 50
     kw = dict(max_episode_steps=limit, disturbance=OU)
     if env_id == PENDULUM:
-        kw["max_speed"] = 6.0  # so the pendulum terminates too (and pays the fall penalty)
+        kw.update(FAST_PENDULUM)  # so the pendulum terminates too (and pays the fall penalty)
     vec = gym.make_vec(env_id, num_envs=n, **kw)
     ref = gym.make_vec(env_id, num_envs=n, vectorization_mode="sync", **kw)
     assert isinstance(ref, SyncVectorEnv)
@@ -306,9 +330,18 @@ def test_check_environments_match_single_env(env_id):
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
+def test_adapted_vector_env_passes_env_checkers(env_id):
+    """The 1-env adapter passes gymnasium's and SB3's check_env without warnings (seeded masked resets are deterministic)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check_env(OneEnvAdapter(env_id), skip_render_check=True)
+        sb3_check_env(OneEnvAdapter(env_id))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
 def test_sub_env_equals_single_env_with_seed_plus_i(env_id):
     """Sub-env i equals gymnasium.make(id) reset with seed + i, step for step, through NextStep autoresets."""
-    n, kw = 3, dict(disturbance=OU, param_ranges=RANGES[env_id], max_speed=6.0 if env_id == PENDULUM else 50.0)
+    n, kw = 3, dict(disturbance=OU, param_ranges=RANGES[env_id], **(FAST_PENDULUM if env_id == PENDULUM else {}))
     vec = gym.make_vec(env_id, num_envs=n, max_episode_steps=60, horizon_steps=60, **kw)
     singles = [gym.make(env_id, max_episode_steps=60, horizon_steps=60, **kw) for _ in range(n)]
     obs, _ = vec.reset(seed=40)
@@ -338,6 +371,33 @@ def test_sub_env_equals_single_env_with_seed_plus_i(env_id):
     assert ends >= n
 
 
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_gymnasium_vector_wrappers_match_sync(mode):
+    """Gymnasium's vector wrappers (ClipAction, NormalizeReward, RecordEpisodeStatistics, DictInfoToList) act as on SyncVectorEnv."""
+    from gymnasium.wrappers import vector as vw
+
+    def wrap(env):
+        return vw.DictInfoToList(vw.RecordEpisodeStatistics(vw.NormalizeReward(vw.ClipAction(env))))
+
+    def strip_wall_time(out):
+        for info in out[4]:
+            if "episode" in info:
+                info["episode"].pop("t")
+        return out
+
+    vec = wrap(gym.make_vec(CARTPOLE, num_envs=3, autoreset_mode=mode, disturbance=OU))
+    ref = wrap(sync_env(CARTPOLE, 3, mode, disturbance=OU))
+    assert_same(vec.reset(seed=0), ref.reset(seed=0))
+    rng = np.random.default_rng(0)
+    episodes = 0
+    for k in range(500):
+        a = rng.uniform(-2, 2, (3, 1)).astype(np.float32)
+        out = strip_wall_time(vec.step(a))
+        assert_same(out, strip_wall_time(ref.step(a)), f"step {k}")
+        episodes += sum("episode" in info for info in out[4])
+    assert episodes >= 10
+
+
 # -- autoreset modes ----------------------------------------------------------------
 def _step_until_done(vec, rng, max_steps=500):
     for _ in range(max_steps):
@@ -355,6 +415,7 @@ def test_next_step_autoreset_semantics():
     _, _, term, trunc, _ = _step_until_done(vec, rng)
     done = term | trunc
     twin = copy.deepcopy(vec)
+    manual = copy.deepcopy(vec)
     a = random_actions(rng, 6)
     b = a.copy()
     b[done] = -a[done] + 0.5  # different actions for the resetting sub-envs only
@@ -366,6 +427,10 @@ def test_next_step_autoreset_semantics():
     assert np.all(info["t"][~done] > 0.0)
     assert np.array_equal(obs[done], vec.states[done].astype(np.float32))
     assert "final_obs" not in info
+    # a manual masked reset clears the pending autoreset: the next step is a real step
+    manual.reset(options={"reset_mask": done.copy()})
+    _, rew_m, _, _, info_m = manual.step(a)
+    assert np.all(info_m["t"][done] == 0.01) and np.all(rew_m[done] != 0.0)
 
 
 def test_same_step_autoreset_semantics():
@@ -663,7 +728,8 @@ def test_non_finite_state_option_leaves_batch_untouched():
     vec = gym.make_vec(PENDULUM, num_envs=3)
     vec.reset(seed=0)
     vec.step(np.full((3, 1), 0.5))
-    states, t = vec.states.copy(), vec.step(np.zeros((3, 1)))[4]["t"].copy()
+    t = vec.step(np.zeros((3, 1)))[4]["t"].copy()
+    states = vec.states.copy()
     bad = np.array([[0.1, 0.2], [np.nan, 0.0], [0.3, 0.4]])
     with pytest.raises(ValueError):
         vec.reset(options={"state": bad})
@@ -684,6 +750,71 @@ def test_wrong_action_shape_rejected(actions):
         vec.step(actions)
     assert np.array_equal(vec.states, states)
     vec.step(np.zeros(3))  # (N,) accepted
+
+
+@pytest.mark.parametrize(
+    "layout",
+    ["float32 (N,)", "float64 (N, 1)", "strided view", "reversed view", "fortran", "int", "float16", "list"],
+)
+def test_action_layouts_and_dtypes(layout):
+    """Non-contiguous views, other numeric dtypes and lists step exactly like the contiguous float64 actions."""
+    n = 5
+    base = np.random.default_rng(1).uniform(-1.2, 1.2, (n, 3)).astype(np.float32)
+    col = base[:, 1:2]
+    ref_acts = np.ascontiguousarray(col, dtype=np.float64)
+    acts = {
+        "float32 (N,)": np.ascontiguousarray(col[:, 0]),
+        "float64 (N, 1)": ref_acts.copy(),
+        "strided view": col,
+        "reversed view": base[::-1, 1:2],
+        "fortran": np.asfortranarray(base)[:, 1:2],
+        "int": np.array([[1], [-1], [0], [2], [-3]]),
+        "float16": col.astype(np.float16),
+        "list": col.tolist(),
+    }[layout]
+    if layout == "reversed view":
+        ref_acts = np.ascontiguousarray(base[::-1, 1:2], dtype=np.float64)
+    if layout == "int":
+        ref_acts = np.array([[1.0], [-1.0], [0.0], [2.0], [-3.0]])
+    if layout == "float16":
+        ref_acts = col.astype(np.float16).astype(np.float64)
+    vec = gym.make_vec(CARTPOLE, num_envs=n)
+    vec.reset(seed=0)
+    twin = copy.deepcopy(vec)
+    for k in range(3):
+        assert_same(vec.step(acts), twin.step(ref_acts), f"step {k}")
+
+
+def test_bool_actions_rejected_like_single_env():
+    """A bool action array is refused (the single env raises TypeError for it) instead of being read as full force."""
+    single = gym.make(CARTPOLE)
+    single.reset(seed=0)
+    with pytest.raises(TypeError):
+        single.step(np.ones(1, dtype=bool))
+    vec = gym.make_vec(CARTPOLE, num_envs=3)
+    vec.reset(seed=0)
+    states = vec.states.copy()
+    with pytest.raises((TypeError, ValueError)):
+        vec.step(np.ones((3, 1), dtype=bool))
+    assert np.array_equal(vec.states, states)
+
+
+def test_step_outputs_are_fresh_arrays():
+    """Arrays returned by step/reset are not reused buffers: later steps never change earlier results."""
+    vec = gym.make_vec(CARTPOLE, num_envs=4, autoreset_mode="SameStep", max_episode_steps=5, num_threads=2)
+    first_reset = vec.reset(seed=0)
+    saved = copy.deepcopy(first_reset)
+    outs, copies = [], []
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        out = vec.step(random_actions(rng, 4))
+        outs.append(out)
+        copies.append(copy.deepcopy(out))
+    vec.reset()
+    assert_same(first_reset, saved, "reset output")
+    for k, (out, cp) in enumerate(zip(outs, copies)):
+        assert_same(out, cp, f"step {k} output changed later")
+    assert len({id(o[0]) for o in outs}) == len(outs)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
@@ -809,7 +940,7 @@ def test_sb3_terminal_observation_matches_sync_vector_env(env_id):
     n = 3
     kw = dict(disturbance=OU, horizon_steps=25)
     if env_id == PENDULUM:
-        kw["max_speed"] = 6.0
+        kw.update(FAST_PENDULUM)
     venv = osb3.make_vec_env(env_id, n_envs=n, seed=0, env_kwargs=kw, max_episode_steps=25, monitor=False)
     ref = sync_env(env_id, n, AutoresetMode.SAME_STEP, max_episode_steps=25, **kw)
     obs_r, _ = ref.reset(seed=0)
@@ -826,6 +957,7 @@ def test_sb3_terminal_observation_matches_sync_vector_env(env_id):
         assert isinstance(infos, list) and len(infos) == n
         for i in range(n):
             if dones[i]:
+                assert info_r["t"][i] == 0.0  # the returned obs is the reset one
                 assert_same(infos[i]["terminal_observation"], info_r["final_obs"][i], f"step {k} terminal obs {i}")
                 assert infos[i]["TimeLimit.truncated"] is bool(trunc[i] and not term[i])
                 n_term += bool(term[i])
@@ -857,8 +989,9 @@ def test_sb3_vec_normalize_wraps():
     venv = VecNormalize(osb3.make_vec_env(PENDULUM, n_envs=4, seed=0))
     obs = venv.reset()
     assert obs.shape == (4, 2) and np.all(np.isfinite(obs))
+    rng = np.random.default_rng(0)
     for _ in range(50):
-        obs, rew, dones, infos = venv.step(np.random.default_rng(0).uniform(-1, 1, (4, 1)))
+        obs, rew, dones, infos = venv.step(rng.uniform(-1, 1, (4, 1)))
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
     assert venv.obs_rms.count > 50
     assert not np.array_equal(venv.get_original_obs(), obs)

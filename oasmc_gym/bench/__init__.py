@@ -1,0 +1,1 @@
+"""The benchmark: classical controllers and PPO compared on the paper's plants."""

@@ -1,0 +1,195 @@
+"""Running benchmark cells: one episode of one controller in one scenario with one seed.
+
+Classical controllers run in Rust (:func:`oasmc_gym.rollout`); PPO runs through
+the same env from Python. Every cell returns the same metrics (defined once in
+:mod:`oasmc_gym.bench.metrics`), so all controllers are measured identically:
+the sliding variable of PPO and LQR is the one of the scenario's SMC surface.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from oasmc_gym.bench.metrics import episode_metrics
+from oasmc_gym.bench.scenarios import Scenario
+from oasmc_gym.control import CONTROLLERS, SMC
+from oasmc_gym.rollout import rollout
+
+__all__ = ["Cell", "CellResult", "cells_of", "run_cell", "run_cell_safe", "run_cells"]
+
+#: Trajectory arrays kept for figures (per cell, first seed only).
+TRACE_KEYS = ("t", "x", "u", "s", "k1", "phi", "d")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """What one episode runs."""
+
+    scenario: Scenario
+    controller: str
+    seed: int
+
+    @property
+    def key(self) -> str:
+        """A stable identifier, also used to resume a run."""
+        return f"{self.scenario.name}|{self.controller}|{self.seed}"
+
+
+@dataclass
+class CellResult:
+    """The metrics of one cell, plus its trajectory when it is kept for figures.
+
+    A cell that raised has ``row = None`` and the error's text in ``error``:
+    one failing controller never takes the finished cells down with it.
+    """
+
+    cell_key: str
+    row: dict[str, Any] | None
+    trace: dict[str, np.ndarray] | None
+    error: str | None = None
+
+
+def cells_of(scenarios: Iterable[Scenario]) -> list[Cell]:
+    """Every (scenario, controller, seed) cell, in a fixed order."""
+    return [Cell(sc, c, seed) for sc in scenarios for c in sc.controllers for seed in sc.seeds]
+
+
+def _ppo_episode(cell: Cell) -> tuple[dict[str, Any], float]:
+    from oasmc_gym.bench.ppo import load_policy
+
+    sc = cell.scenario
+    env = sc.make_env(cell.seed, true_plant=True)
+    params = dict(sc.params.get(cell.controller, {}))
+    policy = load_policy(sc.env, params.pop("path", None))
+    if params:
+        raise ValueError(f"ppo takes only the parameter 'path', got {sorted(params)}")
+    surface = SMC.from_env(sc.make_env(cell.seed))
+    options = {"state": list(sc.state)} if sc.state is not None else None
+    obs, info = env.reset(seed=cell.seed, options=options)
+    core = env.unwrapped
+    xs, us, ds, rs, ss, ts = [core.state.copy()], [], [], [], [], [info["t"]]
+    terminated = truncated = False
+    t0 = time.perf_counter()
+    while not (terminated or truncated):
+        ss.append(surface.surface(core.t, core.state))
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        xs.append(core.state.copy())
+        us.append(info["u"])
+        ds.append(info["d"])
+        rs.append(reward)
+        ts.append(info["t"])
+    wall = time.perf_counter() - t0
+    n = len(us)
+    traj = {
+        "t": np.asarray(ts), "x": np.asarray(xs), "u": np.asarray(us), "d": np.asarray(ds),
+        "reward": np.asarray(rs), "s": np.asarray(ss), "k1": np.full(n, np.nan), "phi": np.full(n, np.nan),
+        "terminated": bool(terminated), "truncated": bool(truncated), "steps": n,
+    }
+    return traj, wall
+
+
+def _classical_episode(cell: Cell) -> tuple[dict[str, Any], float]:
+    sc = cell.scenario
+    design_env = sc.make_env(cell.seed)
+    kind = sc.controller_kind(cell.controller)
+    ctrl = CONTROLLERS[kind].from_env(design_env, **dict(sc.params.get(cell.controller, {})))
+    env = sc.make_env(cell.seed, true_plant=True) if sc.true_kwargs else design_env
+    t0 = time.perf_counter()
+    tr = rollout(env, ctrl, state=list(sc.state) if sc.state is not None else None, seed=cell.seed)
+    wall = time.perf_counter() - t0
+    return tr.as_dict(), wall
+
+
+def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:
+    """Boundedness of the closed loop: ``stable`` is 1 when the episode did not
+    terminate and the largest ‖x‖ over its last quarter is below ‖x(0)‖ (the
+    state came back and stays back, residual oscillation allowed)."""
+    norms = np.linalg.norm(x, axis=1)
+    tail = float(norms[-max(1, len(norms) // 4):].max())
+    initial = float(norms[0])
+    ok = (not terminated) and np.isfinite(tail) and tail < max(initial, 1e-12)
+    return {"initial_error": initial, "tail_error": tail, "stable": float(ok)}
+
+
+def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
+    """Run one cell and compute its metrics."""
+    sc = cell.scenario
+    kind = sc.controller_kind(cell.controller)
+    traj, wall = _ppo_episode(cell) if kind == "ppo" else _classical_episode(cell)
+    env = sc.make_env(cell.seed)
+    u_max = env.unwrapped.max_input
+    steps = int(traj["steps"])
+    metrics = episode_metrics(traj, dt=sc.dt, u_max=u_max, compute_time_per_step=wall / max(steps, 1))
+    row: dict[str, Any] = {
+        "scenario": sc.name,
+        "env": sc.env,
+        "controller": cell.controller,
+        "seed": cell.seed,
+        "dt": sc.dt,
+        "sweep_key": sc.sweep_point[0] if sc.sweep_point else "",
+        "sweep_value": sc.sweep_point[1] if sc.sweep_point else "",
+        "steps": steps,
+        "terminated": bool(traj["terminated"]),
+        **{k: float(v) for k, v in metrics.items()},
+        **_stability(np.asarray(traj["x"]), bool(traj["terminated"])),
+        "final_k1": float(traj["k1"][-1]) if steps else float("nan"),
+        "final_phi": float(traj["phi"][-1]) if steps else float("nan"),
+    }
+    trace = {k: np.asarray(traj[k]) for k in TRACE_KEYS} if keep_trace else None
+    return CellResult(cell.key, row, trace)
+
+
+def run_cell_safe(cell: Cell, keep_trace: bool = False) -> CellResult:
+    """:func:`run_cell`, with an exception turned into a failed :class:`CellResult`."""
+    try:
+        return run_cell(cell, keep_trace)
+    except Exception as exc:  # noqa: BLE001 - reported per cell, the run goes on
+        return CellResult(cell.key, None, None, f"{type(exc).__name__}: {exc}")
+
+
+def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
+    try:  # one BLAS/torch thread per worker process: the workers are the parallelism
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    return run_cell_safe(*args)
+
+
+def run_cells(
+    cells: list[Cell],
+    *,
+    workers: int | None = None,
+    keep_trace: Callable[[Cell], bool] = lambda c: False,
+) -> Iterator[CellResult]:
+    """Run cells, yielding results as they finish (in parallel processes when ``workers > 1``)."""
+    if workers is None:
+        workers = os.cpu_count() or 1
+    if workers <= 1 or len(cells) <= 1:
+        for c in cells:
+            yield run_cell_safe(c, keep_trace(c))
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("forkserver")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_indexed, (c, keep_trace(c))): c for c in cells}
+        try:
+            for fut in as_completed(futures):
+                try:
+                    yield fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker died (e.g. a crashing PPO run)
+                    yield CellResult(futures[fut].key, None, None, f"{type(exc).__name__}: {exc}")
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
