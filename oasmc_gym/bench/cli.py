@@ -161,29 +161,33 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="oasmc-bench", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="oasmc-bench", description=__doc__.split("\n\n")[0],
+        epilog="Without a command, `run` is assumed: `oasmc-bench` runs the paper suite.")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a suite (the default command)")
-    for p in (parser, run):
-        p.add_argument("suite", nargs="?", default="paper", help="a built-in suite name or a TOML file (default: paper)")
-        p.add_argument("--out", default="runs", help="parent folder of run folders (default: runs)")
-        p.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
-        p.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")
-        p.add_argument("--no-figures", action="store_true", help="skip the figures")
-        p.add_argument("--print-report", action="store_true", help="print report.md when done")
+    run.add_argument("suite", nargs="?", default="paper", help="a built-in suite name or a TOML file (default: paper)")
+    run.add_argument("--out", default="runs", help="parent folder of run folders (default: runs)")
+    run.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
+    run.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")
+    run.add_argument("--no-figures", action="store_true", help="skip the figures")
+    run.add_argument("--print-report", action="store_true", help="print report.md when done")
     sub.add_parser("list", help="list the built-in suites")
     tr = sub.add_parser("train", help="train PPO for one env (reproduces the shipped policy)")
     tr.add_argument("env", choices=["OasmcPendulum-v0", "OasmcCartPole-v0"])
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--timesteps", type=int, default=None, help="default: the hyperparameter file's")
     tr.add_argument("--out", default=None, help="output folder (default: runs/ppo-<env>-<seed>)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("run", "list", "train", "-h", "--help"):
+        argv = ["run", *argv]
     args = parser.parse_args(argv)
     if args.command == "list":
         return cmd_list(args)
     if args.command == "train":
         return cmd_train(args)
     if args.workers is not None and args.workers < 1:
-        parser.error("--workers must be >= 1")
+        run.error("--workers must be >= 1")
     return cmd_run(args)
 
 

@@ -100,8 +100,14 @@ class ResultLog:
 
     def append(self, cell_key: str, row: Mapping[str, Any]) -> None:
         line = json.dumps({"cell": cell_key, **_jsonable(row)}, allow_nan=True)
+        # A line cut by a crash must not swallow the next one: start afresh.
+        cut = False
+        if self.path.exists() and self.path.stat().st_size > 0:
+            with open(self.path, "rb") as f:
+                f.seek(-1, os.SEEK_END)
+                cut = f.read(1) != b"\n"
         with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line + "\n")
+            f.write(("\n" if cut else "") + line + "\n")
             f.flush()
             os.fsync(f.fileno())
 

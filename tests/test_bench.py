@@ -1,0 +1,209 @@
+"""The benchmark harness: scenario validation, an end-to-end run, fresh folders, resume, failures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from oasmc_gym.bench import cli
+from oasmc_gym.bench.report import ResultLog
+from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
+
+TINY = """
+[suite]
+name = "tiny"
+description = "a small suite for tests"
+
+[[scenario]]
+name = "pend"
+env = "OasmcPendulum-v0"
+dt = 0.01
+horizon = 2.0
+seeds = [0, 1]
+disturbance_phase = "random"
+controllers = ["zero", "lqr", "smc", "oasmc", "oasmc:paper"]
+[scenario.params."oasmc:paper"]
+mode = "paper"
+
+[[scenario]]
+name = "cart"
+env = "OasmcCartPole-v0"
+dt = 0.01
+horizon = 2.0
+state = [0.5, 0.0, 0.1, 0.0]
+controllers = ["lqr", "osmc"]
+sweep = { key = "env_kwargs.max_force", values = [50.0, 20.0] }
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "suite.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def run_dirs(out: Path) -> list[Path]:
+    return sorted(p for p in out.iterdir() if p.is_dir())
+
+
+def test_builtin_suites_load():
+    """Every shipped suite validates (env kwargs and controller parameters are built once at load time)."""
+    suites = builtin_suites()
+    assert {"paper", "rl-vs-control", "robustness"} <= set(suites)
+    for path in suites.values():
+        suite = load_suite(path)
+        assert suite.scenarios and all(s.controllers for s in suite.scenarios)
+    paper = load_suite("paper")
+    names = [s.name for s in paper.scenarios]
+    assert "pendulum-1kHz" in names and "cartpole-1kHz" in names
+    cart = next(s for s in paper.scenarios if s.name == "cartpole-1kHz")
+    assert cart.state == pytest.approx((5.0, 0.0, -math.pi / 3, 0.0))
+    robust = load_suite("robustness")
+    period = [s for s in robust.scenarios if s.name.startswith("pendulum-period")]
+    assert [s.dt for s in period] == [0.001, 0.002, 0.005, 0.01, 0.02]
+
+
+@pytest.mark.parametrize(
+    ("text", "needles"),
+    [
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\ncolour=1\n", ["colour", "allowed keys"]),
+        ("[[scenario]]\nname='a'\nenv='Pendulum-v1'\ncontrollers=['lqr']\n", ["env", "OasmcPendulum-v0"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['pid']\n", ["controllers", "pid", "oasmc"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\ndt=-1\n", ["dt", "> 0"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\ndt='fast'\n", ["dt", "number"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nseeds=[-1]\n", ["seeds"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nstate=[1,2,3]\n", ["state", "2 numbers"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n[scenario.params.smc]\nlam=-1.0\n",
+         ["params.smc", "lam"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\nm=0.0\n",
+         ["env_kwargs", "m = 0"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\ndt=0.1\n",
+         ["env_kwargs.dt"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsweep={key='mass', values=[1]}\n",
+         ["sweep.key", "mass"]),
+        ("[suite]\nnme='x'\n[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["suite.nme"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr', 'lqr']\n", ["twice"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[[scenario]]\nname='a'\n"
+         "env='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["unique"]),
+        ("[[scenario]\nname='a'\n", ["not valid TOML"]),
+        ("[suite]\nname='x'\n", ["[[scenario]]"]),
+    ],
+)
+def test_bad_scenario_files_name_file_key_and_allowed_values(tmp_path, text, needles):
+    """A malformed or invalid suite raises ScenarioError (a ValueError) naming the file, the key and what is allowed."""
+    path = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as err:
+        load_suite(path)
+    msg = str(err.value)
+    assert str(path) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+    assert isinstance(err.value, ValueError)
+
+
+def test_unknown_suite_name_lists_the_builtin_ones():
+    """A name that is neither a file nor a built-in suite says which suites exist."""
+    with pytest.raises(ScenarioError, match="paper"):
+        load_suite("no-such-suite")
+
+
+def test_end_to_end_run_writes_consistent_outputs(tmp_path):
+    """A tiny suite runs through the CLI and writes report, CSV, JSON, JSONL and figures that agree with each other."""
+    suite = write(tmp_path, TINY)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1"]) == 0
+    (run,) = run_dirs(out)
+    for name in ("config.json", "results.csv", "results.json", "results.jsonl", "report.md"):
+        assert (run / name).is_file(), name
+    n_cells = 5 * 2 + 2 * 2
+    with open(run / "results.csv", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == n_cells
+    data = json.loads((run / "results.json").read_text(encoding="utf-8"))
+    assert len(data["results"]) == n_cells
+    assert data["config"]["versions"]["numpy"] and data["config"]["suite"]["name"] == "tiny"
+    by_key = {(r["scenario"], r["controller"], int(r["seed"])): r for r in data["results"]}
+    for r in rows:
+        j = by_key[(r["scenario"], r["controller"], int(r["seed"]))]
+        assert math.isclose(float(r["cost"]), j["cost"], rel_tol=1e-12)
+    # Random disturbance phases differ per seed, so the two pendulum seeds differ.
+    lqr = [r for r in data["results"] if r["scenario"] == "pend" and r["controller"] == "lqr"]
+    assert lqr[0]["cost"] != lqr[1]["cost"]
+    report = (run / "report.md").read_text(encoding="utf-8")
+    for name in ("pend", "cart[env_kwargs.max_force=20.0]", "oasmc:paper", "| zero |"):
+        assert name in report
+    figs = list((run / "figures").glob("*.png"))
+    assert any("surface" in f.name for f in figs) and any("metrics" in f.name for f in figs)
+    for f in figs:
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Report figures point at files that exist.
+    for line in report.splitlines():
+        if line.startswith("![") and "](" in line:
+            assert (run / line.split("](", 1)[1].rstrip(")")).is_file()
+
+
+def test_every_invocation_gets_a_fresh_folder(tmp_path):
+    """Two runs never share (or overwrite) a run folder."""
+    suite = write(tmp_path, TINY.replace("seeds = [0, 1]", "seeds = [0]"))
+    out = tmp_path / "runs"
+    for _ in range(2):
+        assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    assert len(run_dirs(out)) == 2
+
+
+def test_resume_completes_only_missing_cells(tmp_path):
+    """--resume runs exactly the cells missing from results.jsonl and leaves the finished ones alone."""
+    suite = write(tmp_path, TINY)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    (run,) = run_dirs(out)
+    log = run / "results.jsonl"
+    lines = log.read_text(encoding="utf-8").splitlines()
+    kept, dropped = lines[:5], lines[5:]
+    log.write_text("\n".join(kept) + "\n" + '{"cell": "cut', encoding="utf-8")  # a line cut by a crash
+    assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    rows = ResultLog(log).read()
+    assert len(rows) == len(lines)
+    assert [json.loads(x)["cell"] for x in kept] == [r["cell"] for r in rows[:5]]
+    assert sorted(r["cell"] for r in rows[5:]) == sorted(json.loads(x)["cell"] for x in dropped)
+
+
+def test_a_failing_cell_does_not_lose_the_others(tmp_path):
+    """A controller that fails (PPO with a missing policy file) is reported; every other cell finishes."""
+    text = TINY.replace('controllers = ["lqr", "osmc"]', 'controllers = ["lqr", "ppo"]') + (
+        '[scenario.params.ppo]\npath = "/nonexistent/policy.zip"\n'
+    )
+    suite = write(tmp_path, text)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    (run,) = run_dirs(out)
+    rows = ResultLog(run / "results.jsonl").read()
+    failed = [r for r in rows if "error" in r]
+    assert len(failed) == 2 and all("ppo" in r["cell"] for r in failed)
+    assert len(rows) - len(failed) == 5 * 2 + 2
+    report = (run / "report.md").read_text(encoding="utf-8")
+    assert "Cells that failed" in report and "Incomplete run" in report
+
+
+def test_parallel_workers_give_the_same_results(tmp_path):
+    """Running the cells in 2 processes gives the same rows as running them in one."""
+    suite = write(tmp_path, TINY)
+    results = []
+    for workers, sub in ((1, "a"), (2, "b")):
+        out = tmp_path / sub
+        assert cli.main(["run", str(suite), "--out", str(out), "--workers", str(workers), "--no-figures"]) == 0
+        (run,) = run_dirs(out)
+        rows = json.loads((run / "results.json").read_text(encoding="utf-8"))["results"]
+        results.append({(r["scenario"], r["controller"], r["seed"]): r["cost"] for r in rows})
+    assert results[0] == results[1]
+
+
+def test_list_command(capsys):
+    """`oasmc-bench list` shows the built-in suites."""
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    assert "paper" in out and "robustness" in out and "rl-vs-control" in out
