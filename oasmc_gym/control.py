@@ -276,7 +276,10 @@ class Controller:
         return np.linalg.eigvals(self._core.closed_loop_matrix())
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}({self._core.plant}, {self.params})"
+        core = getattr(self, "_core", None)
+        if core is None:  # construction failed
+            return f"<{type(self).__name__} (not built)>"
+        return f"{type(self).__name__}({core.plant}, {self.params})"
 
 
 class LQR(Controller):

@@ -23,7 +23,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from oasmc_gym import _core
-from oasmc_gym.envs.base import OasmcEnv
+from oasmc_gym.envs.base import OasmcEnv, _check_seed
 from oasmc_gym.envs.cartpole import OasmcCartPoleEnv
 from oasmc_gym.envs.pendulum import OasmcPendulumEnv
 
@@ -138,12 +138,17 @@ class OasmcVectorEnv(VectorEnv):
         if seed is None:
             seeds: list[int | None] = [None] * self.num_envs
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            _check_seed(seed)
             seeds = [int(seed) + i for i in range(self.num_envs)]
             super().reset(seed=int(seed))
         else:
+            if not isinstance(seed, (list, tuple, np.ndarray)):
+                raise TypeError(f"seed must be None, an integer >= 0 or a list of them, got {type(seed).__name__}")
             seeds = list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed lists must have num_envs={self.num_envs} entries, got {len(seeds)}")
+            for s in seeds:
+                _check_seed(s)
         mask = state = None
         if options:
             unknown = set(options) - {"reset_mask", "state"}

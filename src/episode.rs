@@ -25,6 +25,17 @@ use crate::integrate::Integrator;
 use crate::plant::Plant;
 use crate::reference::{self, ReferenceSpec};
 
+/// The largest entry of `Q` and `R`: with every error clipped to the
+/// observation bounds (<= 3.4e38) and the input to its limit, the reward then
+/// cannot overflow.
+pub const MAX_WEIGHT: f64 = 1e100;
+/// Shortest control period (s).
+pub const DT_MIN: f64 = 1e-7;
+/// Longest control period (s).
+pub const DT_MAX: f64 = 10.0;
+/// Most physics steps per control period.
+pub const MAX_SUBSTEPS: u32 = 100_000;
+
 /// What terminating an episode costs on top of the step's reward.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum FallPenalty {
@@ -159,9 +170,19 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
     /// Checks every field; the messages name the parameter and its allowed range.
     pub fn validate(&self) -> Result<()> {
         self.nominal.validate()?;
-        positive("dt", self.dt)?;
-        if self.substeps == 0 {
-            return Err(Error::param("substeps", 0, "must be an integer >= 1"));
+        if !(self.dt.is_finite() && (DT_MIN..=DT_MAX).contains(&self.dt)) {
+            return Err(Error::param(
+                "dt",
+                self.dt,
+                format!("must be in [{DT_MIN:e}, {DT_MAX}] s"),
+            ));
+        }
+        if !(1..=MAX_SUBSTEPS).contains(&self.substeps) {
+            return Err(Error::param(
+                "substeps",
+                self.substeps,
+                format!("must be an integer in [1, {MAX_SUBSTEPS}]"),
+            ));
         }
         positive("max_input", self.max_input)?;
         positive("R", self.r)?;
@@ -394,6 +415,15 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         x
     }
 
+    /// `e` clipped to `±obs_high`.
+    #[inline]
+    fn clipped(&self, mut e: SVector<f64, N>) -> SVector<f64, N> {
+        for i in 0..N {
+            e[i] = e[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]);
+        }
+        e
+    }
+
     /// The stage cost rate `eᵀ Q e + R u²`.
     #[inline]
     pub fn cost_rate(&self, e: &SVector<f64, N>, u: f64) -> f64 {
@@ -424,7 +454,10 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             u.clamp(-cfg.max_input, cfg.max_input)
         };
         let t0 = self.k as f64 * cfg.dt;
-        let e = self.error(&self.x, t0);
+        // The error is clipped to the observation bounds: a non-terminal state
+        // is within its limits (< the bounds), so this changes nothing there, and
+        // it keeps the reward finite for whatever state a user resets to.
+        let e = self.clipped(self.error(&self.x, t0));
         let cost = self.cost_rate(&e, u) * cfg.dt;
         let d0 = self.disturbance.eval(t0);
         let dist = &self.disturbance;
@@ -464,11 +497,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             FallPenalty::Constant(p) => p,
             FallPenalty::RemainingHorizon => {
                 let remaining = self.cfg.horizon_steps.saturating_sub(self.k) as f64 * self.cfg.dt;
-                let t = self.time();
-                let mut e = self.error(&self.x, t);
-                for i in 0..N {
-                    e[i] = e[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]);
-                }
+                let e = self.clipped(self.error(&self.x, self.time()));
                 self.cost_rate(&e, self.cfg.max_input) * remaining
             }
         }

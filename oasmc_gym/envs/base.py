@@ -124,6 +124,13 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             raise ValueError(f"horizon_steps must be an integer >= 0, got {horizon_steps!r}")
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
             raise TypeError(f"substeps must be an integer >= 1, got {substeps!r}")
+        if not 1 <= substeps <= MAX_SUBSTEPS:
+            raise ValueError(f"substeps = {substeps} is invalid: must be an integer in [1, {MAX_SUBSTEPS}]")
+        dt = _real("dt", dt)  # its range is checked by the core
+        if not isinstance(integrator, str):
+            raise TypeError(f"integrator must be 'rk4' or 'euler', got {type(integrator).__name__}")
+        if model is not None and not isinstance(model, str):
+            raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
         if param_ranges is not None and not isinstance(param_ranges, Mapping):
             raise TypeError(
                 f"param_ranges must be a dict {{name: (low, high)}}, got {type(param_ranges).__name__}"
@@ -137,7 +144,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self._core = EnvCore(
             self.plant,
             params={k: float(v) for k, v in params.items()},
-            dt=_real("dt", dt),
+            dt=dt,
             substeps=int(substeps),
             integrator=integrator,
             disturbance=disturbance,
@@ -178,6 +185,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 state order), or ``{"low": lo, "high": hi}`` to replace the
                 uniform initial-state box (numbers or arrays).
         """
+        _check_seed(seed)
         super().reset(seed=seed)
         if seed is not None or not self._core_seeded:
             # The core's RNG (ChaCha8) is seeded from the Gymnasium generator, so
@@ -300,6 +308,9 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
 #: The largest limit whose doubled observation bound still fits in float32.
 MAX_LIMIT = 1.0e38
+#: Most physics steps per control period (the core checks it too; checking here
+#: first turns a huge Python int into a ValueError instead of an OverflowError).
+MAX_SUBSTEPS = 100_000
 
 
 def positive_limit(name: str, value: SupportsFloat) -> float:
@@ -308,6 +319,16 @@ def positive_limit(name: str, value: SupportsFloat) -> float:
     if not (0.0 < v <= MAX_LIMIT):
         raise ValueError(f"{name} = {v} is invalid: must be > 0 and <= {MAX_LIMIT:g}")
     return v
+
+
+def _check_seed(seed: Any) -> None:
+    """Seeds are None or integers >= 0 (a ValueError/TypeError here, not gymnasium's generic Error)."""
+    if seed is None:
+        return
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be None or an integer >= 0, got {type(seed).__name__}")
+    if seed < 0:
+        raise ValueError(f"seed = {seed} is invalid: must be an integer >= 0")
 
 
 def _real(name: str, value: SupportsFloat) -> float:

@@ -352,8 +352,14 @@ impl PyEnvCore {
         };
         let substeps = u32::try_from(substeps)
             .ok()
-            .filter(|&s| s >= 1)
-            .ok_or_else(|| Error::param("substeps", substeps, "must be an integer >= 1"))?;
+            .filter(|&s| (1..=crate::episode::MAX_SUBSTEPS).contains(&s))
+            .ok_or_else(|| {
+                Error::param(
+                    "substeps",
+                    substeps,
+                    format!("must be an integer in [1, {}]", crate::episode::MAX_SUBSTEPS),
+                )
+            })?;
         let disturbance = spec_list(disturbance.as_ref(), "disturbance")?
             .iter()
             .map(|(label, obj)| {
