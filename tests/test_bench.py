@@ -207,3 +207,17 @@ def test_list_command(capsys):
     assert cli.main(["list"]) == 0
     out = capsys.readouterr().out
     assert "paper" in out and "robustness" in out and "rl-vs-control" in out
+
+
+def test_ray_local_gives_the_same_results_as_local_processes(tmp_path):
+    """`--ray local` runs one Ray task per cell on a Ray instance here, with rows identical to a serial run."""
+    import ray  # noqa: F401 - the test extra installs it; a missing ray is a failure, not a skip
+    suite = write(tmp_path, TINY.replace("seeds = [0, 1]", "seeds = [3]"))
+    results = []
+    for extra, sub in ((["--workers", "1"], "a"), (["--ray", "local"], "b")):
+        out = tmp_path / sub
+        assert cli.main(["run", str(suite), "--out", str(out), "--no-figures", *extra]) == 0
+        (run,) = run_dirs(out)
+        rows = json.loads((run / "results.json").read_text(encoding="utf-8"))["results"]
+        results.append({(r["scenario"], r["controller"], r["seed"]): (r["cost"], r["chattering_energy"]) for r in rows})
+    assert results[0] == results[1] and len(results[0]) == 5 + 4

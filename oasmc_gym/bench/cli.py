@@ -115,7 +115,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     bar = _progress(len(todo), suite.name)
     interrupted = False
     try:
-        for res in run_cells(todo, workers=args.workers,
+        for res in run_cells(todo, workers=args.workers, ray_address=args.ray,
                              keep_trace=lambda c: c.seed == first_seed[(c.scenario.name, c.controller)]):
             if res.row is None:
                 log.append(res.cell_key, {"error": res.error})
@@ -170,6 +170,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--out", default="runs", help="parent folder of run folders (default: runs)")
     run.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     run.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")
+    run.add_argument("--ray", default=None, metavar="ADDRESS",
+                     help="run one Ray task per cell on the cluster at ADDRESS ('local': a Ray instance here)")
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--print-report", action="store_true", help="print report.md when done")
     sub.add_parser("list", help="list the built-in suites")

@@ -165,13 +165,48 @@ def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
     return run_cell_safe(*args)
 
 
+def _run_cells_ray(cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str) -> Iterator[CellResult]:
+    """One Ray task per cell; ``address="local"`` starts a Ray instance on this machine.
+
+    (Ray's old ``local_mode`` is gone from current Ray; a local instance is the
+    same code path as a cluster, with workers on this machine.)
+    """
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("--ray needs Ray: pip install 'oasmc-gym[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=None if address == "local" else address, include_dashboard=False,
+                 log_to_driver=False, configure_logging=False)
+    try:
+        task = ray.remote(num_cpus=1)(_run_indexed)
+        pending = {task.remote((c, keep_trace(c))): c for c in cells}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            cell = pending.pop(done[0])
+            try:
+                yield ray.get(done[0])
+            except Exception as exc:  # noqa: BLE001 - a task or its worker died
+                yield CellResult(cell.key, None, None, f"{type(exc).__name__}: {exc}")
+    finally:
+        if started:
+            ray.shutdown()
+
+
 def run_cells(
     cells: list[Cell],
     *,
     workers: int | None = None,
     keep_trace: Callable[[Cell], bool] = lambda c: False,
+    ray_address: str | None = None,
 ) -> Iterator[CellResult]:
-    """Run cells, yielding results as they finish (in parallel processes when ``workers > 1``)."""
+    """Run cells, yielding results as they finish: in parallel processes when
+    ``workers > 1``, or as Ray tasks when ``ray_address`` is given (an address or
+    ``"local"``). Every cell is deterministic, so all ways give the same rows."""
+    if ray_address is not None:
+        yield from _run_cells_ray(cells, keep_trace, ray_address)
+        return
     if workers is None:
         workers = os.cpu_count() or 1
     if workers <= 1 or len(cells) <= 1:
