@@ -7,8 +7,7 @@ import math
 import numpy as np
 import pytest
 
-pytest.importorskip("stable_baselines3")  # the `rl` extra; the test extra always installs it
-
+# The `rl` extra; the test extra always installs it, so a missing SB3 fails here (never a skip).
 import torch  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
