@@ -221,3 +221,47 @@ def test_ray_local_gives_the_same_results_as_local_processes(tmp_path):
         rows = json.loads((run / "results.json").read_text(encoding="utf-8"))["results"]
         results.append({(r["scenario"], r["controller"], r["seed"]): (r["cost"], r["chattering_energy"]) for r in rows})
     assert results[0] == results[1] and len(results[0]) == 5 + 4
+
+
+SLOW = """
+[suite]
+name = "slow"
+[[scenario]]
+name = "pend"
+env = "OasmcPendulum-v0"
+dt = 0.001
+horizon = 300.0
+seeds = [0, 1, 2, 3]
+controllers = ["lqr", "smc", "oasmc"]
+"""
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, workers):
+    """SIGINT (Ctrl-C) mid-run exits with 130 and leaves complete files for what finished;
+    --resume then runs only the missing cells, so the union is the full suite."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    suite = write(tmp_path, SLOW)
+    out = tmp_path / "runs"
+    cmd = [sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--out", str(out), "--workers", workers,
+           "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(out.glob("*/results.jsonl")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    (run,) = run_dirs(out)
+    first = ResultLog(run / "results.jsonl").read()
+    assert 1 <= len(first) < 12 and all("cost" in r for r in first)
+    assert "Incomplete run" in (run / "report.md").read_text(encoding="utf-8")
+    assert "--resume" in err
+    assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    rows = ResultLog(run / "results.jsonl").read()
+    assert len(rows) == 12 and len({r["cell"] for r in rows}) == 12
+    assert [r["cell"] for r in rows[: len(first)]] == [r["cell"] for r in first]
