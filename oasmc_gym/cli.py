@@ -1,8 +1,10 @@
-"""The ``oasmc-gym`` command: a closed-loop demo of the paper's scenarios.
+"""The ``oasmc-gym`` command: the paper's scenarios at a glance, and animations for lectures.
 
-``oasmc-gym`` (or ``oasmc-gym demo``) runs every reference controller, and
-the zero-input baseline, on the paper's two scenarios at 1 kHz and prints one
-table per plant. The full benchmark (PPO included) builds on this.
+* ``oasmc-gym`` (or ``oasmc-gym table``) runs every reference controller and the
+  zero-input baseline on the paper's two scenarios at 1 kHz and prints one table
+  per plant (the full benchmark is ``oasmc-bench``).
+* ``oasmc-gym demo --env OasmcCartPole-v0 --controller oasmc`` shows the closed
+  loop in a window (pygame), or writes it with ``--out demo.gif`` / ``demo.mp4``.
 """
 
 from __future__ import annotations
@@ -81,17 +83,72 @@ def demo(env_ids: Sequence[str], controllers: Sequence[str], dt: float, out: obj
     )
 
 
+def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: int = 30) -> str | None:
+    """Run one controller on the paper's scenario and show it (pygame window) or write ``out`` (.gif or .mp4)."""
+    state, horizon, _ = SCENARIOS[env_id]
+    seconds = horizon if seconds <= 0 else seconds
+    dt = 0.01
+    mode = "rgb_array" if out else "human"
+    env = gym.make(env_id, dt=dt, render_mode=mode, max_episode_steps=int(round(seconds / dt)))
+    if mode == "human":
+        env.unwrapped.metadata["render_fps"] = fps
+    ctrl = CONTROLLERS[controller].from_env(env)
+    obs, _ = env.reset(seed=0, options={"state": list(state)})
+    every = max(1, round(1.0 / (dt * fps)))
+    frames = []
+    k = 0
+    done = False
+    while not done:
+        action, _ = ctrl.predict(obs)
+        obs, _, terminated, truncated, _ = env.step(action)
+        done = terminated or truncated
+        if out and k % every == 0:
+            frames.append(env.render())
+        k += 1
+    env.close()
+    if not out:
+        return None
+    if out.endswith(".gif"):
+        from PIL import Image
+
+        images = [Image.fromarray(f) for f in frames]
+        images[0].save(out, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    elif out.endswith(".mp4"):
+        try:
+            from moviepy import ImageSequenceClip
+        except ImportError as exc:
+            raise SystemExit("writing .mp4 needs moviepy: pip install 'oasmc-gym[render]'") from exc
+        ImageSequenceClip(frames, fps=fps).write_videofile(out, logger=None)
+    else:
+        raise SystemExit(f"--out must end in .gif or .mp4, got {out!r}")
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="oasmc-gym", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="oasmc-gym", description=__doc__.split("\n\n")[0],
+        epilog="Without a command: the table of every controller on the paper's scenarios (see `table`).")
     sub = parser.add_subparsers(dest="command")
-    d = sub.add_parser("demo", help="closed-loop demo of the paper's scenarios (the default)")
-    for p in (parser, d):
-        p.add_argument("--env", choices=[*SCENARIOS, "all"], default="all")
-        p.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all")
-        p.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+    t = sub.add_parser("table", help="every controller on the paper's scenarios, one table per plant (the default)")
+    t.add_argument("--env", choices=[*SCENARIOS, "all"], default="all")
+    t.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all")
+    t.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+    d = sub.add_parser("demo", help="animate one controller on the paper's scenario (window, or --out .gif/.mp4)")
+    d.add_argument("--env", choices=list(SCENARIOS), default="OasmcCartPole-v0")
+    d.add_argument("--controller", choices=list(CONTROLLERS), default="oasmc")
+    d.add_argument("--out", default=None, help="write an animation (.gif or .mp4) instead of opening a window")
+    d.add_argument("--seconds", type=float, default=0.0, help="length (default: the scenario's horizon)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("table", "demo", "-h", "--help"):
+        argv = ["table", *argv]
     args = parser.parse_args(argv)
+    if args.command == "demo":
+        written = animate(args.env, args.controller, args.out, args.seconds)
+        if written:
+            print(written)
+        return 0
     if not (args.dt > 0 and math.isfinite(args.dt)):
-        parser.error(f"--dt must be > 0, got {args.dt}")
+        t.error(f"--dt must be > 0, got {args.dt}")
     envs = list(SCENARIOS) if args.env == "all" else [args.env]
     ctrls = list(CONTROLLERS) if args.controller == "all" else [args.controller]
     demo(envs, ctrls, args.dt)

@@ -59,7 +59,7 @@ class OasmcVectorEnv(VectorEnv):
 
     env_cls: ClassVar[type[OasmcEnv]]
     metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": [],
+        "render_modes": ["rgb_array"],
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }
 
@@ -95,6 +95,8 @@ class OasmcVectorEnv(VectorEnv):
         if per_env_kwargs is not None:
             if isinstance(per_env_kwargs, Mapping) or len(per_env_kwargs) != num_envs:
                 raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'")
         envs = []
         for i in range(num_envs):
             extra = dict(per_env_kwargs[i]) if per_env_kwargs is not None else {}
@@ -202,11 +204,17 @@ class OasmcVectorEnv(VectorEnv):
             info["_final_info"] = fmask
         return obs, rew, term, trunc, info
 
-    def render(self) -> tuple[Any, ...] | None:
-        """No renderer yet (``metadata["render_modes"]`` is empty)."""
+    def render(self) -> tuple[NDArray[np.uint8], ...] | None:
+        """``rgb_array``: one frame per sub-env (as Gymnasium's vector envs return them)."""
         if self.render_mode is None:
             return None
-        raise NotImplementedError(f"render_mode={self.render_mode!r} is not supported: no renderer yet")
+        t = self._template
+        bound = t._core.disturbance_bound()
+        d_scale = bound if bound is not None and bound > 0 else 1.0
+        return tuple(
+            self._batch.render(i, t.render_width, t.render_height, d_scale, **t._render_kwargs())
+            for i in range(self.num_envs)
+        )
 
     # -- extras -------------------------------------------------------------
     @property

@@ -13,6 +13,7 @@
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
 //! | [`batch`] | N envs stepped together, Gymnasium vector semantics, optional threads |
+//! | [`render`] | anti-aliased RGB frames of both plants (tiny-skia) |
 //! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
 //! | [`control`] | LQR (CARE, DARE), SMC and OASMC |
@@ -26,6 +27,7 @@ pub mod error;
 pub mod integrate;
 pub mod plant;
 pub mod reference;
+pub mod render;
 pub mod rollout;
 
 #[cfg(feature = "python")]

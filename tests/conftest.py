@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
+# Headless test machines: SDL (pygame, used by render_mode="human" and by gymnasium's
+# env checker, which tries every render mode) must not probe for a real display.
+# Without this, SDL's display probing followed by torch importing triton segfaults
+# the process (gymnasium's own CartPole-v1 does the same); see the project's notes.
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
 import math
 
 import gymnasium as gym

@@ -327,17 +327,3 @@ def test_model_accessors_reject_bad_input(env_id, make):
     assert mentions(str(err.value), "t")
     with pytest.raises(TypeError):
         env.disturbance_at("1.0")
-
-
-@pytest.mark.parametrize("env_id", ["OasmcPendulum-v0", "OasmcCartPole-v0"])
-def test_unsupported_render_mode_is_accepted_but_render_refuses(env_id):
-    """Like classic control, an unsupported render_mode is stored (SB3's make_vec_env passes
-    "rgb_array") and only render() raises, naming the mode; the env still steps."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # gymnasium.make warns that the mode is not in metadata
-        env = gym.make(env_id, render_mode="rgb_array")
-    env.reset(seed=0)
-    with pytest.raises(NotImplementedError, match="rgb_array"):
-        env.unwrapped.render()
-    obs, *_ = env.step(np.zeros(1, dtype=np.float32))
-    assert obs in env.observation_space

@@ -71,7 +71,10 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     controllers use (``env.unwrapped.linearize(x, u)`` and friends).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": [], "render_fps": 100}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
+    #: Frame size of ``render()`` (pixels), as Gymnasium's classic control.
+    render_width: ClassVar[int] = 600
+    render_height: ClassVar[int] = 400
     plant: ClassVar[str]
     #: The default time limit of the registered id (steps); also the horizon of
     #: the remaining-horizon fall penalty unless ``horizon_steps`` is given.
@@ -104,12 +107,14 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         input_name: str,
     ) -> None:
         n = len(self.state_names_default)
-        if render_mode is not None and not isinstance(render_mode, str):
-            raise TypeError(f"render_mode must be None or a string, got {type(render_mode).__name__}")
-        # Like Gymnasium's classic-control envs, an unsupported mode is stored
-        # (gymnasium.make warns about it) and only `render()` complains: SB3's
-        # make_vec_env asks every env for render_mode="rgb_array".
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode={render_mode!r} is not supported: expected None or one of {self.metadata['render_modes']}"
+            )
         self.render_mode = render_mode
+        self._last_ud = (0.0, 0.0, 0.0)  # u, d, t of the last step, for frames
+        self._window: Any = None
+        self._clock: Any = None
         if isinstance(fall_penalty, str):
             if fall_penalty != "auto":
                 raise ValueError(f"fall_penalty must be 'auto' or a number >= 0, got {fall_penalty!r}")
@@ -210,13 +215,22 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 low = _as_vector(options["low"], n, "options['low']")
             if options.get("high") is not None:
                 high = _as_vector(options["high"], n, "options['high']")
-        return self._core.reset(state=state, low=low, high=high)
+        obs, info = self._core.reset(state=state, low=low, high=high)
+        if self.render_mode is not None:
+            self._last_ud = (0.0, info["d"], 0.0)
+            if self.render_mode == "human":
+                self.render()
+        return obs, info
 
     def step(
         self, action: ArrayLike
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Apply ``action`` (in [-1, 1], clipped; scaled by the actuator limit) for one control period."""
         obs, reward, terminated, info = self._core.step(action)
+        if self.render_mode is not None:
+            self._last_ud = (info["u"], info["d"], info["t"])
+            if self.render_mode == "human":
+                self.render()
         return obs, reward, terminated, False, info
 
     # -- the nominal model, for controllers ------------------------------------
@@ -295,15 +309,52 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         """The disturbance terms as spec dicts."""
         return self._core.disturbance
 
-    def render(self) -> None:
-        """No renderer yet: ``metadata["render_modes"]`` is empty."""
-        if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; oasmc-gym has no renderer yet")
-            return None
-        raise NotImplementedError(
-            f"render_mode={self.render_mode!r} is not supported: oasmc-gym has no renderer yet "
-            f"(supported modes: {self.metadata['render_modes']})"
+    def _frame(self) -> NDArray[np.uint8]:
+        u, d, t = self._last_ud
+        bound = self._core.disturbance_bound()
+        d_scale = bound if bound is not None and bound > 0 else 1.0
+        return self._core.render(
+            self.render_width, self.render_height, u, d, d_scale, t, **self._render_kwargs()
         )
+
+    def _render_kwargs(self) -> dict[str, float]:
+        return {}
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: the current frame, (render_height, render_width, 3) uint8.
+        ``human``: draws the frame in a pygame window at ``metadata["render_fps"]``."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                "You are calling render method without specifying any render mode. "
+                f'You can specify the render_mode at initialization, e.g. gym.make("{self.spec.id if self.spec else type(self).__name__}", render_mode="rgb_array")'
+            )
+            return None
+        frame = self._frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        try:
+            import pygame
+        except ImportError as exc:
+            raise ImportError("render_mode='human' needs pygame: pip install 'oasmc-gym[render]'") from exc
+        if self._window is None:
+            pygame.display.init()  # the display only: no audio device needed
+            self._window = pygame.display.set_mode((self.render_width, self.render_height))
+            pygame.display.set_caption(type(self).__name__)
+            self._clock = pygame.time.Clock()
+        surface = pygame.surfarray.make_surface(np.transpose(frame, (1, 0, 2)))
+        self._window.blit(surface, (0, 0))
+        pygame.event.pump()
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        """Closes the pygame window, if one is open."""
+        if self._window is not None:
+            import pygame
+
+            pygame.display.quit()
+            self._window = None
 
 
 #: The largest limit whose doubled observation bound still fits in float32.

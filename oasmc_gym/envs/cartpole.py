@@ -162,6 +162,7 @@ class OasmcCartPoleEnv(OasmcEnv):
         if not isinstance(model, str):
             raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
         speed = positive_limit("max_speed", max_speed)
+        self._x_threshold = positive_limit("x_threshold", x_threshold)
         lim = [positive_limit("x_threshold", x_threshold), speed, positive_limit("theta_threshold", theta_threshold), speed]
         super().__init__(
             params={"g": g, "M": M, "m": m, "L": L},
@@ -185,6 +186,9 @@ class OasmcCartPoleEnv(OasmcEnv):
             render_mode=render_mode,
             input_name="max_force",
         )
+
+    def _render_kwargs(self) -> dict[str, float]:
+        return {"x_threshold": self._x_threshold}
 
     @property
     def max_force(self) -> float:

@@ -669,6 +669,57 @@ impl PyEnvCore {
         })
     }
 
+    /// An RGB frame (height, width, 3) uint8 of the current true state, with
+    /// arrows for the input `u` (full length at the actuator limit) and the
+    /// disturbance `d` (full length at `d_scale`), and the time `t`.
+    #[pyo3(signature = (width, height, u, d, d_scale, t, x_threshold=10.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        width: u32,
+        height: u32,
+        u: f64,
+        d: f64,
+        d_scale: f64,
+        t: f64,
+        x_threshold: f64,
+    ) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
+        let (rgb, w, h) = match &self.inner {
+            AnyEnv::Pendulum(e) => {
+                let o = crate::render::Overlay {
+                    u,
+                    u_max: e.config().max_input,
+                    d,
+                    d_scale,
+                    t,
+                };
+                (
+                    crate::render::render_pendulum(e.plant(), &e.state(), &o, width, height)?,
+                    width,
+                    height,
+                )
+            }
+            AnyEnv::CartPole(e) => {
+                let o = crate::render::Overlay {
+                    u,
+                    u_max: e.config().max_input,
+                    d,
+                    d_scale,
+                    t,
+                };
+                (
+                    crate::render::render_cartpole(e.plant(), &e.state(), &o, x_threshold, width, height)?,
+                    width,
+                    height,
+                )
+            }
+        };
+        numpy::ndarray::Array3::from_shape_vec((h as usize, w as usize, 3), rgb)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyValueError::new_err(e.to_string()))
+    }
+
     /// The whole core (config, plant, state, RNG) as bytes.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let bytes = with_env!(self, e => e.to_bytes())?;

@@ -244,6 +244,30 @@ fn reset_impl<'py, P: Plant<N>, const N: usize>(
     Ok((arr2_f32(py, n, N, obs)?, info))
 }
 
+fn overlay_of<P: Plant<N>, const N: usize>(
+    last: Option<&SubStep<N>>,
+    u_max: f64,
+    d_scale: f64,
+    env: &crate::episode::Env<P, N>,
+) -> crate::render::Overlay {
+    match last {
+        Some(s) => crate::render::Overlay {
+            u: s.u,
+            u_max,
+            d: s.d,
+            d_scale,
+            t: s.t,
+        },
+        None => crate::render::Overlay {
+            u: 0.0,
+            u_max,
+            d: env.disturbance_at(0.0),
+            d_scale,
+            t: env.time(),
+        },
+    }
+}
+
 fn check_action_shape(shape: &[usize], n: usize) -> PyResult<()> {
     if shape == [n] || shape == [n, 1] {
         Ok(())
@@ -415,6 +439,39 @@ impl PyBatchCore {
                 step_outputs(py, b.last_step())
             }
         }
+    }
+
+    /// An RGB frame of sub-env `i` (see `EnvCore.render`), with the input and
+    /// disturbance of its last step.
+    #[pyo3(signature = (i, width, height, d_scale, x_threshold=10.0))]
+    fn render<'py>(
+        &self,
+        py: Python<'py>,
+        i: usize,
+        width: u32,
+        height: u32,
+        d_scale: f64,
+        x_threshold: f64,
+    ) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
+        let n = self.num_envs();
+        if i >= n {
+            return Err(Error::param("i", i, format!("must be < {n}")).into());
+        }
+        let rgb = match &self.inner {
+            AnyBatch::Pendulum(b) => {
+                let e = &b.envs()[i];
+                let o = overlay_of(b.last_step().get(i), e.config().max_input, d_scale, e);
+                crate::render::render_pendulum(e.plant(), &e.state(), &o, width, height)?
+            }
+            AnyBatch::CartPole(b) => {
+                let e = &b.envs()[i];
+                let o = overlay_of(b.last_step().get(i), e.config().max_input, d_scale, e);
+                crate::render::render_cartpole(e.plant(), &e.state(), &o, x_threshold, width, height)?
+            }
+        };
+        numpy::ndarray::Array3::from_shape_vec((height as usize, width as usize, 3), rgb)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyValueError::new_err(e.to_string()))
     }
 
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
