@@ -137,3 +137,13 @@ def test_demo_command_writes_a_gif(tmp_path, monkeypatch):
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     assert cli.main(["demo", "--env", "OasmcCartPole-v0", "--controller", "lqr", "--seconds", "0.2"]) == 0
     assert os.environ["SDL_VIDEODRIVER"] == "dummy"
+
+
+def test_missing_pygame_names_the_extra(monkeypatch):
+    """Without pygame, human rendering raises an ImportError that names the `render` extra."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "pygame", None)  # makes `import pygame` fail
+    env = oasmc_gym.OasmcPendulumEnv(render_mode="human")
+    with pytest.raises(ImportError, match=r"oasmc-gym\[render\]"):
+        env.reset(seed=0)
