@@ -90,9 +90,8 @@ def solve_care(
     iterations). Raises ValueError for wrong shapes, non-finite entries, R not
     positive definite, Q not positive semidefinite, or an unstabilizable (A, B).
     """
-    if full:
-        return RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), False))
-    return _core.solve_care(*_abqr(A, B, Q, R))
+    sol = RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), False))
+    return sol if full else sol.P
 
 
 def solve_dare(
@@ -102,19 +101,18 @@ def solve_dare(
 
     Structure-preserving doubling refined by Hewer's Newton steps; ``full`` as for :func:`solve_care`.
     """
-    if full:
-        return RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), True))
-    return _core.solve_dare(*_abqr(A, B, Q, R))
+    sol = RiccatiSolution(*_core.solve_riccati(*_abqr(A, B, Q, R), True))
+    return sol if full else sol.P
 
 
 def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
     """Continuous LQR gain K = R⁻¹B'P (eq. 20), for u = −Kx; shape (m, n)."""
-    return _core.lqr_gain(*_abqr(A, B, Q, R))
+    return solve_care(A, B, Q, R, full=True).K
 
 
 def dlqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
     """Discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k]; shape (m, n)."""
-    return _core.dlqr_gain(*_abqr(A, B, Q, R))
+    return solve_dare(A, B, Q, R, full=True).K
 
 
 def _oasmc_env(env: Any) -> OasmcEnv:

@@ -58,68 +58,9 @@ fn dmatrix_to_py<'py>(py: Python<'py>, m: &DMatrix<f64>) -> Bound<'py, PyArray2<
     Array2::from_shape_fn((m.nrows(), m.ncols()), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
-type Mats<'py> = (
-    PyReadonlyArray2<'py, f64>,
-    PyReadonlyArray2<'py, f64>,
-    PyReadonlyArray2<'py, f64>,
-    PyReadonlyArray2<'py, f64>,
-);
-
-fn riccati<'py>(
-    py: Python<'py>,
-    (a, b, q, r): Mats<'py>,
-    f: impl Fn(&DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>, &DMatrix<f64>) -> Result<DMatrix<f64>, lqr::LqrError>
-        + Send
-        + Sync,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    let (a, b, q, r) = (to_dmatrix(&a), to_dmatrix(&b), to_dmatrix(&q), to_dmatrix(&r));
-    let out = py.detach(|| f(&a, &b, &q, &r)).map_err(lqr_err)?;
-    Ok(dmatrix_to_py(py, &out))
-}
-
-/// The stabilizing solution P of the continuous algebraic Riccati equation
-/// A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
-#[pyfunction]
-#[pyo3(name = "solve_care")]
-pub fn solve_care<'py>(
-    py: Python<'py>,
-    a: PyReadonlyArray2<'py, f64>,
-    b: PyReadonlyArray2<'py, f64>,
-    q: PyReadonlyArray2<'py, f64>,
-    r: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    riccati(py, (a, b, q, r), |a, b, q, r| {
-        lqr::solve_care(a, b, q, r).map(|s| s.p)
-    })
-}
-
-/// The stabilizing solution P of the discrete algebraic Riccati equation.
-#[pyfunction]
-pub fn solve_dare<'py>(
-    py: Python<'py>,
-    a: PyReadonlyArray2<'py, f64>,
-    b: PyReadonlyArray2<'py, f64>,
-    q: PyReadonlyArray2<'py, f64>,
-    r: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    riccati(py, (a, b, q, r), |a, b, q, r| {
-        lqr::solve_dare(a, b, q, r).map(|s| s.p)
-    })
-}
-
-/// The continuous LQR gain K = R⁻¹B'P (eq. 20), for u = −Kx.
-#[pyfunction]
-pub fn lqr_gain<'py>(
-    py: Python<'py>,
-    a: PyReadonlyArray2<'py, f64>,
-    b: PyReadonlyArray2<'py, f64>,
-    q: PyReadonlyArray2<'py, f64>,
-    r: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    riccati(py, (a, b, q, r), lqr::lqr_gain)
-}
-
-/// `(P, K, residual, iterations)` of the CARE (`discrete=False`) or the DARE.
+/// `(P, K, residual, iterations)` of the CARE (`discrete=False`, eq. 21, with
+/// K = R⁻¹B'P of eq. 20) or of the DARE (K = (R + B'PB)⁻¹B'PA). The Python
+/// functions `solve_care`, `solve_dare`, `lqr_gain` and `dlqr_gain` are built on it.
 #[pyfunction]
 #[pyo3(signature = (a, b, q, r, discrete=false))]
 #[allow(clippy::type_complexity)]
@@ -147,18 +88,6 @@ pub fn solve_riccati<'py>(
         sol.residual,
         sol.iterations,
     ))
-}
-
-/// The discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k].
-#[pyfunction]
-pub fn dlqr_gain<'py>(
-    py: Python<'py>,
-    a: PyReadonlyArray2<'py, f64>,
-    b: PyReadonlyArray2<'py, f64>,
-    q: PyReadonlyArray2<'py, f64>,
-    r: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyArray2<f64>>> {
-    riccati(py, (a, b, q, r), lqr::dlqr_gain)
 }
 
 fn diag_dict<'py>(py: Python<'py>, st: &ControllerState, dt: f64) -> PyResult<Bound<'py, PyDict>> {

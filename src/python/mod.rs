@@ -26,10 +26,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<env::PyEnvCore>()?;
     m.add_class::<control::PyControllerCore>()?;
     m.add_class::<vector::PyBatchCore>()?;
-    m.add_function(wrap_pyfunction!(control::solve_care, m)?)?;
-    m.add_function(wrap_pyfunction!(control::solve_dare, m)?)?;
-    m.add_function(wrap_pyfunction!(control::lqr_gain, m)?)?;
-    m.add_function(wrap_pyfunction!(control::dlqr_gain, m)?)?;
     m.add_function(wrap_pyfunction!(control::solve_riccati, m)?)?;
     m.add("DISTURBANCE_KINDS", DISTURBANCE_KINDS.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
