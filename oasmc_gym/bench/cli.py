@@ -156,7 +156,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from oasmc_gym.bench.ppo import train
 
     res = train(args.env, seed=args.seed, total_timesteps=args.timesteps, out_dir=args.out, progress_bar=True)
-    print(res)
+    print(f"model: {res.model_path}\nbest checkpoint: {res.best_model_path}\n"
+          f"learning curve: {res.learning_curve_csv}")
     return 0
 
 

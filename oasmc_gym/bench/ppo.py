@@ -34,7 +34,6 @@ import math
 import os
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from importlib import resources
@@ -46,6 +45,14 @@ from numpy.typing import ArrayLike, NDArray
 
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    try:
+        import tomli as tomllib
+    except ImportError as exc:
+        raise ImportError("oasmc_gym.bench.ppo on Python 3.10 needs tomli: pip install tomli") from exc
 
 try:
     import torch
@@ -73,6 +80,10 @@ __all__ = [
     "shipped_policy_paths",
     "evaluate",
     "summarize",
+    "train_all",
+    "compare",
+    "ship",
+    "TEST_SEEDS",
 ]
 
 #: The env ids with a PPO baseline.
@@ -87,7 +98,7 @@ _VECTOR: dict[str, type[OasmcVectorEnv]] = {
     "OasmcCartPole-v0": OasmcCartPoleVectorEnv,
 }
 
-#: Keys of a hyperparameter table that are not PPO/VecNormalize/env settings.
+#: ``policy.activation_fn`` names.
 _ACTIVATIONS: dict[str, type[torch.nn.Module]] = {
     "tanh": torch.nn.Tanh,
     "relu": torch.nn.ReLU,
@@ -619,7 +630,7 @@ class _CurveCallback(BaseCallback):
         row["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
         row["train_ep_len_mean"] = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
         std = getattr(self.model.policy, "log_std", None)
-        row["action_std"] = float(torch.exp(std).mean()) if std is not None else float("nan")
+        row["action_std"] = float(torch.exp(std.detach()).mean()) if std is not None else float("nan")
         self.rows.append(row)
         if row["mean_cost"] < self.best_cost:
             self.best_cost = row["mean_cost"]
@@ -743,6 +754,113 @@ def train(
 
 
 # --------------------------------------------------------------------------
+# All seeds, selection and shipping
+# --------------------------------------------------------------------------
+#: The reported test episodes: disjoint from training (seeds 0..) and validation (10000..) seeds.
+TEST_SEEDS: tuple[int, ...] = tuple(range(20_000, 20_020))
+
+
+def _train_job(job: tuple[str, int, str, int | None]) -> dict[str, Any]:
+    env_id, seed, out, timesteps = job
+    res = train(env_id, seed, timesteps, out, verbose=1 if os.environ.get("OASMC_PPO_VERBOSE") else 0)
+    return {k: v for k, v in res.to_json().items() if k != "hyperparams"}
+
+
+def train_all(
+    out_root: str | os.PathLike[str],
+    env_ids: Sequence[str] = ENV_IDS,
+    seeds: Sequence[int] | None = None,
+    workers: int = 2,
+    total_timesteps: int | None = None,
+) -> list[dict[str, Any]]:
+    """Train every (env, seed) of the hyperparameter file in ``workers`` processes (one torch thread each).
+
+    Runs go to ``out_root/<env_id>_seed<seed>``; longest jobs start first. Returns the
+    :class:`TrainResult` summaries.
+    """
+    import multiprocessing as mp
+
+    root = Path(out_root)
+    jobs: list[tuple[str, int, str, int | None]] = []
+    for env_id in env_ids:
+        hp = load_hyperparams(env_id)
+        for seed in seeds if seeds is not None else hp["seeds"]:
+            jobs.append((_key(env_id), int(seed), str(root / f"{_key(env_id)}_seed{seed}"), total_timesteps))
+    jobs.sort(key=lambda j: -(j[3] or int(load_hyperparams(j[0])["total_timesteps"])))
+    if workers <= 1:
+        return [_train_job(j) for j in jobs]
+    with mp.get_context("spawn").Pool(workers, maxtasksperchild=1) as pool:
+        return pool.map(_train_job, jobs, chunksize=1)
+
+
+def compare(
+    env_id: str,
+    policies: Mapping[str, Any],
+    seeds: Sequence[int] = TEST_SEEDS,
+    paper_state: Sequence[float] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Mean cost etc. of each policy on ``seeds`` (plus the paper's start if given), LQR and zero input included."""
+    from oasmc_gym.control import LQR, ZeroInput
+
+    env = gym.make(_key(env_id))
+    allp: dict[str, Any] = {"lqr": LQR.from_env(env), "zero": ZeroInput.from_env(env), **policies}
+    out: dict[str, dict[str, Any]] = {}
+    for name, pol in allp.items():
+        row: dict[str, Any] = summarize(evaluate(pol, env_id, list(seeds)))
+        if paper_state is not None:
+            r = evaluate(pol, env_id, [seeds[0]], states=list(paper_state))[0]
+            row.update(paper_cost=r.cost, paper_fell=r.terminated, paper_final_state=list(r.final_state))
+        out[name] = row
+    return out
+
+
+def ship(out_root: str | os.PathLike[str], env_ids: Sequence[str] = ENV_IDS) -> dict[str, Any]:
+    """Pick, per env, the run whose best checkpoint has the lowest *validation* cost, copy it to
+    ``oasmc_gym/bench/policies/`` (``<env_id>.zip`` + ``<env_id>_vecnormalize.pkl``), score every
+    seed's best and final model beside LQR and zero input on :data:`TEST_SEEDS`, and write
+    ``policies/training_summary.json``."""
+    import shutil
+
+    root = Path(out_root)
+    dest = Path(str(resources.files("oasmc_gym.bench").joinpath(POLICY_DIR)))
+    dest.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"test_seeds": list(TEST_SEEDS)}
+    for env_id in env_ids:
+        key = _key(env_id)
+        runs = []
+        for d in sorted(root.glob(f"{key}_seed*")):
+            info = json.loads((d / "train_info.json").read_text())
+            runs.append((d, info))
+        if not runs:
+            raise FileNotFoundError(f"no finished runs of {key} in {root}")
+        best_dir, best_info = min(runs, key=lambda r: r[1]["best_mean_cost"])
+        shutil.copyfile(best_dir / "best_model.zip", dest / f"{key}.zip")
+        shutil.copyfile(best_dir / "best_vecnormalize.pkl", dest / f"{key}_vecnormalize.pkl")
+        for d, info in runs:
+            shutil.copyfile(d / "learning_curve.csv", dest / f"{key}_seed{info['seed']}_learning_curve.csv")
+        pols: dict[str, Any] = {}
+        for d, info in runs:
+            pols[f"ppo_seed{info['seed']}_best"] = load_policy(key, d / "best_model.zip")
+            pols[f"ppo_seed{info['seed']}_final"] = load_policy(key, d / "model.zip")
+        pols["ppo_shipped"] = load_policy(key)
+        ev = load_hyperparams(key).get("eval", {})
+        paper = dict(ev.get("states", {})).get("paper")
+        summary[key] = {
+            "shipped_from": {"run": best_dir.name, "timesteps": best_info["best_timesteps"],
+                             "validation_cost": best_info["best_mean_cost"]},
+            "runs": [
+                {"seed": info["seed"], "wall_time_s": info["wall_time_s"], "total_timesteps": info["total_timesteps"],
+                 "best_timesteps": info["best_timesteps"], "best_validation_cost": info["best_mean_cost"]}
+                for _, info in runs
+            ],
+            "test": compare(key, pols, TEST_SEEDS, paper),
+            "file_sizes": {p.name: p.stat().st_size for p in (dest / f"{key}.zip", dest / f"{key}_vecnormalize.pkl")},
+        }
+    (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    return summary
+
+
+# --------------------------------------------------------------------------
 # Command line
 # --------------------------------------------------------------------------
 def _parse_seeds(text: str) -> list[int]:
@@ -770,6 +888,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     t.add_argument("--out", default=None)
     t.add_argument("--checkpoint-every", type=int, default=None)
     t.add_argument("--set", action="append", default=[], type=_parse_override, metavar="KEY=TOML_VALUE")
+    a = sub.add_parser("train-all", help="train every env and seed of the hyperparameter file, then ship")
+    a.add_argument("--out", default="ppo_runs")
+    a.add_argument("--workers", type=int, default=2)
+    a.add_argument("--env", action="append", default=None, help="env id (repeatable; default: both)")
+    a.add_argument("--no-ship", action="store_true")
+    sp = sub.add_parser("ship", help="copy the best runs of --out into oasmc_gym/bench/policies and score them")
+    sp.add_argument("--out", default="ppo_runs")
+    sp.add_argument("--env", action="append", default=None)
     e = sub.add_parser("evaluate", help="evaluate a policy beside LQR and zero input")
     e.add_argument("env_id")
     e.add_argument("--path", default=None, help="model .zip or training directory (default: the shipped policy)")
@@ -787,6 +913,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             verbose=1 if os.environ.get("OASMC_PPO_VERBOSE") else 0,
         )
         print(json.dumps({k: v for k, v in res.to_json().items() if k not in ("learning_curve", "hyperparams")}, indent=1))
+        return 0
+    if args.cmd in ("train-all", "ship"):
+        envs = args.env or list(ENV_IDS)
+        if args.cmd == "train-all":
+            t0 = time.time()
+            train_all(args.out, envs, workers=args.workers)
+            print(f"trained in {time.time() - t0:.1f} s wall", flush=True)
+            if args.no_ship:
+                return 0
+        print(json.dumps(ship(args.out, envs), indent=1, default=str))
         return 0
     from oasmc_gym.control import LQR, ZeroInput
 

@@ -8,6 +8,7 @@ the sliding variable of PPO and LQR is the one of the scenario's SMC surface.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -61,13 +62,19 @@ def cells_of(scenarios: Iterable[Scenario]) -> list[Cell]:
     return [Cell(sc, c, seed) for sc in scenarios for c in sc.controllers for seed in sc.seeds]
 
 
-def _ppo_episode(cell: Cell) -> tuple[dict[str, Any], float]:
+@functools.lru_cache(maxsize=8)
+def _policy(env_id: str, path: str | None) -> Any:
+    """A loaded PPO policy, once per process (loading costs far more than an episode)."""
     from oasmc_gym.bench.ppo import load_policy
 
+    return load_policy(env_id, path)
+
+
+def _ppo_episode(cell: Cell) -> tuple[dict[str, Any], float]:
     sc = cell.scenario
     env = sc.make_env(cell.seed, true_plant=True)
     params = dict(sc.params.get(cell.controller, {}))
-    policy = load_policy(sc.env, params.pop("path", None))
+    policy = _policy(sc.env, params.pop("path", None))
     if params:
         raise ValueError(f"ppo takes only the parameter 'path', got {sorted(params)}")
     surface = SMC.from_env(sc.make_env(cell.seed))
