@@ -265,3 +265,34 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
     rows = ResultLog(run / "results.jsonl").read()
     assert len(rows) == 12 and len({r["cell"] for r in rows}) == 12
     assert [r["cell"] for r in rows[: len(first)]] == [r["cell"] for r in first]
+
+
+def test_end_to_end_with_a_freshly_trained_ppo(tmp_path):
+    """PPO trained for a few thousand steps runs through the benchmark beside the classical controllers:
+    its rows are in the CSV/JSON, the report has a PPO row, and the learning-curve figure is drawn."""
+    from oasmc_gym.bench.ppo import train
+
+    res = train("OasmcPendulum-v0", seed=0, total_timesteps=2048, out_dir=tmp_path / "ppo")
+    text = f"""
+[suite]
+name = "with-ppo"
+[[scenario]]
+name = "pend"
+env = "OasmcPendulum-v0"
+dt = 0.01
+horizon = 2.0
+seeds = [0, 1]
+controllers = ["zero", "lqr", "ppo", "ppo:shipped"]
+[scenario.params.ppo]
+path = "{res.model_path}"
+"""
+    suite = write(tmp_path, text)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1"]) == 0
+    (run,) = run_dirs(out)
+    rows = json.loads((run / "results.json").read_text(encoding="utf-8"))["results"]
+    ppo = [r for r in rows if r["controller"] in ("ppo", "ppo:shipped")]
+    assert len(ppo) == 4 and all(math.isfinite(r["cost"]) for r in ppo)
+    report = (run / "report.md").read_text(encoding="utf-8")
+    assert "| ppo |" in report and "| ppo:shipped |" in report and "Cells that failed" not in report
+    assert (run / "figures" / "ppo_learning_curve__OasmcPendulum-v0.png").is_file()

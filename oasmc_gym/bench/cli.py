@@ -78,6 +78,10 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
                     traces[(r["scenario"], r["controller"])] = {k: z[k] for k in z.files}
         names = {sc.name: sc.make_env().unwrapped.state_names for sc in suite.scenarios}
         files, why = make_figures(run_dir / "figures", traces, rows, names)
+        ppo_envs = sorted({sc.env for sc in suite.scenarios if any(c.startswith("ppo") for c in sc.controllers)})
+        from oasmc_gym.bench.figures import learning_curves
+
+        files += learning_curves(run_dir / "figures", ppo_envs)
         fig_files = [f"figures/{f}" for f in files]
         if why:
             print(f"no figures: {why}", file=sys.stderr)

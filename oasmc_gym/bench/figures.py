@@ -125,3 +125,34 @@ def make_figures(
         ax.legend(fontsize=7)
         files.append(_save(fig, out_dir / f"{base}__chattering_vs_period.png"))
     return files, None
+
+
+def learning_curves(out_dir: Path, env_ids: Sequence[str]) -> list[str]:
+    """The shipped PPO policies' learning curves (validation cost over timesteps, one line per
+    training seed, log scale), one figure per env id whose curves ship with the package."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    from importlib import resources
+
+    root = resources.files("oasmc_gym.bench") / "policies"
+    files = []
+    for env_id in env_ids:
+        curves = sorted(p for p in root.iterdir() if p.name.startswith(f"{env_id}_seed") and p.name.endswith(".csv"))
+        if not curves:
+            continue
+        fig, ax = plt.subplots(figsize=(6, 3.4))
+        for path in curves:
+            data = np.genfromtxt(str(path), delimiter=",", names=True)
+            seed = path.name.split("_seed", 1)[1].split("_", 1)[0]
+            ax.plot(data["timesteps"], data["mean_cost"], label=f"seed {seed}", lw=1.2)
+        ax.set(xlabel="timesteps", ylabel="mean validation cost", yscale="log",
+               title=f"PPO learning curves: {env_id}")
+        ax.legend(fontsize=7)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        files.append(_save(fig, out_dir / f"ppo_learning_curve__{env_id}.png"))
+    return files
