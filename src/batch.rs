@@ -150,6 +150,21 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         })
     }
 
+    /// Checks the invariants that deserialized data may break (non-empty,
+    /// matching bookkeeping, every sub-env's configuration valid).
+    pub fn check(&self) -> Result<()> {
+        let n = self.envs.len();
+        if n == 0 || self.done.len() != n || self.elapsed.len() != n || self.max_episode_steps == Some(0) {
+            return Err(Error::State(
+                "inconsistent batch (sub-env count or bookkeeping)".into(),
+            ));
+        }
+        for e in &self.envs {
+            e.config().validate()?;
+        }
+        Ok(())
+    }
+
     /// Spreads stepping over `threads` worker threads (1: the calling thread only).
     pub fn set_threads(&mut self, threads: usize) -> Result<()> {
         if threads == 0 || threads > 1024 {

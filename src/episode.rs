@@ -29,6 +29,8 @@ use crate::reference::{self, ReferenceSpec};
 /// observation bounds (<= 3.4e38) and the input to its limit, the reward then
 /// cannot overflow.
 pub const MAX_WEIGHT: f64 = 1e100;
+/// The largest actuator limit: `R·u_max²` stays finite with `R <= MAX_WEIGHT`.
+pub const MAX_INPUT: f64 = 1e38;
 /// Shortest control period (s).
 pub const DT_MIN: f64 = 1e-7;
 /// Longest control period (s).
@@ -184,14 +186,27 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
                 format!("must be an integer in [1, {MAX_SUBSTEPS}]"),
             ));
         }
-        positive("max_input", self.max_input)?;
+        if !(self.max_input.is_finite() && self.max_input > 0.0 && self.max_input <= MAX_INPUT) {
+            return Err(Error::param(
+                "max_input",
+                self.max_input,
+                format!("must be in (0, {MAX_INPUT:e}]"),
+            ));
+        }
         positive("R", self.r)?;
+        if self.r > MAX_WEIGHT {
+            return Err(Error::param(
+                "R",
+                self.r,
+                format!("must be in (0, {MAX_WEIGHT:e}]"),
+            ));
+        }
         for (i, &q) in self.q.iter().enumerate() {
-            if !q.is_finite() {
+            if !(q.is_finite() && q.abs() <= MAX_WEIGHT) {
                 return Err(Error::param(
                     format!("Q[{}, {}]", i % N, i / N),
                     q,
-                    "must be finite",
+                    format!("must be finite with |Q_ij| <= {MAX_WEIGHT:e}"),
                 ));
             }
         }
@@ -393,12 +408,16 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
         let mut plant = self.cfg.nominal.clone();
         for (name, lo, hi) in &self.cfg.param_ranges {
-            let v = lo + (hi - lo) * self.rng.random::<f64>();
+            let w = self.rng.random::<f64>();
+            let v = lo * (1.0 - w) + hi * w; // no overflow for extreme (finite) ranges
             plant.set_param(name, v)?;
         }
         let x = match state {
             Some(s) => s,
-            None => SVector::from_fn(|i, _| low[i] + (high[i] - low[i]) * self.rng.random::<f64>()),
+            None => SVector::from_fn(|i, _| {
+                let w = self.rng.random::<f64>();
+                low[i] * (1.0 - w) + high[i] * w
+            }),
         };
         self.plant = plant;
         self.disturbance.reset(&mut self.rng);
@@ -466,7 +485,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             .advance(&self.plant, &self.x, u, t0, cfg.dt, cfg.substeps, &|t| {
                 dist.eval(t)
             });
-        self.k += 1;
+        self.k = self.k.saturating_add(1);
         let dt = cfg.dt;
         self.disturbance.advance(&mut self.rng, dt);
         let diverged = bad_input || !x_new.iter().all(|v| v.is_finite());
@@ -497,6 +516,9 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             FallPenalty::Constant(p) => p,
             FallPenalty::RemainingHorizon => {
                 let remaining = self.cfg.horizon_steps.saturating_sub(self.k) as f64 * self.cfg.dt;
+                if remaining == 0.0 {
+                    return 0.0; // nothing left to lose (and no 0 · ∞)
+                }
                 let e = self.clipped(self.error(&self.x, self.time()));
                 self.cost_rate(&e, self.cfg.max_input) * remaining
             }
@@ -528,6 +550,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     {
         let env: Self = postcard::from_bytes(bytes).map_err(|e| Error::State(e.to_string()))?;
         env.cfg.validate()?;
+        env.plant.validate()?;
         Ok(env)
     }
 }

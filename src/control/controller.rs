@@ -368,7 +368,23 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             let a = DMatrix::from_iterator(N, N, a.iter().copied());
             let b = DMatrix::from_iterator(N, 1, b.iter().copied());
             let k = if params.discrete {
+                // The matrix exponential of a huge ‖A‖·dt takes ever more
+                // squarings and ends in overflow: such a sampled design is
+                // meaningless (the plant is far faster than the control period).
+                let norm = (&a * dt).norm();
+                if !(norm.is_finite() && norm <= 1e3) {
+                    return Err(Error::Design {
+                        what: "the discrete LQR design".into(),
+                        why: format!("‖A‖·dt = {norm:e} is too large for a sampled design (at most 1e3)"),
+                    });
+                }
                 let (ad, bd) = zoh(&a, &b, dt);
+                if ad.iter().chain(bd.iter()).any(|v| !v.is_finite()) {
+                    return Err(Error::Design {
+                        what: "the discrete LQR design".into(),
+                        why: "the zero-order-hold discretization overflowed".into(),
+                    });
+                }
                 lqr::dlqr_gain(&ad, &bd, &q, &r)
             } else {
                 lqr::lqr_gain(&a, &b, &q, &r)
@@ -411,6 +427,28 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             gamma_d,
             paper_factor,
         })
+    }
+
+    /// Checks the invariants that deserialized data may break (λ, bounds,
+    /// dt, the actuator limit, the gain's finiteness).
+    pub fn check(&self) -> Result<()> {
+        let p = &self.params;
+        P::validate_lambda(&p.lam)?;
+        for (name, v) in [("dt", self.dt), ("max_input", self.max_input)] {
+            positive(name, v)?;
+        }
+        if !(p.k1_min <= p.k1_max && p.phi_min <= p.phi_max && p.phi_min > 0.0)
+            || [
+                p.k1, p.phi, p.psi1, p.psi2, p.k1_min, p.k1_max, p.phi_min, p.phi_max,
+            ]
+            .iter()
+            .any(|v| !v.is_finite())
+            || self.gain.iter().any(|v| !v.is_finite())
+            || p.gain.len() != N
+        {
+            return Err(Error::State("inconsistent controller parameters".into()));
+        }
+        Ok(())
     }
 
     /// The resolved parameters.
@@ -498,7 +536,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             k1,
             phi,
         };
-        st.steps += 1;
+        st.steps = st.steps.saturating_add(1);
         if p.kind == ControllerKind::Oasmc {
             self.adapt(st, s);
         }
@@ -524,6 +562,11 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
 
     /// One explicit-Euler step of the adaptation laws over `dt`.
     fn adapt(&self, st: &mut ControllerState, s: f64) {
+        if !s.is_finite() {
+            // A state so far out that s overflows carries no gradient
+            // information: keep k1 and φ rather than poison them with NaN.
+            return;
+        }
         let p = &self.params;
         let (k1, phi) = (st.k1, st.phi);
         let inside = phi > 0.0 && s.abs() < phi;

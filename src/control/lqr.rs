@@ -255,6 +255,33 @@ pub fn solve_care(
     q: &DMatrix<f64>,
     r: &DMatrix<f64>,
 ) -> Result<RiccatiSolution, LqrError> {
+    guarded("CARE", || solve_care_inner(a, b, q, r))
+}
+
+/// Runs a solver, turning a panic inside nalgebra's decompositions (they
+/// panic, e.g., on a NaN singular value when finite but extreme data overflow
+/// inside an iteration) into [`LqrError::NotConverged`]: nothing panics out of
+/// this module.
+fn guarded(
+    method: &'static str,
+    f: impl FnOnce() -> Result<RiccatiSolution, LqrError>,
+) -> Result<RiccatiSolution, LqrError> {
+    // (The panic hook still prints the message; swapping the process-wide hook
+    // here would race with other threads solving at the same time.)
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or(Err(LqrError::NotConverged {
+        method,
+        iterations: 0,
+        residual: f64::NAN,
+        tolerance: ACCEPT_RESIDUAL,
+    }))
+}
+
+fn solve_care_inner(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<RiccatiSolution, LqrError> {
     let prob = Problem::new(a, b, q, r)?;
     let (alpha, gs, qs) = prob.balance_q_g();
     let h = hamiltonian(&prob.a, &gs, &qs);
@@ -304,6 +331,15 @@ pub fn solve_care(
 ///
 /// As for [`solve_care`], with stability meaning `|λ| < 1`.
 pub fn solve_dare(
+    a: &DMatrix<f64>,
+    b: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+) -> Result<RiccatiSolution, LqrError> {
+    guarded("DARE", || solve_dare_inner(a, b, q, r))
+}
+
+fn solve_dare_inner(
     a: &DMatrix<f64>,
     b: &DMatrix<f64>,
     q: &DMatrix<f64>,

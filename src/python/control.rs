@@ -481,7 +481,9 @@ impl PyControllerCore {
 
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
-        Ok(postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?)
+        let me: PyControllerCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
+        with_ctrl!(me, c => c.check())?;
+        Ok(me)
     }
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {

@@ -482,6 +482,7 @@ impl PyBatchCore {
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
         let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
+        with_batch!(me, b => b.check())?;
         let threads = me.threads;
         with_batch_mut!(me, b => b.set_threads(threads))?;
         Ok(me)
