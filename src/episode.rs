@@ -551,6 +551,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         let env: Self = postcard::from_bytes(bytes).map_err(|e| Error::State(e.to_string()))?;
         env.cfg.validate()?;
         env.plant.validate()?;
+        check_vec("state", &env.x, "must be finite", f64::is_finite)?;
         Ok(env)
     }
 }
