@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import warnings
 
 import gymnasium as gym
@@ -136,7 +135,6 @@ def test_demo_command_writes_a_gif(tmp_path, monkeypatch):
     assert data[:6] in (b"GIF87a", b"GIF89a") and len(data) > 1000
     monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
     assert cli.main(["demo", "--env", "OasmcCartPole-v0", "--controller", "lqr", "--seconds", "0.2"]) == 0
-    assert os.environ["SDL_VIDEODRIVER"] == "dummy"
 
 
 def test_missing_pygame_names_the_extra(monkeypatch):

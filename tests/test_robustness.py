@@ -120,6 +120,12 @@ def test_one_controller_shared_by_two_threads_is_refused_not_raced():
     for t in ts:
         t.join()
     assert all("borrow" in str(e).lower() for e in errors)
+    # Whatever interleaving happened, the adaptive states are intact (a race would leave
+    # torn or non-finite values, or a batch of the wrong size).
+    st = ctrl.adaptive_state
+    p = ctrl.params
+    assert st["k1"].shape == (200_000,) and np.all(np.isfinite(st["k1"])) and np.all(np.isfinite(st["phi"]))
+    assert np.all((st["k1"] >= p["k1_min"]) & (st["k1"] <= p["k1_max"]))
     action, _ = ctrl.predict(obs[:3])
     assert action.shape == (3, 1)
 

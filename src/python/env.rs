@@ -291,6 +291,25 @@ pub(crate) fn mat_to_py<'py, const R: usize, const C: usize>(
     Array2::from_shape_fn((R, C), |(i, j)| m[(i, j)]).into_pyarray(py)
 }
 
+/// `{"kind": kind, key: value, ...}` (the inverse of `parse_spec`); a
+/// `coordinate` is an index, so it goes back as an int.
+fn spec_dict<'py>(
+    py: Python<'py>,
+    kind: &str,
+    params: &[(&'static str, f64)],
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("kind", kind)?;
+    for &(k, v) in params {
+        if k == "coordinate" {
+            d.set_item(k, v as usize)?;
+        } else {
+            d.set_item(k, v)?;
+        }
+    }
+    Ok(d)
+}
+
 fn params_dict<'py, P: Plant<N>, const N: usize>(py: Python<'py>, p: &P) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     for (k, v) in p.params() {
@@ -534,14 +553,7 @@ impl PyEnvCore {
         let specs = with_env!(self, e => e.config().disturbance.clone());
         specs
             .iter()
-            .map(|s| {
-                let d = PyDict::new(py);
-                d.set_item("kind", s.kind())?;
-                for (k, v) in s.params() {
-                    d.set_item(k, v)?;
-                }
-                Ok(d)
-            })
+            .map(|s| spec_dict(py, s.kind(), &s.params()))
             .collect()
     }
 
@@ -551,18 +563,7 @@ impl PyEnvCore {
         let specs = with_env!(self, e => e.config().reference.clone());
         specs
             .iter()
-            .map(|s| {
-                let d = PyDict::new(py);
-                d.set_item("kind", s.kind())?;
-                for (k, v) in s.params() {
-                    if k == "coordinate" {
-                        d.set_item(k, v as usize)?;
-                    } else {
-                        d.set_item(k, v)?;
-                    }
-                }
-                Ok(d)
-            })
+            .map(|s| spec_dict(py, s.kind(), &s.params()))
             .collect()
     }
 
