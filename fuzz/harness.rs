@@ -646,6 +646,7 @@ impl FuzzPlant<2> for Pendulum {
             limits: SVector::from([f64::INFINITY, 50.0]),
             obs_high: SVector::from([std::f64::consts::PI, 100.0]),
             wrap_angle: Some(0),
+            obs_noise_std: SVector::zeros(),
             fall_penalty: FallPenalty::RemainingHorizon,
             horizon_steps: 1000,
         }
@@ -681,6 +682,7 @@ impl FuzzPlant<4> for CartPole {
             limits: SVector::from([10.0, 30.0, std::f64::consts::FRAC_PI_2, 30.0]),
             obs_high: SVector::from([20.0, 60.0, std::f64::consts::PI, 60.0]),
             wrap_angle: None,
+            obs_noise_std: SVector::zeros(),
             fall_penalty: FallPenalty::RemainingHorizon,
             horizon_steps: 2000,
         }

@@ -35,6 +35,7 @@ class EnvCore:
         limits: Sequence[float] | None = None,
         obs_high: Sequence[float] | None = None,
         wrap_angle: int | None = None,
+        obs_noise_std: Sequence[float] | None = None,
         fall_penalty: float | None = None,
         horizon_steps: int = 0,
         seed: int = 0,
@@ -61,6 +62,10 @@ class EnvCore:
     def true_params(self) -> dict[str, float]: ...
     @property
     def state(self) -> NDArray[np.float64]: ...
+    @property
+    def obs_noise_std(self) -> NDArray[np.float64]: ...
+    @property
+    def noise(self) -> NDArray[np.float64]: ...
     @property
     def time(self) -> float: ...
     @property

@@ -18,7 +18,13 @@ __all__ = ["Trajectory", "rollout", "time_limit"]
 @dataclass(frozen=True)
 class Trajectory:
     """One closed-loop episode. Arrays over steps have length ``steps``; ``t``
-    and ``x`` have ``steps + 1`` entries (the initial state first)."""
+    and ``x`` have ``steps + 1`` entries (the initial state first).
+
+    ``x`` is the true state. ``s`` is the sliding variable the controller
+    computed from its observation (so it includes measurement noise, and the
+    float32 rounding of observations); ``s_true`` is the same surface at the
+    true state, before each step: the one to measure reaching on.
+    """
 
     t: NDArray[np.float64]
     x: NDArray[np.float64]
@@ -27,6 +33,7 @@ class Trajectory:
     d: NDArray[np.float64]
     reward: NDArray[np.float64]
     s: NDArray[np.float64]
+    s_true: NDArray[np.float64]
     u_eq: NDArray[np.float64]
     u_sw: NDArray[np.float64]
     u_lqr: NDArray[np.float64]

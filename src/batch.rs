@@ -279,10 +279,10 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 out.push(None);
                 continue;
             }
-            let x = self.envs[i].reset(states.map(|s| s[i]), None)?;
+            self.envs[i].reset(states.map(|s| s[i]), None)?;
             self.done[i] = false;
             self.elapsed[i] = 0;
-            out.push(Some(reset_substep(&self.envs[i], &x)));
+            out.push(Some(reset_substep(&self.envs[i])));
         }
         Ok(out)
     }
@@ -319,7 +319,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         let out = &mut self.out;
         if out.len() != n {
             out.clear();
-            out.extend(self.envs.iter().map(|e| reset_substep(e, &e.state())));
+            out.extend(self.envs.iter().map(|e| reset_substep(e)));
         }
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         match &self.pool {
@@ -360,9 +360,9 @@ fn step_range<P: Plant<N>, const N: usize>(
     }
 }
 
-fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>, x: &SVector<f64, N>) -> SubStep<N> {
+fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>) -> SubStep<N> {
     SubStep {
-        obs: env.observe(x),
+        obs: env.observation(),
         reward: 0.0,
         terminated: false,
         truncated: false,
@@ -386,17 +386,17 @@ fn step_one<P: Plant<N>, const N: usize>(
 ) -> SubStep<N> {
     if mode == AutoresetMode::NextStep && *done {
         // The default distribution; a reset of a validated env cannot fail.
-        let x = env.reset(None, None).unwrap_or_else(|_| env.state());
+        let _ = env.reset(None, None); // validated: cannot fail
         *done = false;
         *elapsed = 0;
-        return reset_substep(env, &x);
+        return reset_substep(env);
     }
     // `action` is finite (checked by the caller), so `step` cannot fail.
     let out = env.step_input(action.clamp(-1.0, 1.0) * env.config().max_input);
     *elapsed += 1;
     let truncated = limit.is_some_and(|m| *elapsed >= m);
     *done = out.terminated || truncated;
-    let obs = env.observe(&out.state);
+    let obs = env.observation();
     let x_ref = env.reference_at(out.t).0;
     let mut sub = SubStep {
         obs,
@@ -420,10 +420,10 @@ fn step_one<P: Plant<N>, const N: usize>(
             diverged: out.diverged,
             x_ref,
         });
-        let x = env.reset(None, None).unwrap_or_else(|_| env.state());
+        let _ = env.reset(None, None); // validated: cannot fail
         *done = false;
         *elapsed = 0;
-        let r = reset_substep(env, &x);
+        let r = reset_substep(env);
         sub.obs = r.obs;
         sub.t = r.t;
         sub.u = r.u;
@@ -461,6 +461,7 @@ mod tests {
                 limits: SVector::from([2.4, 30.0, 0.21, 30.0]),
                 obs_high: SVector::from([4.8, 60.0, 0.42, 60.0]),
                 wrap_angle: None,
+                obs_noise_std: SVector::zeros(),
                 fall_penalty: FallPenalty::RemainingHorizon,
                 horizon_steps: 50,
             },

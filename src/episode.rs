@@ -17,6 +17,7 @@ use std::sync::Arc;
 use nalgebra::{SMatrix, SVector};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::disturbance::{Disturbance, DisturbanceSpec};
@@ -90,6 +91,12 @@ pub struct EnvConfig<P, const N: usize> {
     pub obs_high: SVector<f64, N>,
     /// An angle coordinate kept in `[−π, π)` (the pendulum's θ), if any.
     pub wrap_angle: Option<usize>,
+    /// Measurement noise: the standard deviation of the zero-mean Gaussian
+    /// added to each observed coordinate (`>= 0`, at most `obs_high`; 0: exact).
+    /// A fresh, independent sample is drawn at every reset and every step from
+    /// the env's noise stream; the reward, termination and `state` use the
+    /// true state.
+    pub obs_noise_std: SVector<f64, N>,
     /// What termination costs.
     pub fall_penalty: FallPenalty,
     /// The episode horizon in steps, for [`FallPenalty::RemainingHorizon`].
@@ -150,8 +157,21 @@ pub struct Env<P, const N: usize> {
     /// The true plant of the current episode (differs from `cfg.nominal`
     /// under domain randomization).
     plant: P,
+    /// The measurement noise of the current observation (zero without noise).
+    noise: SVector<f64, N>,
     disturbance: Disturbance,
     rng: ChaCha8Rng,
+    /// The measurement-noise stream: the same seed as `rng`, stream 1, so that
+    /// turning noise on leaves every other draw (initial states, parameters,
+    /// random disturbances) as it was.
+    noise_rng: ChaCha8Rng,
+}
+
+/// The RNG of the measurement noise for `seed`.
+fn noise_rng(seed: u64) -> ChaCha8Rng {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(1);
+    r
 }
 
 fn check_vec<const N: usize>(
@@ -248,6 +268,16 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
             "must be > 0 and at most 3.4e38 (observations are float32)",
             |v| v > 0.0 && v <= f64::from(f32::MAX),
         )?;
+        for i in 0..N {
+            let v = self.obs_noise_std[i];
+            if !(0.0..=self.obs_high[i]).contains(&v) {
+                return Err(Error::param(
+                    format!("obs_noise_std[{i}]"),
+                    v,
+                    format!("must be in [0, obs_high[{i}] = {}]", self.obs_high[i]),
+                ));
+            }
+        }
         if let Some(i) = self.wrap_angle {
             if i >= N {
                 return Err(Error::param(
@@ -306,8 +336,10 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             disturbance: Disturbance::new(cfg.disturbance.clone()),
             cfg: Arc::new(cfg),
             x: SVector::zeros(),
+            noise: SVector::zeros(),
             k: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            noise_rng: noise_rng(seed),
         })
     }
 
@@ -354,6 +386,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// Restarts the RNG stream from `seed`.
     pub fn seed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.noise_rng = noise_rng(seed);
     }
 
     /// The disturbance `d(t)` of the current episode.
@@ -383,7 +416,8 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// Starts an episode. Draws, in this order and from the env's RNG: the
     /// randomized plant parameters, the initial state (uniform on
     /// `[low, high]`, the config's box unless given) unless `state` is given,
-    /// and the first samples of random disturbances.
+    /// and the first samples of random disturbances; then, from the noise
+    /// stream, the measurement noise of the first observation.
     pub fn reset(
         &mut self,
         state: Option<SVector<f64, N>>,
@@ -423,7 +457,21 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         self.disturbance.reset(&mut self.rng);
         self.k = 0;
         self.x = self.wrapped(x);
+        self.draw_noise();
         Ok(self.x)
+    }
+
+    /// Draws the measurement noise of the next observation (nothing for the
+    /// coordinates without noise).
+    #[inline]
+    fn draw_noise(&mut self) {
+        for i in 0..N {
+            let std = self.cfg.obs_noise_std[i];
+            if std > 0.0 {
+                let z: f64 = self.noise_rng.sample(StandardNormal);
+                self.noise[i] = std * z;
+            }
+        }
     }
 
     #[inline]
@@ -492,6 +540,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         if !diverged {
             self.x = self.wrapped(x_new);
         }
+        self.draw_noise();
         let cfg = &self.cfg;
         let out = (0..N).any(|i| self.x[i].abs() > cfg.limits[i]);
         let terminated = diverged || out;
@@ -525,7 +574,20 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
     }
 
-    /// The observation of a state: `clip(x, −obs_high, obs_high)` as `f32`.
+    /// The current observation: the true state plus this step's measurement
+    /// noise (angle-wrapped where the state is), clipped to `±obs_high`, as
+    /// `f32`. Without noise it is [`Env::observe`] of the state.
+    #[inline]
+    pub fn observation(&self) -> [f32; N] {
+        self.observe(&self.wrapped(self.x + self.noise))
+    }
+
+    /// The current measurement noise (zero without noise).
+    pub fn noise(&self) -> SVector<f64, N> {
+        self.noise
+    }
+
+    /// The noiseless observation of a state: `clip(x, −obs_high, obs_high)` as `f32`.
     #[inline]
     pub fn observe(&self, x: &SVector<f64, N>) -> [f32; N] {
         let mut o = [0f32; N];
@@ -552,6 +614,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         env.cfg.validate()?;
         env.plant.validate()?;
         check_vec("state", &env.x, "must be finite", f64::is_finite)?;
+        check_vec("noise", &env.noise, "must be finite", f64::is_finite)?;
         Ok(env)
     }
 }
@@ -582,6 +645,7 @@ mod tests {
             limits: SVector::from([f64::INFINITY, 50.0]),
             obs_high: SVector::from([std::f64::consts::PI, 100.0]),
             wrap_angle: Some(0),
+            obs_noise_std: SVector::zeros(),
             fall_penalty: FallPenalty::RemainingHorizon,
             horizon_steps: 1000,
         }
@@ -604,6 +668,7 @@ mod tests {
             limits: SVector::from([10.0, 30.0, std::f64::consts::FRAC_PI_2, 30.0]),
             obs_high: SVector::from([20.0, 60.0, std::f64::consts::PI, 60.0]),
             wrap_angle: None,
+            obs_noise_std: SVector::zeros(),
             fall_penalty: FallPenalty::RemainingHorizon,
             horizon_steps: 2000,
         }
@@ -766,5 +831,42 @@ mod tests {
             assert_eq!(a.step(0.1).unwrap(), b.step(0.1).unwrap());
         }
         assert!(Env::<CartPole, 4>::from_bytes(&[1, 2, 3]).is_err());
+    }
+
+    #[test]
+    fn measurement_noise_touches_only_the_observation() {
+        let mut cfg = cartpole_cfg();
+        cfg.disturbance = vec![DisturbanceSpec::WhiteNoise { std: 0.3 }];
+        let mut noisy_cfg = cfg.clone();
+        noisy_cfg.obs_noise_std = SVector::from([0.0, 0.1, 0.01, 0.1]);
+        let mut a = Env::new(cfg, 5).unwrap();
+        let mut b = Env::new(noisy_cfg, 5).unwrap();
+        assert_eq!(a.reset(None, None).unwrap(), b.reset(None, None).unwrap());
+        let mut n = 0;
+        for k in 0..100 {
+            let u = 0.01 * (k as f64).sin();
+            let (oa, ob) = (a.step(u).unwrap(), b.step(u).unwrap());
+            assert_eq!(oa, ob, "the true trajectory must not depend on the noise");
+            assert_eq!(a.observation(), a.observe(&oa.state));
+            let expect = b.observe(&(ob.state + b.noise()));
+            assert_eq!(b.observation(), expect);
+            assert_eq!(b.noise()[0], 0.0);
+            n += usize::from(b.noise()[2] != 0.0);
+        }
+        assert_eq!(n, 100);
+        let mut c = Env::<CartPole, 4>::from_bytes(&b.to_bytes().unwrap()).unwrap();
+        for _ in 0..10 {
+            b.step(0.0).unwrap();
+            c.step(0.0).unwrap();
+            assert_eq!(b.observation(), c.observation());
+        }
+        let mut bad = cartpole_cfg();
+        bad.obs_noise_std[3] = -1.0;
+        assert!(Env::new(bad.clone(), 0)
+            .unwrap_err()
+            .to_string()
+            .contains("obs_noise_std[3]"));
+        bad.obs_noise_std[3] = 1e3; // above obs_high
+        assert!(Env::new(bad, 0).is_err());
     }
 }

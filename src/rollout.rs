@@ -24,8 +24,12 @@ pub struct Trajectory<const N: usize> {
     pub d: Vec<f64>,
     /// Rewards.
     pub reward: Vec<f64>,
-    /// The controller's diagnostics at each step.
+    /// The controller's diagnostics at each step (its `s` is computed from
+    /// the observation, so it includes the measurement noise).
     pub diag: Vec<Diagnostics>,
+    /// The sliding variable of the controller's surface at the true state,
+    /// before each step.
+    pub s_true: Vec<f64>,
     /// Whether the episode terminated (fell, left the track, diverged).
     pub terminated: bool,
     /// Whether it diverged (non-finite state).
@@ -56,13 +60,15 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
         d: Vec::with_capacity(cap),
         reward: Vec::with_capacity(cap),
         diag: Vec::with_capacity(cap),
+        s_true: Vec::with_capacity(cap),
         terminated: false,
         diverged: false,
     };
     tr.t.push(env.time());
     tr.x.push(env.state());
     for _ in 0..max_steps {
-        let obs = env.observe(&env.state());
+        tr.s_true.push(ctrl.surface(env.time(), &env.state()));
+        let obs = env.observation();
         let x = SVector::<f64, N>::from_fn(|i, _| f64::from(obs[i]));
         let u = ctrl.control_step(st, &x);
         let a = ctrl.action(u);

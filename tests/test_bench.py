@@ -65,6 +65,13 @@ def test_builtin_suites_load():
     robust = load_suite("robustness")
     period = [s for s in robust.scenarios if s.name.startswith("pendulum-period")]
     assert [s.dt for s in period] == [0.001, 0.002, 0.005, 0.01, 0.02]
+    for env in ("pendulum", "cartpole"):
+        noise = [s for s in robust.scenarios if s.name.startswith(f"{env}-noise")]
+        assert [s.env_kwargs["obs_noise_std"] for s in noise] == [0.0, 0.003, 0.01, 0.03, 0.1]
+        assert all("ppo" in s.controllers and "zero" in s.controllers for s in noise)
+        for s in noise:
+            std = s.make_env(s.seeds[0]).unwrapped.obs_noise_std
+            assert (std == s.env_kwargs["obs_noise_std"]).all() and len(std) == (2 if env == "pendulum" else 4)
 
 
 @pytest.mark.parametrize(
@@ -138,12 +145,69 @@ def test_end_to_end_run_writes_consistent_outputs(tmp_path):
         assert name in report
     figs = list((run / "figures").glob("*.png"))
     assert any("surface" in f.name for f in figs) and any("metrics" in f.name for f in figs)
+    assert any(f.name == "cart__sweep__env_kwargs_max_force.png" for f in figs)
     for f in figs:
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # Report figures point at files that exist.
     for line in report.splitlines():
         if line.startswith("![") and "](" in line:
             assert (run / line.split("](", 1)[1].rstrip(")")).is_file()
+
+
+NOISE_SWEEP = """
+[suite]
+name = "noise"
+
+[[scenario]]
+name = "cart-noise"
+env = "OasmcCartPole-v0"
+dt = 0.01
+horizon = 3.0
+seeds = [0, 1]
+disturbance_phase = "random"
+controllers = ["zero", "lqr", "oasmc"]
+sweep = { key = "env_kwargs.obs_noise_std", values = [0.0, 0.01] }
+"""
+
+
+def test_measurement_noise_sweep_end_to_end(tmp_path):
+    """The noise sweep: each seed keeps its initial state and disturbance at every noise level (common random
+    numbers: the zero input, blind to the noise, is identical), noise makes the feedback controllers chatter, and
+    the sweep figure is drawn."""
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(write(tmp_path, NOISE_SWEEP)), "--out", str(out), "--workers", "1"]) == 0
+    (run,) = run_dirs(out)
+    rows = json.loads((run / "results.json").read_text(encoding="utf-8"))["results"]
+    assert len(rows) == 2 * 3 * 2
+    by = {(r["controller"], r["seed"], float(r["sweep_value"])): r for r in rows}
+    for seed in (0, 1):
+        clean, noisy = by[("zero", seed, 0.0)], by[("zero", seed, 0.01)]
+        assert {k: clean[k] for k in ("cost", "initial_error", "steps")} == {k: noisy[k] for k in ("cost", "initial_error", "steps")}
+        assert by[("lqr", seed, 0.0)]["initial_error"] == by[("lqr", seed, 0.01)]["initial_error"]
+        for ctrl in ("lqr", "oasmc"):
+            assert by[(ctrl, seed, 0.01)]["chattering_energy"] > 10 * by[(ctrl, seed, 0.0)]["chattering_energy"]
+            assert by[(ctrl, seed, 0.01)]["cost"] > by[(ctrl, seed, 0.0)]["cost"]
+    assert (run / "figures" / "cart-noise__sweep__env_kwargs_obs_noise_std.png").is_file()
+    report = (run / "report.md").read_text(encoding="utf-8")
+    assert "cart-noise[env_kwargs.obs_noise_std=0.01]" in report
+
+
+def test_sweep_series_means_over_seeds_and_sorts():
+    from oasmc_gym.bench.figures import sweep_series
+
+    rows = [
+        {"scenario": "a[k=2]", "sweep_key": "env_kwargs.k", "sweep_value": 2.0, "controller": "lqr", "cost": 4.0},
+        {"scenario": "a[k=2]", "sweep_key": "env_kwargs.k", "sweep_value": 2.0, "controller": "lqr", "cost": 6.0},
+        {"scenario": "a[k=1]", "sweep_key": "env_kwargs.k", "sweep_value": 1.0, "controller": "lqr", "cost": 1.0},
+        {"scenario": "a[k=1]", "sweep_key": "env_kwargs.k", "sweep_value": 1.0, "controller": "smc", "cost": float("nan")},
+        {"scenario": "p[dt=0.01]", "sweep_key": "dt", "sweep_value": "0.01", "controller": "smc", "cost": 3.0},
+        {"scenario": "plain", "sweep_key": "", "sweep_value": "", "controller": "lqr", "cost": 9.0},
+    ]
+    series = sweep_series(rows, "cost")
+    assert series == {
+        ("a", "env_kwargs.k"): {"lqr": [(1.0, 1.0), (2.0, 5.0)]},
+        ("p", "dt"): {"smc": [(100.0, 3.0)]},
+    }
 
 
 def test_every_invocation_gets_a_fresh_folder(tmp_path):

@@ -146,13 +146,16 @@ def python_loop(env, ctrl, steps, state, seed):
 
 
 @pytest.mark.parametrize("variant", list(VARIANTS))
-@pytest.mark.parametrize("disturbance", ["default", "ou"])
+@pytest.mark.parametrize("disturbance", ["default", "ou", "ou+noise"])
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("start", ["given-state-fresh-env", "random-state-same-env"])
 def test_rust_rollout_equals_python_loop(env_id, disturbance, variant, start):
-    """oasmc_gym.rollout gives bit-identical states, rewards, inputs, k1, φ and s to a Python predict/step loop (300 steps)."""
+    """oasmc_gym.rollout gives bit-identical states, rewards, inputs, k1, φ and s to a Python predict/step loop (300 steps),
+    with measurement noise too (the controller sees the same noisy observations in both)."""
     cls, kw = VARIANTS[variant]
     env_kw = {} if disturbance == "default" else {"disturbance": OU}
+    if disturbance.endswith("noise"):
+        env_kw["obs_noise_std"] = [0.01, 0.05] if env_id == PENDULUM else [0.01, 0.05, 0.005, 0.05]
     seed = 12345
     state = (
         None if start.startswith("random") else ([-1.0, 1.0] if env_id == PENDULUM else [0.5, -0.2, 0.3, 0.1])

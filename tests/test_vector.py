@@ -35,6 +35,8 @@ from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, Oas
 VECTOR_CLS = {PENDULUM: OasmcPendulumVectorEnv, CARTPOLE: OasmcCartPoleVectorEnv}
 OU = {"kind": "ou", "std": 0.3, "tau": 0.5}
 RANGES = {PENDULUM: {"m": (0.5, 1.5), "b": (1.0, 3.0)}, CARTPOLE: {"m": (0.05, 0.2), "M": (0.8, 1.2)}}
+#: Measurement noise (std per observed coordinate).
+NOISE = {PENDULUM: [0.02, 0.1], CARTPOLE: [0.01, 0.05, 0.01, 0.05]}
 STEP_NAMES = ("obs", "rewards", "terminated", "truncated", "info")
 
 torch.set_num_threads(1)
@@ -273,6 +275,9 @@ EQUIV_CASES = {
     "pendulum-limit50": (PENDULUM, 50, dict(disturbance=OU, param_ranges=RANGES[PENDULUM])),
     # a strong actuator and a low speed limit make the pendulum terminate too.
     "pendulum-speed-limit": (PENDULUM, 60, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], horizon_steps=60, **FAST_PENDULUM)),
+    # measurement noise: its own stream, drawn at every reset (autoresets too) and step.
+    "cartpole-noise-limit40": (CARTPOLE, 40, dict(disturbance=OU, obs_noise_std=NOISE[CARTPOLE], horizon_steps=40)),
+    "pendulum-noise-limit50": (PENDULUM, 50, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], obs_noise_std=NOISE[PENDULUM])),
 }
 
 

@@ -110,21 +110,73 @@ def make_figures(
                 ax.set_yscale("log")
         fig.suptitle(sc, fontsize=10)
         files.append(_save(fig, out_dir / f"{sc}__metrics.png"))
-    # Chattering against the control period (dt sweeps).
-    sweeps: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
-    for r in rows:
-        if r.get("sweep_key") == "dt":
-            base = str(r["scenario"]).split("[", 1)[0]
-            sweeps[base][r["controller"]].append((float(r["sweep_value"]), float(r["chattering_energy"])))
-    for base, per_ctrl in sweeps.items():
-        fig, ax = plt.subplots(figsize=(5, 3.2))
-        for ctrl, pts in per_ctrl.items():
-            pts.sort()
-            ax.loglog([1 / p[0] for p in pts], [max(p[1], 1e-12) for p in pts], "o-", label=ctrl, color=_color(ctrl))
-        ax.set(xlabel="control rate (Hz)", ylabel="∫u̇²dt", title=f"{base}: chattering against control period")
-        ax.legend(fontsize=7)
-        files.append(_save(fig, out_dir / f"{base}__chattering_vs_period.png"))
+    files.extend(_sweep_figures(plt, out_dir, rows))
     return files, None
+
+
+#: Axis labels of the swept keys (others are labelled with the key itself).
+_SWEEP_LABELS = {
+    "dt": "control rate (Hz)",
+    "env_kwargs.obs_noise_std": "measurement noise std",
+    "env_kwargs.max_force": "actuator limit (N)",
+    "env_kwargs.max_torque": "actuator limit (N·m)",
+    "disturbance.amplitude": "disturbance amplitude",
+    "disturbance.frequency": "disturbance frequency (rad/s)",
+}
+
+
+def sweep_series(rows: Sequence[Mapping[str, Any]], metric: str) -> dict[tuple[str, str], dict[str, list[tuple[float, float]]]]:
+    """``{(scenario base, sweep key): {controller: [(value, mean of metric over seeds), ...]}}``, values sorted.
+
+    A dt sweep is returned against the control rate 1/dt. Rows whose metric or
+    sweep value is not a finite number are left out (a failed or non-numeric point).
+    """
+    acc: dict[tuple[str, str], dict[str, dict[float, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in rows:
+        key = r.get("sweep_key")
+        if not key:
+            continue
+        try:
+            v, y = float(r["sweep_value"]), float(r[metric])
+        except (TypeError, ValueError, KeyError):
+            continue
+        if not (math.isfinite(v) and math.isfinite(y)):
+            continue
+        if key == "dt":
+            v = 1.0 / v
+        base = str(r["scenario"]).split("[", 1)[0]
+        acc[(base, str(key))][str(r["controller"])][v].append(y)
+    return {
+        k: {c: sorted((v, float(np.mean(ys))) for v, ys in pts.items()) for c, pts in per.items()}
+        for k, per in acc.items()
+    }
+
+
+def _sweep_figures(plt: Any, out_dir: Path, rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """For each sweep: chattering energy and cost (means over seeds) against the swept value."""
+    metrics = ("chattering_energy", "cost")
+    series = {m: sweep_series(rows, m) for m in metrics}
+    files = []
+    for base, key in sorted(set().union(*series.values())):
+        fig, axes = plt.subplots(1, len(metrics), figsize=(10.5, 3.4), layout="constrained")
+        for ax, m in zip(axes, metrics):
+            for ctrl, pts in series[m].get((base, key), {}).items():
+                pos = [p for p in pts if p[1] > 0]  # log scale: a zero (the zero input's chattering) is left out
+                if pos:
+                    ax.plot([p[0] for p in pos], [p[1] for p in pos], "o-", label=ctrl, color=_color(ctrl))
+            xs_all = [p[0] for per in series[m].get((base, key), {}).values() for p in per]
+            ax.set_yscale("log")
+            if key == "dt" or (xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 10):
+                ax.set_xscale("log")
+            elif xs_all and min(xs_all) == 0 and max(xs_all) > 0:
+                ax.set_xscale("symlog", linthresh=min(x for x in xs_all if x > 0))
+                ax.set_xlim(left=0.0)
+            ax.set(xlabel=_SWEEP_LABELS.get(key, key), ylabel="∫u̇²dt" if m == "chattering_energy" else "cost (−Σ reward)")
+        axes[-1].legend(fontsize=7)
+        fig.suptitle(f"{base}: against {_SWEEP_LABELS.get(key, key)} (means over seeds)", fontsize=10)
+        name = "chattering_vs_period" if key == "dt" else "sweep__" + key.replace(".", "_")
+        files.append(_save(fig, out_dir / f"{base}__{name}.png"))
+    return files
 
 
 def learning_curves(out_dir: Path, env_ids: Sequence[str]) -> list[str]:

@@ -112,7 +112,11 @@ def _classical_episode(cell: Cell) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
     tr = rollout(env, ctrl, state=list(sc.state) if sc.state is not None else None, seed=cell.seed)
     wall = time.perf_counter() - t0
-    return tr.as_dict(), wall
+    traj = tr.as_dict()
+    # Reaching is measured on the true state (as for PPO), not on the
+    # controller's noisy measurement of it.
+    traj["s"] = traj["s_true"]
+    return traj, wall
 
 
 def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:

@@ -103,6 +103,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         wrap_angle: int | None,
         fall_penalty: float | str,
         horizon_steps: int | None,
+        obs_noise_std: ArrayLike,
         render_mode: str | None,
         input_name: str,
     ) -> None:
@@ -163,6 +164,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             limits=_as_vector(limits, n, "limits"),
             obs_high=_as_vector(obs_high, n, "obs_high"),
             wrap_angle=wrap_angle,
+            obs_noise_std=_as_vector(obs_noise_std, n, "obs_noise_std"),
             fall_penalty=penalty,
             horizon_steps=int(horizon_steps),
             **kwargs,
@@ -271,8 +273,13 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     @property
     def state(self) -> NDArray[np.float64]:
-        """The current true state (float64, not clipped)."""
+        """The current true state (float64, not clipped, without measurement noise)."""
         return self._core.state
+
+    @property
+    def obs_noise_std(self) -> NDArray[np.float64]:
+        """Standard deviation of the measurement noise per observed coordinate (0: exact)."""
+        return self._core.obs_noise_std
 
     @property
     def t(self) -> float:

@@ -75,7 +75,9 @@ class OasmcCartPoleEnv(OasmcEnv):
     | 2   | θ           | -2·theta_threshold | 2·theta_threshold | rad   |
     | 3   | θ̇           | -2·max_speed       | 2·max_speed       | rad/s |
 
-    θ = 0 is upright, θ > 0 leans toward +x.
+    θ = 0 is upright, θ > 0 leans toward +x. With `obs_noise_std > 0` the
+    observation is the state plus Gaussian measurement noise (clipped to the
+    bounds); the reward, termination and `env.unwrapped.state` use the true state.
 
     ## Rewards
 
@@ -119,8 +121,9 @@ class OasmcCartPoleEnv(OasmcEnv):
       the paper's values are the defaults. `model`: `"rigid_rod"` | `"point_mass"`.
     * `dt`, `substeps`, `integrator`, `disturbance`, `reference` (on `x`,
       coordinate 0, or on θ, coordinate 2), `param_ranges`, `Q` (number, diagonal
-      or 4×4 PSD), `R`, `init_low`, `init_high`, `fall_penalty`, `horizon_steps`:
-      as for `OasmcPendulum-v0`.
+      or 4×4 PSD), `R`, `init_low`, `init_high`, `fall_penalty`, `horizon_steps`,
+      `obs_noise_std` (measurement noise, a number or 4 standard deviations in
+      [x, ẋ, θ, θ̇] order): as for `OasmcPendulum-v0`.
     * `max_force` (N, > 0), `x_threshold` (m), `theta_threshold` (rad),
       `max_speed` (limit on |ẋ| and |θ̇|).
 
@@ -158,6 +161,7 @@ class OasmcCartPoleEnv(OasmcEnv):
         init_high: ArrayLike = (1.0, 0.5, 0.2, 0.5),
         fall_penalty: float | str = "auto",
         horizon_steps: int | None = None,
+        obs_noise_std: ArrayLike = 0.0,
     ) -> None:
         if not isinstance(model, str):
             raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
@@ -183,6 +187,7 @@ class OasmcCartPoleEnv(OasmcEnv):
             wrap_angle=None,
             fall_penalty=fall_penalty,
             horizon_steps=horizon_steps,
+            obs_noise_std=obs_noise_std,
             render_mode=render_mode,
             input_name="max_force",
         )

@@ -52,6 +52,9 @@ class OasmcPendulumEnv(OasmcEnv):
     | 1   | θ̇           | -2·max_speed | 2·max_speed | rad/s |
 
     θ is kept in [-π, π) (the pendulum's configuration space is a circle).
+    With `obs_noise_std > 0` the observation is the state plus Gaussian
+    measurement noise (θ re-wrapped, then clipped to the bounds); the reward,
+    termination and `env.unwrapped.state` use the true state.
 
     ## Rewards
 
@@ -102,6 +105,12 @@ class OasmcPendulumEnv(OasmcEnv):
       `max_speed` (rad/s), `init_low` / `init_high`.
     * `fall_penalty`: `"auto"` (remaining-horizon penalty, see the README) or a number ≥ 0;
       `horizon_steps`: the horizon for `"auto"` (default: the registered time limit).
+    * `obs_noise_std`: measurement noise, a number or one standard deviation per
+      observed coordinate (≥ 0, at most the observation bound; default 0, exact).
+      Each reset and step draws a fresh, independent zero-mean Gaussian sample from
+      a noise stream of the env's seed that is separate from the initial-state,
+      parameter and disturbance draws: the same seed with and without noise gives
+      the same initial states, plants and disturbances (common random numbers).
 
     ## Version History
 
@@ -134,6 +143,7 @@ class OasmcPendulumEnv(OasmcEnv):
         init_high: ArrayLike = (math.pi, 2.0),
         fall_penalty: float | str = "auto",
         horizon_steps: int | None = None,
+        obs_noise_std: ArrayLike = 0.0,
     ) -> None:
         speed = positive_limit("max_speed", max_speed)
         super().__init__(
@@ -155,6 +165,7 @@ class OasmcPendulumEnv(OasmcEnv):
             wrap_angle=0,
             fall_penalty=fall_penalty,
             horizon_steps=horizon_steps,
+            obs_noise_std=obs_noise_std,
             render_mode=render_mode,
             input_name="max_torque",
         )

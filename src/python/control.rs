@@ -113,6 +113,7 @@ fn trajectory_dict<'py, const N: usize>(py: Python<'py>, tr: Trajectory<N>) -> P
     let col =
         |f: &dyn Fn(&crate::control::Diagnostics) -> f64| -> Vec<f64> { tr.diag.iter().map(f).collect() };
     d.set_item("s", PyArray1::from_vec(py, col(&|g| g.s)))?;
+    d.set_item("s_true", PyArray1::from_vec(py, tr.s_true))?;
     d.set_item("u_eq", PyArray1::from_vec(py, col(&|g| g.u_eq)))?;
     d.set_item("u_sw", PyArray1::from_vec(py, col(&|g| g.u_sw)))?;
     d.set_item("u_lqr", PyArray1::from_vec(py, col(&|g| g.u_lqr)))?;

@@ -146,6 +146,7 @@ struct RawConfig<'py> {
     limits: Vec<f64>,
     obs_high: Vec<f64>,
     wrap_angle: Option<usize>,
+    obs_noise_std: Vec<f64>,
     fall_penalty: FallPenalty,
     horizon_steps: u64,
     params: Option<Bound<'py, PyDict>>,
@@ -187,6 +188,7 @@ fn build<P: Plant<N>, const N: usize>(mut nominal: P, raw: &RawConfig<'_>, seed:
         limits: vec_n(&raw.limits, "limits")?,
         obs_high: vec_n(&raw.obs_high, "obs_high")?,
         wrap_angle: raw.wrap_angle,
+        obs_noise_std: vec_n(&raw.obs_noise_std, "obs_noise_std")?,
         fall_penalty: raw.fall_penalty,
         horizon_steps: raw.horizon_steps,
     };
@@ -224,7 +226,7 @@ fn step_tuple<'py, P: Plant<N>, const N: usize>(
     env: &Env<P, N>,
     out: &StepOutcome<N>,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let obs = PyArray1::from_slice(py, &env.observe(&out.state));
+    let obs = PyArray1::from_slice(py, &env.observation());
     let x_ref = env.reference_at(out.t).0;
     let info = info_dict(py, out.t, out.u, out.d, &x_ref, out.diverged)?;
     PyTuple::new(
@@ -322,7 +324,7 @@ fn params_dict<'py, P: Plant<N>, const N: usize>(py: Python<'py>, p: &P) -> PyRe
 impl PyEnvCore {
     /// `EnvCore(plant, *, params, model, dt, substeps, integrator, disturbance,
     /// reference, max_input, Q, R, param_ranges, init_low, init_high, limits,
-    /// obs_high, wrap_angle, fall_penalty, horizon_steps, seed)`.
+    /// obs_high, wrap_angle, obs_noise_std, fall_penalty, horizon_steps, seed)`.
     ///
     /// `plant` is `"pendulum"` or `"cartpole"`; `Q` is a flat row-major list
     /// of N² numbers; `fall_penalty=None` selects the remaining-horizon
@@ -332,7 +334,7 @@ impl PyEnvCore {
         plant, *, params=None, model="rigid_rod", dt=0.01, substeps=10, integrator="rk4",
         disturbance=None, reference=None, max_input=1.0, q=None, r=1.0, param_ranges=None,
         init_low=None, init_high=None, limits=None, obs_high=None, wrap_angle=None,
-        fall_penalty=None, horizon_steps=0, seed=0
+        obs_noise_std=None, fall_penalty=None, horizon_steps=0, seed=0
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new<'py>(
@@ -353,6 +355,7 @@ impl PyEnvCore {
         limits: Option<Vec<f64>>,
         obs_high: Option<Vec<f64>>,
         wrap_angle: Option<usize>,
+        obs_noise_std: Option<Vec<f64>>,
         fall_penalty: Option<f64>,
         horizon_steps: u64,
         seed: u64,
@@ -426,6 +429,7 @@ impl PyEnvCore {
             limits: limits.unwrap_or_else(|| vec![f64::INFINITY; n]),
             obs_high: obs_high.unwrap_or_else(|| vec![1e6; n]),
             wrap_angle,
+            obs_noise_std: obs_noise_std.unwrap_or_else(|| vec![0.0; n]),
             fall_penalty: fall_penalty.map_or(FallPenalty::RemainingHorizon, FallPenalty::Constant),
             horizon_steps,
             params,
@@ -524,6 +528,18 @@ impl PyEnvCore {
         with_env!(self, e => PyArray1::from_slice(py, e.state().as_slice()))
     }
 
+    /// The measurement noise's standard deviation per coordinate.
+    #[getter]
+    fn obs_noise_std<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        with_env!(self, e => PyArray1::from_slice(py, e.config().obs_noise_std.as_slice()))
+    }
+
+    /// The measurement noise in the current observation (zero without noise).
+    #[getter]
+    fn noise<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        with_env!(self, e => PyArray1::from_slice(py, e.noise().as_slice()))
+    }
+
     /// The current time `k·dt` (s).
     #[getter]
     fn time(&self) -> f64 {
@@ -593,8 +609,8 @@ impl PyEnvCore {
                     Some((l, h))
                 }
             };
-            let x = e.reset(state, bounds)?;
-            let obs = PyArray1::from_slice(py, &e.observe(&x));
+            e.reset(state, bounds)?;
+            let obs = PyArray1::from_slice(py, &e.observation());
             let info = info_dict(py, 0.0, 0.0, e.disturbance_at(0.0), &e.reference_at(0.0).0, false)?;
             Ok((obs, info))
         })

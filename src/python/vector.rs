@@ -239,7 +239,7 @@ fn reset_impl<'py, P: Plant<N>, const N: usize>(
     let subs = b.reset(mask.as_deref(), states.as_deref())?;
     // Sub-envs outside the mask keep their last observation, which is the
     // observation of their current state.
-    let obs: Vec<f32> = b.envs().iter().flat_map(|e| e.observe(&e.state())).collect();
+    let obs: Vec<f32> = b.envs().iter().flat_map(|e| e.observation()).collect();
     let info = info_arrays(py, &subs)?;
     Ok((arr2_f32(py, n, N, obs)?, info))
 }
