@@ -1295,7 +1295,7 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
                 let expect_ok = len == n
                     && acts.iter().all(|a| a.is_finite())
                     && !(mode == AutoresetMode::Disabled && prev_done.iter().any(|&d| d));
-                let res = b.step(&acts).map(|s| s.to_vec());
+                let res = b.step(&acts).map(|s| s.to_substeps());
                 match res {
                     Ok(steps) => {
                         check!(expect_ok, "batch", "step({acts:?}) accepted invalid actions");

@@ -101,6 +101,205 @@ pub struct FinalStep<const N: usize> {
     pub x_ref: SVector<f64, N>,
 }
 
+/// The results of one batch step, as structure-of-arrays buffers (what the
+/// Python layer copies into numpy arrays): row `i` is sub-env `i`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StepBuffers<const N: usize> {
+    /// Observations, `n × N`, row-major.
+    pub obs: Vec<f32>,
+    /// Rewards.
+    pub reward: Vec<f64>,
+    /// Terminated flags.
+    pub terminated: Vec<bool>,
+    /// Truncated flags.
+    pub truncated: Vec<bool>,
+    /// `info["t"]`.
+    pub t: Vec<f64>,
+    /// `info["u"]`.
+    pub u: Vec<f64>,
+    /// `info["d"]`.
+    pub d: Vec<f64>,
+    /// `info["x_ref"]`, `n × N`, row-major.
+    pub x_ref: Vec<f64>,
+    /// `info["diverged"]`.
+    pub diverged: Vec<bool>,
+    /// NextStep autoreset steps.
+    pub was_reset: Vec<bool>,
+    /// SameStep: which rows have a terminal step in `finals`.
+    pub final_mask: Vec<bool>,
+    /// SameStep: the terminal steps, `(row, step)`, in row order.
+    pub finals: Vec<(usize, FinalStep<N>)>,
+}
+
+impl<const N: usize> StepBuffers<N> {
+    fn resize(&mut self, n: usize) {
+        if self.reward.len() == n {
+            return;
+        }
+        self.obs = vec![0.0; n * N];
+        self.reward = vec![0.0; n];
+        self.terminated = vec![false; n];
+        self.truncated = vec![false; n];
+        self.t = vec![0.0; n];
+        self.u = vec![0.0; n];
+        self.d = vec![0.0; n];
+        self.x_ref = vec![0.0; n * N];
+        self.diverged = vec![false; n];
+        self.was_reset = vec![false; n];
+        self.final_mask = vec![false; n];
+        self.finals.clear();
+    }
+
+    /// Number of rows.
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+
+    /// Whether there are no rows (before the first step).
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+
+    /// Row `i` as a [`SubStep`].
+    pub fn get(&self, i: usize) -> Option<SubStep<N>> {
+        if i >= self.len() {
+            return None;
+        }
+        Some(SubStep {
+            obs: std::array::from_fn(|j| self.obs[i * N + j]),
+            reward: self.reward[i],
+            terminated: self.terminated[i],
+            truncated: self.truncated[i],
+            t: self.t[i],
+            u: self.u[i],
+            d: self.d[i],
+            diverged: self.diverged[i],
+            x_ref: SVector::from_fn(|j, _| self.x_ref[i * N + j]),
+            was_reset: self.was_reset[i],
+            final_step: if self.final_mask[i] {
+                self.finals
+                    .binary_search_by_key(&i, |f| f.0)
+                    .ok()
+                    .map(|k| self.finals[k].1)
+            } else {
+                None
+            },
+        })
+    }
+
+    /// Every row as a [`SubStep`].
+    pub fn to_substeps(&self) -> Vec<SubStep<N>> {
+        (0..self.len()).filter_map(|i| self.get(i)).collect()
+    }
+
+    fn slices(&mut self) -> Rows<'_, N> {
+        Rows {
+            base: 0,
+            obs: &mut self.obs,
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            t: &mut self.t,
+            u: &mut self.u,
+            d: &mut self.d,
+            x_ref: &mut self.x_ref,
+            diverged: &mut self.diverged,
+            was_reset: &mut self.was_reset,
+            final_mask: &mut self.final_mask,
+            finals: Vec::new(),
+        }
+    }
+}
+
+/// Mutable views of a contiguous range of rows of [`StepBuffers`] (one per
+/// thread), plus the terminal steps found in it.
+struct Rows<'a, const N: usize> {
+    /// Index of the first row in the whole batch.
+    base: usize,
+    obs: &'a mut [f32],
+    reward: &'a mut [f64],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    t: &'a mut [f64],
+    u: &'a mut [f64],
+    d: &'a mut [f64],
+    x_ref: &'a mut [f64],
+    diverged: &'a mut [bool],
+    was_reset: &'a mut [bool],
+    final_mask: &'a mut [bool],
+    finals: Vec<(usize, FinalStep<N>)>,
+}
+
+impl<'a, const N: usize> Rows<'a, N> {
+    /// Splits into rows `[0, mid)` and `[mid, len)`.
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (o1, o2) = self.obs.split_at_mut(mid * N);
+        let (r1, r2) = self.reward.split_at_mut(mid);
+        let (te1, te2) = self.terminated.split_at_mut(mid);
+        let (tr1, tr2) = self.truncated.split_at_mut(mid);
+        let (t1, t2) = self.t.split_at_mut(mid);
+        let (u1, u2) = self.u.split_at_mut(mid);
+        let (d1, d2) = self.d.split_at_mut(mid);
+        let (x1, x2) = self.x_ref.split_at_mut(mid * N);
+        let (dv1, dv2) = self.diverged.split_at_mut(mid);
+        let (w1, w2) = self.was_reset.split_at_mut(mid);
+        let (f1, f2) = self.final_mask.split_at_mut(mid);
+        (
+            Rows {
+                base: self.base,
+                obs: o1,
+                reward: r1,
+                terminated: te1,
+                truncated: tr1,
+                t: t1,
+                u: u1,
+                d: d1,
+                x_ref: x1,
+                diverged: dv1,
+                was_reset: w1,
+                final_mask: f1,
+                finals: Vec::new(),
+            },
+            Rows {
+                base: self.base + mid,
+                obs: o2,
+                reward: r2,
+                terminated: te2,
+                truncated: tr2,
+                t: t2,
+                u: u2,
+                d: d2,
+                x_ref: x2,
+                diverged: dv2,
+                was_reset: w2,
+                final_mask: f2,
+                finals: Vec::new(),
+            },
+        )
+    }
+
+    /// Row `j`'s observation, time, input, disturbance, divergence and reference.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn set_info(
+        &mut self,
+        j: usize,
+        obs: &[f32; N],
+        t: f64,
+        u: f64,
+        d: f64,
+        diverged: bool,
+        x_ref: &SVector<f64, N>,
+    ) {
+        self.obs[j * N..(j + 1) * N].copy_from_slice(obs);
+        self.t[j] = t;
+        self.u[j] = u;
+        self.d[j] = d;
+        self.diverged[j] = diverged;
+        self.x_ref[j * N..(j + 1) * N].copy_from_slice(x_ref.as_slice());
+    }
+}
+
 /// N environments with Gymnasium's vector semantics.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct BatchEnv<P, const N: usize> {
@@ -115,9 +314,9 @@ pub struct BatchEnv<P, const N: usize> {
     #[serde(skip)]
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
-    /// The last step's results, one per sub-env (reused: no allocation per step).
+    /// The last step's results, one row per sub-env (reused: no allocation per step).
     #[serde(skip)]
-    out: Vec<SubStep<N>>,
+    out: StepBuffers<N>,
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
@@ -146,7 +345,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             elapsed: vec![0; n],
             pool: None,
             threads: 1,
-            out: Vec::new(),
+            out: StepBuffers::default(),
         })
     }
 
@@ -220,7 +419,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     }
 
     /// The last [`BatchEnv::step`]'s results (empty before the first step).
-    pub fn last_step(&self) -> &[SubStep<N>] {
+    pub fn last_step(&self) -> &StepBuffers<N> {
         &self.out
     }
 
@@ -290,7 +489,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// One step of every sub-env with normalized actions (one per sub-env).
     /// Non-finite actions and (with autoreset disabled) stepping a finished
     /// sub-env are errors, checked before anything moves.
-    pub fn step(&mut self, actions: &[f64]) -> Result<&[SubStep<N>]> {
+    pub fn step(&mut self, actions: &[f64]) -> Result<&StepBuffers<N>> {
         let n = self.envs.len();
         if actions.len() != n {
             return Err(Error::Shape {
@@ -316,50 +515,67 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
-        let out = &mut self.out;
-        if out.len() != n {
-            out.clear();
-            out.extend(self.envs.iter().map(|e| reset_substep(e)));
-        }
+        self.out.resize(n);
+        self.out.finals.clear();
+        let rows = self.out.slices();
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
-        match &self.pool {
+        let finals = match &self.pool {
             Some(pool) if n >= 2 => {
                 let chunk = n.div_ceil(self.threads * 4).max(64);
+                let mut parts = Vec::with_capacity(n.div_ceil(chunk));
+                let mut rest = rows;
+                while rest.reward.len() > chunk {
+                    let (a, b) = rest.split_at(chunk);
+                    parts.push(a);
+                    rest = b;
+                }
+                parts.push(rest);
                 pool.install(|| {
                     envs.par_chunks_mut(chunk)
                         .zip(done.par_chunks_mut(chunk))
                         .zip(elapsed.par_chunks_mut(chunk))
                         .zip(actions.par_chunks(chunk))
-                        .zip(out.par_chunks_mut(chunk))
-                        .for_each(|((((e, d), el), a), o)| step_range(e, d, el, a, o, mode, limit));
-                });
+                        .zip(parts.into_par_iter())
+                        .map(|((((e, d), el), a), mut o)| {
+                            step_range(e, d, el, a, &mut o, mode, limit);
+                            o.finals
+                        })
+                        .collect::<Vec<_>>()
+                })
+                .concat()
             }
-            _ => step_range(envs, done, elapsed, actions, out, mode, limit),
-        }
+            _ => {
+                let mut rows = rows;
+                step_range(envs, done, elapsed, actions, &mut rows, mode, limit);
+                rows.finals
+            }
+        };
+        self.out.finals = finals;
         Ok(&self.out)
     }
 }
 
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch).
-#[allow(clippy::too_many_arguments)]
 fn step_range<P: Plant<N>, const N: usize>(
     envs: &mut [Env<P, N>],
     done: &mut [bool],
     elapsed: &mut [u64],
     actions: &[f64],
-    out: &mut [SubStep<N>],
+    rows: &mut Rows<'_, N>,
     mode: AutoresetMode,
     limit: Option<u64>,
 ) {
-    for ((env, (d, el)), (a, o)) in envs
+    for (j, ((env, (d, el)), a)) in envs
         .iter_mut()
         .zip(done.iter_mut().zip(elapsed.iter_mut()))
-        .zip(actions.iter().zip(out.iter_mut()))
+        .zip(actions.iter())
+        .enumerate()
     {
-        *o = step_one(env, d, el, *a, mode, limit);
+        step_one(env, d, el, *a, mode, limit, rows, j);
     }
 }
 
+/// The sub-step of a reset (reward 0, the info of the reset state).
 fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>) -> SubStep<N> {
     SubStep {
         obs: env.observation(),
@@ -376,6 +592,22 @@ fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>) -> SubStep<N> {
     }
 }
 
+/// Writes row `j` as the info of a fresh reset of `env`.
+#[inline]
+fn write_reset<P: Plant<N>, const N: usize>(env: &Env<P, N>, rows: &mut Rows<'_, N>, j: usize) {
+    rows.set_info(
+        j,
+        &env.observation(),
+        0.0,
+        0.0,
+        env.disturbance_at(0.0),
+        false,
+        &env.reference_at(0.0).0,
+    );
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline]
 fn step_one<P: Plant<N>, const N: usize>(
     env: &mut Env<P, N>,
     done: &mut bool,
@@ -383,55 +615,53 @@ fn step_one<P: Plant<N>, const N: usize>(
     action: f64,
     mode: AutoresetMode,
     limit: Option<u64>,
-) -> SubStep<N> {
+    rows: &mut Rows<'_, N>,
+    j: usize,
+) {
+    rows.final_mask[j] = false;
     if mode == AutoresetMode::NextStep && *done {
         // The default distribution; a reset of a validated env cannot fail.
         let _ = env.reset(None, None); // validated: cannot fail
         *done = false;
         *elapsed = 0;
-        return reset_substep(env);
+        write_reset(env, rows, j);
+        rows.reward[j] = 0.0;
+        rows.terminated[j] = false;
+        rows.truncated[j] = false;
+        rows.was_reset[j] = true;
+        return;
     }
     // `action` is finite (checked by the caller), so `step` cannot fail.
     let out = env.step_input(action.clamp(-1.0, 1.0) * env.config().max_input);
     *elapsed += 1;
     let truncated = limit.is_some_and(|m| *elapsed >= m);
     *done = out.terminated || truncated;
+    rows.reward[j] = out.reward;
+    rows.terminated[j] = out.terminated;
+    rows.truncated[j] = truncated;
+    rows.was_reset[j] = false;
     let obs = env.observation();
     let x_ref = env.reference_at(out.t).0;
-    let mut sub = SubStep {
-        obs,
-        reward: out.reward,
-        terminated: out.terminated,
-        truncated,
-        t: out.t,
-        u: out.u,
-        d: out.d,
-        diverged: out.diverged,
-        x_ref,
-        was_reset: false,
-        final_step: None,
-    };
     if mode == AutoresetMode::SameStep && *done {
-        sub.final_step = Some(FinalStep {
-            obs,
-            t: out.t,
-            u: out.u,
-            d: out.d,
-            diverged: out.diverged,
-            x_ref,
-        });
+        rows.final_mask[j] = true;
+        rows.finals.push((
+            rows.base + j,
+            FinalStep {
+                obs,
+                t: out.t,
+                u: out.u,
+                d: out.d,
+                diverged: out.diverged,
+                x_ref,
+            },
+        ));
         let _ = env.reset(None, None); // validated: cannot fail
         *done = false;
         *elapsed = 0;
-        let r = reset_substep(env);
-        sub.obs = r.obs;
-        sub.t = r.t;
-        sub.u = r.u;
-        sub.d = r.d;
-        sub.diverged = r.diverged;
-        sub.x_ref = r.x_ref;
+        write_reset(env, rows, j);
+    } else {
+        rows.set_info(j, &obs, out.t, out.u, out.d, out.diverged, &x_ref);
     }
-    sub
 }
 
 #[cfg(test)]
@@ -482,7 +712,7 @@ mod tests {
                 let mask: Vec<bool> = b.done().to_vec();
                 b.reset(Some(&mask), None).unwrap();
             }
-            all.push(b.step(&acts).unwrap().to_vec());
+            all.push(b.step(&acts).unwrap().to_substeps());
         }
         all
     }

@@ -13,7 +13,7 @@ use pyo3::types::{PyBytes, PyDict, PyTuple};
 use serde::{Deserialize, Serialize};
 
 use super::env::{AnyEnv, PyEnvCore};
-use crate::batch::{AutoresetMode, BatchEnv, SubStep};
+use crate::batch::{AutoresetMode, BatchEnv, StepBuffers, SubStep};
 use crate::error::Error;
 use crate::plant::{CartPole, Pendulum, Plant};
 
@@ -105,35 +105,21 @@ fn info_arrays<'py, const N: usize>(
     Ok(info)
 }
 
-/// Info arrays of a step in which every sub-env has an entry: one pass over
-/// the sub-steps, and one mask array shared by every `_key` (all true).
-fn full_info<'py, const N: usize>(py: Python<'py>, subs: &[SubStep<N>]) -> PyResult<Bound<'py, PyDict>> {
-    let n = subs.len();
-    let (mut t, mut u, mut d) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    let mut x_ref = Vec::with_capacity(n * N);
-    let mut div = Vec::with_capacity(n);
-    for s in subs {
-        t.push(s.t);
-        u.push(s.u);
-        d.push(s.d);
-        x_ref.extend_from_slice(s.x_ref.as_slice());
-        div.push(s.diverged);
-    }
+/// Info arrays of a step in which every sub-env has an entry, copied from
+/// the batch's buffers; one mask array shared by every `_key` (all true).
+fn full_info<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyDict>> {
+    let n = b.len();
     let mask = PyArray1::from_vec(py, vec![true; n]);
     let info = PyDict::new(py);
-    info.set_item("t", PyArray1::from_vec(py, t))?;
+    info.set_item("t", PyArray1::from_slice(py, &b.t))?;
     info.set_item("_t", &mask)?;
-    info.set_item("u", PyArray1::from_vec(py, u))?;
+    info.set_item("u", PyArray1::from_slice(py, &b.u))?;
     info.set_item("_u", &mask)?;
-    info.set_item("d", PyArray1::from_vec(py, d))?;
+    info.set_item("d", PyArray1::from_slice(py, &b.d))?;
     info.set_item("_d", &mask)?;
-    info.set_item("x_ref", arr2_f64(py, n, N, x_ref)?)?;
+    info.set_item("x_ref", arr2_f64(py, n, N, b.x_ref.clone())?)?;
     info.set_item("_x_ref", &mask)?;
-    info.set_item("diverged", PyArray1::from_vec(py, div))?;
+    info.set_item("diverged", PyArray1::from_slice(py, &b.diverged))?;
     info.set_item("_diverged", &mask)?;
     Ok(info)
 }
@@ -141,57 +127,43 @@ fn full_info<'py, const N: usize>(py: Python<'py>, subs: &[SubStep<N>]) -> PyRes
 /// `(obs, rewards, terminated, truncated, info, final)` of a batch step;
 /// `final` is None, or (SameStep) a dict with the terminal observations
 /// `final_obs`, their `final_info` and the `final_mask`.
-fn step_outputs<'py, const N: usize>(py: Python<'py>, subs: &[SubStep<N>]) -> PyResult<Bound<'py, PyTuple>> {
-    let n = subs.len();
-    let mut obs = Vec::with_capacity(n * N);
-    let (mut rewards, mut term, mut trunc) = (
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-        Vec::with_capacity(n),
-    );
-    let mut any_final = false;
-    for s in subs {
-        obs.extend_from_slice(&s.obs);
-        rewards.push(s.reward);
-        term.push(s.terminated);
-        trunc.push(s.truncated);
-        any_final |= s.final_step.is_some();
-    }
-    let extra = if any_final { Some(PyDict::new(py)) } else { None };
-    if let Some(extra) = &extra {
-        let fin: Vec<Option<SubStep<N>>> = subs
-            .iter()
-            .map(|s| {
-                s.final_step.map(|f| SubStep {
+fn step_outputs<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyTuple>> {
+    let n = b.len();
+    let extra = if b.finals.is_empty() {
+        None
+    } else {
+        let extra = PyDict::new(py);
+        let mut fin: Vec<Option<SubStep<N>>> = vec![None; n];
+        for (i, f) in &b.finals {
+            if let Some(s) = b.get(*i) {
+                fin[*i] = Some(SubStep {
                     obs: f.obs,
                     t: f.t,
                     u: f.u,
                     d: f.d,
                     diverged: f.diverged,
                     x_ref: f.x_ref,
-                    ..*s
-                })
-            })
-            .collect();
+                    ..s
+                });
+            }
+        }
         let fobs: Vec<f32> = fin
             .iter()
             .flat_map(|s| s.as_ref().map_or([0.0; N], |s| s.obs))
             .collect();
         extra.set_item("final_obs", arr2_f32(py, n, N, fobs)?)?;
         extra.set_item("final_info", info_arrays(py, &fin)?)?;
-        extra.set_item(
-            "final_mask",
-            PyArray1::from_vec(py, subs.iter().map(|s| s.final_step.is_some()).collect()),
-        )?;
-    }
-    let info = full_info(py, subs)?;
+        extra.set_item("final_mask", PyArray1::from_slice(py, &b.final_mask))?;
+        Some(extra)
+    };
+    let info = full_info(py, b)?;
     PyTuple::new(
         py,
         [
-            arr2_f32(py, n, N, obs)?.into_any(),
-            PyArray1::from_vec(py, rewards).into_any(),
-            PyArray1::from_vec(py, term).into_any(),
-            PyArray1::from_vec(py, trunc).into_any(),
+            arr2_f32(py, n, N, b.obs.clone())?.into_any(),
+            PyArray1::from_slice(py, &b.reward).into_any(),
+            PyArray1::from_slice(py, &b.terminated).into_any(),
+            PyArray1::from_slice(py, &b.truncated).into_any(),
             info.into_any(),
             extra.map_or_else(|| py.None().into_bound(py), |e| e.into_any()),
         ],
@@ -460,12 +432,12 @@ impl PyBatchCore {
         let rgb = match &self.inner {
             AnyBatch::Pendulum(b) => {
                 let e = &b.envs()[i];
-                let o = overlay_of(b.last_step().get(i), e.config().max_input, d_scale, e);
+                let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
                 crate::render::render_pendulum(e.plant(), &e.state(), &o, width, height)?
             }
             AnyBatch::CartPole(b) => {
                 let e = &b.envs()[i];
-                let o = overlay_of(b.last_step().get(i), e.config().max_input, d_scale, e);
+                let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
                 crate::render::render_cartpole(e.plant(), &e.state(), &o, x_threshold, width, height)?
             }
         };
