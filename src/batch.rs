@@ -317,6 +317,10 @@ pub struct BatchEnv<P, const N: usize> {
     /// The last step's results, one row per sub-env (reused: no allocation per step).
     #[serde(skip)]
     out: StepBuffers<N>,
+    /// Whether some sub-env tracks a reference (else every `x_ref` is 0);
+    /// computed at the first step.
+    #[serde(skip)]
+    reference: Option<bool>,
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
@@ -346,6 +350,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             pool: None,
             threads: 1,
             out: StepBuffers::default(),
+            reference: None,
         })
     }
 
@@ -421,6 +426,12 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// The last [`BatchEnv::step`]'s results (empty before the first step).
     pub fn last_step(&self) -> &StepBuffers<N> {
         &self.out
+    }
+
+    /// Whether some sub-env tracks a reference (false: every `x_ref` is 0).
+    pub fn has_reference(&self) -> bool {
+        self.reference
+            .unwrap_or_else(|| self.envs.iter().any(|e| !e.config().reference.is_empty()))
     }
 
     /// Which sub-envs finished their episode in the last step.
@@ -515,6 +526,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
+        if self.reference.is_none() {
+            self.reference = Some(self.has_reference());
+        }
         self.out.resize(n);
         self.out.finals.clear();
         let rows = self.out.slices();

@@ -283,7 +283,11 @@ impl Disturbance {
 
     /// Moves the random terms on by one control period `dt`. Ornstein–Uhlenbeck
     /// uses its exact discretization `x ← a·x + std·√(1 − a²)·ξ`, `a = e^{−dt/τ}`.
+    #[inline]
     pub fn advance<R: Rng + ?Sized>(&mut self, rng: &mut R, dt: f64) {
+        if self.specs.is_empty() {
+            return;
+        }
         let mut any = false;
         for (spec, h) in self.specs.iter().zip(self.held.iter_mut()) {
             match *spec {
@@ -307,6 +311,9 @@ impl Disturbance {
     /// `d(t)` during the current control period.
     #[inline]
     pub fn eval(&self, t: f64) -> f64 {
+        if self.specs.is_empty() {
+            return 0.0;
+        }
         self.specs.iter().map(|s| s.at(t)).sum::<f64>() + self.held_sum
     }
 

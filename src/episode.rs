@@ -390,6 +390,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     }
 
     /// The disturbance `d(t)` of the current episode.
+    #[inline]
     pub fn disturbance_at(&self, t: f64) -> f64 {
         self.disturbance.eval(t)
     }
@@ -400,13 +401,22 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     }
 
     /// `(x_d(t), ẋ_d(t))`.
+    #[inline]
     pub fn reference_at(&self, t: f64) -> (SVector<f64, N>, SVector<f64, N>) {
+        if self.cfg.reference.is_empty() {
+            return (SVector::zeros(), SVector::zeros());
+        }
         reference::evaluate(&self.cfg.reference, t)
     }
 
     /// The tracking error `x − x_d(t)` (angle-wrapped where the state is).
+    #[inline]
     pub fn error(&self, x: &SVector<f64, N>, t: f64) -> SVector<f64, N> {
-        let mut e = x - self.reference_at(t).0;
+        let mut e = if self.cfg.reference.is_empty() {
+            *x // regulation: x − 0 (the same value, without the subtraction)
+        } else {
+            x - self.reference_at(t).0
+        };
         if let Some(i) = self.cfg.wrap_angle {
             e[i] = wrap_angle(e[i]);
         }
@@ -494,7 +504,18 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// The stage cost rate `eᵀ Q e + R u²`.
     #[inline]
     pub fn cost_rate(&self, e: &SVector<f64, N>, u: f64) -> f64 {
-        (e.transpose() * self.cfg.q * e)[0] + self.cfg.r * u * u
+        // Written out: nalgebra's generic `eᵀ Q e` costs several times more
+        // instructions for these small fixed sizes (the batch's hot path).
+        let q = &self.cfg.q;
+        let mut acc = 0.0;
+        for i in 0..N {
+            let mut row = 0.0;
+            for j in 0..N {
+                row += q[(i, j)] * e[j];
+            }
+            acc += e[i] * row;
+        }
+        acc + self.cfg.r * u * u
     }
 
     /// One control step with the normalized action `a ∈ [−1, 1]` (clipped):
