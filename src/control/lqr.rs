@@ -1193,14 +1193,24 @@ fn eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
 fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option<(f64, f64, f64)> {
     let n = a.nrows();
     let m = b.ncols();
-    let eigs = eigenvalues(a)?;
+    // The PBH rank test is scale invariant: run it on (A, B)/s, s the largest
+    // |entry|, so that finite but extreme data (entries near f64::MAX) cannot
+    // overflow inside the eigenvalue and singular value iterations (nalgebra's
+    // SVD panics on the NaN such an overflow makes). Eigenvalues scale by s.
+    let s = a.amax().max(b.amax());
+    let s = if s > 0.0 && s.is_finite() { s } else { 1.0 };
+    let (a, b) = (a / s, b / s);
+    let eigs = eigenvalues(&a)?;
     let a_norm = a.norm();
     let scale = (a_norm * a_norm + b.norm_squared()).sqrt();
     let mut worst: Option<(f64, f64, f64)> = None;
     for lam in eigs {
+        if !(lam.re.is_finite() && lam.im.is_finite()) {
+            continue;
+        }
         let not_stable = match time {
             Time::Continuous => lam.re >= -1e-8 * a_norm,
-            Time::Discrete => lam.norm() >= 1.0 - 1e-8,
+            Time::Discrete => lam.norm() * s >= 1.0 - 1e-8,
         };
         if !not_stable {
             continue;
@@ -1223,7 +1233,7 @@ fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option
         let sigma_min = svd.singular_values.iter().copied().fold(f64::INFINITY, f64::min);
         let rel = if scale > 0.0 { sigma_min / scale } else { 0.0 };
         if rel <= PBH_TOL && worst.is_none_or(|w| rel < w.2) {
-            worst = Some((lam.re, lam.im, rel));
+            worst = Some((lam.re * s, lam.im * s, rel));
         }
     }
     worst
@@ -1948,5 +1958,23 @@ mod tests {
         let sol = solve_dare(&mat(&[&[2.0]]), &mat(&[&[1.0]]), &mat(&[&[0.0]]), &mat(&[&[1.0]]))
             .expect("scalar DARE");
         assert!((sol.p[(0, 0)] - 3.0).abs() < 1e-13, "{}", sol.p);
+    }
+
+    #[test]
+    fn pbh_test_survives_extreme_finite_data() {
+        // The fuzzer's `lqr-pbh-svd-nan-panic`: entries near f64::MAX made
+        // nalgebra's SVD panic on a NaN singular value. The scaled test runs
+        // without panicking (no `catch_unwind` involved here) and, with B = 0,
+        // finds the unstable mode unstabilizable.
+        let vals = [2.2e-16, 1e308, 1e38];
+        let a = DMatrix::from_fn(4, 4, |i, j| vals[(4 * i + j) % 3]);
+        let b = DMatrix::<f64>::zeros(4, 2);
+        let r = std::panic::catch_unwind(|| unstabilizable_mode(&a, &b, Time::Continuous));
+        let mode = r.expect("the PBH test must not panic");
+        let (re, _, rel) = mode.expect("B = 0: an unstable mode is unstabilizable");
+        assert!(re.is_finite() && re >= 0.0 && rel <= PBH_TOL, "{mode:?}");
+        // Scale invariance: the same verdict for the data scaled down.
+        let small = unstabilizable_mode(&(&a * 1e-300), &b, Time::Continuous).expect("unstabilizable");
+        assert!((small.0 - re * 1e-300).abs() <= 1e-9 * re * 1e-300);
     }
 }
