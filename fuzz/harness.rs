@@ -873,6 +873,17 @@ fn check_obs<P: FuzzPlant<N>, const N: usize>(env: &Env<P, N>, x: &SVector<f64, 
         x.as_slice(),
         env.config().obs_high.as_slice()
     );
+    if *x == env.state() {
+        // What the env returns: with measurement noise where the config has it.
+        let noisy = env.observation();
+        check!(
+            noisy.iter().all(|v| v.is_finite()),
+            "obs-nonfinite",
+            "{what}: observation {noisy:?} (noise {:?}, std {:?}) is not finite",
+            env.noise().as_slice(),
+            env.config().obs_noise_std.as_slice()
+        );
+    }
     Ok(())
 }
 
@@ -2004,6 +2015,7 @@ pub fn state_seeds() -> Vec<Vec<u8>> {
     out.push(with(0, pe.to_bytes().expect("bytes")));
     let mut cfg = CartPole::baseline();
     cfg.disturbance = vec![DisturbanceSpec::OrnsteinUhlenbeck { std: 0.5, tau: 0.3 }];
+    cfg.obs_noise_std = SVector::from([0.01, 0.0, 0.02, 0.5]); // the noise stream in the layout
     let mut ce = Env::new(cfg, 2).expect("baseline");
     ce.reset(None, None).expect("reset");
     ce.step(-0.3).expect("step");

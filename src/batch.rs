@@ -364,7 +364,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             ));
         }
         for e in &self.envs {
-            e.config().validate()?;
+            e.check()?;
         }
         Ok(())
     }
@@ -420,6 +420,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
     /// Sub-env `i`, mutably (e.g. to seed it).
     pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
+        self.reference = None; // the caller may replace the env: recompute
         self.envs.get_mut(i)
     }
 
@@ -714,14 +715,18 @@ mod tests {
         .unwrap()
     }
 
+    /// Sub-envs in the tests: enough for several thread chunks (64 sub-envs
+    /// at least per chunk), so that the chunked outputs are exercised.
+    const N_ENVS: usize = 203;
+
     /// Runs `steps` batch steps with pseudo-random actions; returns every sub-step.
     fn run(mode: AutoresetMode, threads: usize, steps: usize) -> Vec<Vec<SubStep<4>>> {
-        let mut b = BatchEnv::new((0..37).map(env).collect(), mode, Some(50)).unwrap();
+        let mut b = BatchEnv::new((0..N_ENVS as u64).map(env).collect(), mode, Some(50)).unwrap();
         b.set_threads(threads).unwrap();
         b.reset(None, None).unwrap();
         let mut all = Vec::new();
         for k in 0..steps {
-            let acts: Vec<f64> = (0..37).map(|i| ((k * 7 + i * 13) as f64).sin()).collect();
+            let acts: Vec<f64> = (0..N_ENVS).map(|i| ((k * 7 + i * 13) as f64).sin()).collect();
             if mode == AutoresetMode::Disabled && b.done().iter().any(|&d| d) {
                 let mask: Vec<bool> = b.done().to_vec();
                 b.reset(Some(&mask), None).unwrap();
@@ -734,7 +739,7 @@ mod tests {
     #[test]
     fn sub_env_equals_a_single_env_across_autoresets() {
         let batch = run(AutoresetMode::NextStep, 1, 300);
-        for i in [0usize, 5, 36] {
+        for i in [0usize, 5, 36, 130, N_ENVS - 1] {
             let mut e = env(i as u64);
             e.reset(None, None).unwrap();
             let (mut elapsed, mut done) = (0u64, false);
@@ -800,6 +805,50 @@ mod tests {
         assert!(b.step(&[0.0]).is_err());
         b.reset(Some(&[true]), None).unwrap();
         assert!(b.step(&[0.0]).is_ok());
+    }
+
+    #[test]
+    fn reference_flag_follows_replaced_envs_and_decoded_noise_is_checked() {
+        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None).unwrap();
+        let x0 = [
+            SVector::from([0.01, 0.02, 0.03, 0.04]),
+            SVector::from([-0.01, 0.02, -0.03, 0.04]),
+        ];
+        b.reset(None, Some(&x0)).unwrap();
+        b.step(&[0.0, 0.0]).unwrap();
+        assert!(!b.has_reference());
+        let mut cfg = env(2).config().clone();
+        cfg.reference = vec![crate::reference::ReferenceSpec {
+            shape: crate::reference::ReferenceShape::Constant { value: 0.5 },
+            coordinate: 0,
+        }];
+        *b.env_mut(0).unwrap() = Env::new(cfg, 2).unwrap();
+        b.step(&[0.0, 0.0]).unwrap();
+        assert!(b.has_reference());
+        assert_eq!(b.last_step().x_ref[0], 0.5);
+        // A decoded sub-env with noise where its config has none is refused.
+        let mut bytes = postcard::to_stdvec(&b).unwrap();
+        assert!(postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes)
+            .unwrap()
+            .check()
+            .is_ok());
+        let e = &b.envs()[1];
+        let (x, n) = (e.state(), e.noise());
+        assert_eq!(n, SVector::<f64, 4>::zeros());
+        // The state is followed by the plant, then the noise: find the state's
+        // (distinct, non-zero) bytes and poison the noise after it.
+        assert!(x.iter().all(|v| *v != 0.0));
+        let xb: Vec<u8> = x.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let hits: Vec<usize> = (0..bytes.len() - xb.len())
+            .filter(|&i| bytes[i..i + xb.len()] == xb[..])
+            .collect();
+        assert_eq!(hits.len(), 1);
+        let at = hits[0] + xb.len();
+        let plant_len = postcard::to_stdvec(e.plant()).unwrap().len();
+        bytes[at + plant_len..at + plant_len + 8].copy_from_slice(&1.5f64.to_le_bytes());
+        let d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
+        assert_eq!(d.envs()[1].noise()[0], 1.5);
+        assert!(d.check().unwrap_err().to_string().contains("noise[0]"));
     }
 
     #[test]

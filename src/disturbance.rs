@@ -164,6 +164,17 @@ impl DisturbanceSpec {
         }
     }
 
+    /// Checks the parameters as [`DisturbanceSpec::from_params`] does (for
+    /// specs that did not come through it, e.g. decoded ones).
+    pub fn validate(&self, label: &str) -> Result<()> {
+        let params: Vec<(String, f64)> = self
+            .params()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        Self::from_params(self.kind(), &params, label).map(|_| ())
+    }
+
     /// The parameters as `(key, value)` pairs (the inverse of `from_params`).
     pub fn params(&self) -> Vec<(&'static str, f64)> {
         match *self {

@@ -314,6 +314,12 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
                 })?;
             }
         }
+        for (i, d) in self.disturbance.iter().enumerate() {
+            d.validate(&format!("disturbance[{i}]"))?;
+        }
+        for (i, r) in self.reference.iter().enumerate() {
+            r.validate(&format!("reference[{i}]"), P::POSITION_INDICES)?;
+        }
         for r in &self.reference {
             if !P::POSITION_INDICES.contains(&r.coordinate) {
                 return Err(Error::param(
@@ -383,7 +389,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
     }
 
-    /// Restarts the RNG stream from `seed`.
+    /// Restarts both RNG streams (episode draws and measurement noise) from `seed`.
     pub fn seed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.noise_rng = noise_rng(seed);
@@ -600,7 +606,13 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// `f32`. Without noise it is [`Env::observe`] of the state.
     #[inline]
     pub fn observation(&self) -> [f32; N] {
-        self.observe(&self.wrapped(self.x + self.noise))
+        let mut y = self.x;
+        for i in 0..N {
+            if self.cfg.obs_noise_std[i] > 0.0 {
+                y[i] += self.noise[i];
+            }
+        }
+        self.observe(&self.wrapped(y))
     }
 
     /// The current measurement noise (zero without noise).
@@ -632,11 +644,28 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         P: for<'de> Deserialize<'de>,
     {
         let env: Self = postcard::from_bytes(bytes).map_err(|e| Error::State(e.to_string()))?;
-        env.cfg.validate()?;
-        env.plant.validate()?;
-        check_vec("state", &env.x, "must be finite", f64::is_finite)?;
-        check_vec("noise", &env.noise, "must be finite", f64::is_finite)?;
+        env.check()?;
         Ok(env)
+    }
+
+    /// Checks what decoded data may break: the configuration, the true plant,
+    /// a finite state, and a finite measurement noise that is zero where the
+    /// configuration has none.
+    pub fn check(&self) -> Result<()> {
+        self.cfg.validate()?;
+        self.plant.validate()?;
+        check_vec("state", &self.x, "must be finite", f64::is_finite)?;
+        check_vec("noise", &self.noise, "must be finite", f64::is_finite)?;
+        for i in 0..N {
+            if self.cfg.obs_noise_std[i] == 0.0 && self.noise[i] != 0.0 {
+                return Err(Error::param(
+                    format!("noise[{i}]"),
+                    self.noise[i],
+                    "must be 0 where obs_noise_std is 0",
+                ));
+            }
+        }
+        Ok(())
     }
 }
 

@@ -142,6 +142,17 @@ impl ReferenceSpec {
         }
     }
 
+    /// Checks the parameters as [`ReferenceSpec::from_params`] does (for specs
+    /// that did not come through it, e.g. decoded ones).
+    pub fn validate(&self, label: &str, positions: &[usize]) -> Result<()> {
+        let params: Vec<(String, f64)> = self
+            .params()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect();
+        Self::from_params(self.kind(), &params, label, positions).map(|_| ())
+    }
+
     /// The parameters as `(key, value)` pairs, `coordinate` included.
     pub fn params(&self) -> Vec<(&'static str, f64)> {
         let mut v = match self.shape {

@@ -28,7 +28,9 @@ pub struct Trajectory<const N: usize> {
     /// the observation, so it includes the measurement noise).
     pub diag: Vec<Diagnostics>,
     /// The sliding variable of the controller's surface at the true state,
-    /// before each step.
+    /// before each step, at the env's time (`s` uses the controller's own
+    /// clock: the two agree when both start the episode together, as
+    /// `oasmc_gym.rollout` makes them).
     pub s_true: Vec<f64>,
     /// Whether the episode terminated (fell, left the track, diverged).
     pub terminated: bool,

@@ -54,6 +54,44 @@ fn saved_fuzz_regressions_pass() {
     );
 }
 
+/// A saved `state_bytes` case of an env or a batch holds bytes in the core's
+/// postcard layout: they must still decode as the structure (validation may
+/// then refuse them; that is what most of them test). A layout change that
+/// made them undecodable would let them pass without testing anything.
+#[test]
+fn saved_state_bytes_cases_match_the_current_layout() {
+    use oasmc::batch::BatchEnv;
+    use oasmc::episode::Env;
+    use oasmc::plant::{CartPole, Pendulum};
+    let mut checked = 0;
+    for f in saved_cases() {
+        let case: harness::Case = postcard::from_bytes(&std::fs::read(&f).expect("read")).expect("a case");
+        let harness::Case::StateBytes(data) = case else {
+            continue;
+        };
+        let Some((&sel, rest)) = data.split_first() else {
+            continue;
+        };
+        let ok = match sel % 6 {
+            0 => postcard::from_bytes::<Env<Pendulum, 2>>(rest).is_ok(),
+            1 => postcard::from_bytes::<Env<CartPole, 4>>(rest).is_ok(),
+            2 => postcard::from_bytes::<BatchEnv<Pendulum, 2>>(rest).is_ok(),
+            3 => postcard::from_bytes::<BatchEnv<CartPole, 4>>(rest).is_ok(),
+            _ => continue, // controllers: see the controller cases' own checks
+        };
+        assert!(
+            ok,
+            "{}: no longer decodes in the current layout; rebuild it",
+            f.display()
+        );
+        checked += 1;
+    }
+    assert!(
+        checked >= 5,
+        "expected the saved env and batch state_bytes cases, found {checked}"
+    );
+}
+
 #[test]
 fn fuzz_harness_passes_on_ordinary_inputs() {
     for case in harness::baseline_cases() {

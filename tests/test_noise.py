@@ -93,12 +93,17 @@ def test_scalar_std_broadcasts():
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_noise_is_seeded(env_id):
+    """The noise repeats with the seed and changes with it, from one and the same initial state."""
     env = gym.make(env_id, obs_noise_std=STD[env_id])
-    a = run(env, np.zeros(100), seed=5)[0]
-    b = run(env, np.zeros(100), seed=5)[0]
-    c = run(env, np.zeros(100), seed=6)[0]
+    x0 = [0.1] * len(STD[env_id])
+
+    def noise(seed: int) -> np.ndarray:
+        o, x, _, _ = run(env, np.zeros(100), seed=seed, state=x0)
+        return o.astype(np.float64) - x
+
+    a, b, c = noise(5), noise(5), noise(6)
     assert np.array_equal(a, b)
-    assert not np.array_equal(a, c)
+    assert not np.any(a == c)  # independent samples: no coordinate repeats
 
 
 def test_noisy_pendulum_angle_stays_wrapped_and_in_bounds():

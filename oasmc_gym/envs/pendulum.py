@@ -110,7 +110,9 @@ class OasmcPendulumEnv(OasmcEnv):
       Each reset and step draws a fresh, independent zero-mean Gaussian sample from
       a noise stream of the env's seed that is separate from the initial-state,
       parameter and disturbance draws: the same seed with and without noise gives
-      the same initial states, plants and disturbances (common random numbers).
+      the same initial states, plants and disturbances (common random numbers);
+      the noise samples themselves scale with the std when the same coordinates
+      are noisy.
 
     ## Version History
 

@@ -448,6 +448,22 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         {
             return Err(Error::State("inconsistent controller parameters".into()));
         }
+        if let Some(i) = self.wrap_angle {
+            if i >= N {
+                return Err(Error::param(
+                    "wrap_angle",
+                    i,
+                    format!("must be a state index < {N}"),
+                ));
+            }
+        }
+        self.plant.validate()?;
+        for (i, d) in self.disturbance.specs().iter().enumerate() {
+            d.validate(&format!("disturbance[{i}]"))?;
+        }
+        for (i, r) in self.reference.iter().enumerate() {
+            r.validate(&format!("reference[{i}]"), P::POSITION_INDICES)?;
+        }
         Ok(())
     }
 

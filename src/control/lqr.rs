@@ -1197,21 +1197,26 @@ fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option
     // |entry|, so that finite but extreme data (entries near f64::MAX) cannot
     // overflow inside the eigenvalue and singular value iterations (nalgebra's
     // SVD panics on the NaN such an overflow makes). Eigenvalues scale by s.
-    let s = a.amax().max(b.amax());
-    let s = if s > 0.0 && s.is_finite() { s } else { 1.0 };
+    // The eigenvalues come from A / max|A| (so that a B much larger than A
+    // cannot push A's entries into underflow), the PBH matrices from the pair
+    // scaled by one common s.
+    let unit = |v: f64| if v > 0.0 && v.is_finite() { v } else { 1.0 };
+    let sa = unit(a.amax());
+    let s = unit(a.amax().max(b.amax()));
+    let eigs: Vec<Complex<f64>> = eigenvalues(&(a / sa))?.into_iter().map(|z| z * sa).collect();
     let (a, b) = (a / s, b / s);
-    let eigs = eigenvalues(&a)?;
     let a_norm = a.norm();
     let scale = (a_norm * a_norm + b.norm_squared()).sqrt();
     let mut worst: Option<(f64, f64, f64)> = None;
     for lam in eigs {
         if !(lam.re.is_finite() && lam.im.is_finite()) {
-            continue;
+            continue; // |λ| beyond f64::MAX: no PBH matrix to test
         }
         let not_stable = match time {
-            Time::Continuous => lam.re >= -1e-8 * a_norm,
-            Time::Discrete => lam.norm() * s >= 1.0 - 1e-8,
+            Time::Continuous => lam.re >= -1e-8 * a_norm * s,
+            Time::Discrete => lam.norm() >= 1.0 - 1e-8,
         };
+        let lam = lam / s;
         if !not_stable {
             continue;
         }
@@ -1963,18 +1968,46 @@ mod tests {
     #[test]
     fn pbh_test_survives_extreme_finite_data() {
         // The fuzzer's `lqr-pbh-svd-nan-panic`: entries near f64::MAX made
-        // nalgebra's SVD panic on a NaN singular value. The scaled test runs
-        // without panicking (no `catch_unwind` involved here) and, with B = 0,
-        // finds the unstable mode unstabilizable.
+        // nalgebra's SVD panic on a NaN singular value. The scaled test must
+        // return (a panic fails this test: it is not caught here, as the LQR
+        // solvers' `guarded` would) and, with B = 0, find the unstable mode.
         let vals = [2.2e-16, 1e308, 1e38];
         let a = DMatrix::from_fn(4, 4, |i, j| vals[(4 * i + j) % 3]);
         let b = DMatrix::<f64>::zeros(4, 2);
-        let r = std::panic::catch_unwind(|| unstabilizable_mode(&a, &b, Time::Continuous));
-        let mode = r.expect("the PBH test must not panic");
+        let mode = unstabilizable_mode(&a, &b, Time::Continuous);
         let (re, _, rel) = mode.expect("B = 0: an unstable mode is unstabilizable");
         assert!(re.is_finite() && re >= 0.0 && rel <= PBH_TOL, "{mode:?}");
-        // Scale invariance: the same verdict for the data scaled down.
-        let small = unstabilizable_mode(&(&a * 1e-300), &b, Time::Continuous).expect("unstabilizable");
-        assert!((small.0 - re * 1e-300).abs() <= 1e-9 * re * 1e-300);
+    }
+
+    #[test]
+    fn pbh_test_is_scale_invariant_in_both_times() {
+        // A rotation block 0.3 ± 1.0i (|λ| = 1.044, unstable in both times), not
+        // reached by B, and a stable mode reached by B. The verdict and the
+        // reported eigenvalue must not depend on the scale of A or of B.
+        let a0 = DMatrix::from_row_slice(3, 3, &[0.3, -1.0, 0.0, 1.0, 0.3, 0.0, 0.0, 0.0, -0.5]);
+        for time in [Time::Continuous, Time::Discrete] {
+            for (ka, kb) in [(1.0, 1.0), (1.0, 1e200), (1.0, 1e-200), (1e-150, 1.0)] {
+                let a = &a0 * ka;
+                let b = DMatrix::from_column_slice(3, 1, &[0.0, 0.0, kb]);
+                let got = unstabilizable_mode(&a, &b, time);
+                let unstable = match time {
+                    Time::Continuous => true,                   // Re λ = 0.3 ka > 0
+                    Time::Discrete => 1.044 * ka >= 1.0 - 1e-8, // |λ| = 1.044 ka
+                };
+                if !unstable {
+                    assert_eq!(got, None, "{time:?} ka={ka} kb={kb}");
+                    continue;
+                }
+                let (re, im, _) = got.unwrap_or_else(|| panic!("{time:?} ka={ka} kb={kb}: not found"));
+                assert!(
+                    (re - 0.3 * ka).abs() <= 1e-9 * ka,
+                    "{time:?} ka={ka} kb={kb}: re {re}"
+                );
+                assert!(
+                    (im.abs() - ka).abs() <= 1e-9 * ka,
+                    "{time:?} ka={ka} kb={kb}: im {im}"
+                );
+            }
+        }
     }
 }
