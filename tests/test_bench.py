@@ -66,6 +66,12 @@ def test_builtin_suites_load():
     period = [s for s in robust.scenarios if s.name.startswith("pendulum-period")]
     assert [s.dt for s in period] == [0.001, 0.002, 0.005, 0.01, 0.02]
     for env in ("pendulum", "cartpole"):
+        mismatch = [s for s in robust.scenarios if s.name.startswith(f"{env}-mismatch")]
+        assert len(mismatch) == 4 and all(s.sweep_point[0] == "true_kwargs.m" for s in mismatch)
+        for s in mismatch:
+            # The design env keeps the nominal mass, the true plant gets the swept one.
+            assert s.make_env(0).unwrapped.nominal_params["m"] == (1.0 if env == "pendulum" else 0.1)
+            assert s.make_env(0, true_plant=True).unwrapped.nominal_params["m"] == s.true_kwargs["m"]
         noise = [s for s in robust.scenarios if s.name.startswith(f"{env}-noise")]
         assert [s.env_kwargs["obs_noise_std"] for s in noise] == [0.0, 0.003, 0.01, 0.03, 0.1]
         assert all("ppo" in s.controllers and "zero" in s.controllers for s in noise)

@@ -122,6 +122,7 @@ _SWEEP_LABELS = {
     "env_kwargs.max_torque": "actuator limit (N·m)",
     "disturbance.amplitude": "disturbance amplitude",
     "disturbance.frequency": "disturbance frequency (rad/s)",
+    "true_kwargs.m": "true mass m (controllers: nominal)",
 }
 
 

@@ -28,8 +28,9 @@ variant label after a colon, whose parameters live under
 ``[scenario.params."<entry>"]`` (e.g. ``"oasmc:paper"`` with ``mode = "paper"``).
 ``sweep`` (optional) repeats the scenario over values of one key:
 ``sweep = { key = "dt", values = [0.001, 0.005, 0.02] }`` or an env keyword
-(``key = "env_kwargs.max_force"``) or a disturbance field
-(``key = "disturbance.amplitude"``).
+(``key = "env_kwargs.max_force"``), a keyword of the true plant only (model
+mismatch: ``key = "true_kwargs.m"``; the controllers keep the nominal model) or
+a disturbance field (``key = "disturbance.amplitude"``).
 """
 
 from __future__ import annotations
@@ -290,6 +291,10 @@ def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[S
             kw = dict(base.env_kwargs)
             kw[key.split(".", 1)[1]] = v
             sc = _replace(base, env_kwargs=kw)
+        elif isinstance(key, str) and key.startswith("true_kwargs."):
+            kw = dict(base.true_kwargs)
+            kw[key.split(".", 1)[1]] = v
+            sc = _replace(base, true_kwargs=kw)
         elif isinstance(key, str) and key.startswith("disturbance."):
             field_name = key.split(".", 1)[1]
             dist = base.env_kwargs.get("disturbance", _default_disturbance(base.env))
@@ -302,7 +307,7 @@ def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[S
         else:
             raise _fail(source, f"{where}.sweep.key",
                         f"unknown sweep key {key!r}; allowed: dt, horizon, substeps, env_kwargs.<name>, "
-                        "disturbance.<field>")
+                        "true_kwargs.<name>, disturbance.<field>")
         out.append(_replace(sc, name=f"{base.name}[{point}]", sweep_point=(key, v)))
     return out
 
