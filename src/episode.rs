@@ -606,9 +606,13 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// `f32`. Without noise it is [`Env::observe`] of the state.
     #[inline]
     pub fn observation(&self) -> [f32; N] {
+        let std = &self.cfg.obs_noise_std;
+        if std.iter().all(|&s| s == 0.0) {
+            return self.observe(&self.x); // exact measurement (x is wrapped already)
+        }
         let mut y = self.x;
         for i in 0..N {
-            if self.cfg.obs_noise_std[i] > 0.0 {
+            if std[i] > 0.0 {
                 y[i] += self.noise[i];
             }
         }
