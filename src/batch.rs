@@ -129,6 +129,9 @@ pub struct StepBuffers<const N: usize> {
     pub final_mask: Vec<bool>,
     /// SameStep: the terminal steps, `(row, step)`, in row order.
     pub finals: Vec<(usize, FinalStep<N>)>,
+    /// Whether some row of `x_ref` is not zero (false: regulation everywhere,
+    /// and a consumer may hand out zeros without copying `x_ref`).
+    pub x_ref_nonzero: bool,
 }
 
 impl<const N: usize> StepBuffers<N> {
@@ -207,6 +210,7 @@ impl<const N: usize> StepBuffers<N> {
             was_reset: &mut self.was_reset,
             final_mask: &mut self.final_mask,
             finals: Vec::new(),
+            x_ref_nonzero: false,
         }
     }
 }
@@ -228,6 +232,7 @@ struct Rows<'a, const N: usize> {
     was_reset: &'a mut [bool],
     final_mask: &'a mut [bool],
     finals: Vec<(usize, FinalStep<N>)>,
+    x_ref_nonzero: bool,
 }
 
 impl<'a, const N: usize> Rows<'a, N> {
@@ -259,6 +264,7 @@ impl<'a, const N: usize> Rows<'a, N> {
                 was_reset: w1,
                 final_mask: f1,
                 finals: Vec::new(),
+                x_ref_nonzero: false,
             },
             Rows {
                 base: self.base + mid,
@@ -274,6 +280,7 @@ impl<'a, const N: usize> Rows<'a, N> {
                 was_reset: w2,
                 final_mask: f2,
                 finals: Vec::new(),
+                x_ref_nonzero: false,
             },
         )
     }
@@ -297,6 +304,7 @@ impl<'a, const N: usize> Rows<'a, N> {
         self.d[j] = d;
         self.diverged[j] = diverged;
         self.x_ref[j * N..(j + 1) * N].copy_from_slice(x_ref.as_slice());
+        self.x_ref_nonzero |= x_ref.iter().any(|&v| v != 0.0);
     }
 }
 
@@ -317,10 +325,6 @@ pub struct BatchEnv<P, const N: usize> {
     /// The last step's results, one row per sub-env (reused: no allocation per step).
     #[serde(skip)]
     out: StepBuffers<N>,
-    /// Whether some sub-env tracks a reference (else every `x_ref` is 0);
-    /// computed at the first step.
-    #[serde(skip)]
-    reference: Option<bool>,
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
@@ -350,7 +354,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             pool: None,
             threads: 1,
             out: StepBuffers::default(),
-            reference: None,
         })
     }
 
@@ -420,19 +423,12 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
     /// Sub-env `i`, mutably (e.g. to seed it).
     pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
-        self.reference = None; // the caller may replace the env: recompute
         self.envs.get_mut(i)
     }
 
     /// The last [`BatchEnv::step`]'s results (empty before the first step).
     pub fn last_step(&self) -> &StepBuffers<N> {
         &self.out
-    }
-
-    /// Whether some sub-env tracks a reference (false: every `x_ref` is 0).
-    pub fn has_reference(&self) -> bool {
-        self.reference
-            .unwrap_or_else(|| self.envs.iter().any(|e| !e.config().reference.is_empty()))
     }
 
     /// Which sub-envs finished their episode in the last step.
@@ -527,14 +523,11 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
-        if self.reference.is_none() {
-            self.reference = Some(self.has_reference());
-        }
         self.out.resize(n);
         self.out.finals.clear();
         let rows = self.out.slices();
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
-        let finals = match &self.pool {
+        let (finals, x_ref_nonzero) = match &self.pool {
             Some(pool) if n >= 2 => {
                 let chunk = n.div_ceil(self.threads * 4).max(64);
                 let mut parts = Vec::with_capacity(n.div_ceil(chunk));
@@ -553,19 +546,24 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                         .zip(parts.into_par_iter())
                         .map(|((((e, d), el), a), mut o)| {
                             step_range(e, d, el, a, &mut o, mode, limit);
-                            o.finals
+                            (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
                 })
-                .concat()
+                .into_iter()
+                .fold((Vec::new(), false), |(mut f, z), (pf, pz)| {
+                    f.extend(pf);
+                    (f, z || pz)
+                })
             }
             _ => {
                 let mut rows = rows;
                 step_range(envs, done, elapsed, actions, &mut rows, mode, limit);
-                rows.finals
+                (rows.finals, rows.x_ref_nonzero)
             }
         };
         self.out.finals = finals;
+        self.out.x_ref_nonzero = x_ref_nonzero;
         Ok(&self.out)
     }
 }
@@ -607,18 +605,11 @@ fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>) -> SubStep<N> {
     }
 }
 
-/// Writes row `j` as the info of a fresh reset of `env`.
+/// Writes row `j`'s observation and info as those of a fresh reset of `env`.
 #[inline]
 fn write_reset<P: Plant<N>, const N: usize>(env: &Env<P, N>, rows: &mut Rows<'_, N>, j: usize) {
-    rows.set_info(
-        j,
-        &env.observation(),
-        0.0,
-        0.0,
-        env.disturbance_at(0.0),
-        false,
-        &env.reference_at(0.0).0,
-    );
+    let r = reset_substep(env);
+    rows.set_info(j, &r.obs, r.t, r.u, r.d, r.diverged, &r.x_ref);
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -808,7 +799,7 @@ mod tests {
     }
 
     #[test]
-    fn reference_flag_follows_replaced_envs_and_decoded_noise_is_checked() {
+    fn x_ref_flag_follows_replaced_envs_and_decoded_noise_is_checked() {
         let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None).unwrap();
         let x0 = [
             SVector::from([0.01, 0.02, 0.03, 0.04]),
@@ -816,7 +807,7 @@ mod tests {
         ];
         b.reset(None, Some(&x0)).unwrap();
         b.step(&[0.0, 0.0]).unwrap();
-        assert!(!b.has_reference());
+        assert!(!b.last_step().x_ref_nonzero);
         let mut cfg = env(2).config().clone();
         cfg.reference = vec![crate::reference::ReferenceSpec {
             shape: crate::reference::ReferenceShape::Constant { value: 0.5 },
@@ -824,7 +815,7 @@ mod tests {
         }];
         *b.env_mut(0).unwrap() = Env::new(cfg, 2).unwrap();
         b.step(&[0.0, 0.0]).unwrap();
-        assert!(b.has_reference());
+        assert!(b.last_step().x_ref_nonzero);
         assert_eq!(b.last_step().x_ref[0], 0.5);
         // A decoded sub-env with noise where its config has none is refused.
         let mut bytes = postcard::to_stdvec(&b).unwrap();

@@ -318,16 +318,8 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
             d.validate(&format!("disturbance[{i}]"))?;
         }
         for (i, r) in self.reference.iter().enumerate() {
+            // (its parameters and its coordinate, a position index)
             r.validate(&format!("reference[{i}]"), P::POSITION_INDICES)?;
-        }
-        for r in &self.reference {
-            if !P::POSITION_INDICES.contains(&r.coordinate) {
-                return Err(Error::param(
-                    "reference.coordinate",
-                    r.coordinate,
-                    format!("must be one of {:?}", P::POSITION_INDICES),
-                ));
-            }
         }
         Ok(())
     }
@@ -418,11 +410,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// The tracking error `x − x_d(t)` (angle-wrapped where the state is).
     #[inline]
     pub fn error(&self, x: &SVector<f64, N>, t: f64) -> SVector<f64, N> {
-        let mut e = if self.cfg.reference.is_empty() {
-            *x // regulation: x − 0 (the same value, without the subtraction)
-        } else {
-            x - self.reference_at(t).0
-        };
+        let mut e = x - self.reference_at(t).0;
         if let Some(i) = self.cfg.wrap_angle {
             e[i] = wrap_angle(e[i]);
         }
@@ -606,14 +594,10 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// `f32`. Without noise it is [`Env::observe`] of the state.
     #[inline]
     pub fn observation(&self) -> [f32; N] {
-        let std = &self.cfg.obs_noise_std;
-        if std.iter().all(|&s| s == 0.0) {
-            return self.observe(&self.x); // exact measurement (x is wrapped already)
-        }
         let mut y = self.x;
         for i in 0..N {
-            if std[i] > 0.0 {
-                y[i] += self.noise[i];
+            if self.cfg.obs_noise_std[i] > 0.0 {
+                y[i] += self.noise[i]; // only there: exact coordinates keep their bits
             }
         }
         self.observe(&self.wrapped(y))

@@ -107,11 +107,7 @@ fn info_arrays<'py, const N: usize>(
 
 /// Info arrays of a step in which every sub-env has an entry, copied from
 /// the batch's buffers; one mask array shared by every `_key` (all true).
-fn full_info<'py, const N: usize>(
-    py: Python<'py>,
-    b: &StepBuffers<N>,
-    reference: bool,
-) -> PyResult<Bound<'py, PyDict>> {
+fn full_info<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyDict>> {
     let n = b.len();
     let mask = PyArray1::from_vec(py, vec![true; n]);
     let info = PyDict::new(py);
@@ -121,10 +117,10 @@ fn full_info<'py, const N: usize>(
     info.set_item("_u", &mask)?;
     info.set_item("d", PyArray1::from_slice(py, &b.d))?;
     info.set_item("_d", &mask)?;
-    if reference {
+    if b.x_ref_nonzero {
         info.set_item("x_ref", arr2_f64(py, n, N, b.x_ref.clone())?)?;
     } else {
-        // Regulation everywhere: zeros, without copying a zero buffer.
+        // Every row is zero: hand out zeros without copying a zero buffer.
         info.set_item("x_ref", PyArray2::<f64>::zeros(py, [n, N], false))?;
     }
     info.set_item("_x_ref", &mask)?;
@@ -136,11 +132,7 @@ fn full_info<'py, const N: usize>(
 /// `(obs, rewards, terminated, truncated, info, final)` of a batch step;
 /// `final` is None, or (SameStep) a dict with the terminal observations
 /// `final_obs`, their `final_info` and the `final_mask`.
-fn step_outputs<'py, const N: usize>(
-    py: Python<'py>,
-    b: &StepBuffers<N>,
-    reference: bool,
-) -> PyResult<Bound<'py, PyTuple>> {
+fn step_outputs<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyTuple>> {
     let n = b.len();
     let extra = if b.finals.is_empty() {
         None
@@ -169,7 +161,7 @@ fn step_outputs<'py, const N: usize>(
         extra.set_item("final_mask", PyArray1::from_slice(py, &b.final_mask))?;
         Some(extra)
     };
-    let info = full_info(py, b, reference)?;
+    let info = full_info(py, b)?;
     PyTuple::new(
         py,
         [
@@ -417,11 +409,11 @@ impl PyBatchCore {
         match &mut self.inner {
             AnyBatch::Pendulum(b) => {
                 py.detach(|| b.step(acts).map(|_| ()))?;
-                step_outputs(py, b.last_step(), b.has_reference())
+                step_outputs(py, b.last_step())
             }
             AnyBatch::CartPole(b) => {
                 py.detach(|| b.step(acts).map(|_| ()))?;
-                step_outputs(py, b.last_step(), b.has_reference())
+                step_outputs(py, b.last_step())
             }
         }
     }
