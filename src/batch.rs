@@ -14,8 +14,9 @@ use nalgebra::SVector;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::Env;
+use crate::episode::{Env, LaneStep, StepOutcome};
 use crate::error::{Error, Result};
+use crate::integrate::LANES;
 use crate::plant::Plant;
 
 /// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).
@@ -325,6 +326,9 @@ pub struct BatchEnv<P, const N: usize> {
     /// The last step's results, one row per sub-env (reused: no allocation per step).
     #[serde(skip)]
     out: StepBuffers<N>,
+    /// Scratch of [`Env::step_lanes`], one per part stepped in parallel.
+    #[serde(skip)]
+    lanes: Vec<LaneStep<N>>,
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
@@ -354,6 +358,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             pool: None,
             threads: 1,
             out: StepBuffers::default(),
+            lanes: Vec::new(),
         })
     }
 
@@ -527,6 +532,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         self.out.finals.clear();
         let rows = self.out.slices();
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
+        let lanes = &mut self.lanes;
         let (finals, x_ref_nonzero) = match &self.pool {
             Some(pool) if n >= 2 => {
                 let chunk = n.div_ceil(self.threads * 4).max(64);
@@ -538,14 +544,15 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                     rest = b;
                 }
                 parts.push(rest);
+                lanes.resize_with(parts.len(), LaneStep::default);
                 pool.install(|| {
                     envs.par_chunks_mut(chunk)
                         .zip(done.par_chunks_mut(chunk))
                         .zip(elapsed.par_chunks_mut(chunk))
                         .zip(actions.par_chunks(chunk))
-                        .zip(parts.into_par_iter())
-                        .map(|((((e, d), el), a), mut o)| {
-                            step_range(e, d, el, a, &mut o, mode, limit);
+                        .zip(parts.into_par_iter().zip(lanes.par_iter_mut()))
+                        .map(|((((e, d), el), a), (mut o, ls))| {
+                            step_range(e, d, el, a, &mut o, ls, mode, limit);
                             (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
@@ -558,7 +565,19 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
             _ => {
                 let mut rows = rows;
-                step_range(envs, done, elapsed, actions, &mut rows, mode, limit);
+                if lanes.is_empty() {
+                    lanes.push(LaneStep::default());
+                }
+                step_range(
+                    envs,
+                    done,
+                    elapsed,
+                    actions,
+                    &mut rows,
+                    &mut lanes[0],
+                    mode,
+                    limit,
+                );
                 (rows.finals, rows.x_ref_nonzero)
             }
         };
@@ -568,23 +587,71 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     }
 }
 
-/// Steps a contiguous range of sub-envs (one rayon task, or the whole batch).
+/// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
+/// runs of up to [`LANES`] consecutive sub-envs that share one configuration
+/// step together in SIMD lanes ([`Env::step_lanes`], with the scratch `ls`).
+#[allow(clippy::too_many_arguments)]
 fn step_range<P: Plant<N>, const N: usize>(
     envs: &mut [Env<P, N>],
     done: &mut [bool],
     elapsed: &mut [u64],
     actions: &[f64],
     rows: &mut Rows<'_, N>,
+    ls: &mut LaneStep<N>,
     mode: AutoresetMode,
     limit: Option<u64>,
 ) {
-    for (j, ((env, (d, el)), a)) in envs
-        .iter_mut()
-        .zip(done.iter_mut().zip(elapsed.iter_mut()))
-        .zip(actions.iter())
-        .enumerate()
-    {
-        step_one(env, d, el, *a, mode, limit, rows, j);
+    let n = envs.len();
+    let mut start = 0;
+    while start < n {
+        let mut end = start + 1;
+        while end < n && end - start < LANES && envs[end].shares_config_with(&envs[start]) {
+            end += 1;
+        }
+        let (envs, done, elapsed) = (
+            &mut envs[start..end],
+            &mut done[start..end],
+            &mut elapsed[start..end],
+        );
+        Env::step_lanes(envs, &actions[start..end], ls);
+        // Every row as a plain step; the other rows are then rewritten below.
+        let (len, rs) = (ls.len, start..end);
+        rows.obs[start * N..end * N].copy_from_slice(&ls.obs.as_flattened()[..len * N]);
+        rows.x_ref[start * N..end * N].fill(0.0);
+        rows.reward[rs.clone()].copy_from_slice(&ls.reward[..len]);
+        rows.t[rs.clone()].copy_from_slice(&ls.t[..len]);
+        rows.u[rs.clone()].copy_from_slice(&ls.u[..len]);
+        rows.d[rs.clone()].copy_from_slice(&ls.d0[..len]);
+        for flags in [
+            &mut *rows.terminated,
+            &mut *rows.was_reset,
+            &mut *rows.final_mask,
+            &mut *rows.diverged,
+        ] {
+            flags[rs.clone()].fill(false);
+        }
+        for (i, env) in envs.iter_mut().enumerate() {
+            let j = start + i;
+            if mode == AutoresetMode::NextStep && done[i] {
+                next_step_reset(env, &mut done[i], &mut elapsed[i], rows, j);
+            } else if ls.slow[i] {
+                let out = env.finish_lane(ls, i);
+                finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
+            } else {
+                env.commit_lane(ls, i);
+                let el = elapsed[i] + 1;
+                let truncated = limit.is_some_and(|m| el >= m);
+                if truncated && mode == AutoresetMode::SameStep {
+                    let out = env.lane_outcome(ls, i);
+                    finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
+                } else {
+                    elapsed[i] = el;
+                    done[i] = truncated;
+                    rows.truncated[j] = truncated;
+                }
+            }
+        }
+        start = end;
     }
 }
 
@@ -612,36 +679,45 @@ fn write_reset<P: Plant<N>, const N: usize>(env: &Env<P, N>, rows: &mut Rows<'_,
     rows.set_info(j, &r.obs, r.t, r.u, r.d, r.diverged, &r.x_ref);
 }
 
-#[allow(clippy::too_many_arguments)]
+/// A NextStep autoreset of row `j`: the step ignores the action and returns
+/// the reset observation with reward 0.
 #[inline]
-fn step_one<P: Plant<N>, const N: usize>(
+fn next_step_reset<P: Plant<N>, const N: usize>(
     env: &mut Env<P, N>,
     done: &mut bool,
     elapsed: &mut u64,
-    action: f64,
+    rows: &mut Rows<'_, N>,
+    j: usize,
+) {
+    let _ = env.reset(None, None); // the default distribution of a validated env: cannot fail
+    *done = false;
+    *elapsed = 0;
+    write_reset(env, rows, j);
+    rows.final_mask[j] = false;
+    rows.reward[j] = 0.0;
+    rows.terminated[j] = false;
+    rows.truncated[j] = false;
+    rows.was_reset[j] = true;
+}
+
+/// Row `j` of a step that gave `out`: the time limit, and (SameStep) the
+/// terminal step and the reset.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn finish_step<P: Plant<N>, const N: usize>(
+    env: &mut Env<P, N>,
+    done: &mut bool,
+    elapsed: &mut u64,
+    out: &StepOutcome<N>,
     mode: AutoresetMode,
     limit: Option<u64>,
     rows: &mut Rows<'_, N>,
     j: usize,
 ) {
-    rows.final_mask[j] = false;
-    if mode == AutoresetMode::NextStep && *done {
-        // The default distribution; a reset of a validated env cannot fail.
-        let _ = env.reset(None, None); // validated: cannot fail
-        *done = false;
-        *elapsed = 0;
-        write_reset(env, rows, j);
-        rows.reward[j] = 0.0;
-        rows.terminated[j] = false;
-        rows.truncated[j] = false;
-        rows.was_reset[j] = true;
-        return;
-    }
-    // `action` is finite (checked by the caller), so `step` cannot fail.
-    let out = env.step_input(action.clamp(-1.0, 1.0) * env.config().max_input);
     *elapsed += 1;
     let truncated = limit.is_some_and(|m| *elapsed >= m);
     *done = out.terminated || truncated;
+    rows.final_mask[j] = false;
     rows.reward[j] = out.reward;
     rows.terminated[j] = out.terminated;
     rows.truncated[j] = truncated;
@@ -840,6 +916,232 @@ mod tests {
         let d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
         assert_eq!(d.envs()[1].noise()[0], 1.5);
         assert!(d.check().unwrap_err().to_string().contains("noise[0]"));
+    }
+
+    /// Gymnasium's vector semantics for one sub-env, from a single env with
+    /// the same seed and actions: what row `i` of every batch step must be.
+    fn expected_rows<P: Plant<N>, const N: usize>(
+        mut e: Env<P, N>,
+        actions: &[Vec<f64>],
+        i: usize,
+        mode: AutoresetMode,
+        limit: u64,
+    ) -> Vec<SubStep<N>> {
+        e.reset(None, None).unwrap();
+        let (mut elapsed, mut done) = (0u64, false);
+        let mut rows = Vec::new();
+        for acts in actions {
+            if done && mode == AutoresetMode::NextStep {
+                e.reset(None, None).unwrap();
+                (elapsed, done) = (0, false);
+                rows.push(reset_substep(&e));
+                continue;
+            }
+            let out = e.step(acts[i]).unwrap();
+            elapsed += 1;
+            let truncated = elapsed >= limit;
+            done = out.terminated || truncated;
+            let (obs, x_ref) = (e.observation(), e.reference_at(out.t).0);
+            let mut row = SubStep {
+                obs,
+                reward: out.reward,
+                terminated: out.terminated,
+                truncated,
+                t: out.t,
+                u: out.u,
+                d: out.d,
+                diverged: out.diverged,
+                x_ref,
+                was_reset: false,
+                final_step: None,
+            };
+            if done && mode == AutoresetMode::SameStep {
+                e.reset(None, None).unwrap();
+                (elapsed, done) = (0, false);
+                let r = reset_substep(&e);
+                row.final_step = Some(FinalStep {
+                    obs,
+                    t: out.t,
+                    u: out.u,
+                    d: out.d,
+                    diverged: out.diverged,
+                    x_ref,
+                });
+                (row.obs, row.t, row.u, row.d, row.diverged, row.x_ref) =
+                    (r.obs, r.t, r.u, r.d, r.diverged, r.x_ref);
+            }
+            if done && mode == AutoresetMode::Disabled {
+                e.reset(None, None).unwrap(); // the test resets finished sub-envs
+                (elapsed, done) = (0, false);
+            }
+            rows.push(row);
+        }
+        rows
+    }
+
+    /// Every row of `steps` batch steps of `make(seed)` sub-envs equals the
+    /// single env's, to the bit (floats compared by their bits).
+    fn assert_batch_matches_single<P: Plant<N>, const N: usize>(
+        make: impl Fn(u64) -> Env<P, N>,
+        n: usize,
+        steps: usize,
+        limit: u64,
+        what: &str,
+    ) {
+        let bits = |s: &SubStep<N>| {
+            let f = s.final_step.map(|f| {
+                (
+                    f.obs.map(f32::to_bits),
+                    f.t.to_bits(),
+                    f.u.to_bits(),
+                    f.d.to_bits(),
+                    f.diverged,
+                    f.x_ref.map(f64::to_bits),
+                )
+            });
+            (
+                s.obs.map(f32::to_bits),
+                s.reward.to_bits(),
+                (s.terminated, s.truncated, s.diverged, s.was_reset),
+                (s.t.to_bits(), s.u.to_bits(), s.d.to_bits()),
+                s.x_ref.map(f64::to_bits),
+                f,
+            )
+        };
+        for mode in [
+            AutoresetMode::NextStep,
+            AutoresetMode::SameStep,
+            AutoresetMode::Disabled,
+        ] {
+            for threads in [1, 2] {
+                let mut b = BatchEnv::new((0..n as u64).map(&make).collect(), mode, Some(limit)).unwrap();
+                b.set_threads(threads).unwrap();
+                b.reset(None, None).unwrap();
+                let actions: Vec<Vec<f64>> = (0..steps)
+                    .map(|k| (0..n).map(|i| 1.3 * ((k * 7 + i * 13) as f64).sin()).collect())
+                    .collect();
+                let mut got = Vec::new();
+                for acts in &actions {
+                    if mode == AutoresetMode::Disabled && b.done().iter().any(|&d| d) {
+                        let mask = b.done().to_vec();
+                        b.reset(Some(&mask), None).unwrap();
+                    }
+                    got.push(b.step(acts).unwrap().to_substeps());
+                }
+                for i in 0..n {
+                    let want = expected_rows(make(i as u64), &actions, i, mode, limit);
+                    for (k, (w, row)) in want.iter().zip(&got).enumerate() {
+                        assert_eq!(
+                            bits(&row[i]),
+                            bits(w),
+                            "{what}: {mode:?}, {threads} threads, sub-env {i}, step {k}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    fn cartpole_cfg() -> EnvConfig<CartPole, 4> {
+        env(0).config().clone()
+    }
+
+    #[test]
+    fn lanes_match_single_envs_in_every_configuration() {
+        use crate::plant::Pendulum;
+        use crate::reference::{ReferenceShape, ReferenceSpec};
+        let n = 150; // two full chunks of lanes and a partial one
+                     // Gymnasium's physics: Euler, no disturbance (every lane plain until it falls).
+        let plain = EnvConfig {
+            integrator: Integrator::Euler,
+            substeps: 1,
+            disturbance: vec![],
+            param_ranges: vec![],
+            ..cartpole_cfg()
+        };
+        let p = plain.clone();
+        assert_batch_matches_single(move |s| Env::new(p.clone(), s).unwrap(), n, 120, 40, "euler");
+        // RK4 with substeps, a deterministic disturbance and randomized plants.
+        let rk4 = EnvConfig {
+            integrator: Integrator::Rk4,
+            substeps: 3,
+            disturbance: vec![DisturbanceSpec::Sine {
+                amplitude: 0.7,
+                frequency: 3.0,
+                phase: 0.2,
+            }],
+            param_ranges: vec![("m".into(), 0.05, 0.2), ("L".into(), 0.4, 0.6)],
+            ..plain.clone()
+        };
+        let c = rk4.clone();
+        assert_batch_matches_single(move |s| Env::new(c.clone(), s).unwrap(), n, 120, 40, "rk4");
+        // Angles crossing the polynomial's range, and far beyond it (where it
+        // is wrong): the exact fallback (no limits).
+        for (lo, hi) in [(9.99e4, 1.0001e5), (1e12, 1e12 + 10.0)] {
+            let wild = EnvConfig {
+                init_low: SVector::from([0.0, 0.0, lo, -400.0]),
+                init_high: SVector::from([0.0, 0.0, hi, 400.0]),
+                limits: SVector::from([f64::INFINITY; 4]),
+                obs_high: SVector::from([1e13; 4]),
+                ..rk4.clone()
+            };
+            assert_batch_matches_single(
+                move |s| Env::new(wild.clone(), s).unwrap(),
+                n,
+                30,
+                25,
+                "wild angles",
+            );
+        }
+        // Two configurations interleaved: runs of one lane each.
+        let (a, b2) = (plain.clone(), rk4.clone());
+        assert_batch_matches_single(
+            move |s| Env::new(if s % 3 == 0 { a.clone() } else { b2.clone() }, s).unwrap(),
+            n,
+            60,
+            40,
+            "mixed",
+        );
+        // A reference, measurement noise and a random disturbance (slow lanes).
+        let slow = EnvConfig {
+            reference: vec![ReferenceSpec {
+                shape: ReferenceShape::Constant { value: 0.3 },
+                coordinate: 0,
+            }],
+            obs_noise_std: SVector::from([0.01, 0.0, 0.002, 0.0]),
+            disturbance: vec![DisturbanceSpec::WhiteNoise { std: 0.3 }],
+            ..rk4.clone()
+        };
+        let c = slow.clone();
+        assert_batch_matches_single(move |s| Env::new(c.clone(), s).unwrap(), n, 60, 40, "slow");
+        // The pendulum: a wrapped angle that swings through ±π.
+        let pend = EnvConfig {
+            nominal: Pendulum::default(),
+            dt: 0.05,
+            substeps: 2,
+            integrator: Integrator::Rk4,
+            disturbance: vec![],
+            reference: vec![],
+            max_input: 30.0,
+            q: SMatrix::<f64, 2, 2>::new(1.0, 0.1, 0.1, 0.5),
+            r: 0.1,
+            param_ranges: vec![("b".into(), 0.0, 0.5)],
+            init_low: SVector::from([-3.1, -8.0]),
+            init_high: SVector::from([3.1, 8.0]),
+            limits: SVector::from([f64::INFINITY, 30.0]),
+            obs_high: SVector::from([std::f64::consts::PI, 40.0]),
+            wrap_angle: Some(0),
+            obs_noise_std: SVector::zeros(),
+            fall_penalty: FallPenalty::Constant(5.0),
+            horizon_steps: 50,
+        };
+        assert_batch_matches_single(
+            move |s| Env::new(pend.clone(), s).unwrap(),
+            n,
+            120,
+            50,
+            "pendulum",
+        );
     }
 
     #[test]

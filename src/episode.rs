@@ -22,8 +22,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::disturbance::{Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
-use crate::integrate::Integrator;
-use crate::plant::Plant;
+use crate::integrate::{lane, Integrator, Lane, LANES};
+use crate::plant::{Plant, PLANT_CONSTS};
 use crate::reference::{self, ReferenceSpec};
 
 /// The largest entry of `Q` and `R`: with every error clipped to the
@@ -138,6 +138,103 @@ pub fn wrap_angle(a: f64) -> f64 {
         w - two_pi
     } else {
         w
+    }
+}
+
+/// `v` clamped to `[lo, hi]` (`lo <= hi`): `f64::clamp`'s operations without
+/// its assertion, so that loops over a batch's lanes vectorize.
+#[inline(always)]
+fn clip(mut v: f64, lo: f64, hi: f64) -> f64 {
+    if v < lo {
+        v = lo;
+    }
+    if v > hi {
+        v = hi;
+    }
+    v
+}
+
+/// The stage cost rate `eᵀ Q e + R u²`, written out: nalgebra's generic
+/// `eᵀ Q e` costs several times more instructions at these small fixed sizes,
+/// and this form vectorizes across a batch's lanes.
+#[inline(always)]
+fn stage_cost<const N: usize>(q: &SMatrix<f64, N, N>, r: f64, e: &[f64; N], u: f64) -> f64 {
+    let mut acc = 0.0;
+    for i in 0..N {
+        let mut row = 0.0;
+        for j in 0..N {
+            row += q[(i, j)] * e[j];
+        }
+        acc += e[i] * row;
+    }
+    acc + r * u * u
+}
+
+/// What a step computes before the physics.
+#[derive(Debug, Clone, Copy)]
+struct PreStep {
+    /// The input, saturated (0 for a non-finite input).
+    u: f64,
+    /// The input was not finite.
+    bad_input: bool,
+    /// The stage cost of the step (without a fall penalty).
+    cost: f64,
+    /// The disturbance at the start of the step.
+    d0: f64,
+}
+
+/// Scratch and results of [`Env::step_lanes`]: lane `i` is the chunk's
+/// `i`-th env. Reused from chunk to chunk (no allocation, no zeroing).
+#[derive(Debug, Clone)]
+pub(crate) struct LaneStep<const N: usize> {
+    /// Lanes in use.
+    pub len: usize,
+    /// The state after the physics.
+    x: [Lane; N],
+    /// The tracking errors, where they are not the state.
+    err: [Lane; N],
+    /// The plants' constants.
+    k: [Lane; PLANT_CONSTS],
+    /// Start times.
+    t0: Lane,
+    /// Step counts after the step, as `f64`.
+    k1: Lane,
+    /// Stage costs.
+    cost: Lane,
+    /// 1 where the lane's physics equals `advance` (see `advance_lanes`).
+    exact: [u64; LANES],
+    /// Inputs after saturation.
+    pub u: Lane,
+    /// Disturbances at the start of the step.
+    pub d0: Lane,
+    /// Rewards of the plain lanes.
+    pub reward: Lane,
+    /// Times after the step.
+    pub t: Lane,
+    /// Observations of the plain lanes, one row per lane (as a batch's output).
+    pub obs: [[f32; N]; LANES],
+    /// Lanes that [`Env::finish_lane`] must finish.
+    pub slow: [bool; LANES],
+}
+
+impl<const N: usize> Default for LaneStep<N> {
+    fn default() -> Self {
+        LaneStep {
+            len: 0,
+            x: [[0.0; LANES]; N],
+            err: [[0.0; LANES]; N],
+            k: [[0.0; LANES]; PLANT_CONSTS],
+            t0: [0.0; LANES],
+            k1: [0.0; LANES],
+            cost: [0.0; LANES],
+            exact: [1; LANES],
+            u: [0.0; LANES],
+            d0: [0.0; LANES],
+            reward: [0.0; LANES],
+            t: [0.0; LANES],
+            obs: [[0.0; N]; LANES],
+            slow: [false; LANES],
+        }
     }
 }
 
@@ -490,7 +587,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     #[inline]
     fn clipped(&self, mut e: SVector<f64, N>) -> SVector<f64, N> {
         for i in 0..N {
-            e[i] = e[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]);
+            e[i] = clip(e[i], -self.cfg.obs_high[i], self.cfg.obs_high[i]);
         }
         e
     }
@@ -498,18 +595,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// The stage cost rate `eᵀ Q e + R u²`.
     #[inline]
     pub fn cost_rate(&self, e: &SVector<f64, N>, u: f64) -> f64 {
-        // Written out: nalgebra's generic `eᵀ Q e` costs several times more
-        // instructions for these small fixed sizes (the batch's hot path).
-        let q = &self.cfg.q;
-        let mut acc = 0.0;
-        for i in 0..N {
-            let mut row = 0.0;
-            for j in 0..N {
-                row += q[(i, j)] * e[j];
-            }
-            acc += e[i] * row;
-        }
-        acc + self.cfg.r * u * u
+        stage_cost(&self.cfg.q, self.cfg.r, &e.data.0[0], u)
     }
 
     /// One control step with the normalized action `a ∈ [−1, 1]` (clipped):
@@ -522,36 +608,65 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
                 "must be a finite number in [-1, 1]",
             ));
         }
-        Ok(self.step_input(action.clamp(-1.0, 1.0) * self.cfg.max_input))
+        Ok(self.step_input(Self::action_input(self.cfg.max_input, action)))
+    }
+
+    /// The physical input of a finite normalized action.
+    #[inline(always)]
+    pub(crate) fn action_input(max_input: f64, action: f64) -> f64 {
+        clip(action, -1.0, 1.0) * max_input
     }
 
     /// One control step with a physical input `u`, saturated to `±max_input`
     /// (a non-finite `u` is treated as 0 and reported as diverged).
     pub fn step_input(&mut self, u: f64) -> StepOutcome<N> {
+        let pre = self.pre_step(u);
+        let cfg = &self.cfg;
+        let dist = &self.disturbance;
+        let x_new = cfg.integrator.advance(
+            &self.plant,
+            &self.x,
+            pre.u,
+            self.time(),
+            cfg.dt,
+            cfg.substeps,
+            &|t| dist.eval(t),
+        );
+        self.post_step(&pre, x_new)
+    }
+
+    /// The part of a step before the physics: the saturated input, the stage
+    /// cost and the disturbance at the start of the step.
+    #[inline]
+    fn pre_step(&self, u: f64) -> PreStep {
         let cfg = &self.cfg;
         let bad_input = !u.is_finite();
         let u = if bad_input {
             0.0
         } else {
-            u.clamp(-cfg.max_input, cfg.max_input)
+            clip(u, -cfg.max_input, cfg.max_input)
         };
-        let t0 = self.k as f64 * cfg.dt;
+        let t0 = self.time();
         // The error is clipped to the observation bounds: a non-terminal state
         // is within its limits (< the bounds), so this changes nothing there, and
         // it keeps the reward finite for whatever state a user resets to.
         let e = self.clipped(self.error(&self.x, t0));
-        let cost = self.cost_rate(&e, u) * cfg.dt;
-        let d0 = self.disturbance.eval(t0);
-        let dist = &self.disturbance;
-        let x_new = cfg
-            .integrator
-            .advance(&self.plant, &self.x, u, t0, cfg.dt, cfg.substeps, &|t| {
-                dist.eval(t)
-            });
+        PreStep {
+            u,
+            bad_input,
+            cost: self.cost_rate(&e, u) * cfg.dt,
+            d0: self.disturbance.eval(t0),
+        }
+    }
+
+    /// The part of a step after the physics (`x_new`): time, random
+    /// disturbances, divergence, limits, measurement noise and reward.
+    #[inline]
+    fn post_step(&mut self, pre: &PreStep, x_new: SVector<f64, N>) -> StepOutcome<N> {
         self.k = self.k.saturating_add(1);
-        let dt = cfg.dt;
+        let dt = self.cfg.dt;
         self.disturbance.advance(&mut self.rng, dt);
-        let diverged = bad_input || !x_new.iter().all(|v| v.is_finite());
+        let diverged = pre.bad_input || !x_new.iter().all(|v| v.is_finite());
         if !diverged {
             self.x = self.wrapped(x_new);
         }
@@ -559,7 +674,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         let cfg = &self.cfg;
         let out = (0..N).any(|i| self.x[i].abs() > cfg.limits[i]);
         let terminated = diverged || out;
-        let mut reward = -cost;
+        let mut reward = -pre.cost;
         if terminated {
             reward -= self.fall_penalty();
         }
@@ -569,9 +684,180 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             terminated,
             diverged,
             t: self.time(),
-            u,
-            d: d0,
+            u: pre.u,
+            d: pre.d0,
         }
+    }
+
+    /// [`Env::step`] of up to [`LANES`] envs that share one configuration
+    /// ([`Env::shares_config_with`]), with finite `actions`, into `ls`.
+    ///
+    /// The input, the stage cost, the physics, the limits and the
+    /// observation run in SIMD lanes: loops over the envs that perform, env by
+    /// env, exactly the operations of `step`, so that each env ends
+    /// bit-identical to a `step` of its own. A lane whose step is plain (the
+    /// state stays finite, within its limits and its angle range, and the
+    /// configuration has no random disturbance, measurement noise or
+    /// reference) is complete in `ls`, and [`Env::commit_lane`] stores its new
+    /// state. Any other lane is marked `ls.slow` and must be finished with
+    /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
+    /// may also be left alone (neither committed nor finished): a batch does
+    /// that with the sub-envs it resets instead of stepping.
+    #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
+    pub(crate) fn step_lanes(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
+        let len = envs.len().min(LANES).min(actions.len());
+        ls.len = len;
+        let Some(first) = envs.first() else { return };
+        let cfg = &*first.cfg;
+        // Locals, not loads through `cfg`, so that the compiler sees that the
+        // loops' stores into `ls` leave them unchanged (and vectorizes).
+        let (dt, r, q, max_input) = (cfg.dt, cfg.r, cfg.q, cfg.max_input);
+        let (limits, obs_high) = (cfg.limits, cfg.obs_high);
+        for (i, e) in envs[..len].iter().enumerate() {
+            for (c, v) in e.x.iter().enumerate() {
+                ls.x[c][i] = *v;
+            }
+            for (s, v) in e.plant.lane_consts().into_iter().enumerate() {
+                ls.k[s][i] = v;
+            }
+            ls.t0[i] = e.k as f64 * dt; // = time()
+            ls.k1[i] = e.k.saturating_add(1) as f64;
+        }
+        // pre_step (the input is finite: no `bad_input`).
+        for i in 0..len {
+            ls.u[i] = clip(Self::action_input(max_input, actions[i]), -max_input, max_input);
+        }
+        // error(): x − x_d(t), wrapped. Without a reference it is x − 0 = x, bit
+        // for bit, and wrapping leaves a state in range as it is.
+        let pi = std::f64::consts::PI;
+        let in_range = |v: &f64| (-pi..pi).contains(v);
+        let err = if !cfg.reference.is_empty()
+            || cfg
+                .wrap_angle
+                .is_some_and(|w| !ls.x[w][..len].iter().all(in_range))
+        {
+            for (i, e) in envs[..len].iter().enumerate() {
+                for (c, v) in e
+                    .error(&SVector::from(lane(&ls.x, i)), ls.t0[i])
+                    .iter()
+                    .enumerate()
+                {
+                    ls.err[c][i] = *v;
+                }
+            }
+            &ls.err
+        } else {
+            &ls.x
+        };
+        for i in 0..len {
+            let e: [f64; N] = std::array::from_fn(|c| clip(err[c][i], -obs_high[c], obs_high[c]));
+            ls.cost[i] = stage_cost(&q, r, &e, ls.u[i]) * dt;
+        }
+        let has_dist = !cfg.disturbance.is_empty();
+        for (i, e) in envs[..len].iter().enumerate() {
+            ls.d0[i] = if has_dist {
+                e.disturbance.eval(ls.t0[i])
+            } else {
+                0.0
+            };
+        }
+        // The physics.
+        ls.exact = [1; LANES];
+        let d = |i: usize, t: f64| envs[i].disturbance.eval(t);
+        let d: Option<&dyn Fn(usize, f64) -> f64> = if has_dist { Some(&d) } else { None };
+        cfg.integrator.advance_lanes::<P, N>(
+            &ls.k,
+            &mut ls.x,
+            &ls.u,
+            &ls.t0,
+            len,
+            dt,
+            cfg.substeps,
+            d,
+            &mut ls.exact,
+        );
+        // post_step and observation(), for plain lanes: simple loops over all
+        // the lanes (unused ones hold stale values) with 64-bit flags, so
+        // that they vectorize.
+        let cfg_slow = cfg.disturbance.iter().any(DisturbanceSpec::is_random)
+            || !cfg.reference.is_empty()
+            || cfg.obs_noise_std.iter().any(|&s| s > 0.0);
+        let mut plain = ls.exact;
+        for c in 0..N {
+            let (xc, lim, hi) = (&ls.x[c], limits[c], obs_high[c]);
+            for i in 0..LANES {
+                let a = xc[i].abs();
+                plain[i] &= ((a < f64::INFINITY) & (a <= lim)) as u64;
+                ls.obs[i][c] = clip(xc[i], -hi, hi) as f32;
+            }
+        }
+        if let Some(w) = cfg.wrap_angle {
+            let xw = &ls.x[w];
+            for i in 0..LANES {
+                plain[i] &= in_range(&xw[i]) as u64; // wrapped() leaves these as they are
+            }
+        }
+        for i in 0..LANES {
+            ls.slow[i] = cfg_slow | (plain[i] == 0);
+            ls.reward[i] = -ls.cost[i];
+            ls.t[i] = ls.k1[i] * dt;
+        }
+    }
+
+    /// Stores lane `i`'s new state and time (a plain lane of [`Env::step_lanes`]).
+    #[inline]
+    pub(crate) fn commit_lane(&mut self, ls: &LaneStep<N>, i: usize) {
+        self.k = self.k.saturating_add(1);
+        self.x = SVector::from(lane(&ls.x, i));
+    }
+
+    /// The outcome of lane `i` of [`Env::step_lanes`], committed.
+    #[inline]
+    pub(crate) fn lane_outcome(&self, ls: &LaneStep<N>, i: usize) -> StepOutcome<N> {
+        StepOutcome {
+            state: self.x,
+            reward: ls.reward[i],
+            terminated: false,
+            diverged: false,
+            t: ls.t[i],
+            u: ls.u[i],
+            d: ls.d0[i],
+        }
+    }
+
+    /// Finishes lane `i` of [`Env::step_lanes`] as `step` would (the lanes
+    /// marked `slow`): redoes the physics where an angle left the
+    /// polynomial's range, then the rest of the step.
+    pub(crate) fn finish_lane(&mut self, ls: &LaneStep<N>, i: usize) -> StepOutcome<N> {
+        let cfg = &self.cfg;
+        let x_new = if ls.exact[i] != 0 {
+            SVector::from(lane(&ls.x, i))
+        } else {
+            let dist = &self.disturbance;
+            cfg.integrator.advance(
+                &self.plant,
+                &self.x, // not yet moved
+                ls.u[i],
+                ls.t0[i],
+                cfg.dt,
+                cfg.substeps,
+                &|t| dist.eval(t),
+            )
+        };
+        let pre = PreStep {
+            u: ls.u[i],
+            bad_input: false,
+            cost: ls.cost[i],
+            d0: ls.d0[i],
+        };
+        self.post_step(&pre, x_new)
+    }
+
+    /// Whether `self` and `other` share one configuration (one `Arc`: what
+    /// [`Env::step_lanes`] needs).
+    #[inline]
+    pub(crate) fn shares_config_with(&self, other: &Env<P, N>) -> bool {
+        Arc::ptr_eq(&self.cfg, &other.cfg)
     }
 
     /// The penalty a termination at the current time costs.
@@ -613,7 +899,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     pub fn observe(&self, x: &SVector<f64, N>) -> [f32; N] {
         let mut o = [0f32; N];
         for i in 0..N {
-            o[i] = x[i].clamp(-self.cfg.obs_high[i], self.cfg.obs_high[i]) as f32;
+            o[i] = clip(x[i], -self.cfg.obs_high[i], self.cfg.obs_high[i]) as f32;
         }
         o
     }

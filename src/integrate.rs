@@ -12,7 +12,37 @@ use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::plant::Plant;
+use crate::plant::{Plant, PLANT_CONSTS};
+use crate::trig;
+
+/// Sub-envs per chunk of a batch step ([`Integrator::advance_lanes`]).
+pub const LANES: usize = 64;
+
+/// A value per sub-env of a chunk.
+pub type Lane = [f64; LANES];
+
+/// `x + k·a`, one component: the stage update of both integrators.
+#[inline(always)]
+fn axpy(x: f64, k: f64, a: f64) -> f64 {
+    x + k * a
+}
+
+#[inline(always)]
+fn axpy_n<const N: usize>(x: &[f64; N], k: &[f64; N], a: f64) -> [f64; N] {
+    std::array::from_fn(|c| axpy(x[c], k[c], a))
+}
+
+/// RK4's final combination, one component: `x + (k1 + 2(k2 + k3) + k4)·h/6`.
+#[inline(always)]
+fn rk4_sum(x: f64, k1: f64, k2: f64, k3: f64, k4: f64, h6: f64) -> f64 {
+    x + (k1 + (k2 + k3) * 2.0 + k4) * h6
+}
+
+/// Lane `i` of coordinate-major lanes.
+#[inline(always)]
+pub(crate) fn lane<const M: usize>(v: &[Lane; M], i: usize) -> [f64; M] {
+    std::array::from_fn(|c| v[c][i])
+}
 
 /// The integration method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -58,18 +88,21 @@ impl Integrator {
         h: f64,
         d: &impl Fn(f64) -> f64,
     ) -> SVector<f64, N> {
-        match self {
-            Integrator::Euler => x + plant.deriv(x, u, d(t)) * h,
+        let k = plant.lane_consts();
+        let x = &x.data.0[0];
+        let f = |x: &[f64; N], d: f64| P::deriv_from(&k, x, u, d, trig::sin_cos);
+        SVector::from(match self {
+            Integrator::Euler => axpy_n(x, &f(x, d(t)), h),
             Integrator::Rk4 => {
                 let half = 0.5 * h;
                 let d_mid = d(t + half);
-                let k1 = plant.deriv(x, u, d(t));
-                let k2 = plant.deriv(&(x + k1 * half), u, d_mid);
-                let k3 = plant.deriv(&(x + k2 * half), u, d_mid);
-                let k4 = plant.deriv(&(x + k3 * h), u, d(t + h));
-                x + (k1 + (k2 + k3) * 2.0 + k4) * (h / 6.0)
+                let k1 = f(x, d(t));
+                let k2 = f(&axpy_n(x, &k1, half), d_mid);
+                let k3 = f(&axpy_n(x, &k2, half), d_mid);
+                let k4 = f(&axpy_n(x, &k3, h), d(t + h));
+                std::array::from_fn(|c| rk4_sum(x[c], k1[c], k2[c], k3[c], k4[c], h / 6.0))
             }
-        }
+        })
     }
 
     /// One control period: `substeps` physics steps of `dt / substeps` from
@@ -92,6 +125,85 @@ impl Integrator {
             x = self.step(plant, &x, u, t0 + f64::from(j) * h, h, d);
         }
         x
+    }
+
+    /// [`Integrator::advance`] of the first `len` lanes at once, in place:
+    /// lane `i` has the plant constants `k[·][i]` ([`Plant::lane_consts`]),
+    /// the state `x[·][i]`, the input `u[i]` and the start time `t0[i]`;
+    /// `d(i, t)` is lane `i`'s disturbance (`None`: none in any lane).
+    ///
+    /// The loops over lanes compile to SIMD instructions and perform, lane by
+    /// lane, exactly the operations of `advance`, so each lane equals
+    /// `advance` to the last bit, except where an angle left the range of
+    /// [`trig::sin_cos_poly`]: those lanes come back 0 in `exact` and must be
+    /// redone with `advance` (a rare, far-from-upright case).
+    ///
+    /// Not inlined: as a function of its own, its arguments are known not to
+    /// overlap, which the vectorizer needs (inlined, the loops stayed scalar).
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+    #[inline(never)]
+    pub(crate) fn advance_lanes<P: Plant<N>, const N: usize>(
+        self,
+        k: &[Lane; PLANT_CONSTS],
+        x: &mut [Lane; N],
+        u: &Lane,
+        t0: &Lane,
+        len: usize,
+        dt: f64,
+        substeps: u32,
+        d: Option<&dyn Fn(usize, f64) -> f64>,
+        exact: &mut [u64; LANES],
+    ) {
+        let len = len.min(LANES);
+        let h = dt / f64::from(substeps);
+        let half = 0.5 * h;
+        let f = |i: usize, x: &[f64; N], d: f64| P::deriv_from(&lane(k, i), x, u[i], d, trig::sin_cos_poly);
+        let (mut da, mut db, mut dc) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
+        for j in 0..substeps {
+            let s = f64::from(j) * h;
+            if let Some(d) = d {
+                for i in 0..len {
+                    let t = t0[i] + s;
+                    da[i] = d(i, t);
+                    if self == Integrator::Rk4 {
+                        db[i] = d(i, t + half);
+                        dc[i] = d(i, t + h);
+                    }
+                }
+            }
+            match self {
+                Integrator::Euler => {
+                    for i in 0..len {
+                        let xi = lane(x, i);
+                        exact[i] &= trig::in_poly_range(xi[P::TRIG_ARG]) as u64;
+                        let dx = f(i, &xi, da[i]);
+                        for c in 0..N {
+                            x[c][i] = axpy(xi[c], dx[c], h);
+                        }
+                    }
+                }
+                Integrator::Rk4 => {
+                    for i in 0..len {
+                        let xi = lane(x, i);
+                        let k1 = f(i, &xi, da[i]);
+                        let x2 = axpy_n(&xi, &k1, half);
+                        let k2 = f(i, &x2, db[i]);
+                        let x3 = axpy_n(&xi, &k2, half);
+                        let k3 = f(i, &x3, db[i]);
+                        let x4 = axpy_n(&xi, &k3, h);
+                        let k4 = f(i, &x4, dc[i]);
+                        exact[i] &= (trig::in_poly_range(xi[P::TRIG_ARG])
+                            & trig::in_poly_range(x2[P::TRIG_ARG])
+                            & trig::in_poly_range(x3[P::TRIG_ARG])
+                            & trig::in_poly_range(x4[P::TRIG_ARG]))
+                            as u64;
+                        for c in 0..N {
+                            x[c][i] = rk4_sum(xi[c], k1[c], k2[c], k3[c], k4[c], h / 6.0);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 

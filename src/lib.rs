@@ -10,6 +10,7 @@
 //! |---|---|
 //! | [`plant`] | `ẋ = f(x) + g(x)u + e·d(t)`: [`plant::Pendulum`], [`plant::CartPole`], Jacobians |
 //! | [`integrate`] | RK4 / Euler, substeps, zero-order hold of `u` |
+//! | [`trig`] | `sin`/`cos` that vectorize and agree with one env to the bit |
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
 //! | [`batch`] | N envs stepped together, Gymnasium vector semantics, optional threads |
@@ -29,6 +30,7 @@ pub mod plant;
 pub mod reference;
 pub mod render;
 pub mod rollout;
+pub mod trig;
 
 #[cfg(feature = "python")]
 mod python;

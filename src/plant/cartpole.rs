@@ -27,7 +27,7 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant};
+use super::{unknown_param, Plant, PLANT_CONSTS};
 use crate::error::{non_negative, positive, Error, Result};
 
 /// Which pole model the cart-pole uses.
@@ -164,17 +164,30 @@ impl Plant<4> for CartPole {
         SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
     }
 
-    /// `f + g·u + e·d` in one pass (one `sin_cos`, one division): the hot
-    /// path of every integrator stage.
+    const TRIG_ARG: usize = 2;
+
     #[inline]
-    fn deriv(&self, x: &SVector<f64, 4>, u: f64, d: f64) -> SVector<f64, 4> {
+    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
         let c = self.consts();
-        let (s, co) = x[2].sin_cos();
-        let inv_d = 1.0 / (c.mt * c.j - c.m2l2 * co * co);
-        let push = u + c.ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
-        let xdd = (c.j * push - c.m2l2 * self.g * s * co) * inv_d;
-        let tdd = (c.mt * c.mgl * s - c.ml * co * push) * inv_d + d;
-        SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
+        [c.mt, c.ml, c.j, c.m2l2, c.mgl, self.g]
+    }
+
+    /// One `sin_cos`, one division.
+    #[inline(always)]
+    fn deriv_from(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; 4],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; 4] {
+        let [mt, ml, j, m2l2, mgl, g] = *k;
+        let (s, co) = sc(x[2]);
+        let inv_d = 1.0 / (mt * j - m2l2 * co * co);
+        let push = u + ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
+        let xdd = (j * push - m2l2 * g * s * co) * inv_d;
+        let tdd = (mt * mgl * s - ml * co * push) * inv_d + d;
+        [x[1], xdd, x[3], tdd]
     }
 
     #[inline]

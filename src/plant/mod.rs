@@ -11,6 +11,10 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::error::{Error, Result};
+use crate::trig;
+
+/// Slots in [`Plant::lane_consts`] (the largest plant's count).
+pub const PLANT_CONSTS: usize = 6;
 
 mod cartpole;
 mod pendulum;
@@ -33,12 +37,36 @@ pub trait Plant<const N: usize>: Clone + PartialEq + Send + Sync + 'static {
     /// Input gain `g(x)`.
     fn input_gain(&self, x: &SVector<f64, N>) -> SVector<f64, N>;
 
-    /// `ẋ = f(x) + g(x)·u + e·d`.
+    /// The coordinate whose sine and cosine [`Plant::deriv_from`] takes.
+    const TRIG_ARG: usize;
+
+    /// The constants [`Plant::deriv_from`] needs, derived from the parameters
+    /// (unused slots 0).
+    fn lane_consts(&self) -> [f64; PLANT_CONSTS];
+
+    /// `ẋ = f(x) + g(x)·u + e·d` from [`Plant::lane_consts`], with `sc` giving
+    /// `(sin, cos)` of `x[TRIG_ARG]`: branch-free arithmetic, the one formula
+    /// behind [`Plant::deriv`] and behind a batch's SIMD lanes (which pass
+    /// [`trig::sin_cos_poly`] and redo a lane whose angle is out of its range).
+    fn deriv_from(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; N],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; N];
+
+    /// `ẋ = f(x) + g(x)·u + e·d` in one pass: the hot path of every
+    /// integrator stage.
     #[inline]
     fn deriv(&self, x: &SVector<f64, N>, u: f64, d: f64) -> SVector<f64, N> {
-        let mut dx = self.drift(x) + self.input_gain(x) * u;
-        dx[N - 1] += d;
-        dx
+        SVector::from(Self::deriv_from(
+            &self.lane_consts(),
+            &x.data.0[0],
+            u,
+            d,
+            trig::sin_cos,
+        ))
     }
 
     /// Analytic Jacobian linearization at `(x, u)`:

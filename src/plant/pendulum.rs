@@ -17,7 +17,7 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant};
+use super::{unknown_param, Plant, PLANT_CONSTS};
 use crate::error::{non_negative, positive, Result};
 
 /// Parameters of the damped pendulum (eq. 27). Defaults are the paper's.
@@ -61,6 +61,28 @@ impl Plant<2> for Pendulum {
     const STATE_NAMES: [&'static str; 2] = ["theta", "theta_dot"];
     const POSITION_INDICES: &'static [usize] = &[0];
     const PARAM_NAMES: &'static [&'static str] = &["g", "l", "m", "b"];
+    const TRIG_ARG: usize = 0;
+
+    /// `[g/l, b/(m l²), 1/(m l²)]`.
+    #[inline]
+    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
+        let inertia = self.inertia();
+        [self.g / self.l, self.b / inertia, 1.0 / inertia, 0.0, 0.0, 0.0]
+    }
+
+    /// `θ̈ = −(g/l) sin θ − b/(m l²)·θ̇ + u/(m l²) + d`.
+    #[inline(always)]
+    fn deriv_from(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; 2],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; 2] {
+        let [gl, bi, ii, ..] = *k;
+        let (s, _) = sc(x[0]);
+        [x[1], (-gl * s - bi * x[1]) + ii * u + d]
+    }
 
     #[inline]
     fn drift(&self, x: &SVector<f64, 2>) -> SVector<f64, 2> {
