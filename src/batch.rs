@@ -199,6 +199,8 @@ impl<const N: usize> StepBuffers<N> {
     fn slices(&mut self) -> Rows<'_, N> {
         Rows {
             base: 0,
+            // Every row was zero after the last step (or the buffer is new).
+            x_ref_was_zero: !self.x_ref_nonzero,
             obs: &mut self.obs,
             reward: &mut self.reward,
             terminated: &mut self.terminated,
@@ -234,6 +236,8 @@ struct Rows<'a, const N: usize> {
     final_mask: &'a mut [bool],
     finals: Vec<(usize, FinalStep<N>)>,
     x_ref_nonzero: bool,
+    /// `x_ref` holds only zeros on entry (rows of plain lanes need no writes).
+    x_ref_was_zero: bool,
 }
 
 impl<'a, const N: usize> Rows<'a, N> {
@@ -253,6 +257,7 @@ impl<'a, const N: usize> Rows<'a, N> {
         (
             Rows {
                 base: self.base,
+                x_ref_was_zero: self.x_ref_was_zero,
                 obs: o1,
                 reward: r1,
                 terminated: te1,
@@ -269,6 +274,7 @@ impl<'a, const N: usize> Rows<'a, N> {
             },
             Rows {
                 base: self.base + mid,
+                x_ref_was_zero: self.x_ref_was_zero,
                 obs: o2,
                 reward: r2,
                 terminated: te2,
@@ -617,7 +623,9 @@ fn step_range<P: Plant<N>, const N: usize>(
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
         rows.obs[start * N..end * N].copy_from_slice(&ls.obs.as_flattened()[..len * N]);
-        rows.x_ref[start * N..end * N].fill(0.0);
+        if !rows.x_ref_was_zero {
+            rows.x_ref[start * N..end * N].fill(0.0);
+        }
         rows.reward[rs.clone()].copy_from_slice(&ls.reward[..len]);
         rows.t[rs.clone()].copy_from_slice(&ls.t[..len]);
         rows.u[rs.clone()].copy_from_slice(&ls.u[..len]);
@@ -1048,6 +1056,16 @@ mod tests {
 
     #[test]
     fn lanes_match_single_envs_in_every_configuration() {
+        // The AVX2 lane code where the CPU has it, and the baseline code. (Other
+        // tests running meanwhile may see either: both give the same bits.)
+        for avx2 in [true, false] {
+            crate::integrate::set_lanes_avx2(avx2);
+            lanes_match_single_envs();
+        }
+        crate::integrate::set_lanes_avx2(true);
+    }
+
+    fn lanes_match_single_envs() {
         use crate::plant::Pendulum;
         use crate::reference::{ReferenceShape, ReferenceSpec};
         let n = 150; // two full chunks of lanes and a partial one

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::disturbance::{Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
-use crate::integrate::{lane, Integrator, Lane, LANES};
+use crate::integrate::{lane, lanes_dispatch, Integrator, Lane, LANES};
 use crate::plant::{Plant, PLANT_CONSTS};
 use crate::reference::{self, ReferenceSpec};
 
@@ -703,8 +703,17 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
     /// may also be left alone (neither committed nor finished): a batch does
     /// that with the sub-envs it resets instead of stepping.
-    #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
+    ///
+    /// Compiled for AVX2 and for the baseline, chosen at run time.
     pub(crate) fn step_lanes(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
+        lanes_dispatch!((envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) => {
+            Env::<P, N>::step_lanes_impl(envs, actions, ls)
+        })
+    }
+
+    #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
+    #[inline(always)]
+    fn step_lanes_impl(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
         let len = envs.len().min(LANES).min(actions.len());
         ls.len = len;
         let Some(first) = envs.first() else { return };

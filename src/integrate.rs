@@ -21,6 +21,57 @@ pub const LANES: usize = 64;
 /// A value per sub-env of a chunk.
 pub type Lane = [f64; LANES];
 
+/// Whether the lane loops may use AVX2 (checked at run time once the CPU is
+/// known to have it; tests turn it off to check the baseline code as well).
+/// Either way the results are the same to the bit: AVX2 only widens the
+/// packed additions, multiplications and divisions (no FMA, which would
+/// round differently).
+pub(crate) fn lanes_use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        !NO_AVX2.load(std::sync::atomic::Ordering::Relaxed) && std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Turns the AVX2 lane code off (tests of the baseline code).
+#[cfg(test)]
+pub(crate) fn set_lanes_avx2(on: bool) {
+    NO_AVX2.store(!on, std::sync::atomic::Ordering::Relaxed);
+}
+
+static NO_AVX2: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Runs `$body` (an expression over the listed variables, which are passed
+/// on by name) in a function of its own compiled for AVX2 when the CPU has it, or for the
+/// baseline target otherwise. Not inlined: as functions of their own, the
+/// arguments are known not to overlap, which the vectorizer needs (inlined,
+/// the loops stayed scalar).
+macro_rules! lanes_dispatch {
+    (($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:expr) => {{
+        #[inline(never)]
+        fn base<P: Plant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+            $body
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        #[inline(never)]
+        unsafe fn avx2<P: Plant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+            $body
+        }
+        #[cfg(target_arch = "x86_64")]
+        if $crate::integrate::lanes_use_avx2() {
+            // SAFETY: the CPU has AVX2 (detected at run time).
+            return unsafe { avx2::<P, N>($($arg),*) };
+        }
+        base::<P, N>($($arg),*)
+    }};
+}
+pub(crate) use lanes_dispatch;
+
 /// `x + k·a`, one component: the stage update of both integrators.
 #[inline(always)]
 fn axpy(x: f64, k: f64, a: f64) -> f64 {
@@ -138,11 +189,40 @@ impl Integrator {
     /// [`trig::sin_cos_poly`]: those lanes come back 0 in `exact` and must be
     /// redone with `advance` (a rare, far-from-upright case).
     ///
-    /// Not inlined: as a function of its own, its arguments are known not to
-    /// overlap, which the vectorizer needs (inlined, the loops stayed scalar).
-    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-    #[inline(never)]
+    /// Compiled twice, for AVX2 and for the baseline, and chosen at run time
+    /// ([`lanes_dispatch`]).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
     pub(crate) fn advance_lanes<P: Plant<N>, const N: usize>(
+        self,
+        k: &[Lane; PLANT_CONSTS],
+        x: &mut [Lane; N],
+        u: &Lane,
+        t0: &Lane,
+        len: usize,
+        dt: f64,
+        substeps: u32,
+        d: Option<&dyn Fn(usize, f64) -> f64>,
+        exact: &mut [u64; LANES],
+    ) {
+        let integ = self;
+        lanes_dispatch!((
+            integ: Integrator,
+            k: &[Lane; PLANT_CONSTS],
+            x: &mut [Lane; N],
+            u: &Lane,
+            t0: &Lane,
+            len: usize,
+            dt: f64,
+            substeps: u32,
+            d: Option<&dyn Fn(usize, f64) -> f64>,
+            exact: &mut [u64; LANES],
+        ) => integ.advance_lanes_impl::<P, N>(k, x, u, t0, len, dt, substeps, d, exact))
+    }
+
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+    #[inline(always)]
+    fn advance_lanes_impl<P: Plant<N>, const N: usize>(
         self,
         k: &[Lane; PLANT_CONSTS],
         x: &mut [Lane; N],

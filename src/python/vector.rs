@@ -394,17 +394,28 @@ impl PyBatchCore {
     /// Returns `(obs, rewards, terminated, truncated, info, extra)`.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let n = self.num_envs();
-        let acts: Vec<f64> = if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f32>>() {
-            check_action_shape(a.shape(), n)?;
-            a.as_array().iter().map(|&v| f64::from(v)).collect()
-        } else if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f64>>() {
-            check_action_shape(a.shape(), n)?;
-            a.as_array().iter().copied().collect()
-        } else {
-            return Err(pyo3::exceptions::PyTypeError::new_err(
-                "actions must be a float32 or float64 numpy array of shape (num_envs, 1) or (num_envs,)",
-            ));
-        };
+        // float64 in one piece is used in place; anything else is converted.
+        let (f64s, f32s);
+        let acts: std::borrow::Cow<'_, [f64]> =
+            if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f64>>() {
+                check_action_shape(a.shape(), n)?;
+                f64s = a;
+                match f64s.as_slice() {
+                    Ok(s) => std::borrow::Cow::Borrowed(s),
+                    Err(_) => f64s.as_array().iter().copied().collect(),
+                }
+            } else if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f32>>() {
+                check_action_shape(a.shape(), n)?;
+                f32s = a;
+                match f32s.as_slice() {
+                    Ok(s) => s.iter().map(|&v| f64::from(v)).collect(),
+                    Err(_) => f32s.as_array().iter().map(|&v| f64::from(v)).collect(),
+                }
+            } else {
+                return Err(pyo3::exceptions::PyTypeError::new_err(
+                    "actions must be a float32 or float64 numpy array of shape (num_envs, 1) or (num_envs,)",
+                ));
+            };
         let acts = &acts[..];
         match &mut self.inner {
             AnyBatch::Pendulum(b) => {
