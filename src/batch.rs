@@ -8,6 +8,7 @@
 //! without a seed). Stepping can be spread over a thread pool; every sub-env
 //! is independent, so the result does not depend on the number of threads.
 
+use std::mem::MaybeUninit;
 use std::sync::Arc;
 
 use nalgebra::SVector;
@@ -195,21 +196,86 @@ impl<const N: usize> StepBuffers<N> {
     pub fn to_substeps(&self) -> Vec<SubStep<N>> {
         (0..self.len()).filter_map(|i| self.get(i)).collect()
     }
+}
 
-    fn slices(&mut self) -> Rows<'_, N> {
+/// The caller's buffers for the main results of [`BatchEnv::step_into`], one
+/// row per sub-env. They may be uninitialized (e.g. fresh numpy arrays): a
+/// successful step writes every element (and a failed one none).
+#[derive(Debug)]
+pub struct StepOut<'a> {
+    /// Observations, `n × N`, row-major.
+    pub obs: &'a mut [MaybeUninit<f32>],
+    /// Rewards.
+    pub reward: &'a mut [MaybeUninit<f64>],
+    /// Terminated flags.
+    pub terminated: &'a mut [MaybeUninit<bool>],
+    /// Truncated flags.
+    pub truncated: &'a mut [MaybeUninit<bool>],
+    /// `info["t"]`.
+    pub t: &'a mut [MaybeUninit<f64>],
+    /// `info["u"]`.
+    pub u: &'a mut [MaybeUninit<f64>],
+    /// `info["d"]`.
+    pub d: &'a mut [MaybeUninit<f64>],
+    /// `info["diverged"]`.
+    pub diverged: &'a mut [MaybeUninit<bool>],
+}
+
+/// An initialized slice as one that is written only (see [`StepOut`]).
+fn write_only<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
+    // SAFETY: `MaybeUninit<T>` has `T`'s layout, and the batch writes only
+    // initialized values (`MaybeUninit::new`) through the view, so the slice
+    // stays initialized.
+    unsafe { &mut *(std::ptr::from_mut(s) as *mut [MaybeUninit<T>]) }
+}
+
+/// `dst[i] = src[i]`.
+#[inline]
+fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = MaybeUninit::new(*s);
+    }
+}
+
+impl<const N: usize> StepBuffers<N> {
+    /// Rows over these buffers.
+    fn own_rows(&mut self) -> Rows<'_, N> {
         Rows {
             base: 0,
             // Every row was zero after the last step (or the buffer is new).
             x_ref_was_zero: !self.x_ref_nonzero,
-            obs: &mut self.obs,
-            reward: &mut self.reward,
-            terminated: &mut self.terminated,
-            truncated: &mut self.truncated,
-            t: &mut self.t,
-            u: &mut self.u,
-            d: &mut self.d,
+            obs: write_only(&mut self.obs),
+            reward: write_only(&mut self.reward),
+            terminated: write_only(&mut self.terminated),
+            truncated: write_only(&mut self.truncated),
+            t: write_only(&mut self.t),
+            u: write_only(&mut self.u),
+            d: write_only(&mut self.d),
             x_ref: &mut self.x_ref,
-            diverged: &mut self.diverged,
+            diverged: write_only(&mut self.diverged),
+            was_reset: &mut self.was_reset,
+            final_mask: &mut self.final_mask,
+            finals: Vec::new(),
+            x_ref_nonzero: false,
+        }
+    }
+
+    /// Rows over the caller's `out` for the main results and over these
+    /// buffers for the rest.
+    fn rows_with<'a>(&'a mut self, out: StepOut<'a>) -> Rows<'a, N> {
+        Rows {
+            base: 0,
+            // Every row was zero after the last step (or the buffer is new).
+            x_ref_was_zero: !self.x_ref_nonzero,
+            obs: out.obs,
+            reward: out.reward,
+            terminated: out.terminated,
+            truncated: out.truncated,
+            t: out.t,
+            u: out.u,
+            d: out.d,
+            x_ref: &mut self.x_ref,
+            diverged: out.diverged,
             was_reset: &mut self.was_reset,
             final_mask: &mut self.final_mask,
             finals: Vec::new(),
@@ -223,15 +289,15 @@ impl<const N: usize> StepBuffers<N> {
 struct Rows<'a, const N: usize> {
     /// Index of the first row in the whole batch.
     base: usize,
-    obs: &'a mut [f32],
-    reward: &'a mut [f64],
-    terminated: &'a mut [bool],
-    truncated: &'a mut [bool],
-    t: &'a mut [f64],
-    u: &'a mut [f64],
-    d: &'a mut [f64],
+    obs: &'a mut [MaybeUninit<f32>],
+    reward: &'a mut [MaybeUninit<f64>],
+    terminated: &'a mut [MaybeUninit<bool>],
+    truncated: &'a mut [MaybeUninit<bool>],
+    t: &'a mut [MaybeUninit<f64>],
+    u: &'a mut [MaybeUninit<f64>],
+    d: &'a mut [MaybeUninit<f64>],
     x_ref: &'a mut [f64],
-    diverged: &'a mut [bool],
+    diverged: &'a mut [MaybeUninit<bool>],
     was_reset: &'a mut [bool],
     final_mask: &'a mut [bool],
     finals: Vec<(usize, FinalStep<N>)>,
@@ -305,11 +371,11 @@ impl<'a, const N: usize> Rows<'a, N> {
         diverged: bool,
         x_ref: &SVector<f64, N>,
     ) {
-        self.obs[j * N..(j + 1) * N].copy_from_slice(obs);
-        self.t[j] = t;
-        self.u[j] = u;
-        self.d[j] = d;
-        self.diverged[j] = diverged;
+        put(&mut self.obs[j * N..(j + 1) * N], obs);
+        self.t[j] = MaybeUninit::new(t);
+        self.u[j] = MaybeUninit::new(u);
+        self.d[j] = MaybeUninit::new(d);
+        self.diverged[j] = MaybeUninit::new(diverged);
         self.x_ref[j * N..(j + 1) * N].copy_from_slice(x_ref.as_slice());
         self.x_ref_nonzero |= x_ref.iter().any(|&v| v != 0.0);
     }
@@ -509,6 +575,66 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// Non-finite actions and (with autoreset disabled) stepping a finished
     /// sub-env are errors, checked before anything moves.
     pub fn step(&mut self, actions: &[f64]) -> Result<&StepBuffers<N>> {
+        self.step_rows(actions, None)?;
+        Ok(&self.out)
+    }
+
+    /// [`BatchEnv::step`] with the main results (observations, rewards,
+    /// flags, `t`, `u`, `d`, divergence) written into the caller's `out`, one
+    /// row per sub-env; the rest (`x_ref`, the SameStep terminal steps) is in
+    /// [`BatchEnv::last_step`], whose main rows then keep only `t`, `u` and
+    /// `d` (what rendering shows). A buffer of the wrong length is an error.
+    pub fn step_into(&mut self, actions: &[f64], out: StepOut<'_>) -> Result<()> {
+        let n = self.envs.len();
+        for (name, len, want) in [
+            ("obs", out.obs.len(), n * N),
+            ("reward", out.reward.len(), n),
+            ("terminated", out.terminated.len(), n),
+            ("truncated", out.truncated.len(), n),
+            ("t", out.t.len(), n),
+            ("u", out.u.len(), n),
+            ("d", out.d.len(), n),
+            ("diverged", out.diverged.len(), n),
+        ] {
+            if len != want {
+                return Err(Error::Shape {
+                    name: format!("output buffer {name}"),
+                    expected: format!("{want} values"),
+                    got: format!("{len} values"),
+                });
+            }
+        }
+        let StepOut {
+            obs,
+            reward,
+            terminated,
+            truncated,
+            t,
+            u,
+            d,
+            diverged,
+        } = out;
+        let main = StepOut {
+            obs,
+            reward,
+            terminated,
+            truncated,
+            t: &mut *t,
+            u: &mut *u,
+            d: &mut *d,
+            diverged,
+        };
+        self.step_rows(actions, Some(main))?;
+        // SAFETY: the step succeeded, so it wrote every element of `t`, `u`, `d`.
+        let init = |v: &[MaybeUninit<f64>]| unsafe { &*(std::ptr::from_ref(v) as *const [f64]) };
+        self.out.t.copy_from_slice(init(t));
+        self.out.u.copy_from_slice(init(u));
+        self.out.d.copy_from_slice(init(d));
+        Ok(())
+    }
+
+    /// The step, with its main rows in `main` or (`None`) in `self.out`.
+    fn step_rows(&mut self, actions: &[f64], main: Option<StepOut<'_>>) -> Result<()> {
         let n = self.envs.len();
         if actions.len() != n {
             return Err(Error::Shape {
@@ -536,7 +662,10 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         let (mode, limit) = (self.mode, self.max_episode_steps);
         self.out.resize(n);
         self.out.finals.clear();
-        let rows = self.out.slices();
+        let rows = match main {
+            Some(main) => self.out.rows_with(main),
+            None => self.out.own_rows(),
+        };
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         let lanes = &mut self.lanes;
         let (finals, x_ref_nonzero) = match &self.pool {
@@ -589,7 +718,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         };
         self.out.finals = finals;
         self.out.x_ref_nonzero = x_ref_nonzero;
-        Ok(&self.out)
+        Ok(())
     }
 }
 
@@ -610,10 +739,13 @@ fn step_range<P: Plant<N>, const N: usize>(
     let n = envs.len();
     let mut start = 0;
     while start < n {
-        let mut end = start + 1;
-        while end < n && end - start < LANES && envs[end].shares_config_with(&envs[start]) {
-            end += 1;
-        }
+        let head = &envs[start];
+        let end = start
+            + 1
+            + envs[start + 1..n.min(start + LANES)]
+                .iter()
+                .take_while(|e| e.shares_config_with(head))
+                .count();
         let (envs, done, elapsed) = (
             &mut envs[start..end],
             &mut done[start..end],
@@ -622,20 +754,21 @@ fn step_range<P: Plant<N>, const N: usize>(
         Env::step_lanes(envs, &actions[start..end], ls);
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
-        rows.obs[start * N..end * N].copy_from_slice(&ls.obs.as_flattened()[..len * N]);
+        put(
+            &mut rows.obs[start * N..end * N],
+            &ls.obs.as_flattened()[..len * N],
+        );
         if !rows.x_ref_was_zero {
             rows.x_ref[start * N..end * N].fill(0.0);
         }
-        rows.reward[rs.clone()].copy_from_slice(&ls.reward[..len]);
-        rows.t[rs.clone()].copy_from_slice(&ls.t[..len]);
-        rows.u[rs.clone()].copy_from_slice(&ls.u[..len]);
-        rows.d[rs.clone()].copy_from_slice(&ls.d0[..len]);
-        for flags in [
-            &mut *rows.terminated,
-            &mut *rows.was_reset,
-            &mut *rows.final_mask,
-            &mut *rows.diverged,
-        ] {
+        put(&mut rows.reward[rs.clone()], &ls.reward[..len]);
+        put(&mut rows.t[rs.clone()], &ls.t[..len]);
+        put(&mut rows.u[rs.clone()], &ls.u[..len]);
+        put(&mut rows.d[rs.clone()], &ls.d0[..len]);
+        for flags in [&mut *rows.terminated, &mut *rows.diverged] {
+            flags[rs.clone()].fill(MaybeUninit::new(false));
+        }
+        for flags in [&mut *rows.was_reset, &mut *rows.final_mask] {
             flags[rs.clone()].fill(false);
         }
         for (i, env) in envs.iter_mut().enumerate() {
@@ -655,7 +788,7 @@ fn step_range<P: Plant<N>, const N: usize>(
                 } else {
                     elapsed[i] = el;
                     done[i] = truncated;
-                    rows.truncated[j] = truncated;
+                    rows.truncated[j] = MaybeUninit::new(truncated);
                 }
             }
         }
@@ -702,9 +835,9 @@ fn next_step_reset<P: Plant<N>, const N: usize>(
     *elapsed = 0;
     write_reset(env, rows, j);
     rows.final_mask[j] = false;
-    rows.reward[j] = 0.0;
-    rows.terminated[j] = false;
-    rows.truncated[j] = false;
+    rows.reward[j] = MaybeUninit::new(0.0);
+    rows.terminated[j] = MaybeUninit::new(false);
+    rows.truncated[j] = MaybeUninit::new(false);
     rows.was_reset[j] = true;
 }
 
@@ -726,9 +859,9 @@ fn finish_step<P: Plant<N>, const N: usize>(
     let truncated = limit.is_some_and(|m| *elapsed >= m);
     *done = out.terminated || truncated;
     rows.final_mask[j] = false;
-    rows.reward[j] = out.reward;
-    rows.terminated[j] = out.terminated;
-    rows.truncated[j] = truncated;
+    rows.reward[j] = MaybeUninit::new(out.reward);
+    rows.terminated[j] = MaybeUninit::new(out.terminated);
+    rows.truncated[j] = MaybeUninit::new(truncated);
     rows.was_reset[j] = false;
     let obs = env.observation();
     let x_ref = env.reference_at(out.t).0;
@@ -1160,6 +1293,121 @@ mod tests {
             50,
             "pendulum",
         );
+    }
+
+    #[test]
+    fn step_into_writes_every_element_and_equals_step() {
+        // Two batches, the same steps; one writes into buffers prefilled with
+        // one sentinel, then the other: any element left unwritten would
+        // keep its sentinel and differ between the two.
+        let make = || {
+            let cfg = EnvConfig {
+                integrator: Integrator::Euler,
+                substeps: 1,
+                disturbance: vec![],
+                ..cartpole_cfg()
+            };
+            let envs = (0..N_ENVS as u64)
+                .map(|s| Env::new(cfg.clone(), s).unwrap())
+                .collect();
+            let mut b = BatchEnv::new(envs, AutoresetMode::SameStep, Some(30)).unwrap();
+            b.reset(None, None).unwrap();
+            b
+        };
+        let (mut a, mut b, mut c) = (make(), make(), make());
+        let n = N_ENVS;
+        for k in 0..80 {
+            let acts: Vec<f64> = (0..n).map(|i| ((k * 3 + i) as f64).sin()).collect();
+            let want = c.step(&acts).unwrap().clone();
+            let mut got = Vec::new();
+            for (batch, (fv, fb)) in [(&mut a, (f64::NAN, true)), (&mut b, (7.0, false))] {
+                let mut obs = vec![MaybeUninit::new(fv as f32); n * 4];
+                let mut f = vec![vec![MaybeUninit::new(fv); n]; 4];
+                let mut g = vec![vec![MaybeUninit::new(fb); n]; 3];
+                let [reward, t, u, d] = &mut f[..] else {
+                    unreachable!()
+                };
+                let [terminated, truncated, diverged] = &mut g[..] else {
+                    unreachable!()
+                };
+                batch
+                    .step_into(
+                        &acts,
+                        StepOut {
+                            obs: &mut obs,
+                            reward,
+                            terminated,
+                            truncated,
+                            t,
+                            u,
+                            d,
+                            diverged,
+                        },
+                    )
+                    .unwrap();
+                // SAFETY: step_into succeeded, so every element is written.
+                let f64s = |v: &[MaybeUninit<f64>]| {
+                    v.iter()
+                        .map(|x| unsafe { x.assume_init() }.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                let bools = |v: &[MaybeUninit<bool>]| {
+                    v.iter().map(|x| unsafe { x.assume_init() }).collect::<Vec<_>>()
+                };
+                let obs: Vec<u32> = obs.iter().map(|x| unsafe { x.assume_init() }.to_bits()).collect();
+                got.push((
+                    obs,
+                    f.iter().map(|v| f64s(v)).collect::<Vec<_>>(),
+                    g.iter().map(|v| bools(v)).collect::<Vec<_>>(),
+                ));
+                assert_eq!(batch.last_step().finals, want.finals, "step {k}");
+                assert_eq!(batch.last_step().x_ref, want.x_ref);
+                assert_eq!(
+                    (batch.last_step().t.clone(), batch.last_step().u.clone()),
+                    (want.t.clone(), want.u.clone())
+                );
+            }
+            assert_eq!(got[0], got[1], "an element was left unwritten at step {k}");
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let (obs, f, g) = &got[0];
+            assert_eq!(*obs, want.obs.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            assert_eq!(
+                *f,
+                vec![bits(&want.reward), bits(&want.t), bits(&want.u), bits(&want.d)]
+            );
+            assert_eq!(
+                *g,
+                vec![
+                    want.terminated.clone(),
+                    want.truncated.clone(),
+                    want.diverged.clone()
+                ]
+            );
+        }
+        let mut short = vec![MaybeUninit::new(0.0f64); n - 1];
+        let (mut o, mut f, mut g) = (
+            vec![MaybeUninit::new(0f32); n * 4],
+            vec![vec![MaybeUninit::new(0.0); n]; 3],
+            vec![vec![MaybeUninit::new(false); n]; 3],
+        );
+        let [t, u, d] = &mut f[..] else { unreachable!() };
+        let [te, tr, dv] = &mut g[..] else { unreachable!() };
+        let err = a
+            .step_into(
+                &vec![0.0; n],
+                StepOut {
+                    obs: &mut o,
+                    reward: &mut short,
+                    terminated: te,
+                    truncated: tr,
+                    t,
+                    u,
+                    d,
+                    diverged: dv,
+                },
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("reward"), "{err}");
     }
 
     #[test]

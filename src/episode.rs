@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::disturbance::{Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
 use crate::integrate::{lane, lanes_dispatch, Integrator, Lane, LANES};
-use crate::plant::{Plant, PLANT_CONSTS};
+use crate::plant::{Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::reference::{self, ReferenceSpec};
 
 /// The largest entry of `Q` and `R`: with every error clipped to the
@@ -193,6 +193,8 @@ pub(crate) struct LaneStep<const N: usize> {
     x: [Lane; N],
     /// The tracking errors, where they are not the state.
     err: [Lane; N],
+    /// The plants' parameters.
+    p: [Lane; PLANT_PARAMS],
     /// The plants' constants.
     k: [Lane; PLANT_CONSTS],
     /// Start times.
@@ -223,6 +225,7 @@ impl<const N: usize> Default for LaneStep<N> {
             len: 0,
             x: [[0.0; LANES]; N],
             err: [[0.0; LANES]; N],
+            p: [[0.0; LANES]; PLANT_PARAMS],
             k: [[0.0; LANES]; PLANT_CONSTS],
             t0: [0.0; LANES],
             k1: [0.0; LANES],
@@ -726,11 +729,17 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             for (c, v) in e.x.iter().enumerate() {
                 ls.x[c][i] = *v;
             }
-            for (s, v) in e.plant.lane_consts().into_iter().enumerate() {
-                ls.k[s][i] = v;
+            for (s, v) in e.plant.lane_params().into_iter().enumerate() {
+                ls.p[s][i] = v;
             }
             ls.t0[i] = e.k as f64 * dt; // = time()
             ls.k1[i] = e.k.saturating_add(1) as f64;
+        }
+        for i in 0..LANES {
+            let k = P::consts_from(&lane(&ls.p, i));
+            for (s, v) in k.into_iter().enumerate() {
+                ls.k[s][i] = v;
+            }
         }
         // pre_step (the input is finite: no `bad_input`).
         for i in 0..len {

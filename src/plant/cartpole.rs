@@ -27,7 +27,7 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant, PLANT_CONSTS};
+use super::{unknown_param, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::error::{non_negative, positive, Error, Result};
 
 /// Which pole model the cart-pole uses.
@@ -166,10 +166,32 @@ impl Plant<4> for CartPole {
 
     const TRIG_ARG: usize = 2;
 
+    /// `[g, M, m, L, 1 (rigid rod) or 0 (point mass)]`.
     #[inline]
-    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
-        let c = self.consts();
-        [c.mt, c.ml, c.j, c.m2l2, c.mgl, self.g]
+    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
+        let rod = f64::from(u8::from(self.model == CartPoleModel::RigidRod));
+        [self.g, self.cart_mass, self.pole_mass, self.length, rod]
+    }
+
+    /// `[M + m, m l, J, m² l², m g l, g]`: the operations of the private
+    /// `consts` (so the same values).
+    #[inline(always)]
+    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
+        let [g, cart_mass, m, length, rod] = *p;
+        let l = 0.5 * length; // half_length()
+        let inertia = if rod != 0.0 {
+            m * length * length / 12.0
+        } else {
+            0.0
+        };
+        [
+            cart_mass + m,
+            m * l,
+            inertia + m * l * l,
+            m * m * l * l,
+            m * g * l,
+            g,
+        ]
     }
 
     /// One `sin_cos`, one division.

@@ -15,6 +15,8 @@ use crate::trig;
 
 /// Slots in [`Plant::lane_consts`] (the largest plant's count).
 pub const PLANT_CONSTS: usize = 6;
+/// Slots in [`Plant::lane_params`] (the largest plant's count).
+pub const PLANT_PARAMS: usize = 5;
 
 mod cartpole;
 mod pendulum;
@@ -40,9 +42,19 @@ pub trait Plant<const N: usize>: Clone + PartialEq + Send + Sync + 'static {
     /// The coordinate whose sine and cosine [`Plant::deriv_from`] takes.
     const TRIG_ARG: usize;
 
-    /// The constants [`Plant::deriv_from`] needs, derived from the parameters
-    /// (unused slots 0).
-    fn lane_consts(&self) -> [f64; PLANT_CONSTS];
+    /// The parameters as numbers, the input of [`Plant::consts_from`] (what a
+    /// batch gathers into lanes; unused slots 0).
+    fn lane_params(&self) -> [f64; PLANT_PARAMS];
+
+    /// The constants [`Plant::deriv_from`] needs, from [`Plant::lane_params`]:
+    /// branch-free arithmetic, so that a batch computes them in lanes.
+    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS];
+
+    /// The constants [`Plant::deriv_from`] needs.
+    #[inline]
+    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
+        Self::consts_from(&self.lane_params())
+    }
 
     /// `ẋ = f(x) + g(x)·u + e·d` from [`Plant::lane_consts`], with `sc` giving
     /// `(sin, cos)` of `x[TRIG_ARG]`: branch-free arithmetic, the one formula

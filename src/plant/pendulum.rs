@@ -17,7 +17,7 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant, PLANT_CONSTS};
+use super::{unknown_param, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::error::{non_negative, positive, Result};
 
 /// Parameters of the damped pendulum (eq. 27). Defaults are the paper's.
@@ -63,11 +63,18 @@ impl Plant<2> for Pendulum {
     const PARAM_NAMES: &'static [&'static str] = &["g", "l", "m", "b"];
     const TRIG_ARG: usize = 0;
 
-    /// `[g/l, b/(m l²), 1/(m l²)]`.
+    /// `[g, l, m, b]`.
     #[inline]
-    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
-        let inertia = self.inertia();
-        [self.g / self.l, self.b / inertia, 1.0 / inertia, 0.0, 0.0, 0.0]
+    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
+        [self.g, self.l, self.m, self.b, 0.0]
+    }
+
+    /// `[g/l, b/(m l²), 1/(m l²)]`.
+    #[inline(always)]
+    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
+        let [g, l, m, b, _] = *p;
+        let inertia = m * l * l; // inertia()
+        [g / l, b / inertia, 1.0 / inertia, 0.0, 0.0, 0.0]
     }
 
     /// `θ̈ = −(g/l) sin θ − b/(m l²)·θ̇ + u/(m l²) + d`.

@@ -13,9 +13,10 @@ use pyo3::types::{PyBytes, PyDict, PyTuple};
 use serde::{Deserialize, Serialize};
 
 use super::env::{AnyEnv, PyEnvCore};
-use crate::batch::{AutoresetMode, BatchEnv, StepBuffers, SubStep};
+use crate::batch::{AutoresetMode, BatchEnv, StepOut, SubStep};
 use crate::error::Error;
 use crate::plant::{CartPole, Pendulum, Plant};
+use numpy::PyArrayMethods;
 
 #[derive(Clone, Serialize, Deserialize)]
 enum AnyBatch {
@@ -105,52 +106,90 @@ fn info_arrays<'py, const N: usize>(
     Ok(info)
 }
 
-/// Info arrays of a step in which every sub-env has an entry, copied from
-/// the batch's buffers; one mask array shared by every `_key` (all true).
-fn full_info<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyDict>> {
+/// One batch step, written straight into fresh numpy arrays:
+/// `(obs, rewards, terminated, truncated, info, final)`, where `final` is None,
+/// or (SameStep) a dict with the terminal observations `final_obs`, their
+/// `final_info` and the `final_mask`.
+fn step_numpy<'py, P: Plant<N>, const N: usize>(
+    py: Python<'py>,
+    b: &mut BatchEnv<P, N>,
+    acts: &[f64],
+) -> PyResult<Bound<'py, PyTuple>> {
     let n = b.len();
-    let mask = PyArray1::from_vec(py, vec![true; n]);
+    // SAFETY (each `new`): a fresh array whose elements step_into writes,
+    // all of them, before the array reaches Python (on an error it is
+    // dropped unseen; its element types have no destructors).
+    let (obs, reward, terminated, truncated, t, u, d, diverged) = unsafe {
+        (
+            PyArray2::<f32>::new(py, [n, N], false),
+            PyArray1::<f64>::new(py, n, false),
+            PyArray1::<bool>::new(py, n, false),
+            PyArray1::<bool>::new(py, n, false),
+            PyArray1::<f64>::new(py, n, false),
+            PyArray1::<f64>::new(py, n, false),
+            PyArray1::<f64>::new(py, n, false),
+            PyArray1::<bool>::new(py, n, false),
+        )
+    };
+    // The elements of an array, to be written.
+    macro_rules! slots {
+        ($a:expr) => {
+            std::slice::from_raw_parts_mut($a.data().cast(), $a.len())
+        };
+    }
+    // SAFETY: each array was just created C-contiguous with `len()` elements
+    // and is not shared with Python yet; each is viewed once, and the views
+    // end with the step.
+    let out = unsafe {
+        StepOut {
+            obs: slots!(obs),
+            reward: slots!(reward),
+            terminated: slots!(terminated),
+            truncated: slots!(truncated),
+            t: slots!(t),
+            u: slots!(u),
+            d: slots!(d),
+            diverged: slots!(diverged),
+        }
+    };
+    py.detach(|| b.step_into(acts, out))?;
+    let last = b.last_step();
     let info = PyDict::new(py);
-    info.set_item("t", PyArray1::from_slice(py, &b.t))?;
+    let mask = PyArray1::from_vec(py, vec![true; n]);
+    info.set_item("t", t)?;
     info.set_item("_t", &mask)?;
-    info.set_item("u", PyArray1::from_slice(py, &b.u))?;
+    info.set_item("u", u)?;
     info.set_item("_u", &mask)?;
-    info.set_item("d", PyArray1::from_slice(py, &b.d))?;
+    info.set_item("d", d)?;
     info.set_item("_d", &mask)?;
-    if b.x_ref_nonzero {
-        info.set_item("x_ref", arr2_f64(py, n, N, b.x_ref.clone())?)?;
+    if last.x_ref_nonzero {
+        info.set_item("x_ref", arr2_f64(py, n, N, last.x_ref.clone())?)?;
     } else {
         // Every row is zero: hand out zeros without copying a zero buffer.
         info.set_item("x_ref", PyArray2::<f64>::zeros(py, [n, N], false))?;
     }
     info.set_item("_x_ref", &mask)?;
-    info.set_item("diverged", PyArray1::from_slice(py, &b.diverged))?;
+    info.set_item("diverged", diverged)?;
     info.set_item("_diverged", &mask)?;
-    Ok(info)
-}
-
-/// `(obs, rewards, terminated, truncated, info, final)` of a batch step;
-/// `final` is None, or (SameStep) a dict with the terminal observations
-/// `final_obs`, their `final_info` and the `final_mask`.
-fn step_outputs<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyResult<Bound<'py, PyTuple>> {
-    let n = b.len();
-    let extra = if b.finals.is_empty() {
+    let extra = if last.finals.is_empty() {
         None
     } else {
         let extra = PyDict::new(py);
         let mut fin: Vec<Option<SubStep<N>>> = vec![None; n];
-        for (i, f) in &b.finals {
-            if let Some(s) = b.get(*i) {
-                fin[*i] = Some(SubStep {
-                    obs: f.obs,
-                    t: f.t,
-                    u: f.u,
-                    d: f.d,
-                    diverged: f.diverged,
-                    x_ref: f.x_ref,
-                    ..s
-                });
-            }
+        for (i, f) in &last.finals {
+            fin[*i] = Some(SubStep {
+                obs: f.obs,
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+                t: f.t,
+                u: f.u,
+                d: f.d,
+                diverged: f.diverged,
+                x_ref: f.x_ref,
+                was_reset: false,
+                final_step: None,
+            });
         }
         let fobs: Vec<f32> = fin
             .iter()
@@ -158,17 +197,16 @@ fn step_outputs<'py, const N: usize>(py: Python<'py>, b: &StepBuffers<N>) -> PyR
             .collect();
         extra.set_item("final_obs", arr2_f32(py, n, N, fobs)?)?;
         extra.set_item("final_info", info_arrays(py, &fin)?)?;
-        extra.set_item("final_mask", PyArray1::from_slice(py, &b.final_mask))?;
+        extra.set_item("final_mask", PyArray1::from_slice(py, &last.final_mask))?;
         Some(extra)
     };
-    let info = full_info(py, b)?;
     PyTuple::new(
         py,
         [
-            arr2_f32(py, n, N, b.obs.clone())?.into_any(),
-            PyArray1::from_slice(py, &b.reward).into_any(),
-            PyArray1::from_slice(py, &b.terminated).into_any(),
-            PyArray1::from_slice(py, &b.truncated).into_any(),
+            obs.into_any(),
+            reward.into_any(),
+            terminated.into_any(),
+            truncated.into_any(),
             info.into_any(),
             extra.map_or_else(|| py.None().into_bound(py), |e| e.into_any()),
         ],
@@ -418,14 +456,8 @@ impl PyBatchCore {
             };
         let acts = &acts[..];
         match &mut self.inner {
-            AnyBatch::Pendulum(b) => {
-                py.detach(|| b.step(acts).map(|_| ()))?;
-                step_outputs(py, b.last_step())
-            }
-            AnyBatch::CartPole(b) => {
-                py.detach(|| b.step(acts).map(|_| ()))?;
-                step_outputs(py, b.last_step())
-            }
+            AnyBatch::Pendulum(b) => step_numpy(py, b, acts),
+            AnyBatch::CartPole(b) => step_numpy(py, b, acts),
         }
     }
 
