@@ -490,6 +490,11 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// The disturbance `d(t)` of the current episode.
     #[inline]
     pub fn disturbance_at(&self, t: f64) -> f64 {
+        // Asks the shared (cache-warm) configuration first: without terms the
+        // env's own disturbance state need not be read.
+        if self.cfg.disturbance.is_empty() {
+            return 0.0; // = eval of no terms
+        }
         self.disturbance.eval(t)
     }
 
@@ -558,7 +563,9 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             }),
         };
         self.plant = plant;
-        self.disturbance.reset(&mut self.rng);
+        if !self.cfg.disturbance.is_empty() {
+            self.disturbance.reset(&mut self.rng); // (nothing to draw without terms)
+        }
         self.k = 0;
         self.x = self.wrapped(x);
         self.draw_noise();
@@ -658,7 +665,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             u,
             bad_input,
             cost: self.cost_rate(&e, u) * cfg.dt,
-            d0: self.disturbance.eval(t0),
+            d0: self.disturbance_at(t0),
         }
     }
 
@@ -668,7 +675,9 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     fn post_step(&mut self, pre: &PreStep, x_new: SVector<f64, N>) -> StepOutcome<N> {
         self.k = self.k.saturating_add(1);
         let dt = self.cfg.dt;
-        self.disturbance.advance(&mut self.rng, dt);
+        if !self.cfg.disturbance.is_empty() {
+            self.disturbance.advance(&mut self.rng, dt); // (a no-op without terms)
+        }
         let diverged = pre.bad_input || !x_new.iter().all(|v| v.is_finite());
         if !diverged {
             self.x = self.wrapped(x_new);
@@ -822,6 +831,23 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
     }
 
+    /// Asks the CPU to fetch what a [`Env::reset`] reads first (the RNG,
+    /// cold in a large batch: its episodes last many steps), so that a batch
+    /// about to reset this env overlaps the wait with other work.
+    #[inline]
+    pub(crate) fn prefetch_reset(&self) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            let p = std::ptr::from_ref::<ChaCha8Rng>(&self.rng).cast::<i8>();
+            for off in (0..std::mem::size_of::<ChaCha8Rng>()).step_by(64) {
+                // SAFETY: a prefetch is a hint: it never faults, and reads and
+                // writes nothing.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off)) };
+            }
+        }
+    }
+
     /// Stores lane `i`'s new state and time (a plain lane of [`Env::step_lanes`]).
     #[inline]
     pub(crate) fn commit_lane(&mut self, ls: &LaneStep<N>, i: usize) {
@@ -948,6 +974,11 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         self.plant.validate()?;
         check_vec("state", &self.x, "must be finite", f64::is_finite)?;
         check_vec("noise", &self.noise, "must be finite", f64::is_finite)?;
+        if self.disturbance.specs() != self.cfg.disturbance.as_slice() {
+            return Err(Error::State(
+                "the disturbance's terms differ from the configuration's".into(),
+            ));
+        }
         for i in 0..N {
             if self.cfg.obs_noise_std[i] == 0.0 && self.noise[i] != 0.0 {
                 return Err(Error::param(
