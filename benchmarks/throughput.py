@@ -1,7 +1,8 @@
 """Throughput of oasmc-gym against Gymnasium's classic control (and EnvPool where installed).
 
 Every number is a ratio against an anchor measured in the same process, on the same
-machine, a moment apart: single-env steps against Gymnasium's ``CartPoleEnv.step`` /
+machine, a moment apart (the vector envs and the anchor in alternating batches, the
+ratio being the median over those rounds): single-env steps against Gymnasium's ``CartPoleEnv.step`` /
 ``PendulumEnv.step``, vector steps against ``CartPoleVectorEnv``, PPO against the same
 PPO on SB3's ``DummyVecEnv`` over ``Pendulum-v1``. "Equal physics" runs our cart-pole
 with explicit Euler, one substep and Gymnasium's step (0.02 s), as Gymnasium does;
@@ -34,25 +35,52 @@ from oasmc_gym.vector import OasmcCartPoleVectorEnv
 EQUAL_PHYSICS = {"integrator": "euler", "substeps": 1, "dt": 0.02, "max_force": 10.0, "disturbance": None}
 
 
-def per_call(fn: Callable[[], object], seconds: float) -> float:
-    """Median seconds per call of ``fn`` over repeated timed batches (at least ``seconds`` in all)."""
+def _batch_size(fn: Callable[[], object]) -> int:
+    """Calls of ``fn`` that take about 20 ms (after one warm-up call)."""
     fn()
     n, t = 1, 0.0
-    while t < 0.02:  # size one batch to ~20 ms
+    while t < 0.02:
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
         t = time.perf_counter() - t0
         n *= 2
-    n //= 2
-    reps = max(3, int(seconds / max(t, 1e-9)))
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            fn()
-        times.append((time.perf_counter() - t0) / n)
-    return float(np.median(times))
+    return max(1, n // 2)
+
+
+def _timed(fn: Callable[[], object], n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n
+
+
+def per_call(fn: Callable[[], object], seconds: float) -> float:
+    """Median seconds per call of ``fn`` over repeated timed batches (at least ``seconds`` in all)."""
+    n = _batch_size(fn)
+    reps = max(3, int(seconds / 0.02))
+    return float(np.median([_timed(fn, n) for _ in range(reps)]))
+
+
+def paired(anchor: Callable[[], object], others: list[Callable[[], object]], seconds: float
+           ) -> tuple[float, list[tuple[float, float]]]:
+    """Times ``anchor`` and each of ``others`` in alternating batches, so that the
+    machine's drift (other tenants, clock changes) hits all of them alike.
+
+    Returns the anchor's median seconds per call and, for each other function,
+    its median seconds per call and the median over rounds of the ratio
+    anchor time / its time (the figure a ratio row prints).
+    """
+    fns = [anchor, *others]
+    sizes = [_batch_size(f) for f in fns]
+    rounds = max(5, int(seconds / 0.02))
+    times: list[list[float]] = [[] for _ in fns]
+    for _ in range(rounds):
+        for k, f in enumerate(fns):
+            times[k].append(_timed(f, sizes[k]))
+    base = np.asarray(times[0])
+    out = [(float(np.median(t)), float(np.median(base / np.asarray(t)))) for t in times[1:]]
+    return float(np.median(base)), out
 
 
 def single_stepper(env: gym.Env, action: object) -> Callable[[], object]:
@@ -115,19 +143,22 @@ def bench_vector(sizes: list[int], seconds: float) -> None:
         print("  (EnvPool is not installed: pip install envpool to include it)")
     for n in sizes:
         acts_int = np.ones(n, dtype=np.int64)
-        anchor = per_call(vector_stepper(CartPoleVectorEnv(num_envs=n), acts_int), seconds)
-        print(row(f"anchor: Gymnasium CartPoleVectorEnv N={n}", n / anchor / 1e6, "M steps/s"))
         acts = np.zeros((n, 1), dtype=np.float32)
-        for label, kw in (("equal physics", EQUAL_PHYSICS), ("defaults", {})):
-            ours = per_call(vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts), seconds)
+        variants = [("1 thread (equal physics)", dict(EQUAL_PHYSICS)), ("1 thread (defaults)", {})]
+        anchor, ours = paired(vector_stepper(CartPoleVectorEnv(num_envs=n), acts_int),
+                              [vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts) for _, kw in variants],
+                              seconds * len(variants))
+        print(row(f"anchor: Gymnasium CartPoleVectorEnv N={n}", n / anchor / 1e6, "M steps/s"))
+        for (label, _), (t, ratio) in zip(variants, ours):
             target = ""
-            if label == "equal physics" and n == 16:
+            if label == "1 thread (equal physics)" and n == 16:
                 target = "target >= 10x"
-            elif label == "equal physics" and n == 4096:
+            elif label == "1 thread (equal physics)" and n == 4096:
                 target = "target >= 2x"
-            print(row(f"OasmcCartPoleVectorEnv N={n}, 1 thread ({label})", n / ours / 1e6, "M steps/s",
-                      anchor / ours, target))
+            print(row(f"OasmcCartPoleVectorEnv N={n}, {label}", n / t / 1e6, "M steps/s", ratio, target))
         if os.cpu_count() and os.cpu_count() > 1:
+            # Timed on its own: idle pool workers spin for a moment, which
+            # would disturb whatever ran next in an alternation.
             ours2 = per_call(vector_stepper(OasmcCartPoleVectorEnv(n, num_threads=2, **EQUAL_PHYSICS), acts), seconds)
             print(row(f"OasmcCartPoleVectorEnv N={n}, 2 threads (equal physics)", n / ours2 / 1e6, "M steps/s",
                       anchor / ours2))

@@ -751,17 +751,7 @@ fn step_range<P: Plant<N>, const N: usize>(
             &mut done[start..end],
             &mut elapsed[start..end],
         );
-        if mode == AutoresetMode::NextStep {
-            for (env, _) in envs.iter().zip(done.iter()).filter(|(_, &d)| d) {
-                env.prefetch_reset(); // reset below, after the lanes
-            }
-        }
         Env::step_lanes(envs, &actions[start..end], ls);
-        if mode == AutoresetMode::SameStep {
-            for (env, _) in envs.iter().zip(&ls.slow).filter(|(_, &s)| s) {
-                env.prefetch_reset(); // may end its episode and reset below
-            }
-        }
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
         put(

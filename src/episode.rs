@@ -197,6 +197,8 @@ pub(crate) struct LaneStep<const N: usize> {
     p: [Lane; PLANT_PARAMS],
     /// The plants' constants.
     k: [Lane; PLANT_CONSTS],
+    /// The bits of the constants in every lane of `k`, if all are the same.
+    k_all: Option<[u64; PLANT_CONSTS]>,
     /// Start times.
     t0: Lane,
     /// Step counts after the step, as `f64`.
@@ -227,6 +229,7 @@ impl<const N: usize> Default for LaneStep<N> {
             err: [[0.0; LANES]; N],
             p: [[0.0; LANES]; PLANT_PARAMS],
             k: [[0.0; LANES]; PLANT_CONSTS],
+            k_all: None,
             t0: [0.0; LANES],
             k1: [0.0; LANES],
             cost: [0.0; LANES],
@@ -738,17 +741,32 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             for (c, v) in e.x.iter().enumerate() {
                 ls.x[c][i] = *v;
             }
-            for (s, v) in e.plant.lane_params().into_iter().enumerate() {
-                ls.p[s][i] = v;
-            }
             ls.t0[i] = e.k as f64 * dt; // = time()
             ls.k1[i] = e.k.saturating_add(1) as f64;
         }
-        for i in 0..LANES {
-            let k = P::consts_from(&lane(&ls.p, i));
-            for (s, v) in k.into_iter().enumerate() {
-                ls.k[s][i] = v;
+        if cfg.param_ranges.is_empty() {
+            // Every true plant is the nominal one, bit for bit (Env::check
+            // holds decoded envs to that too): one set of constants.
+            let k = cfg.nominal.lane_consts();
+            if ls.k_all != Some(k.map(f64::to_bits)) {
+                for (lanes, v) in ls.k.iter_mut().zip(k) {
+                    *lanes = [v; LANES];
+                }
+                ls.k_all = Some(k.map(f64::to_bits));
             }
+        } else {
+            for (i, e) in envs[..len].iter().enumerate() {
+                for (s, v) in e.plant.lane_params().into_iter().enumerate() {
+                    ls.p[s][i] = v;
+                }
+            }
+            for i in 0..LANES {
+                let k = P::consts_from(&lane(&ls.p, i));
+                for (s, v) in k.into_iter().enumerate() {
+                    ls.k[s][i] = v;
+                }
+            }
+            ls.k_all = None;
         }
         // pre_step (the input is finite: no `bad_input`).
         for i in 0..len {
@@ -828,23 +846,6 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             ls.slow[i] = cfg_slow | (plain[i] == 0);
             ls.reward[i] = -ls.cost[i];
             ls.t[i] = ls.k1[i] * dt;
-        }
-    }
-
-    /// Asks the CPU to fetch what a [`Env::reset`] reads first (the RNG,
-    /// cold in a large batch: its episodes last many steps), so that a batch
-    /// about to reset this env overlaps the wait with other work.
-    #[inline]
-    pub(crate) fn prefetch_reset(&self) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            let p = std::ptr::from_ref::<ChaCha8Rng>(&self.rng).cast::<i8>();
-            for off in (0..std::mem::size_of::<ChaCha8Rng>()).step_by(64) {
-                // SAFETY: a prefetch is a hint: it never faults, and reads and
-                // writes nothing.
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off)) };
-            }
         }
     }
 
@@ -974,6 +975,13 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         self.plant.validate()?;
         check_vec("state", &self.x, "must be finite", f64::is_finite)?;
         check_vec("noise", &self.noise, "must be finite", f64::is_finite)?;
+        if self.cfg.param_ranges.is_empty()
+            && self.plant.lane_params().map(f64::to_bits) != self.cfg.nominal.lane_params().map(f64::to_bits)
+        {
+            return Err(Error::State(
+                "the true plant differs from the nominal one without param_ranges".into(),
+            ));
+        }
         if self.disturbance.specs() != self.cfg.disturbance.as_slice() {
             return Err(Error::State(
                 "the disturbance's terms differ from the configuration's".into(),
