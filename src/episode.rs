@@ -1215,6 +1215,32 @@ mod tests {
     }
 
     #[test]
+    fn decoded_envs_keep_the_invariants_the_batch_relies_on() {
+        // Without param_ranges the true plant is the nominal one, bit for bit,
+        // and the disturbance's terms are the config's: refuse anything else.
+        let e = Env::new(cartpole_cfg(), 3).unwrap();
+        assert!(e.check().is_ok());
+        let mut bad = e.clone();
+        bad.plant.pole_mass = 0.2;
+        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(msg.contains("nominal"), "{msg}");
+        let mut bad = e.clone();
+        bad.plant.g = -0.0; // equal to 0.0, other bits: still refused
+        bad.cfg = Arc::new(EnvConfig { nominal: CartPole { g: 0.0, ..CartPole::default() }, ..cartpole_cfg() });
+        assert!(bad.check().is_err());
+        let mut bad = e.clone();
+        bad.disturbance = Disturbance::new(vec![DisturbanceSpec::Constant { value: 1.0 }]);
+        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap()).unwrap_err().to_string();
+        assert!(msg.contains("disturbance"), "{msg}");
+        // With param_ranges the plant may differ from the nominal one.
+        let mut cfg = cartpole_cfg();
+        cfg.param_ranges = vec![("m".into(), 0.05, 0.3)];
+        let mut e = Env::new(cfg, 3).unwrap();
+        e.reset(None, None).unwrap();
+        assert!(e.plant != e.cfg.nominal && e.check().is_ok());
+    }
+
+    #[test]
     fn measurement_noise_touches_only_the_observation() {
         let mut cfg = cartpole_cfg();
         cfg.disturbance = vec![DisturbanceSpec::WhiteNoise { std: 0.3 }];
