@@ -1244,6 +1244,41 @@ mod tests {
                 "wild angles",
             );
         }
+        // Every deterministic kind, with a sine whose argument crosses the
+        // polynomial's range within the first steps (the exact fallback).
+        let kinds = EnvConfig {
+            disturbance: vec![
+                DisturbanceSpec::Sine {
+                    amplitude: 0.5,
+                    frequency: 5e4,
+                    phase: 9.9e4,
+                },
+                DisturbanceSpec::Constant { value: 0.1 },
+                DisturbanceSpec::Step {
+                    amplitude: 0.3,
+                    time: 0.3,
+                },
+                DisturbanceSpec::Impulse {
+                    amplitude: 0.5,
+                    time: 0.2,
+                    duration: 0.1,
+                },
+                DisturbanceSpec::Sine {
+                    amplitude: 0.2,
+                    frequency: 1.0,
+                    phase: 0.0,
+                },
+            ],
+            ..rk4.clone()
+        };
+        let c = kinds.clone();
+        assert_batch_matches_single(
+            move |s| Env::new(c.clone(), s).unwrap(),
+            n,
+            60,
+            40,
+            "disturbance kinds",
+        );
         // Two configurations interleaved: runs of one lane each.
         let (a, b2) = (plain.clone(), rk4.clone());
         assert_batch_matches_single(

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::disturbance::{Disturbance, DisturbanceSpec};
+use crate::disturbance::{eval_lanes, Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
 use crate::integrate::{lane, lanes_dispatch, Integrator, Lane, LANES};
 use crate::plant::{Plant, PLANT_CONSTS, PLANT_PARAMS};
@@ -211,6 +211,8 @@ pub(crate) struct LaneStep<const N: usize> {
     pub u: Lane,
     /// Disturbances at the start of the step.
     pub d0: Lane,
+    /// The envs' held random disturbances.
+    held: Lane,
     /// Rewards of the plain lanes.
     pub reward: Lane,
     /// Times after the step.
@@ -236,6 +238,7 @@ impl<const N: usize> Default for LaneStep<N> {
             exact: [1; LANES],
             u: [0.0; LANES],
             d0: [0.0; LANES],
+            held: [0.0; LANES],
             reward: [0.0; LANES],
             t: [0.0; LANES],
             obs: [[0.0; N]; LANES],
@@ -798,18 +801,20 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             let e: [f64; N] = std::array::from_fn(|c| clip(err[c][i], -obs_high[c], obs_high[c]));
             ls.cost[i] = stage_cost(&q, r, &e, ls.u[i]) * dt;
         }
+        // The disturbance: the config's terms (every env's, see check) in
+        // lanes, plus each env's held random part.
+        ls.exact = [1; LANES];
         let has_dist = !cfg.disturbance.is_empty();
-        for (i, e) in envs[..len].iter().enumerate() {
-            ls.d0[i] = if has_dist {
-                e.disturbance.eval(ls.t0[i])
-            } else {
-                0.0
-            };
+        if has_dist {
+            for (i, e) in envs[..len].iter().enumerate() {
+                ls.held[i] = e.disturbance.held_sum();
+            }
+            eval_lanes(&cfg.disturbance, &ls.held, &ls.t0, &mut ls.d0, &mut ls.exact);
+        } else {
+            ls.d0 = [0.0; LANES]; // eval of no terms
         }
         // The physics.
-        ls.exact = [1; LANES];
-        let d = |i: usize, t: f64| envs[i].disturbance.eval(t);
-        let d: Option<&dyn Fn(usize, f64) -> f64> = if has_dist { Some(&d) } else { None };
+        let d = has_dist.then_some((cfg.disturbance.as_slice(), &ls.held));
         cfg.integrator.advance_lanes::<P, N>(
             &ls.k,
             &mut ls.x,
@@ -893,7 +898,12 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             u: ls.u[i],
             bad_input: false,
             cost: ls.cost[i],
-            d0: ls.d0[i],
+            // (a lane's d0 is inexact only where its lane is)
+            d0: if ls.exact[i] != 0 {
+                ls.d0[i]
+            } else {
+                self.disturbance_at(ls.t0[i])
+            },
         };
         self.post_step(&pre, x_new)
     }
@@ -975,6 +985,13 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         self.plant.validate()?;
         check_vec("state", &self.x, "must be finite", f64::is_finite)?;
         check_vec("noise", &self.noise, "must be finite", f64::is_finite)?;
+        // A stream position this far on is not reachable by stepping (2^67
+        // words), and near 2^68 rand_chacha's encoding stops round-tripping.
+        for (name, rng) in [("rng", &self.rng), ("noise_rng", &self.noise_rng)] {
+            if rng.get_word_pos() >= 1 << 67 {
+                return Err(Error::State(format!("{name}: word position beyond 2^67")));
+            }
+        }
         if self.cfg.param_ranges.is_empty()
             && self.plant.lane_params().map(f64::to_bits) != self.cfg.nominal.lane_params().map(f64::to_bits)
         {
@@ -1222,15 +1239,25 @@ mod tests {
         assert!(e.check().is_ok());
         let mut bad = e.clone();
         bad.plant.pole_mass = 0.2;
-        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap()).unwrap_err().to_string();
+        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("nominal"), "{msg}");
         let mut bad = e.clone();
         bad.plant.g = -0.0; // equal to 0.0, other bits: still refused
-        bad.cfg = Arc::new(EnvConfig { nominal: CartPole { g: 0.0, ..CartPole::default() }, ..cartpole_cfg() });
+        bad.cfg = Arc::new(EnvConfig {
+            nominal: CartPole {
+                g: 0.0,
+                ..CartPole::default()
+            },
+            ..cartpole_cfg()
+        });
         assert!(bad.check().is_err());
         let mut bad = e.clone();
         bad.disturbance = Disturbance::new(vec![DisturbanceSpec::Constant { value: 1.0 }]);
-        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap()).unwrap_err().to_string();
+        let msg = Env::<CartPole, 4>::from_bytes(&bad.to_bytes().unwrap())
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("disturbance"), "{msg}");
         // With param_ranges the plant may differ from the nominal one.
         let mut cfg = cartpole_cfg();

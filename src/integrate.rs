@@ -11,6 +11,7 @@
 use nalgebra::SVector;
 use serde::{Deserialize, Serialize};
 
+use crate::disturbance::{eval_lanes, DisturbanceSpec};
 use crate::error::{Error, Result};
 use crate::plant::{Plant, PLANT_CONSTS};
 use crate::trig;
@@ -202,7 +203,7 @@ impl Integrator {
         len: usize,
         dt: f64,
         substeps: u32,
-        d: Option<&dyn Fn(usize, f64) -> f64>,
+        d: Option<(&[DisturbanceSpec], &Lane)>,
         exact: &mut [u64; LANES],
     ) {
         let integ = self;
@@ -215,7 +216,7 @@ impl Integrator {
             len: usize,
             dt: f64,
             substeps: u32,
-            d: Option<&dyn Fn(usize, f64) -> f64>,
+            d: Option<(&[DisturbanceSpec], &Lane)>,
             exact: &mut [u64; LANES],
         ) => integ.advance_lanes_impl::<P, N>(k, x, u, t0, len, dt, substeps, d, exact))
     }
@@ -231,7 +232,7 @@ impl Integrator {
         len: usize,
         dt: f64,
         substeps: u32,
-        d: Option<&dyn Fn(usize, f64) -> f64>,
+        d: Option<(&[DisturbanceSpec], &Lane)>,
         exact: &mut [u64; LANES],
     ) {
         let len = len.min(LANES);
@@ -241,14 +242,15 @@ impl Integrator {
         let (mut da, mut db, mut dc) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
         for j in 0..substeps {
             let s = f64::from(j) * h;
-            if let Some(d) = d {
-                for i in 0..len {
-                    let t = t0[i] + s;
-                    da[i] = d(i, t);
-                    if self == Integrator::Rk4 {
-                        db[i] = d(i, t + half);
-                        dc[i] = d(i, t + h);
-                    }
+            if let Some((specs, held)) = d {
+                // The stage times of `advance`: t = t0 + j·h, then t + h/2, t + h.
+                let ta: Lane = std::array::from_fn(|i| t0[i] + s);
+                eval_lanes(specs, held, &ta, &mut da, exact);
+                if self == Integrator::Rk4 {
+                    let tb: Lane = std::array::from_fn(|i| ta[i] + half);
+                    let tc: Lane = std::array::from_fn(|i| ta[i] + h);
+                    eval_lanes(specs, held, &tb, &mut db, exact);
+                    eval_lanes(specs, held, &tc, &mut dc, exact);
                 }
             }
             match self {
