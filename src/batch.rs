@@ -222,10 +222,12 @@ pub struct StepOut<'a> {
 }
 
 /// An initialized slice as one that is written only (see [`StepOut`]).
-fn write_only<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
-    // SAFETY: `MaybeUninit<T>` has `T`'s layout, and the batch writes only
-    // initialized values (`MaybeUninit::new`) through the view, so the slice
-    // stays initialized.
+///
+/// # Safety
+/// Only initialized values (`MaybeUninit::new`) may be written through the
+/// view, so that the slice stays initialized.
+unsafe fn write_only<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
+    // SAFETY: `MaybeUninit<T>` has `T`'s layout; the caller keeps it initialized.
     unsafe { &mut *(std::ptr::from_mut(s) as *mut [MaybeUninit<T>]) }
 }
 
@@ -240,19 +242,27 @@ fn put<T: Copy>(dst: &mut [MaybeUninit<T>], src: &[T]) {
 impl<const N: usize> StepBuffers<N> {
     /// Rows over these buffers.
     fn own_rows(&mut self) -> Rows<'_, N> {
+        // SAFETY (each `write_only`): the batch writes rows only with
+        // `MaybeUninit::new` (it never writes `uninit()`).
+        unsafe { self.own_rows_unchecked() }
+    }
+
+    /// # Safety
+    /// See [`write_only`].
+    unsafe fn own_rows_unchecked(&mut self) -> Rows<'_, N> {
         Rows {
             base: 0,
             // Every row was zero after the last step (or the buffer is new).
             x_ref_was_zero: !self.x_ref_nonzero,
-            obs: write_only(&mut self.obs),
-            reward: write_only(&mut self.reward),
-            terminated: write_only(&mut self.terminated),
-            truncated: write_only(&mut self.truncated),
-            t: write_only(&mut self.t),
-            u: write_only(&mut self.u),
-            d: write_only(&mut self.d),
+            obs: unsafe { write_only(&mut self.obs) },
+            reward: unsafe { write_only(&mut self.reward) },
+            terminated: unsafe { write_only(&mut self.terminated) },
+            truncated: unsafe { write_only(&mut self.truncated) },
+            t: unsafe { write_only(&mut self.t) },
+            u: unsafe { write_only(&mut self.u) },
+            d: unsafe { write_only(&mut self.d) },
             x_ref: &mut self.x_ref,
-            diverged: write_only(&mut self.diverged),
+            diverged: unsafe { write_only(&mut self.diverged) },
             was_reset: &mut self.was_reset,
             final_mask: &mut self.final_mask,
             finals: Vec::new(),
@@ -417,10 +427,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             return Err(Error::param("max_episode_steps", 0, "must be >= 1 or None"));
         }
         let n = envs.len();
-        for i in 1..n {
-            let (head, tail) = envs.split_at_mut(i);
-            tail[0].share_config_with(&head[i - 1]);
-        }
+        share_configs(&mut envs);
         Ok(BatchEnv {
             envs,
             mode,
@@ -432,6 +439,13 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             out: StepBuffers::default(),
             lanes: Vec::new(),
         })
+    }
+
+    /// Shares equal configurations between neighbouring sub-envs again (what
+    /// `new` does; decoding gives every sub-env its own copy, and a batch
+    /// steps in SIMD lanes only runs of sub-envs that share one).
+    pub fn share_configs(&mut self) {
+        share_configs(&mut self.envs);
     }
 
     /// Checks the invariants that deserialized data may break (non-empty,
@@ -722,6 +736,19 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     }
 }
 
+/// Runs shorter than this step env by env (batches whose neighbouring
+/// sub-envs have different configurations).
+const MIN_LANES: usize = 8;
+
+/// One configuration for each run of neighbouring sub-envs whose configurations
+/// are the same.
+fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
+    for i in 1..envs.len() {
+        let (head, tail) = envs.split_at_mut(i);
+        tail[0].share_config_with(&head[i - 1]);
+    }
+}
+
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
 /// step together in SIMD lanes ([`Env::step_lanes`], with the scratch `ls`).
@@ -746,6 +773,21 @@ fn step_range<P: Plant<N>, const N: usize>(
                 .iter()
                 .take_while(|e| e.shares_config_with(head))
                 .count();
+        if end - start < MIN_LANES {
+            // Too short a run for the lanes (whose loops span all LANES):
+            // the scalar step, the same results.
+            for j in start..end {
+                let env = &mut envs[j];
+                if mode == AutoresetMode::NextStep && done[j] {
+                    next_step_reset(env, &mut done[j], &mut elapsed[j], rows, j);
+                } else {
+                    let out = env.step_input(Env::<P, N>::action_input(env.config().max_input, actions[j]));
+                    finish_step(env, &mut done[j], &mut elapsed[j], &out, mode, limit, rows, j);
+                }
+            }
+            start = end;
+            continue;
+        }
         let (envs, done, elapsed) = (
             &mut envs[start..end],
             &mut done[start..end],
@@ -780,7 +822,7 @@ fn step_range<P: Plant<N>, const N: usize>(
                 finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
             } else {
                 env.commit_lane(ls, i);
-                let el = elapsed[i] + 1;
+                let el = elapsed[i].saturating_add(1);
                 let truncated = limit.is_some_and(|m| el >= m);
                 if truncated && mode == AutoresetMode::SameStep {
                     let out = env.lane_outcome(ls, i);
@@ -855,7 +897,7 @@ fn finish_step<P: Plant<N>, const N: usize>(
     rows: &mut Rows<'_, N>,
     j: usize,
 ) {
-    *elapsed += 1;
+    *elapsed = elapsed.saturating_add(1);
     let truncated = limit.is_some_and(|m| *elapsed >= m);
     *done = out.terminated || truncated;
     rows.final_mask[j] = false;
@@ -1279,15 +1321,28 @@ mod tests {
             40,
             "disturbance kinds",
         );
-        // Two configurations interleaved: runs of one lane each.
-        let (a, b2) = (plain.clone(), rk4.clone());
-        assert_batch_matches_single(
-            move |s| Env::new(if s % 3 == 0 { a.clone() } else { b2.clone() }, s).unwrap(),
-            n,
-            60,
-            40,
-            "mixed",
-        );
+        // Two configurations interleaved: runs of one or two sub-envs (the
+        // scalar step), and runs of ten (lanes whose runs end mid-chunk).
+        for (period, what) in [(1, "mixed runs of 1-2"), (10, "mixed runs of 10")] {
+            let (a, b2) = (plain.clone(), rk4.clone());
+            assert_batch_matches_single(
+                move |s| {
+                    Env::new(
+                        if (s / period) % 3 == 0 {
+                            a.clone()
+                        } else {
+                            b2.clone()
+                        },
+                        s,
+                    )
+                    .unwrap()
+                },
+                n,
+                60,
+                40,
+                what,
+            );
+        }
         // A reference, measurement noise and a random disturbance (slow lanes).
         let slow = EnvConfig {
             reference: vec![ReferenceSpec {
@@ -1443,6 +1498,59 @@ mod tests {
             )
             .unwrap_err();
         assert!(err.to_string().contains("reward"), "{err}");
+    }
+
+    #[test]
+    fn decoded_batches_share_configs_again_and_equal_ones_only_bitwise() {
+        let mut b = BatchEnv::new((0..100).map(env).collect(), AutoresetMode::NextStep, Some(50)).unwrap();
+        assert!(b.envs().iter().all(|e| e.shares_config_with(&b.envs()[0])));
+        b.reset(None, None).unwrap();
+        let bytes = postcard::to_stdvec(&b).unwrap();
+        let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
+        d.check().unwrap();
+        assert!(!d.envs()[1].shares_config_with(&d.envs()[0]), "decoding unshares");
+        d.share_configs();
+        assert!(d.envs().iter().all(|e| e.shares_config_with(&d.envs()[0])));
+        let acts = vec![0.3; 100];
+        for _ in 0..20 {
+            assert_eq!(
+                b.step(&acts).unwrap().to_substeps(),
+                d.step(&acts).unwrap().to_substeps()
+            );
+        }
+        // 0.0 and -0.0 compare equal, but a batch must not merge them.
+        let mut cfg = cartpole_cfg();
+        cfg.param_ranges.clear();
+        let mut neg = cfg.clone();
+        cfg.nominal.g = 0.0;
+        neg.nominal.g = -0.0;
+        let b = BatchEnv::new(
+            vec![Env::new(cfg, 0).unwrap(), Env::new(neg, 1).unwrap()],
+            AutoresetMode::NextStep,
+            None,
+        )
+        .unwrap();
+        assert!(!b.envs()[1].shares_config_with(&b.envs()[0]));
+        b.check().unwrap();
+    }
+
+    #[test]
+    fn a_decoded_step_counter_at_its_limit_does_not_overflow() {
+        // Lanes finished env by env (a random disturbance) and plain lanes.
+        let plain = EnvConfig {
+            integrator: Integrator::Euler,
+            substeps: 1,
+            disturbance: vec![],
+            ..cartpole_cfg()
+        };
+        for cfg in [cartpole_cfg(), plain] {
+            let envs = (0..20).map(|s| Env::new(cfg.clone(), s).unwrap()).collect();
+            let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, None).unwrap();
+            b.reset(None, None).unwrap();
+            b.elapsed.iter_mut().for_each(|e| *e = u64::MAX);
+            b.step(&[0.0; 20]).unwrap();
+            assert!(b.elapsed.iter().all(|&e| e == u64::MAX));
+        }
     }
 
     #[test]

@@ -340,6 +340,13 @@ impl Disturbance {
         self.held_sum
     }
 
+    /// Whether the held values fit the terms (what decoded data may break):
+    /// one per term, and `held_sum` their sum, bit for bit.
+    pub(crate) fn is_consistent(&self) -> bool {
+        self.held.len() == self.specs.len()
+            && (self.specs.is_empty() || self.held.iter().sum::<f64>().to_bits() == self.held_sum.to_bits())
+    }
+
     /// `γ` with `|d(t)| <= γ`, or `None` when a Gaussian term makes it unbounded.
     pub fn bound(&self) -> Option<f64> {
         self.specs.iter().map(|s| s.bound()).sum()

@@ -479,10 +479,14 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
     }
 
-    /// Shares `other`'s configuration when it is equal to this one's (one
-    /// copy for a whole batch).
+    /// Shares `other`'s configuration when it is the same as this one's, bit
+    /// for bit (`==` would equate 0.0 and −0.0, and a batch's lanes take the
+    /// shared values for every env of a run), so a batch keeps one copy.
     pub fn share_config_with(&mut self, other: &Env<P, N>) {
-        if !Arc::ptr_eq(&self.cfg, &other.cfg) && *self.cfg == *other.cfg {
+        if !Arc::ptr_eq(&self.cfg, &other.cfg)
+            && *self.cfg == *other.cfg
+            && postcard::to_stdvec(&*self.cfg).ok() == postcard::to_stdvec(&*other.cfg).ok()
+        {
             self.cfg = Arc::clone(&other.cfg);
         }
     }
@@ -999,7 +1003,10 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
                 "the true plant differs from the nominal one without param_ranges".into(),
             ));
         }
-        if self.disturbance.specs() != self.cfg.disturbance.as_slice() {
+        if postcard::to_stdvec(self.disturbance.specs()).ok()
+            != postcard::to_stdvec(&self.cfg.disturbance).ok()
+            || !self.disturbance.is_consistent()
+        {
             return Err(Error::State(
                 "the disturbance's terms differ from the configuration's".into(),
             ));

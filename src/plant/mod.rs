@@ -25,7 +25,9 @@ pub use cartpole::{CartPole, CartPoleModel};
 pub use pendulum::Pendulum;
 
 /// A single-input plant `ẋ = f(x) + g(x)·u + e·d` with `N` states.
-pub trait Plant<const N: usize>: Clone + PartialEq + Send + Sync + 'static {
+pub trait Plant<const N: usize>:
+    Clone + PartialEq + Send + Sync + serde::Serialize + serde::de::DeserializeOwned + 'static
+{
     /// State names, in state order (for tables, plots and `info`).
     const STATE_NAMES: [&'static str; N];
     /// Indices of the "position" coordinates whose time derivative is the next

@@ -432,28 +432,25 @@ impl PyBatchCore {
     /// Returns `(obs, rewards, terminated, truncated, info, extra)`.
     fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let n = self.num_envs();
-        // float64 in one piece is used in place; anything else is converted.
-        let (f64s, f32s);
-        let acts: std::borrow::Cow<'_, [f64]> =
-            if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f64>>() {
-                check_action_shape(a.shape(), n)?;
-                f64s = a;
-                match f64s.as_slice() {
-                    Ok(s) => std::borrow::Cow::Borrowed(s),
-                    Err(_) => f64s.as_array().iter().copied().collect(),
-                }
-            } else if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f32>>() {
-                check_action_shape(a.shape(), n)?;
-                f32s = a;
-                match f32s.as_slice() {
-                    Ok(s) => s.iter().map(|&v| f64::from(v)).collect(),
-                    Err(_) => f32s.as_array().iter().map(|&v| f64::from(v)).collect(),
-                }
-            } else {
-                return Err(pyo3::exceptions::PyTypeError::new_err(
-                    "actions must be a float32 or float64 numpy array of shape (num_envs, 1) or (num_envs,)",
-                ));
-            };
+        // Copied (not borrowed): another Python thread may write to the
+        // caller's array while the step runs without the GIL.
+        let acts: Vec<f64> = if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f64>>() {
+            check_action_shape(a.shape(), n)?;
+            match a.as_slice() {
+                Ok(s) => s.to_vec(),
+                Err(_) => a.as_array().iter().copied().collect(),
+            }
+        } else if let Ok(a) = actions.extract::<PyReadonlyArrayDyn<'py, f32>>() {
+            check_action_shape(a.shape(), n)?;
+            match a.as_slice() {
+                Ok(s) => s.iter().map(|&v| f64::from(v)).collect(),
+                Err(_) => a.as_array().iter().map(|&v| f64::from(v)).collect(),
+            }
+        } else {
+            return Err(pyo3::exceptions::PyTypeError::new_err(
+                "actions must be a float32 or float64 numpy array of shape (num_envs, 1) or (num_envs,)",
+            ));
+        };
         let acts = &acts[..];
         match &mut self.inner {
             AnyBatch::Pendulum(b) => step_numpy(py, b, acts),
@@ -503,6 +500,10 @@ impl PyBatchCore {
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
         let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
         with_batch!(me, b => b.check())?;
+        with_batch_mut!(me, b => {
+            b.share_configs();
+            Ok::<(), Error>(())
+        })?;
         let threads = me.threads;
         with_batch_mut!(me, b => b.set_threads(threads))?;
         Ok(me)
