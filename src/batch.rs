@@ -103,8 +103,9 @@ pub struct FinalStep<const N: usize> {
     pub x_ref: SVector<f64, N>,
 }
 
-/// The results of one batch step, as structure-of-arrays buffers (what the
-/// Python layer copies into numpy arrays): row `i` is sub-env `i`.
+/// The results of one batch step, as structure-of-arrays buffers: row `i` is
+/// sub-env `i` ([`BatchEnv::step`] fills them all; [`BatchEnv::step_into`]
+/// writes the main rows into the caller's buffers instead).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct StepBuffers<const N: usize> {
     /// Observations, `n × N`, row-major.
