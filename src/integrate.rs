@@ -182,13 +182,14 @@ impl Integrator {
     /// [`Integrator::advance`] of the first `len` lanes at once, in place:
     /// lane `i` has the plant constants `k[·][i]` ([`Plant::lane_consts`]),
     /// the state `x[·][i]`, the input `u[i]` and the start time `t0[i]`;
-    /// `d(i, t)` is lane `i`'s disturbance (`None`: none in any lane).
+    /// `d` is the disturbance: the terms every lane shares and each lane's
+    /// held random part (`None`: no terms).
     ///
     /// The loops over lanes compile to SIMD instructions and perform, lane by
     /// lane, exactly the operations of `advance`, so each lane equals
-    /// `advance` to the last bit, except where an angle left the range of
-    /// [`trig::sin_cos_poly`]: those lanes come back 0 in `exact` and must be
-    /// redone with `advance` (a rare, far-from-upright case).
+    /// `advance` to the last bit, except where an angle or a disturbance's
+    /// sine argument left the range of [`trig::sin_cos_poly`]: those lanes
+    /// come back 0 in `exact` and must be redone with `advance` (rare).
     ///
     /// Compiled twice, for AVX2 and for the baseline, and chosen at run time
     /// ([`lanes_dispatch`]).

@@ -11,7 +11,7 @@
 //! [`POLY_MAX`] (tested against the platform's functions); beyond that, and
 //! for NaN and ±∞, [`sin_cos`] uses the platform's functions.
 //!
-//! Both plants integrate with [`sin_cos`]; a vectorized caller uses
+//! Both plants and the sine disturbance use [`sin_cos`]; a vectorized caller uses
 //! [`sin_cos_poly`] and redoes, with [`sin_cos`], any lane whose argument was
 //! not [`in_poly_range`].
 
