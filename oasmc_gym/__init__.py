@@ -8,7 +8,18 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
-from oasmc_gym._core import __version__
+try:
+    from oasmc_gym._core import __version__
+except ImportError as _exc:  # pragma: no cover - exercised by a test in a subprocess
+    if getattr(_exc, "name", None) != "oasmc_gym._core":
+        raise
+    raise ImportError(
+        "oasmc_gym._core, the compiled Rust core, is not built next to this source tree "
+        f"({__path__[0]}). Build and install the package first: `pip install .` (or "
+        "`maturin develop --release` in a virtualenv); if it is installed, run Python from "
+        "another folder than the repository root, whose oasmc_gym/ folder shadows the "
+        "installed package."
+    ) from None
 from oasmc_gym.envs import (
     PAPER_CARTPOLE_STATE,
     PAPER_PENDULUM_STATE,
