@@ -2,7 +2,8 @@
 
 * ``oasmc-gym`` (or ``oasmc-gym table``) runs every reference controller and the
   zero-input baseline on the paper's two scenarios at 1 kHz and prints one table
-  per plant (the full benchmark is ``oasmc-bench``).
+  per plant: the ``paper`` suite's 1 kHz scenarios, run and measured by the
+  benchmark's own code, so its numbers are those of ``oasmc-bench``'s report.
 * ``oasmc-gym demo --env OasmcCartPole-v0 --controller oasmc`` shows the closed
   loop in a window (pygame), or writes it with ``--out demo.gif`` / ``demo.mp4``.
 """
@@ -12,73 +13,78 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from collections.abc import Sequence
-
-import numpy as np
 
 import gymnasium as gym
 
 import oasmc_gym
 from oasmc_gym.control import CONTROLLERS
-from oasmc_gym.rollout import Trajectory, rollout
 
-__all__ = ["main", "SCENARIOS"]
+__all__ = ["main", "SCENARIOS", "table_rows"]
 
 #: The paper's scenarios: (env id, initial state, horizon in s, description).
 SCENARIOS = {
     "OasmcPendulum-v0": (oasmc_gym.PAPER_PENDULUM_STATE, 20.0, "pendulum, x(0) = [-1, 1], d = 2 sin t"),
-    "OasmcCartPole-v0": (oasmc_gym.PAPER_CARTPOLE_STATE, 30.0, "cart-pole, θ0 = -π/3, x0 = 5 m, d = 0.2 sin t"),
+    "OasmcCartPole-v0": (oasmc_gym.PAPER_CARTPOLE_STATE, 20.0, "cart-pole, θ0 = -π/3, x0 = 5 m, d = 0.2 sin t"),
 }
+#: The ``paper`` suite's scenario the table runs for each env (the same settings as ``oasmc-bench``).
+TABLE_SCENARIOS = {"OasmcPendulum-v0": "pendulum-1kHz", "OasmcCartPole-v0": "cartpole-1kHz"}
+#: The table's columns: (header, row key or None for a computed one).
+TABLE_HEADER = ["controller", "end", "ultimate bound", "cost J", "∫u²dt", "∫u̇²dt", "max|u|", "t_reach(s)", "ms"]
 
 
-def _reaching_time(t: np.ndarray, s: np.ndarray, eps: float) -> float:
-    """First time after which |s| <= eps holds to the end (nan if never)."""
-    outside = np.flatnonzero(np.abs(s) > eps)
-    if outside.size == 0:
-        return float(t[0])
-    last = outside[-1]
-    return float(t[last + 1]) if last + 1 < s.size else math.nan
+def table_rows(env_id: str, controllers: Sequence[str] | None = None, dt: float | None = None) -> list[list[str]]:
+    """The table of one env: every controller of the ``paper`` suite's 1 kHz scenario
+    (or those of ``controllers``), run by the benchmark's own :func:`run_cell`, with the
+    benchmark's metrics and its number formatting; ``dt`` overrides the control period."""
+    from dataclasses import replace
+
+    from oasmc_gym.bench.report import fmt, reach_stat
+    from oasmc_gym.bench.runner import Cell, run_cell
+    from oasmc_gym.bench.scenarios import load_suite
+
+    sc = next(s for s in load_suite("paper").scenarios if s.name == TABLE_SCENARIOS[env_id])
+    if dt is not None and dt != sc.dt:
+        sc = replace(sc, dt=dt, substeps=max(1, round(dt / 0.001)))
+    entries = list(sc.controllers) if controllers is None else [
+        c for c in sc.controllers if sc.controller_kind(c) in controllers]
+    out = []
+    for name in entries:
+        row = run_cell(Cell(sc, name, sc.seeds[0])).row
+        assert row is not None
+        med = reach_stat([row])[0]
+        out.append([
+            name,
+            "fell" if row["falls"] else "ok",
+            fmt(row["ultimate_bound"]),
+            fmt(row["cost"]),
+            fmt(row["control_effort"]),
+            fmt(row["chattering_energy"]),
+            fmt(row["peak_input"]),
+            fmt(med) if math.isfinite(med) else f"> {sc.horizon:g}",
+            f"{row['compute_time_per_step'] * row['steps'] * 1e3:.1f}",
+        ])
+    return out
 
 
-def _row(name: str, tr: Trajectory, dt: float, wall: float) -> list[str]:
-    effort = float(np.sum(tr.u**2) * dt)
-    chatter = float(np.sum(np.diff(tr.u) ** 2) / dt) if tr.u.size > 1 else 0.0
-    return [
-        name,
-        "fell" if tr.terminated else "ok",
-        f"{np.linalg.norm(tr.x[-1]):.2e}",
-        f"{-tr.reward.sum():.2f}",
-        f"{effort:.1f}",
-        f"{chatter:.3g}",
-        f"{np.abs(tr.u).max():.2f}",
-        f"{_reaching_time(tr.t[:-1], tr.s, 0.01):.2f}",
-        f"{wall * 1e3:.1f}",
-    ]
-
-
-def demo(env_ids: Sequence[str], controllers: Sequence[str], dt: float, out: object = sys.stdout) -> None:
-    """Print a table per scenario: each controller's closed loop, run in Rust."""
-    header = ["controller", "end", "|x(T)|", "cost J", "∫u²dt", "∫u̇²dt", "max|u|", "t_reach(s)", "ms"]
+def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | None = None,
+         out: object = sys.stdout) -> None:
+    """Print a table per scenario: each controller's closed loop, run in Rust, measured as by ``oasmc-bench``."""
     for env_id in env_ids:
-        state, horizon, text = SCENARIOS[env_id]
-        steps = int(round(horizon / dt))
-        env = gym.make(env_id, dt=dt, substeps=1, max_episode_steps=steps)
-        print(f"\n{env_id}: {text}; {horizon:g} s at {1 / dt:g} Hz, RK4", file=out)
-        rows = [header]
-        for name in controllers:
-            ctrl = CONTROLLERS[name].from_env(env)
-            t0 = time.perf_counter()
-            tr = rollout(env, ctrl, state=state)
-            rows.append(_row(name, tr, dt, time.perf_counter() - t0))
-        widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+        _, horizon, text = SCENARIOS[env_id]
+        step = 1e-3 if dt is None else dt
+        print(f"\n{env_id}: {text}; {horizon:g} s at {1 / step:g} Hz, RK4, no actuator limit "
+              f"(the `paper` suite's {TABLE_SCENARIOS[env_id]})", file=out)
+        rows = [TABLE_HEADER, *table_rows(env_id, controllers, dt)]
+        widths = [max(len(r[i]) for r in rows) for i in range(len(TABLE_HEADER))]
         for k, r in enumerate(rows):
             print("  ".join(c.rjust(w) for c, w in zip(r, widths)), file=out)
             if k == 0:
                 print("  ".join("-" * w for w in widths), file=out)
     print(
-        "\ncost J = Σ(xᵀQx + Ru²)dt (plus the fall penalty if it fell); t_reach: first time after which"
-        " |s| <= 0.01 holds (nan: never).",
+        "\nultimate bound = max ‖x‖ over the last quarter; cost J = Σ(xᵀQx + Ru²)dt; t_reach: first time after "
+        "which |s| <= 2 % of |s(0)| holds to the end, for at least 2 s (> 20: not reached). Same definitions and "
+        "numbers as `oasmc-bench` (report.md); ms: wall time of the episode.",
         file=out,
     )
 
@@ -132,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     t = sub.add_parser("table", help="every controller on the paper's scenarios, one table per plant (the default)")
     t.add_argument("--env", choices=[*SCENARIOS, "all"], default="all")
     t.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all")
-    t.add_argument("--dt", type=float, default=1e-3, help="control period in s (default 1e-3)")
+    t.add_argument("--dt", type=float, default=None, help="control period in s (default: the suite's, 1e-3)")
     d = sub.add_parser("demo", help="animate one controller on the paper's scenario (window, or --out .gif/.mp4)")
     d.add_argument("--env", choices=list(SCENARIOS), default="OasmcCartPole-v0")
     d.add_argument("--controller", choices=list(CONTROLLERS), default="oasmc")
@@ -147,10 +153,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if written:
             print(written)
         return 0
-    if not (args.dt > 0 and math.isfinite(args.dt)):
+    if args.dt is not None and not (args.dt > 0 and math.isfinite(args.dt)):
         t.error(f"--dt must be > 0, got {args.dt}")
     envs = list(SCENARIOS) if args.env == "all" else [args.env]
-    ctrls = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    ctrls = None if args.controller == "all" else [args.controller]
     demo(envs, ctrls, args.dt)
     return 0
 

@@ -260,17 +260,24 @@ def test_episode_metrics_keys_and_finite_values(fast_runs):
         m = _metrics(env, traj, compute_time_per_step=2e-6)
         assert list(m) == list(M.METRIC_INFO), name
         assert all(isinstance(v, float) for v in m.values())
-        finite = {k: v for k, v in m.items() if k != "reaching_time_s"}
-        assert all(math.isfinite(v) for v in finite.values()), (name, m)
+        assert all(math.isfinite(v) for v in m.values()), (name, m)  # censored times are T, never nan
         assert m["duration"] == pytest.approx(10.0)
         assert m["compute_time_per_step"] == 2e-6
         assert 0.0 <= m["high_frequency_share"] <= 1.0
-        assert m["success"] == 1.0  # final errors measured ~2e-3 and ~8e-3, tolerance 0.1
-        assert 0.0 <= m["settling_time_x"] <= m["duration"]
-        rs = m["reaching_time_s"]
-        assert math.isnan(rs) or 0.0 <= rs <= m["duration"]
-    assert math.isfinite(_metrics(*fast_runs["SMC"])["reaching_time_s"])  # SMC reaches s = 0 (~0.4 s)
-    assert math.isnan(_metrics(*fast_runs["SMC"])["compute_time_per_step"])
+        assert m["success"] == 1.0  # ultimate bounds measured ~3e-3 and ~8e-3, tolerance 0.1
+        assert m["falls"] == 0.0
+        assert m["ultimate_bound"] == pytest.approx(M.ultimate_bound(traj.x))
+        for key, flag in (("reaching_time_s", "reached_s"), ("reaching_time_x", "reached_x"),
+                          ("settling_time_x", "settled_x")):
+            assert m[flag] in (0.0, 1.0)
+            assert 0.0 <= m[key] <= m["duration"]
+            if m[flag] == 0.0:
+                assert m[key] == m["duration"]  # censored at the horizon
+        assert m["eps_s"] == pytest.approx(max(0.02 * abs(traj.s[0]), 1e-3))
+        assert m["eps_x"] == pytest.approx(max(0.02 * np.linalg.norm(traj.x[0]), 1e-3))
+    smc = _metrics(*fast_runs["SMC"])
+    assert smc["reached_s"] == 1.0 and 0.2 < smc["reaching_time_s"] < 1.0  # SMC reaches s = 0 (~0.4 s)
+    assert math.isnan(smc["compute_time_per_step"])
 
 
 def test_episode_metrics_agree_with_the_reward(fast_runs):
@@ -286,7 +293,11 @@ def test_episode_metrics_agree_with_the_reward(fast_runs):
         assert m["peak_input"] <= base.max_input
         assert m["final_error"] == pytest.approx(np.linalg.norm(traj.x[-1]))
         assert m["high_frequency_share"] == M.high_frequency_share(traj.u, DT_FAST, 0.1 / (2 * DT_FAST))
-        assert m["reaching_time_x"] == M.reaching_time(traj.t, traj.x, 0.01)
+        expect = M.reaching_time(traj.t, traj.x, m["eps_x"], M.min_dwell(10.0))
+        if math.isnan(expect):
+            assert (m["reaching_time_x"], m["reached_x"]) == (10.0, 0.0)
+        else:
+            assert (m["reaching_time_x"], m["reached_x"]) == (expect, 1.0)
 
 
 def test_smc_chatters_far_more_than_oasmc_at_1khz(fast_runs):
@@ -304,15 +315,17 @@ def test_episode_metrics_of_the_brief_rollout_and_of_a_dict():
     traj = oasmc_gym.rollout(env, SMC.from_env(env), state=oasmc_gym.PAPER_PENDULUM_STATE)
     m = _metrics(env, traj)
     assert list(m) == list(M.METRIC_INFO)
-    assert all(math.isfinite(v) for k, v in m.items() if k not in ("reaching_time_s", "compute_time_per_step"))
-    # a plain dict gives the same numbers; without s only reaching_time_s changes (nan)
+    assert all(math.isfinite(v) for k, v in m.items() if k != "compute_time_per_step")
+    # a plain dict gives the same numbers; without s only the s metrics change (nan)
     d = traj.as_dict()
     assert _metrics(env, d) == pytest.approx(m, nan_ok=True)
     d.pop("s")
     m2 = _metrics(env, d)
-    assert math.isnan(m2["reaching_time_s"])
-    assert {k: v for k, v in m2.items() if k != "reaching_time_s"} == pytest.approx(
-        {k: v for k, v in m.items() if k != "reaching_time_s"}, nan_ok=True
+    of_s = {k for k in m if k.startswith(("reaching_time_s", "reached_s", "eps_s"))}
+    assert len(of_s) == 3 + 2 * len(M.REACH_CURVE_FRACTIONS)
+    assert all(math.isnan(m2[k]) for k in of_s)
+    assert {k: v for k, v in m2.items() if k not in of_s} == pytest.approx(
+        {k: v for k, v in m.items() if k not in of_s}, nan_ok=True
     )
     env.close()
 
@@ -355,6 +368,97 @@ def test_episode_metrics_success_and_reference():
     assert M.episode_metrics(shifted, dt=0.1, u_max=1.0, x_ref=ref) == pytest.approx(m, nan_ok=True)
     full_ref = np.tile(ref, (51, 1))
     assert M.episode_metrics(shifted, dt=0.1, u_max=1.0, x_ref=full_ref) == pytest.approx(m, nan_ok=True)
+
+
+# -- censored reaching times, the ultimate bound, the Kaplan–Meier median -----------
+
+
+def test_a_last_sample_dip_is_not_a_reaching():
+    # the signal enters its band only at the last sample: without a dwell that is a
+    # "reaching" at T; with the benchmark's minimum dwell it is censored at T
+    t = np.arange(2001) * 0.01  # 20 s
+    s = np.ones(2001)
+    s[-1] = 0.0
+    assert M.reaching_time(t, s, 0.01) == pytest.approx(20.0)
+    assert math.isnan(M.reaching_time(t, s, 0.01, M.min_dwell(20.0)))
+    assert M.censored_reaching_time(t, s, 0.01, horizon=20.0) == (20.0, False)
+
+
+def test_minimum_dwell_is_one_second_or_a_tenth_of_the_horizon():
+    assert M.min_dwell(5.0) == 1.0
+    assert M.min_dwell(10.0) == 1.0
+    assert M.min_dwell(20.0) == 2.0
+    t = np.arange(2001) * 0.01
+    s = np.where(t >= 18.5, 0.0, 1.0)  # inside for the last 1.5 s: reached only if the dwell is <= 1.5 s
+    assert M.censored_reaching_time(t, s, 0.1, horizon=20.0) == (20.0, False)  # dwell 2 s
+    assert M.censored_reaching_time(t, s, 0.1, horizon=20.0, dwell=1.0) == (pytest.approx(18.5), True)
+    s2 = np.where(t >= 17.0, 0.0, 1.0)  # inside for the last 3 s
+    assert M.censored_reaching_time(t, s2, 0.1, horizon=20.0) == (pytest.approx(17.0), True)
+
+
+def test_episode_metrics_censor_a_fall_and_a_late_entry():
+    tr = _synthetic(steps=200, dt=0.1)  # 20 s; x = e^{-t}, s = x1
+    m = M.episode_metrics(tr, dt=0.1, u_max=1.0, bands={"s_rel": 0.02, "s_abs": 0.0})
+    # |s| = e^{-t} <= 0.02 from t = ln 50 = 3.91 s, then stays: reached at the first sample after
+    assert m["reached_s"] == 1.0 and m["reaching_time_s"] == pytest.approx(4.0)
+    fell = M.episode_metrics(dict(tr, terminated=True), dt=0.1, u_max=1.0, horizon=30.0)
+    assert (fell["reaching_time_s"], fell["reached_s"], fell["falls"], fell["success"]) == (30.0, 0.0, 1.0, 0.0)
+    # an explicit band overrides the relative one, and a band nobody reaches censors at T
+    never = M.episode_metrics(tr, dt=0.1, u_max=1.0, eps_s=0.0)
+    assert (never["reaching_time_s"], never["reached_s"]) == (20.0, 0.0)
+
+
+def test_curve_keys():
+    assert M.curve_keys(0.1) == ("reaching_time_s_10pct", "reached_s_10pct")
+    assert M.curve_keys(0.005) == ("reaching_time_s_0p5pct", "reached_s_0p5pct")
+
+
+def test_reaching_curve_is_monotone_in_the_band():
+    tr = _synthetic(steps=200, dt=0.1)
+    m = M.episode_metrics(tr, dt=0.1, u_max=1.0)
+    times = [m[M.curve_keys(f)[0]] for f in M.REACH_CURVE_FRACTIONS]
+    assert times == sorted(times)  # a narrower band is reached later
+    for f in M.REACH_CURVE_FRACTIONS:  # e^{-t} <= f from t = ln(1/f)
+        assert m[M.curve_keys(f)[0]] == pytest.approx(math.ceil(round(math.log(1 / f) / 0.1, 9)) * 0.1)
+
+
+def test_ultimate_bound_is_the_max_over_the_last_quarter():
+    e = np.zeros((8, 2))
+    e[5] = [3.0, 4.0]  # in the last quarter (samples 6, 7)? no: index 5 is before it
+    assert M.ultimate_bound(e) == 0.0
+    e[6] = [0.6, 0.8]
+    assert M.ultimate_bound(e) == pytest.approx(1.0)
+    assert M.ultimate_bound(e, fraction=0.5) == pytest.approx(5.0)
+    assert M.ultimate_bound([1.0, -2.0]) == 2.0  # one sample at least
+    with pytest.raises(ValueError, match="fraction"):
+        M.ultimate_bound(e, fraction=1.5)
+
+
+def test_km_median_with_censored_runs():
+    T = 10.0
+    # 5 runs: 3 reach (1, 2, 3 s), 2 censored at T: median is the 3rd smallest time
+    assert M.km_median([1.0, T, 2.0, T, 3.0], [True, False, True, False, True]) == 3.0
+    # 4 of 5 reach: still the 3rd smallest, not the mean of the reached ones (2.5)
+    assert M.km_median([1.0, 2.0, 3.0, 4.0, T], [True, True, True, True, False]) == 3.0
+    # 2 of 5 reach: fewer than half, the median is beyond the horizon
+    assert math.isinf(M.km_median([1.0, 2.0, T, T, T], [True, True, False, False, False]))
+    # even n: half reach exactly -> the n/2-th time (S drops to 1/2 there)
+    assert M.km_median([1.0, 2.0, T, T], [True, True, False, False]) == 2.0
+    # an early censoring (not at T) raises the later steps: 1 reach, then 1 censored at 1.5, then 2 reach
+    # S(1) = 3/4, S(2) = 3/4 · 1/2 = 3/8 <= 1/2 -> median 2
+    assert M.km_median([1.0, 1.5, 2.0, 3.0], [True, False, True, True]) == 2.0
+    with pytest.raises(ValueError, match="same length"):
+        M.km_median([1.0, 2.0], [True])
+
+
+def test_km_median_ci_only_from_five_runs_and_open_when_few_reach():
+    med, lo, hi = M.km_median_ci([1.0, 2.0, 3.0], [True, True, True])
+    assert med == 2.0 and math.isnan(lo) and math.isnan(hi)
+    times = [1.0, 1.1, 1.2, 1.3, 10.0, 10.0, 10.0, 10.0]
+    reached = [True] * 4 + [False] * 4
+    med, lo, hi = M.km_median_ci(times, reached)
+    assert med == 1.3 and lo <= med and math.isinf(hi)  # half reach: some resamples have fewer
+    assert M.km_median_ci(times, reached, seed=3) == M.km_median_ci(times, reached, seed=3)
 
 
 def test_metric_info_is_complete():

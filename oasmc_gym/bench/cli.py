@@ -77,7 +77,10 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
                 with np.load(p) as z:
                     traces[(r["scenario"], r["controller"])] = {k: z[k] for k in z.files}
         names = {sc.name: sc.make_env().unwrapped.state_names for sc in suite.scenarios}
-        files, why = make_figures(run_dir / "figures", traces, rows, names)
+        # The settings sweeps behind the claims feed the verdicts, not the figures.
+        settings = {sc.base_name for sc in suite.scenarios if sc.claims}
+        shown = [r for r in rows if str(r.get("scenario_base", "")) not in settings]
+        files, why = make_figures(run_dir / "figures", traces, shown, names)
         ppo_envs = sorted({sc.env for sc in suite.scenarios if any(c.startswith("ppo") for c in sc.controllers)})
         from oasmc_gym.bench.figures import learning_curves
 
@@ -114,13 +117,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     all_cells = cells_of(suite.scenarios)
     done = {r["cell"] for r in log.read() if "error" not in r}
     todo = [c for c in all_cells if c.key not in done]
-    first_seed = {(c.scenario.name, c.controller): c.scenario.seeds[0] for c in all_cells}
+    # Traces (for figures) of the first seed, except in the settings sweeps behind the claims.
+    first_seed = {(c.scenario.name, c.controller): c.scenario.seeds[0] for c in all_cells if not c.scenario.claims}
     print(f"{suite.name}: {len(all_cells)} cells ({len(todo)} to run) -> {run_dir}", file=sys.stderr)
+    for w in dict.fromkeys(w for sc in suite.scenarios for w in sc.warnings):
+        print(f"warning: {w}", file=sys.stderr)
     bar = _progress(len(todo), suite.name)
     interrupted = False
     try:
         for res in run_cells(todo, workers=args.workers, ray_address=args.ray,
-                             keep_trace=lambda c: c.seed == first_seed[(c.scenario.name, c.controller)]):
+                             keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller))):
             if res.row is None:
                 log.append(res.cell_key, {"error": res.error})
             else:

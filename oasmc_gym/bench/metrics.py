@@ -43,7 +43,17 @@ __all__ = [
     "HF_CUTOFF_FRACTION",
     "SUCCESS_TOL",
     "SETTLE_BAND",
+    "DEFAULT_BANDS",
+    "REACH_CURVE_FRACTIONS",
+    "BORDERLINE",
+    "min_dwell",
+    "band_of",
     "reaching_time",
+    "censored_reaching_time",
+    "ultimate_bound",
+    "km_median",
+    "km_median_ci",
+    "curve_keys",
     "settling_time",
     "chattering_energy",
     "total_variation",
@@ -66,18 +76,33 @@ HF_CUTOFF_FRACTION = 0.1
 SUCCESS_TOL = 0.1
 #: Default relative band of ``settling_time_x`` in :func:`episode_metrics` (2 %).
 SETTLE_BAND = 0.02
+#: Default reaching bands: relative to the initial value (|s(0)| for s,
+#: ‖x(0) − x_ref‖₂ for x), with an absolute floor, ``eps = max(rel·|v(0)|, abs)``.
+#: A scenario may override them (``bands`` in its suite file).
+DEFAULT_BANDS: dict[str, float] = {"s_rel": 0.02, "s_abs": 1e-3, "x_rel": 0.02, "x_abs": 1e-3}
+#: Bands of the reaching curve, as fractions of |s(0)| (no floor): 10 % down to 0.1 %.
+REACH_CURVE_FRACTIONS = (0.1, 0.05, 0.02, 0.01, 0.005, 0.002, 0.001)
+#: A success is borderline when its ultimate bound lies within ±20 % of the tolerance.
+BORDERLINE = 0.2
 
 #: For each key of :func:`episode_metrics`: (unit, one-line formula). "u" is
 #: the input's unit (N·m for the pendulum, N for the cart-pole), "x" the
 #: state's (mixed units, Euclidean norm over the components).
 METRIC_INFO: dict[str, tuple[str, str]] = {
     "cost": ("1", "−Σ_k reward_k (LQR stage cost Σ (eᵀQe + R u²)·dt, plus any fall penalty)"),
-    "success": ("1", "1 if not terminated and ‖x_T − x_ref‖₂ <= success_tol, else 0"),
+    "success": ("1", "1 if not terminated and ultimate_bound <= success_tol, else 0"),
+    "falls": ("1", "1 if the episode terminated (fell, left the track, diverged), else 0"),
+    "ultimate_bound": ("x", "max ‖x_k − x_ref‖₂ over the last quarter of the samples"),
     "final_error": ("x", "‖x_T − x_ref‖₂ at the last sample"),
     "duration": ("s", "t_T − t_0 (shorter than the time limit if the episode terminated)"),
-    "reaching_time_s": ("s", "first t_k with |s_j| <= eps_s for all j >= k (nan if never)"),
-    "reaching_time_x": ("s", "first t_k with ‖x_j − x_ref‖₂ <= eps_x for all j >= k (nan if never)"),
-    "settling_time_x": ("s", "first t_k with ‖x_j − x_ref‖₂ <= settle_band·‖x_0 − x_ref‖₂ for all j >= k"),
+    "reaching_time_s": ("s", "first t_k with |s_j| <= eps_s for all j >= k, dwell >= min_dwell; else T (censored)"),
+    "reached_s": ("1", "1 if reaching_time_s is a reaching (not censored at T), else 0"),
+    "reaching_time_x": ("s", "as reaching_time_s for ‖x − x_ref‖₂ <= eps_x (censored at T)"),
+    "reached_x": ("1", "1 if reaching_time_x is a reaching, else 0"),
+    "settling_time_x": ("s", "as reaching_time_x with the band settle_band·‖x_0 − x_ref‖₂ (censored at T)"),
+    "settled_x": ("1", "1 if settling_time_x is a settling, else 0"),
+    "eps_s": ("s", "the band of reaching_time_s used in this episode"),
+    "eps_x": ("x", "the band of reaching_time_x used in this episode"),
     "ise": ("x²·s", "Σ_{k<T} ‖x_k − x_ref‖₂² dt"),
     "iae": ("x·s", "Σ_{k<T} ‖x_k − x_ref‖₁ dt"),
     "control_effort": ("u²·s", "∫ u² dt = Σ_k u_k² dt (zero-order hold)"),
@@ -88,6 +113,19 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
     "high_frequency_share": ("1", "Σ_{f > cutoff} P(f) / Σ_{f > 0} P(f), P the one-sided power of u − mean(u)"),
     "compute_time_per_step": ("s", "controller wall time per control step (as passed in; nan if not measured)"),
 }
+
+
+def curve_keys(fraction: float) -> tuple[str, str]:
+    """The row keys of one reaching-curve band: ``curve_keys(0.005) == ("reaching_time_s_0p5pct", "reached_s_0p5pct")``."""
+    pct = f"{100.0 * fraction:g}".replace(".", "p")
+    return f"reaching_time_s_{pct}pct", f"reached_s_{pct}pct"
+
+
+for _f in REACH_CURVE_FRACTIONS:  # the reaching curve: one censored time per band f·|s_0|
+    _time_key, _flag_key = curve_keys(_f)
+    METRIC_INFO[_time_key] = ("s", f"reaching_time_s with the band {100 * _f:g} %·|s_0| (no floor)")
+    METRIC_INFO[_flag_key] = ("1", f"1 if {_time_key} is a reaching, else 0")
+del _f, _time_key, _flag_key
 
 
 # -- validation helpers ------------------------------------------------------
@@ -145,35 +183,166 @@ def _row_norm(a: NDArray[np.float64]) -> NDArray[np.float64]:
 # -- time-domain metrics -----------------------------------------------------
 
 
-def reaching_time(t: ArrayLike, s: ArrayLike, eps: float) -> float:
+def reaching_time(t: ArrayLike, s: ArrayLike, eps: float, min_dwell: float = 0.0) -> float:
     """First time after which the signal stays in the band |s| <= eps to the end.
 
     ``T_r = t_k`` with k the smallest index such that ``|s_j| <= eps`` for every
-    ``j >= k``. ``s`` may be 1-D (|s| is the absolute value) or 2-D of shape
+    ``j >= k``, provided the dwell ``t[-1] − t_k`` is at least ``min_dwell``.
+    ``s`` may be 1-D (|s| is the absolute value) or 2-D of shape
     (n, N) (|s| is the Euclidean norm of each row), so the reaching time of a
     state to a reference is ``reaching_time(t, x - x_ref, eps)``. A signal that
     enters the band, leaves it and enters again reaches at the *later* entry.
 
-    Returns ``nan`` if the last sample is outside the band (never reached),
-    ``t[0]`` if every sample is inside. Resolution: one sample (the true crossing
-    lies between the last sample outside and ``T_r``). A non-finite sample
-    counts as outside.
+    Returns ``nan`` if the last sample is outside the band or the final stay is
+    shorter than ``min_dwell`` (not reached), ``t[0]`` if every sample is
+    inside. Resolution: one sample (the true crossing lies between the last
+    sample outside and ``T_r``). A non-finite sample counts as outside.
 
     Raises ValueError if t and s have different lengths, are empty, t is not
-    strictly increasing, or eps < 0.
+    strictly increasing, or eps < 0 or min_dwell < 0.
     """
     ss = _array(s, "s")
     tt = _times(t, ss.shape[0], "s")
     e = _nonnegative(eps, "eps")
+    dwell = _nonnegative(min_dwell, "min_dwell")
     inside = _row_norm(ss) <= e  # nan compares False: outside
     if not inside[-1]:
         return math.nan
     outside = np.flatnonzero(~inside)
     k = 0 if outside.size == 0 else int(outside[-1]) + 1
+    if tt[-1] - tt[k] < dwell * (1.0 - 1e-12):
+        return math.nan
     return float(tt[k])
 
 
-def settling_time(t: ArrayLike, y: ArrayLike, band: float = SETTLE_BAND, final: ArrayLike | None = None) -> float:
+def min_dwell(horizon: float) -> float:
+    """The minimum final stay in a band that counts as reaching it: ``max(1 s, 10 % of the horizon)``.
+
+    A run that enters its band only at the very end of the episode (the last
+    sample dips under it) has not shown that it stays there.
+    """
+    return max(1.0, 0.1 * _positive(horizon, "horizon"))
+
+
+def band_of(initial: float, rel: float, floor: float) -> float:
+    """A reaching band relative to the initial value: ``max(rel · |initial|, floor)``."""
+    r = _nonnegative(rel, "rel")
+    f = _nonnegative(floor, "floor")
+    v = abs(float(initial))
+    return max(r * v, f) if math.isfinite(v) else f
+
+
+def censored_reaching_time(
+    t: ArrayLike, s: ArrayLike, eps: float, *, horizon: float, dwell: float | None = None
+) -> tuple[float, bool]:
+    """Reaching time as censored data: ``(time, reached)``.
+
+    ``time`` is :func:`reaching_time` with the minimum dwell ``dwell`` (None:
+    :func:`min_dwell` of ``horizon``) when the run reaches; otherwise the run is
+    censored at ``horizon`` (``(horizon, False)``): it did not reach within the
+    episode, which says only that its reaching time exceeds the horizon. A run
+    that terminated early should be passed with its short ``t``; it is censored
+    at ``horizon`` too (it cannot reach later).
+    """
+    T = _positive(horizon, "horizon")
+    d = min_dwell(T) if dwell is None else _nonnegative(dwell, "dwell")
+    r = reaching_time(t, s, eps, d)
+    if math.isnan(r):
+        return T, False
+    return r, True
+
+
+def ultimate_bound(e: ArrayLike, fraction: float = 0.25) -> float:
+    """``max ‖e_k‖₂`` over the last ``fraction`` of the samples (at least one).
+
+    The size of the set the state ends up in: for a loop that converges to a
+    residual oscillation (an unmatched disturbance, a boundary layer, chattering)
+    it is that oscillation's amplitude. Non-finite samples give ``nan`` or ``inf``.
+    """
+    ee = _array(e, "e")
+    f = _positive(fraction, "fraction")
+    if f > 1.0:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
+    norms = _row_norm(ee)
+    tail = norms[-max(1, int(math.ceil(f * norms.shape[0]))):]
+    if not np.all(np.isfinite(tail)):
+        return math.inf if not np.any(np.isnan(tail)) else math.nan
+    return float(tail.max())
+
+
+def _km_median_sorted(times: NDArray[np.float64], events: NDArray[np.bool_]) -> float:
+    n = times.shape[0]
+    order = np.lexsort((~events, times))  # at equal times, events before censorings
+    tt, ev = times[order], events[order]
+    surv = 1.0
+    at_risk = n
+    i = 0
+    while i < n:
+        j = i
+        d = 0
+        while j < n and tt[j] == tt[i]:
+            d += int(ev[j])
+            j += 1
+        if d:
+            surv *= 1.0 - d / at_risk
+            if surv <= 0.5 + 1e-12:
+                return float(tt[i])
+        at_risk -= j - i
+        i = j
+    return math.inf
+
+
+def km_median(times: ArrayLike, reached: ArrayLike) -> float:
+    """Kaplan–Meier median of right-censored times; ``inf`` when fewer than half reach.
+
+    ``times[i]`` is the reaching time of run i when ``reached[i]``, else the
+    time it was censored at (the horizon). The Kaplan–Meier survival estimate
+    S(t) = Π_{t_j <= t} (1 − d_j / n_j) (d_j reachings at t_j, n_j runs not yet
+    reached or censored) gives the median min{t : S(t) <= 1/2}. With every
+    censoring at the common horizon it is the ⌈n/2⌉-th smallest reaching time
+    when at least half the runs reach, and ``inf`` (shown as "> T") otherwise.
+    Averaging only the runs that reached would hide the others; this does not.
+    """
+    tt = _array(times, "times", ndim=(1,))
+    ev = np.asarray(reached, dtype=bool)
+    if ev.shape != tt.shape:
+        raise ValueError(f"times and reached must have the same length, got {tt.shape[0]} and {ev.shape}")
+    if not np.all(np.isfinite(tt)):
+        raise ValueError("times must be finite (a censored run is censored at the horizon)")
+    return _km_median_sorted(tt, ev)
+
+
+def km_median_ci(
+    times: ArrayLike, reached: ArrayLike, level: float = 0.95, n_boot: int = 2000, seed: int = 0
+) -> tuple[float, float, float]:
+    """Kaplan–Meier median and bootstrap percentile interval ``(median, lo, hi)``.
+
+    Runs are resampled with replacement ``n_boot`` times (``default_rng(seed)``);
+    a resample in which fewer than half reach has median ``inf``, so ``hi`` is
+    ``inf`` ("> T") when that happens in more than ``(1 − level)/2`` of them.
+    With fewer than 5 runs the interval is not computed (``lo = hi = nan``).
+    """
+    med = km_median(times, reached)
+    tt = np.asarray(times, dtype=np.float64)
+    ev = np.asarray(reached, dtype=bool)
+    n = tt.shape[0]
+    if n < 5:
+        return med, math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    boot = np.empty(int(n_boot))
+    for b in range(int(n_boot)):
+        idx = rng.integers(0, n, size=n)
+        boot[b] = _km_median_sorted(tt[idx], ev[idx])
+    alpha = (1.0 - float(level)) / 2.0
+    srt = np.sort(boot)
+    lo = srt[int(math.floor(alpha * (n_boot - 1)))]
+    hi = srt[int(math.ceil((1.0 - alpha) * (n_boot - 1)))]
+    return med, float(lo), float(hi)
+
+
+def settling_time(
+    t: ArrayLike, y: ArrayLike, band: float = SETTLE_BAND, final: ArrayLike | None = None, min_dwell: float = 0.0
+) -> float:
     """Classical settling time: the reaching time of y to its final value, relative band.
 
     ``T_s = reaching_time(t, y − y_f, band · |y_f − y_0|)``: the first sample time
@@ -186,7 +355,8 @@ def settling_time(t: ArrayLike, y: ArrayLike, band: float = SETTLE_BAND, final: 
     ``final`` is a vector (N,) or a trajectory (n, N) (e.g. a reference), with
     ``y_f − y_0`` taken at the first sample. If ``y_0 = y_f`` the band is 0.
 
-    Returns ``nan`` if it never settles (possible only with ``final`` given).
+    Returns ``nan`` if it never settles (possible only with ``final`` given) or
+    its final stay is shorter than ``min_dwell`` (see :func:`reaching_time`).
     Raises ValueError on mismatched shapes, empty input or band < 0.
     """
     yy = _array(y, "y")
@@ -203,7 +373,7 @@ def settling_time(t: ArrayLike, y: ArrayLike, band: float = SETTLE_BAND, final: 
             )
     yf0 = yf[0] if yf.ndim == yy.ndim else yf  # the final value at the first sample
     scale = float(np.linalg.norm(np.atleast_1d(yy[0] - yf0)))
-    return reaching_time(t, yy - yf, b * scale)
+    return reaching_time(t, yy - yf, b * scale, min_dwell)
 
 
 # -- input metrics -----------------------------------------------------------
@@ -360,8 +530,10 @@ def episode_metrics(
     *,
     dt: float,
     u_max: float,
-    eps_s: float = 0.01,
-    eps_x: float = 0.01,
+    horizon: float | None = None,
+    bands: Mapping[str, float] | None = None,
+    eps_s: float | None = None,
+    eps_x: float | None = None,
     cutoff_hz: float | None = None,
     x_ref: ArrayLike | None = None,
     compute_time_per_step: float | None = None,
@@ -377,21 +549,30 @@ def episode_metrics(
             missing: ``reaching_time_s`` is nan).
         dt: control period; must match the spacing of ``t`` (relative 1e-6).
         u_max: actuator limit (for ``saturation_time``).
-        eps_s: band of ``reaching_time_s`` on |s|.
-        eps_x: band of ``reaching_time_x`` on ‖x − x_ref‖₂.
+        horizon: the episode's time limit T (s), where runs that do not reach
+            are censored; None: the duration of ``t`` (right for an episode that
+            ran to its time limit). The minimum dwell is :func:`min_dwell` (T).
+        bands: relative bands and floors (keys of :data:`DEFAULT_BANDS`; missing
+            keys take the default): ``eps_s = max(s_rel·|s_0|, s_abs)``,
+            ``eps_x = max(x_rel·‖x_0 − x_ref‖₂, x_abs)``.
+        eps_s, eps_x: absolute bands instead (override ``bands``).
         cutoff_hz: cutoff of ``high_frequency_share``; None:
             :data:`HF_CUTOFF_FRACTION` × Nyquist = 0.1/(2·dt).
         x_ref: the reference, a vector (N,) or a trajectory (T+1, N); None: 0.
         compute_time_per_step: controller wall time per step in seconds, copied
             to ``compute_time_per_step`` (nan if None).
-        success_tol: ``success`` needs ‖x_T − x_ref‖₂ <= success_tol and no termination.
+        success_tol: ``success`` needs ``ultimate_bound <= success_tol`` and no termination.
         settle_band: relative band of ``settling_time_x`` (2 %).
 
-    The error samples are ``e_k = x_k − x_ref`` for k < T in ``ise``/``iae`` (the
-    reward's quadrature) and all T+1 samples in the reaching and settling times;
-    ``settling_time_x`` is :func:`settling_time` of x to ``x_ref`` (band relative
-    to the initial error ‖x_0 − x_ref‖₂), ``reaching_time_x`` the absolute-band
-    :func:`reaching_time`. ``cost = −Σ reward`` includes the env's fall penalty.
+    Reaching and settling times are censored data: a run that does not stay in
+    its band for the last :func:`min_dwell` (T) of the episode, or terminates,
+    gets the time T and ``reached_* = 0``; never average such times, use
+    :func:`km_median`. The error samples are ``e_k = x_k − x_ref`` for k < T in
+    ``ise``/``iae`` (the reward's quadrature) and all T+1 samples in the
+    reaching and settling times and the ultimate bound. ``cost = −Σ reward``
+    includes the env's fall penalty. Each reaching-curve band ``f`` of
+    :data:`REACH_CURVE_FRACTIONS` adds the two keys of :func:`curve_keys` (f)
+    (band ``f·|s_0|``, no floor).
     """
     h = _positive(dt, "dt")
     um = _positive(u_max, "u_max")
@@ -416,8 +597,9 @@ def episode_metrics(
     if s is not None and s.shape[0] != steps:
         raise ValueError(f"s must have one sample per step ({steps} = len(x) − 1), got {s.shape[0]}")
     terminated = bool(_field(traj, "terminated"))
-    eps_s = _nonnegative(eps_s, "eps_s")  # validated even without s, so a bad value always fails
-    eps_x = _nonnegative(eps_x, "eps_x")
+    b = _bands(bands)
+    T = float(t[-1] - t[0]) if horizon is None else _positive(horizon, "horizon")
+    dwell = min_dwell(T)
     if x_ref is None:
         ref = np.zeros(x.shape[1])
     else:
@@ -425,17 +607,44 @@ def episode_metrics(
         if ref.shape not in ((x.shape[1],), x.shape) and not (ref.ndim == 0 and x.shape[1] == 1):
             raise ValueError(f"x_ref must have shape ({x.shape[1]},) or {x.shape}, got {ref.shape}")
     e = x - ref
+    s0 = math.nan if s is None else float(np.linalg.norm(np.atleast_1d(s[0])))
+    es = band_of(s0, b["s_rel"], b["s_abs"]) if eps_s is None else _nonnegative(eps_s, "eps_s")
+    ex = (band_of(float(np.linalg.norm(e[0])), b["x_rel"], b["x_abs"]) if eps_x is None
+          else _nonnegative(eps_x, "eps_x"))
     fc = HF_CUTOFF_FRACTION / (2.0 * h) if cutoff_hz is None else _nonnegative(cutoff_hz, "cutoff_hz")
     tol = _nonnegative(success_tol, "success_tol")
     final_error = float(np.linalg.norm(e[-1]))
+    bound = ultimate_bound(e)
+    t_rel = t - t[0]
+
+    def censored(sig: NDArray[np.float64], tt: NDArray[np.float64], eps: float) -> tuple[float, float]:
+        if terminated:
+            return T, 0.0
+        r, ok = censored_reaching_time(tt, sig, eps, horizon=T, dwell=dwell)
+        return r, float(ok)
+
+    if s is None:
+        rs, reached_s = math.nan, math.nan
+    else:
+        rs, reached_s = censored(s, t_rel[:-1], es)
+    rx, reached_x = censored(e, t_rel, ex)
+    settle_eps = _nonnegative(settle_band, "settle_band") * float(np.linalg.norm(e[0]))
+    st, settled = censored(e, t_rel, settle_eps)
     out = {
         "cost": float(-np.sum(reward)),
-        "success": 1.0 if (not terminated and final_error <= tol) else 0.0,
+        "success": 1.0 if (not terminated and bound <= tol) else 0.0,
+        "falls": 1.0 if terminated else 0.0,
+        "ultimate_bound": bound,
         "final_error": final_error,
         "duration": float(t[-1] - t[0]),
-        "reaching_time_s": math.nan if s is None else reaching_time(t[:-1], s, eps_s),
-        "reaching_time_x": reaching_time(t, e, eps_x),
-        "settling_time_x": settling_time(t, x, settle_band, final=ref),
+        "reaching_time_s": rs,
+        "reached_s": reached_s,
+        "reaching_time_x": rx,
+        "reached_x": reached_x,
+        "settling_time_x": st,
+        "settled_x": settled,
+        "eps_s": es if s is not None else math.nan,
+        "eps_x": ex,
         "ise": ise(e[:-1], h),
         "iae": iae(e[:-1], h),
         "control_effort": control_effort(u, h),
@@ -446,6 +655,24 @@ def episode_metrics(
         "high_frequency_share": high_frequency_share(u, h, fc),
         "compute_time_per_step": math.nan if compute_time_per_step is None else float(compute_time_per_step),
     }
+    for f in REACH_CURVE_FRACTIONS:
+        if s is None:
+            out[curve_keys(f)[0]], out[curve_keys(f)[1]] = math.nan, math.nan
+        else:
+            out[curve_keys(f)[0]], out[curve_keys(f)[1]] = censored(s, t_rel[:-1], f * s0)
+    return out
+
+
+def _bands(bands: Mapping[str, float] | None) -> dict[str, float]:
+    out = dict(DEFAULT_BANDS)
+    if bands is None:
+        return out
+    if not isinstance(bands, Mapping):
+        raise ValueError(f"bands must be a mapping with keys {sorted(DEFAULT_BANDS)}, got {type(bands).__name__}")
+    for k, v in bands.items():
+        if k not in DEFAULT_BANDS:
+            raise ValueError(f"bands: unknown key {k!r}; allowed: {', '.join(DEFAULT_BANDS)}")
+        out[k] = _nonnegative(v, f"bands.{k}")
     return out
 
 

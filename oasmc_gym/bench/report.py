@@ -25,8 +25,17 @@ from typing import Any
 
 import numpy as np
 
-from oasmc_gym.bench.metrics import METRIC_INFO, mean_ci
-from oasmc_gym.bench.scenarios import Suite
+from oasmc_gym.bench.claims import evaluate_claims, verdict_lines
+from oasmc_gym.bench.metrics import (
+    BORDERLINE,
+    METRIC_INFO,
+    REACH_CURVE_FRACTIONS,
+    curve_keys,
+    km_median_ci,
+    mean_ci,
+    min_dwell,
+)
+from oasmc_gym.bench.scenarios import Scenario, Suite
 
 __all__ = [
     "new_run_dir",
@@ -36,16 +45,22 @@ __all__ = [
     "summarize",
     "write_tables",
     "markdown_report",
-    "paper_claims",
+    "reach_stat",
+    "summary_table",
+    "borderline",
+    "fmt",
 ]
 
-#: Metrics shown in the report tables, in order.
+#: Metrics shown in the wide report tables, in order.
 TABLE_METRICS = (
     "stable",
     "success",
+    "falls",
+    "ultimate_bound",
     "cost",
     "reaching_time_s",
     "reaching_time_x",
+    "settling_time_x",
     "chattering_energy",
     "total_variation",
     "high_frequency_share",
@@ -56,6 +71,19 @@ TABLE_METRICS = (
     "compute_time_per_step",
 )
 
+#: Censored times and their "reached" flags: summarized by the Kaplan–Meier median, never by a mean.
+CENSORED = {"reaching_time_s": "reached_s", "reaching_time_x": "reached_x", "settling_time_x": "settled_x",
+            **dict(curve_keys(f) for f in REACH_CURVE_FRACTIONS)}
+
+#: The summary table's columns: (metric, header, lower is better).
+SUMMARY_COLUMNS = (
+    ("reaching_time_s", "reaching time of s (s)"),
+    ("chattering_energy", "chattering ∫u̇²dt"),
+    ("control_effort", "effort ∫u²dt"),
+    ("cost", "cost"),
+    ("ultimate_bound", "ultimate bound"),
+    ("falls", "falls"),
+)
 
 #: Per-episode numbers the runner adds beside the metrics module's.
 EXTRA_METRICS = ("stable", "initial_error", "tail_error", "final_k1", "final_phi")
@@ -156,13 +184,15 @@ def suite_config(suite: Suite) -> dict[str, Any]:
 
 
 def summarize(rows: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str], dict[str, tuple[float, float, float]]]:
-    """``(scenario, controller) -> metric -> (mean, ci_low, ci_high)`` over seeds."""
+    """``(scenario, controller) -> metric -> (mean, ci_low, ci_high)`` over seeds.
+
+    Censored times (reaching and settling) are left out: see :func:`reach_stat`."""
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)
     for r in rows:
         groups[(r["scenario"], r["controller"])].append(r)
     out = {}
     for key, rs in groups.items():
-        names = [m for m in (*METRIC_INFO, *EXTRA_METRICS) if m in rs[0]]
+        names = [m for m in (*METRIC_INFO, *EXTRA_METRICS) if m in rs[0] and m not in CENSORED]
         out[key] = {m: mean_ci([float(r[m]) for r in rs]) for m in names}
         out[key]["n"] = (float(len(rs)),) * 3
     return out
@@ -185,13 +215,17 @@ def write_tables(run_dir: Path, rows: Sequence[Mapping[str, Any]], config: Mappi
     atomic_write(run_dir / "results.json", json.dumps({"config": config, "results": _jsonable(rows)}, indent=1))
 
 
-def _fmt(v: float) -> str:
+def fmt(v: float) -> str:
+    """A number as the report prints it (3 significant digits; exponent form below 1e-3 and from 1e4)."""
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "–"
     a = abs(v)
     if a != 0 and (a >= 1e4 or a < 1e-3):
         return f"{v:.2e}"
     return f"{v:.3g}" if a < 100 else f"{v:.0f}"
+
+
+_fmt = fmt
 
 
 def _cell(stat: tuple[float, float, float], n: int) -> str:
@@ -201,63 +235,134 @@ def _cell(stat: tuple[float, float, float], n: int) -> str:
     return f"{_fmt(mean)} [{_fmt(lo)}, {_fmt(hi)}]"
 
 
-def paper_claims(summary: Mapping[tuple[str, str], Mapping[str, tuple[float, float, float]]]) -> list[str]:
-    """The paper's claims (section 3) against our measurements, one plain sentence each."""
-    lines: list[str] = []
+def reach_stat(rows: Sequence[Mapping[str, Any]], key: str = "reaching_time_s") -> tuple[float, float, float, int, int]:
+    """``(KM median, lo, hi, reached k, runs n)`` of a censored time over rows (lo, hi nan when n < 5)."""
+    flag = CENSORED[key]
+    pairs = [(float(r[key]), float(r[flag]) >= 1.0) for r in rows
+             if key in r and flag in r and not math.isnan(float(r[key]))]
+    if not pairs:
+        return math.nan, math.nan, math.nan, 0, 0
+    times, reached = zip(*pairs)
+    med, lo, hi = km_median_ci(list(times), list(reached))
+    return med, lo, hi, int(sum(reached)), len(pairs)
 
-    def get(sc: str, ctrl: str, m: str) -> float | None:
-        s = summary.get((sc, ctrl))
-        return None if s is None or m not in s else s[m][0]
 
-    for sc, plant in (("pendulum-1kHz", "pendulum"), ("cartpole-1kHz", "cart-pole")):
-        if (sc, "lqr") not in summary:
-            continue
-        ok = get(sc, "lqr", "stable")
-        verdict = "not supported" if ok and ok >= 1.0 else "supported"
-        lines.append(
-            f"**{plant}: \"LQR is unstable in the presence of the disturbance\"**: {verdict}. "
-            f"Under LQR ‖x‖ goes from {_fmt(get(sc, 'lqr', 'initial_error') or float('nan'))} to at most "
-            f"{_fmt(get(sc, 'lqr', 'tail_error') or float('nan'))} over the last quarter of the episode "
-            f"(final {_fmt(get(sc, 'lqr', 'final_error') or float('nan'))})."
-        )
-        for ctrl in ("smc", "oasmc"):
-            ok_c = get(sc, ctrl, "stable")
-            if ok_c is not None:
-                lines.append(
-                    f"**{plant}: \"{ctrl.upper()} remains stable\"**: "
-                    f"{'supported' if ok_c >= 1.0 else 'not supported'} "
-                    f"(max ‖x‖ over the last quarter {_fmt(get(sc, ctrl, 'tail_error') or float('nan'))}, "
-                    f"final {_fmt(get(sc, ctrl, 'final_error') or float('nan'))})."
-                )
-        rs, ro = get(sc, "smc", "reaching_time_s"), get(sc, "oasmc", "reaching_time_s")
-        if rs is not None and ro is not None:
-            if math.isnan(ro) and math.isnan(rs):
-                text = "neither reaches |s| ≤ 0.01 for good within the horizon"
-                verdict = "not supported"
-            elif math.isnan(ro):
-                text = f"SMC reaches at {_fmt(rs)} s, OASMC never stays within |s| ≤ 0.01"
-                verdict = "not supported"
-            elif math.isnan(rs):
-                text = f"OASMC reaches at {_fmt(ro)} s, SMC never stays within |s| ≤ 0.01"
-                verdict = "supported"
+def _reach_text(stat: tuple[float, float, float, int, int], horizon: float) -> str:
+    med, lo, hi, k, n = stat
+    if n == 0:
+        return "–"
+
+    def t(v: float) -> str:
+        return f"> {horizon:g}" if math.isinf(v) else _fmt(v)
+
+    text = t(med) + (f" [{t(lo)}, {t(hi)}]" if n >= 5 and not math.isnan(lo) else "")
+    return f"{text} ({k}/{n})"
+
+
+def borderline(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The rows whose success is borderline: ultimate bound within ±20 % of the tolerance."""
+    out = []
+    for r in rows:
+        tol = float(r.get("success_tol", math.nan))
+        ub = float(r.get("ultimate_bound", math.nan))
+        if math.isfinite(tol) and tol > 0 and math.isfinite(ub) and abs(ub - tol) <= BORDERLINE * tol:
+            out.append(r)
+    return out
+
+
+def _groups(rows: Sequence[Mapping[str, Any]]) -> dict[tuple[str, str], list[Mapping[str, Any]]]:
+    g: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)
+    for r in rows:
+        g[(r["scenario"], r["controller"])].append(r)
+    return g
+
+
+def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]]) -> tuple[list[str], str]:
+    """The compact summary table of one scenario (best value per column in bold) and its generated paragraph.
+
+    Rows are grouped by controller label, so ``ppo``, ``sac:robust``... each get
+    their own row. The zero-input baseline is shown but never marked best (doing
+    nothing always has the least effort and chattering).
+    """
+    ctrls = [c for c in sc.controllers if (sc.name, c) in groups]
+    vals: dict[str, dict[str, float]] = {}
+    texts: dict[str, dict[str, str]] = {}
+    for c in ctrls:
+        rs = groups[(sc.name, c)]
+        n = len(rs)
+        vals[c], texts[c] = {}, {}
+        for m, _ in SUMMARY_COLUMNS:
+            if m in CENSORED:
+                stat = reach_stat(rs, m)
+                vals[c][m] = stat[0]
+                texts[c][m] = _reach_text(stat, sc.horizon)
+            elif m == "falls":
+                k = int(sum(float(r.get("falls", 0.0)) for r in rs))
+                vals[c][m] = float(k)
+                texts[c][m] = f"{k}/{n}"
             else:
-                verdict = "supported" if ro < rs else "not supported"
-                text = f"OASMC {_fmt(ro)} s against SMC {_fmt(rs)} s"
-            lines.append(f"**{plant}: \"OASMC reaches faster than SMC\"**: {verdict}: {text}.")
-        cs, co = get(sc, "smc", "chattering_energy"), get(sc, "oasmc", "chattering_energy")
-        if cs is not None and co is not None:
-            verdict = "supported" if co < cs else "not supported"
-            lines.append(
-                f"**{plant}: \"OASMC chatters less than SMC\"**: {verdict}: ∫u̇²dt = {_fmt(co)} (OASMC, sat) "
-                f"against {_fmt(cs)} (SMC, sign)."
-            )
-        z, lq = get(sc, "zero", "cost"), get(sc, "lqr", "cost")
-        if z is not None and lq is not None:
-            lines.append(
-                f"*{plant}: the zero-input baseline costs {_fmt(z)} against LQR's {_fmt(lq)}* "
-                "(the cost Σ(xᵀQx + Ru²)dt that LQR minimizes)."
-            )
-    return lines
+                v = [float(r[m]) for r in rs if m in r]
+                mstat = mean_ci(v) if v else (math.nan, math.nan, math.nan)
+                vals[c][m] = mstat[0]
+                texts[c][m] = _cell(mstat, n)
+    best: dict[str, list[str]] = {}
+    for m, _ in SUMMARY_COLUMNS:
+        cand = [(vals[c][m], c) for c in ctrls if c != "zero" and math.isfinite(vals[c][m])]
+        if not cand:
+            best[m] = []
+            continue
+        lo = min(v for v, _ in cand)
+        best[m] = [c for v, c in cand if v <= lo * (1 + 1e-9) + 1e-300]
+        if m == "falls" and all(v == lo for v, _ in cand):
+            best[m] = []  # nobody is best when nobody differs
+    lines = ["| controller | " + " | ".join(h for _, h in SUMMARY_COLUMNS) + " |",
+             "|---|" + "---|" * len(SUMMARY_COLUMNS)]
+    for c in ctrls:
+        cells = [f"**{texts[c][m]}**" if c in best[m] else texts[c][m] for m, _ in SUMMARY_COLUMNS]
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    # The generated paragraph: the best per metric, then every failure.
+    words = []
+    for m, h in SUMMARY_COLUMNS:
+        if best[m]:
+            words.append(f"{h.split(' (')[0]}: {', '.join(best[m])}")
+    para = ("Best (excluding the zero-input baseline): " + "; ".join(words) + ".") if words else ""
+    fails = []
+    for c in ctrls:
+        rs = groups[(sc.name, c)]
+        fell = [r for r in rs if float(r.get("falls", 0.0)) >= 1.0]
+        if fell:
+            when = ", ".join(f"{float(r['duration']):.3g} s" for r in fell[:5]) + (" ..." if len(fell) > 5 else "")
+            outside = sum(float(r.get("start_in_training_box", 1.0)) == 0.0 for r in fell)
+            why = (f"; its start lies outside the initial-state box it was trained on in {outside} of them"
+                   if outside else "")
+            fails.append(f"{c} falls in {len(fell)}/{len(rs)} episode(s) (at {when}{why})")
+        unstable = [r for r in rs if float(r.get("stable", 1.0)) < 1.0 and float(r.get("falls", 0.0)) < 1.0]
+        if unstable and c != "zero":
+            fails.append(f"{c} is not stable in {len(unstable)}/{len(rs)} (max ‖x‖ over the last quarter "
+                         f"{_fmt(max(float(r['tail_error']) for r in unstable))} against ‖x(0)‖ "
+                         f"{_fmt(float(unstable[0]['initial_error']))})")
+        k = reach_stat(rs)[3]
+        if c != "zero" and k < len(rs) and not fell:
+            fails.append(f"{c} does not reach its s band in {len(rs) - k}/{len(rs)}")
+        border = [r for r in borderline(rs) if float(r.get("falls", 0.0)) < 1.0]
+        if border:
+            ok = sum(float(r.get("success", 0.0)) >= 1.0 for r in border)
+            what = ("success" if ok == len(border) else "failure" if ok == 0 else "success or failure")
+            fails.append(f"{c}'s {what} is borderline in {len(border)}/{len(rs)} (ultimate bound "
+                         f"{_fmt(float(border[0]['ultimate_bound']))} within ±{BORDERLINE:.0%} of the tolerance "
+                         f"{_fmt(float(border[0]['success_tol']))})")
+    if fails:
+        para += " Failures: " + "; ".join(fails) + "."
+    return lines, para.strip()
+
+
+def _band_text(sc: Scenario, rows: Sequence[Mapping[str, Any]]) -> str:
+    b = sc.bands
+    eps = sorted({round(float(r["eps_s"]), 12) for r in rows if "eps_s" in r and math.isfinite(float(r["eps_s"]))})
+    used = f" (here |s| <= {_fmt(eps[0])})" if len(eps) == 1 else ""
+    return (f"bands: |s| <= max({b['s_rel']:.3g}·|s(0)|, {b['s_abs']:g}){used}, ‖x‖ <= max({b['x_rel']:.3g}·‖x(0)‖, "
+            f"{b['x_abs']:g}), held for at least {min_dwell(sc.horizon):g} s; success: no fall and ultimate bound "
+            f"<= {sc.success_tol:g}")
 
 
 def markdown_report(
@@ -267,14 +372,51 @@ def markdown_report(
     figures: Sequence[str] = (),
     missing: Sequence[str] = (),
 ) -> str:
-    """The Markdown report: a table per scenario, the paper's claims, figures."""
+    """The Markdown report: the summary, the paper's claims, the wide tables, figures."""
     summary = summarize(rows)
+    groups = _groups(rows)
     out = [f"# oasmc-bench: {suite.name}", "", suite.description, ""]
     out.append(f"Source: `{suite.source}`. Versions: " +
                ", ".join(f"{k} {v}" for k, v in config.get("versions", {}).items() if k != "platform") + ".")
     if missing:
         out += ["", f"**Incomplete run**: {len(missing)} cell(s) did not finish (see `results.jsonl`)."]
-    out += ["", "Metrics (mean [95% bootstrap CI] over seeds):", ""]
+    claims = {sc.base_name: dict(sc.claims) for sc in suite.scenarios if sc.claims}
+    out += ["", "## Summary", "",
+            "Reaching time: Kaplan–Meier median of the censored reaching time of s (a run that does not stay in "
+            "its band to the end, for the minimum dwell, or falls, is censored at the horizon T; \"> T\": fewer "
+            "than half reach), with a 95 % bootstrap interval when n >= 5, and (reached/runs). Other columns: "
+            "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column."]
+    for sc in suite.scenarios:
+        if sc.base_name in claims or not any((sc.name, c) in groups for c in sc.controllers):
+            continue
+        lines, para = summary_table(sc, groups)
+        n = len(sc.seeds)
+        out += ["", f"### {sc.name}", "",
+                f"`{sc.env}`, dt = {sc.dt:g} s, T = {sc.horizon:g} s, {n} seed(s); "
+                + _band_text(sc, [r for c in sc.controllers for r in groups.get((sc.name, c), [])]) + ".", ""]
+        out += lines
+        if para:
+            out += ["", para]
+    warnings: dict[str, int] = defaultdict(int)
+    for sc in suite.scenarios:
+        for w in sc.warnings:
+            warnings[sc.base_name + w[len(sc.name):]] += 1
+    if warnings:
+        out += ["", "### Warnings", ""] + [f"- {w}" + (f" (in {k} settings)" if k > 1 else "") + "."
+                                          for w, k in warnings.items()]
+    verdicts = evaluate_claims(rows, claims)
+    if verdicts:
+        out += ["", "## The paper's claims against our measurements", "",
+                "Each claim is checked in every setting of the parameters the paper does not print (the sweep of "
+                "the scenarios below), under the paper's laws as printed and under the corrected laws; "
+                "a verdict counts the settings it holds in. Definitions: `oasmc_gym/bench/claims.py`.", ""]
+        for base in claims:
+            labels = list(dict.fromkeys(str(r.get("sweep_value") or "nominal") for r in rows
+                                        if r.get("scenario_base") == base))
+            out.append(f"- `{base}`: {len(labels)} settings: " + "; ".join(f"`{x}`" for x in labels) + ".")
+        out += [""] + verdict_lines(verdicts)
+    out += ["", "## All metrics", "", "Definitions (censored times: Kaplan–Meier median (reached/runs); "
+            "others: mean, with [95 % bootstrap CI] when n >= 2):", ""]
     for key in TABLE_METRICS:
         unit, formula = METRIC_INFO.get(key, EXTRA_INFO.get(key, ("", "")))
         out.append(f"- `{key}` ({unit}): {formula}")
@@ -282,24 +424,25 @@ def markdown_report(
         ctrls = [c for c in sc.controllers if (sc.name, c) in summary]
         if not ctrls:
             continue
-        out += ["", f"## {sc.name}", ""]
+        out += ["", f"### {sc.name}", ""]
         if sc.description:
             out += [sc.description, ""]
         out.append(f"`{sc.env}`, dt = {sc.dt:g} s, {sc.substeps} substep(s), {sc.horizon:g} s, "
                    f"{len(sc.seeds)} seed(s)" + (f", {sc.sweep_point[0]} = {sc.sweep_point[1]}" if sc.sweep_point else "")
-                   + (f", true plant {dict(sc.true_kwargs)}" if sc.true_kwargs else "") + ".")
+                   + (f", true plant {dict(sc.true_kwargs)}" if sc.true_kwargs else "") + "; "
+                   + _band_text(sc, [r for c in ctrls for r in groups[(sc.name, c)]]) + ".")
         out += ["", "| controller | " + " | ".join(TABLE_METRICS) + " |",
                 "|---|" + "---|" * len(TABLE_METRICS)]
         for c in ctrls:
             s = summary[(sc.name, c)]
             n = int(s["n"][0])
-            out.append(f"| {c} | " + " | ".join(_cell(s[m], n) if m in s else "–" for m in TABLE_METRICS) + " |")
-    claims = paper_claims(summary)
-    if claims:
-        out += ["", "## The paper's claims against our measurements", ""]
-        out += [f"- {c}" for c in claims]
-        out += ["", "Parameters: the controllers' documented defaults (`oasmc_gym.control`), "
-                "SMC with sgn switching, OASMC with sat and corrected adaptation unless labelled `:paper`."]
+            cells = []
+            for m in TABLE_METRICS:
+                if m in CENSORED:
+                    cells.append(_reach_text(reach_stat(groups[(sc.name, c)], m), sc.horizon))
+                else:
+                    cells.append(_cell(s[m], n) if m in s else "–")
+            out.append(f"| {c} | " + " | ".join(cells) + " |")
     if figures:
         out += ["", "## Figures", ""] + [f"![{Path(f).stem}]({f})" for f in figures]
     return "\n".join(out) + "\n"

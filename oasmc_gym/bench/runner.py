@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from oasmc_gym.bench.metrics import episode_metrics
-from oasmc_gym.bench.scenarios import Scenario
+from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
 from oasmc_gym.control import CONTROLLERS, SMC
 from oasmc_gym.rollout import rollout
 
@@ -130,30 +130,92 @@ def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:
     return {"initial_error": initial, "tail_error": tail, "stable": float(ok)}
 
 
+def _adaptation(traj: dict[str, Any]) -> dict[str, float]:
+    """What the adaptation laws did: k1 and φ at the start and end, their extremes,
+    the first time φ reached 0 (nan if never), and φ's spread over the last
+    quarter (0 when φ has converged). All nan for a controller without k1, φ."""
+    t = np.asarray(traj["t"], dtype=float)
+    k1 = np.asarray(traj["k1"], dtype=float)
+    phi = np.asarray(traj["phi"], dtype=float)
+    nan = float("nan")
+    out = dict.fromkeys(("k1_initial", "final_k1", "k1_lowest", "k1_highest", "phi_initial", "final_phi",
+                         "phi_lowest", "phi_zero_time", "phi_tail_spread"), nan)
+    if k1.size and np.isfinite(k1).any():
+        out.update(k1_initial=float(k1[0]), final_k1=float(k1[-1]), k1_lowest=float(np.nanmin(k1)),
+                   k1_highest=float(np.nanmax(k1)))
+    if phi.size and np.isfinite(phi).any():
+        tail = phi[-max(1, phi.size // 4):]
+        zero = np.flatnonzero(phi <= 0.0)
+        out.update(phi_initial=float(phi[0]), final_phi=float(phi[-1]), phi_lowest=float(np.nanmin(phi)),
+                   phi_zero_time=float(t[zero[0]] - t[0]) if zero.size else nan,
+                   phi_tail_spread=float(np.nanmax(tail) - np.nanmin(tail)))
+    return out
+
+
+def _gains(cell: Cell) -> dict[str, float]:
+    """The disturbance bound the sliding gain must dominate (γ_d·max|d|, γ_d of the
+    entry's surface; the default SMC surface for learned agents and LQR) and the
+    largest gain the entry's law can use (nan for a controller without one)."""
+    sc = cell.scenario
+    env = sc.make_env(cell.seed, true_plant=True)
+    kind = sc.controller_kind(cell.controller)
+    dist = disturbance_bound(env.unwrapped.disturbance)
+    if kind in LEARNED_KINDS or kind not in ("smc", "osmc", "oasmc"):
+        surface = SMC.from_env(sc.make_env(cell.seed))
+        gd = float(surface._core.disturbance_gain)
+        return {"disturbance_bound": gd * dist if dist is not None else float("nan"), "gain_limit": float("nan")}
+    ctrl = CONTROLLERS[kind].from_env(sc.make_env(cell.seed), **dict(sc.params.get(cell.controller, {})))
+    bound, gain, _ = gain_check(ctrl, dist)
+    return {"disturbance_bound": bound, "gain_limit": gain}
+
+
+def _in_training_box(sc: Scenario) -> float:
+    """1 if the scenario's initial state (or box) lies inside the env's default initial-state
+    box, the distribution the shipped agents were trained on; else 0."""
+    import inspect
+
+    cls = type(sc.make_env().unwrapped)
+    params = inspect.signature(cls.__init__).parameters
+    lo = np.asarray(params["init_low"].default, dtype=float)
+    hi = np.asarray(params["init_high"].default, dtype=float)
+    if sc.state is not None:
+        x_lo = x_hi = np.asarray(sc.state, dtype=float)
+    else:
+        x_lo = np.asarray(sc.low if sc.low is not None else lo, dtype=float)
+        x_hi = np.asarray(sc.high if sc.high is not None else hi, dtype=float)
+    return float(bool(np.all(x_lo >= lo - 1e-12) and np.all(x_hi <= hi + 1e-12)))
+
+
 def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
-    """Run one cell and compute its metrics."""
+    """Run one cell and compute its metrics (the same ones for every controller)."""
     sc = cell.scenario
     kind = sc.controller_kind(cell.controller)
-    traj, wall = _ppo_episode(cell) if kind == "ppo" else _classical_episode(cell)
+    traj, wall = _ppo_episode(cell) if kind in LEARNED_KINDS else _classical_episode(cell)
     env = sc.make_env(cell.seed)
     u_max = env.unwrapped.max_input
     steps = int(traj["steps"])
-    metrics = episode_metrics(traj, dt=sc.dt, u_max=u_max, compute_time_per_step=wall / max(steps, 1))
+    metrics = episode_metrics(traj, dt=sc.dt, u_max=u_max, horizon=sc.horizon, bands=sc.bands,
+                              success_tol=sc.success_tol, compute_time_per_step=wall / max(steps, 1))
     row: dict[str, Any] = {
         "scenario": sc.name,
+        "scenario_base": sc.base_name,
         "env": sc.env,
         "controller": cell.controller,
         "seed": cell.seed,
         "dt": sc.dt,
+        "horizon": sc.horizon,
+        "success_tol": sc.success_tol,
         "sweep_key": sc.sweep_point[0] if sc.sweep_point else "",
         "sweep_value": sc.sweep_point[1] if sc.sweep_point else "",
         "steps": steps,
         "terminated": bool(traj["terminated"]),
         **{k: float(v) for k, v in metrics.items()},
         **_stability(np.asarray(traj["x"]), bool(traj["terminated"])),
-        "final_k1": float(traj["k1"][-1]) if steps else float("nan"),
-        "final_phi": float(traj["phi"][-1]) if steps else float("nan"),
+        **_adaptation(traj),
+        **_gains(cell),
     }
+    if kind in LEARNED_KINDS:
+        row["start_in_training_box"] = _in_training_box(sc)
     trace = {k: np.asarray(traj[k]) for k in TRACE_KEYS} if keep_trace else None
     return CellResult(cell.key, row, trace)
 

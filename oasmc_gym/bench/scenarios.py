@@ -29,13 +29,30 @@ variant label after a colon, whose parameters live under
 ``sweep`` (optional) repeats the scenario over values of one key:
 ``sweep = { key = "dt", values = [0.001, 0.005, 0.02] }`` or an env keyword
 (``key = "env_kwargs.max_force"``), a keyword of the true plant only (model
-mismatch: ``key = "true_kwargs.m"``; the controllers keep the nominal model) or
-a disturbance field (``key = "disturbance.amplitude"``).
+mismatch: ``key = "true_kwargs.m"``; the controllers keep the nominal model),
+a disturbance field (``key = "disturbance.amplitude"``) or a controller
+parameter (``key = "params.<entry>.<name>"``, where ``<entry>`` may be a
+shell pattern such as ``oasmc*`` for every OASMC entry). Several keys at once:
+``sweep = { grid = { "params.oasmc*.psi1" = [0.1, 0.5], "params.oasmc*.psi2" = [0.1, 1.0] } }``
+(every combination) or ``sweep = { settings = [{ "params.smc.lam" = 1.5 }, ...] }``
+(each table one setting), or both (the grid's combinations, then the settings).
+
+Reaching bands and the success tolerance are per scenario::
+
+    bands = { s_rel = 0.02, s_abs = 0.001, x_rel = 0.02, x_abs = 0.001 }
+    success_tol = 0.2          # on the ultimate bound (max ‖x − x_ref‖ over the last quarter)
+
+``claims`` names the entries the paper's claims are checked on:
+``claims = { lqr = "lqr", smc = "smc", paper = "oasmc:paper", corrected = "oasmc" }``
+(see :mod:`oasmc_gym.bench.claims`).
 """
 
 from __future__ import annotations
 
 import copy
+import fnmatch
+import itertools
+import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -45,6 +62,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from oasmc_gym.bench.metrics import DEFAULT_BANDS, SUCCESS_TOL
 from oasmc_gym.control import CONTROLLERS
 
 __all__ = ["ScenarioError", "Scenario", "Suite", "load_suite", "builtin_suites", "SUITE_KEYS", "SCENARIO_KEYS"]
@@ -69,8 +87,15 @@ SCENARIO_KEYS = {
     "description": "string",
     "disturbance_phase": "'random' (a uniform random phase per seed for every sine term)",
     "true_kwargs": "table of env keyword arguments for the true plant (model mismatch: controllers keep env_kwargs)",
+    "bands": "table {s_rel, s_abs, x_rel, x_abs} of numbers >= 0 (reaching bands: max(rel·|v(0)|, abs))",
+    "success_tol": "number >= 0 (success: no fall and ultimate bound <= success_tol)",
+    "claims": "table {lqr, smc, paper, corrected} naming controller entries of this scenario",
 }
+#: Roles of the ``claims`` table.
+CLAIM_ROLES = ("lqr", "smc", "paper", "corrected")
 ENV_IDS = ("OasmcPendulum-v0", "OasmcCartPole-v0")
+#: Controller kinds that are learned agents (optional parameter ``path``).
+LEARNED_KINDS = ("ppo", "sac", "td3")
 
 
 class ScenarioError(ValueError):
@@ -100,6 +125,18 @@ class Scenario:
     #: ``(key, value)`` when the scenario is one point of a sweep.
     sweep_point: tuple[str, Any] | None = None
     source: str = ""
+    #: Reaching bands (keys of :data:`oasmc_gym.bench.metrics.DEFAULT_BANDS`).
+    bands: Mapping[str, float] = field(default_factory=lambda: dict(DEFAULT_BANDS))
+    success_tol: float = SUCCESS_TOL
+    #: Role (``lqr``, ``smc``, ``paper``, ``corrected``) -> controller entry, for the claims.
+    claims: Mapping[str, str] = field(default_factory=dict)
+    #: Warnings found at load time (e.g. a gain that cannot dominate the disturbance).
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def base_name(self) -> str:
+        """The scenario's name without its sweep point."""
+        return self.name.split("[", 1)[0]
 
     @property
     def steps(self) -> int:
@@ -200,7 +237,7 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
             or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
         raise _fail(source, f"{where}.seeds", f"must be a non-empty list of integers >= 0, got {seeds!r}")
     ctrls = raw["controllers"]
-    allowed = [*CONTROLLERS, "ppo"]
+    allowed = [*CONTROLLERS, *LEARNED_KINDS]
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
         raise _fail(source, f"{where}.controllers", f"must be a non-empty list of strings from {allowed}")
     for c in ctrls:
@@ -243,11 +280,35 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     phase = raw.get("disturbance_phase")
     if phase not in (None, "random"):
         raise _fail(source, f"{where}.disturbance_phase", f"must be 'random', got {phase!r}")
+    bands = dict(DEFAULT_BANDS)
+    raw_bands = raw.get("bands", {})
+    if not isinstance(raw_bands, Mapping):
+        raise _fail(source, f"{where}.bands", f"must be a table with keys {', '.join(DEFAULT_BANDS)}")
+    for k, v in raw_bands.items():
+        if k not in DEFAULT_BANDS:
+            raise _fail(source, f"{where}.bands.{k}", f"unknown key; allowed: {', '.join(DEFAULT_BANDS)}")
+        bands[k] = _number(source, f"{where}.bands.{k}", v)
+        if not 0.0 <= bands[k] < float("inf"):
+            raise _fail(source, f"{where}.bands.{k}", f"must be a finite number >= 0, got {v!r}")
+    if bands["s_rel"] >= 1.0 or bands["x_rel"] >= 1.0:
+        raise _fail(source, f"{where}.bands", "s_rel and x_rel must be < 1 (a fraction of the initial value)")
+    tol = _number(source, f"{where}.success_tol", raw.get("success_tol", SUCCESS_TOL))
+    if not 0.0 <= tol < float("inf"):
+        raise _fail(source, f"{where}.success_tol", f"must be a finite number >= 0, got {tol!r}")
+    claims = raw.get("claims", {})
+    if not isinstance(claims, Mapping):
+        raise _fail(source, f"{where}.claims", f"must be a table with keys {', '.join(CLAIM_ROLES)}")
+    for k, v in claims.items():
+        if k not in CLAIM_ROLES:
+            raise _fail(source, f"{where}.claims.{k}", f"unknown role; allowed: {', '.join(CLAIM_ROLES)}")
+        if v not in ctrls:
+            raise _fail(source, f"{where}.claims.{k}", f"names no controller of this scenario ({', '.join(ctrls)})")
     base = Scenario(
         name=name, env=env, dt=dt, substeps=substeps, horizon=horizon, seeds=tuple(seeds),
         controllers=tuple(ctrls), env_kwargs=dict(env_kwargs), params={k: dict(v) for k, v in params.items()},
         state=state, low=low, high=high, description=str(raw.get("description", "")),
         disturbance_phase=phase, true_kwargs=dict(true_kwargs), source=source,
+        bands=bands, success_tol=tol, claims=dict(claims),
     )
     if low is not None or high is not None:
         base_kwargs = dict(base.env_kwargs)
@@ -261,9 +322,7 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
         out = [base]
     else:
         out = _expand_sweep(source, where, base, sweep)
-    for sc in out:
-        _check_env(source, where, sc)
-    return out
+    return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
 
 
 def _replace(sc: Scenario, **changes: Any) -> Scenario:
@@ -272,48 +331,152 @@ def _replace(sc: Scenario, **changes: Any) -> Scenario:
     return replace(sc, **changes)
 
 
-def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[Scenario]:
-    if not isinstance(sweep, Mapping) or set(sweep) != {"key", "values"}:
-        raise _fail(source, f"{where}.sweep", "must be a table {key = \"...\", values = [...]}")
-    key, values = sweep["key"], sweep["values"]
-    if not isinstance(values, list) or not values:
-        raise _fail(source, f"{where}.sweep.values", "must be a non-empty list")
-    out = []
-    for v in values:
-        point = f"{key}={v}"
-        if key in ("dt", "horizon"):
-            sc = _replace(base, **{key: _number(source, f"{where}.sweep.values", v, positive=True)})
-        elif key == "substeps":
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise _fail(source, f"{where}.sweep.values", f"substeps must be integers >= 1, got {v!r}")
-            sc = _replace(base, substeps=v)
-        elif isinstance(key, str) and key.startswith("env_kwargs."):
-            kw = dict(base.env_kwargs)
-            kw[key.split(".", 1)[1]] = v
-            sc = _replace(base, env_kwargs=kw)
-        elif isinstance(key, str) and key.startswith("true_kwargs."):
-            kw = dict(base.true_kwargs)
-            kw[key.split(".", 1)[1]] = v
-            sc = _replace(base, true_kwargs=kw)
-        elif isinstance(key, str) and key.startswith("disturbance."):
-            field_name = key.split(".", 1)[1]
-            dist = base.env_kwargs.get("disturbance", _default_disturbance(base.env))
-            terms = [dict(dist)] if isinstance(dist, Mapping) else [dict(t) for t in dist]
-            for t in terms:
-                t[field_name] = v
-            kw = dict(base.env_kwargs)
-            kw["disturbance"] = terms
-            sc = _replace(base, env_kwargs=kw)
-        else:
+_SWEEP_KEYS = ("dt, horizon, substeps, env_kwargs.<name>, true_kwargs.<name>, disturbance.<field>, "
+               "params.<entry>.<name>")
+
+
+def _apply(source: str, where: str, sc: Scenario, key: Any, v: Any) -> Scenario:
+    """The scenario with one sweep key set to one value."""
+    if key in ("dt", "horizon"):
+        return _replace(sc, **{key: _number(source, f"{where}.sweep.values", v, positive=True)})
+    if key == "substeps":
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise _fail(source, f"{where}.sweep.values", f"substeps must be integers >= 1, got {v!r}")
+        return _replace(sc, substeps=v)
+    if isinstance(key, str) and key.startswith("env_kwargs."):
+        kw = dict(sc.env_kwargs)
+        kw[key.split(".", 1)[1]] = v
+        return _replace(sc, env_kwargs=kw)
+    if isinstance(key, str) and key.startswith("true_kwargs."):
+        kw = dict(sc.true_kwargs)
+        kw[key.split(".", 1)[1]] = v
+        return _replace(sc, true_kwargs=kw)
+    if isinstance(key, str) and key.startswith("disturbance."):
+        field_name = key.split(".", 1)[1]
+        dist = sc.env_kwargs.get("disturbance", _default_disturbance(sc.env))
+        terms = [dict(dist)] if isinstance(dist, Mapping) else [dict(t) for t in dist]
+        for t in terms:
+            t[field_name] = v
+        kw = dict(sc.env_kwargs)
+        kw["disturbance"] = terms
+        return _replace(sc, env_kwargs=kw)
+    if isinstance(key, str) and key.startswith("params.") and key.count(".") >= 2:
+        pattern, name = key[len("params."):].rsplit(".", 1)
+        entries = [c for c in sc.controllers if fnmatch.fnmatchcase(c, pattern)]
+        if not entries or not name:
             raise _fail(source, f"{where}.sweep.key",
-                        f"unknown sweep key {key!r}; allowed: dt, horizon, substeps, env_kwargs.<name>, "
-                        "true_kwargs.<name>, disturbance.<field>")
-        out.append(_replace(sc, name=f"{base.name}[{point}]", sweep_point=(key, v)))
+                        f"{key!r} names no controller entry of this scenario ({', '.join(sc.controllers)})")
+        params = {k: dict(p) for k, p in sc.params.items()}
+        for c in entries:
+            params.setdefault(c, {})[name] = v
+        return _replace(sc, params=params)
+    raise _fail(source, f"{where}.sweep.key", f"unknown sweep key {key!r}; allowed: {_SWEEP_KEYS}")
+
+
+def _fmt_value(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[Scenario]:
+    forms = "{key = \"...\", values = [...]}, {grid = {\"<key>\" = [...], ...}} or {settings = [{\"<key>\" = ...}, ...]}"
+    if not isinstance(sweep, Mapping) or set(sweep) not in ({"key", "values"}, {"grid"}, {"settings"},
+                                                            {"grid", "settings"}):
+        raise _fail(source, f"{where}.sweep", f"must be a table {forms} (grid and settings may be combined)")
+    points: list[list[tuple[str, Any]]] = []
+    if "key" in sweep:
+        key, values = sweep["key"], sweep["values"]
+        if not isinstance(values, list) or not values:
+            raise _fail(source, f"{where}.sweep.values", "must be a non-empty list")
+        points = [[(key, v)] for v in values]
+    if "grid" in sweep:
+        grid = sweep["grid"]
+        if not isinstance(grid, Mapping) or not grid:
+            raise _fail(source, f"{where}.sweep.grid", "must be a non-empty table of key = [values]")
+        for k, vs in grid.items():
+            if not isinstance(vs, list) or not vs:
+                raise _fail(source, f"{where}.sweep.grid.{k}", "must be a non-empty list of values")
+        points += [list(zip(grid, combo)) for combo in itertools.product(*grid.values())]
+    if "settings" in sweep:
+        settings = sweep["settings"]
+        if (not isinstance(settings, list) or not settings
+                or not all(isinstance(s, Mapping) and s for s in settings)):
+            raise _fail(source, f"{where}.sweep.settings", "must be a non-empty list of non-empty tables")
+        points += [list(s.items()) for s in settings]
+    out = []
+    labels = set()
+    for pt in points:
+        sc = base
+        for key, v in pt:
+            sc = _apply(source, where, sc, key, v)
+        if "key" in sweep:
+            key, label = pt[0][0], f"{pt[0][0]}={pt[0][1]}"
+            point: tuple[str, Any] = (key, pt[0][1])
+        else:
+            label = ", ".join(f"{_short(k)}={_fmt_value(v)}" for k, v in pt)
+            point = ("setting", label)
+        if label in labels:
+            raise _fail(source, f"{where}.sweep", f"repeats the setting {label!r}")
+        labels.add(label)
+        out.append(_replace(sc, name=f"{base.name}[{label}]", sweep_point=point))
     return out
 
 
-def _check_env(source: str, where: str, sc: Scenario) -> None:
-    """Build the env and every controller once, so bad values fail at load time, naming the key."""
+def _short(key: str) -> str:
+    """``params.oasmc*.psi1`` -> ``psi1`` (labels of grid and settings points)."""
+    return key.rsplit(".", 1)[1] if key.startswith("params.") else key
+
+
+def disturbance_bound(spec: Any) -> float | None:
+    """An upper bound of |d(t)| from a disturbance spec (the sum over its terms), or None
+    when a term is random (white noise, Ornstein–Uhlenbeck) and has no bound."""
+    terms = [spec] if isinstance(spec, Mapping) else list(spec or [])
+    total = 0.0
+    for term in terms:
+        kind = term.get("kind")
+        if kind == "sine":
+            total += abs(float(term.get("amplitude", 1.0))) + abs(float(term.get("offset", 0.0)))
+        elif kind == "constant":
+            total += abs(float(term.get("value", 0.0)))
+        elif kind in ("step", "impulse"):
+            total += abs(float(term.get("amplitude", 0.0)))
+        else:
+            return None
+    return total
+
+
+def gain_check(ctrl: Any, dist_bound: float | None) -> tuple[float, float, str | None]:
+    """``(γ_d·max|d|, largest gain the law can use, warning or None)`` for one built controller.
+
+    The sliding dynamics are ṡ = −k1·sw(s) + γ_d·d (docs/theory.md), so reaching
+    needs k1 > γ_d·max|d|. The largest usable gain is k1 for SMC and OSMC,
+    k1_max for corrected OASMC (k1 is projected onto [k1_min, k1_max]) and
+    unbounded for paper-mode OASMC (eq. 41 has no bound).
+    """
+    core = ctrl._core
+    p = core.params
+    kind = p.get("kind")
+    if kind not in ("smc", "osmc", "oasmc") or dist_bound is None:
+        return math.nan, math.nan, None
+    bound = float(core.disturbance_gain) * dist_bound
+    if kind == "oasmc":
+        gain = math.inf if p.get("mode") == "paper" else float(p["k1_max"])
+        what = "k1_max"
+    else:
+        gain = float(p["k1"])
+        what = "k1"
+    warning = None
+    if gain <= bound:
+        warning = (f"{what} = {gain:g} is not above the disturbance bound γ_d·max|d| = {float(core.disturbance_gain):.4g}"
+                   f" × {dist_bound:g} = {bound:.3g}: the sliding gain cannot dominate the disturbance, "
+                   "so reaching s = 0 is not guaranteed")
+    return bound, gain, warning
+
+
+def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
+    """Build the env and every controller once, so bad values fail at load time, naming the key.
+
+    Returns the scenario's warnings (a controller gain that cannot dominate the
+    scenario's disturbance bound)."""
     from oasmc_gym.control import CONTROLLERS as ctrl_classes
 
     try:
@@ -325,18 +488,24 @@ def _check_env(source: str, where: str, sc: Scenario) -> None:
             sc.make_env(sc.seeds[0], true_plant=True).close()
         except (TypeError, ValueError) as exc:
             raise _fail(source, f"{where}.true_kwargs", str(exc)) from None
+    dist = disturbance_bound(env.unwrapped.disturbance)
+    warnings = []
     for entry in sc.controllers:
         kind = sc.controller_kind(entry)
-        if kind == "ppo":
+        if kind in LEARNED_KINDS:
             extra = sorted(set(sc.params.get(entry, {})) - {"path"})
             if extra:
-                raise _fail(source, f"{where}.params.{entry}.{extra[0]}", "unknown key; ppo takes only 'path'")
+                raise _fail(source, f"{where}.params.{entry}.{extra[0]}", f"unknown key; {kind} takes only 'path'")
             continue
         try:
-            ctrl_classes[kind].from_env(env, **dict(sc.params.get(entry, {})))
+            ctrl = ctrl_classes[kind].from_env(env, **dict(sc.params.get(entry, {})))
         except (TypeError, ValueError) as exc:
             raise _fail(source, f"{where}.params.{entry}", str(exc)) from None
+        _, _, warning = gain_check(ctrl, dist)
+        if warning:
+            warnings.append(f"{sc.name}: {entry}: {warning}")
     env.close()
+    return tuple(warnings)
 
 
 def load_suite(path: str | Path) -> Suite:
