@@ -102,6 +102,33 @@ def test_builtin_suites_load():
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr', 'lqr']\n", ["twice"]),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[[scenario]]\nname='a'\n"
          "env='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["unique"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_rel=-0.1}\n",
+         ["bands.s_rel", ">= 0"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_relative=0.1}\n",
+         ["bands.s_relative", "s_rel, s_abs, x_rel, x_abs"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={x_rel=2.0}\n",
+         ["bands", "< 1"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands=0.02\n", ["bands", "table"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol='tight'\n",
+         ["success_tol", "number"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol=-1\n",
+         ["success_tol", ">= 0"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={pid='lqr'}\n",
+         ["claims.pid", "lqr, smc, paper, corrected"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={smc='smc'}\n",
+         ["claims.smc", "names no controller"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n"
+         "sweep={key='params.oasmc.psi1', values=[1.0]}\n", ["sweep.key", "names no controller entry"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+         "sweep={key='params.oasmc.psi1', values=[-1.0]}\n", ["params.oasmc", "psi1"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+         "sweep={grid={'params.oasmc.psi1'=[]}}\n", ["sweep.grid.params.oasmc.psi1", "non-empty list"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+         "sweep={settings=[{}]}\n", ["sweep.settings", "non-empty tables"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+         "sweep={settings=[{'params.oasmc.psi1'=1.0}, {'params.oasmc.psi1'=1.0}]}\n", ["sweep", "repeats"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+         "sweep={key='dt', values=[0.01], grid={}}\n", ["sweep", "grid = "]),
         ("[[scenario]\nname='a'\n", ["not valid TOML"]),
         ("[suite]\nname='x'\n", ["[[scenario]]"]),
     ],
@@ -366,3 +393,191 @@ path = "{res.model_path}"
     report = (run / "report.md").read_text(encoding="utf-8")
     assert "| ppo |" in report and "| ppo:shipped |" in report and "Cells that failed" not in report
     assert (run / "figures" / "ppo_learning_curve__OasmcPendulum-v0.png").is_file()
+
+
+# -- parameter sweeps, warnings, the paper suite's settings -----------------------------
+
+
+def test_grid_and_settings_sweep_controller_parameters(tmp_path):
+    """A grid sweeps every combination, settings add one-at-a-time points; patterns reach several entries."""
+    text = """
+[[scenario]]
+name = "p"
+env = "OasmcPendulum-v0"
+controllers = ["smc", "oasmc", "oasmc:paper"]
+[scenario.params."oasmc:paper"]
+mode = "paper"
+[scenario.sweep.grid]
+"params.oasmc*.psi1" = [0.1, 2.0]
+"params.oasmc*.psi2" = [1.0, 10.0]
+[[scenario.sweep.settings]]
+"params.*smc*.lam" = 3.0
+"""
+    suite = load_suite(write(tmp_path, text))
+    assert [s.sweep_point[1] for s in suite.scenarios] == [
+        "psi1=0.1, psi2=1", "psi1=0.1, psi2=10", "psi1=2, psi2=1", "psi1=2, psi2=10", "lam=3"]
+    last = suite.scenarios[1]
+    assert last.params["oasmc"] == {"psi1": 0.1, "psi2": 10.0}
+    assert last.params["oasmc:paper"] == {"mode": "paper", "psi1": 0.1, "psi2": 10.0}
+    assert "smc" not in last.params
+    lam = suite.scenarios[-1]
+    assert all(lam.params[c]["lam"] == 3.0 for c in ("smc", "oasmc", "oasmc:paper"))
+    assert {s.base_name for s in suite.scenarios} == {"p"}
+
+
+def test_a_gain_that_cannot_dominate_the_disturbance_is_warned(tmp_path):
+    """ṡ = −k1·sw(s) + γ_d·d: the cart-pole's γ_d·max|d| = 12.05 × 0.2 = 2.41 exceeds the paper's k1 = 0.2
+    and the default corrected cap k1_max = 2; k1_max = 5 and the unbounded paper law are not warned."""
+    text = """
+[[scenario]]
+name = "c"
+env = "OasmcCartPole-v0"
+controllers = ["lqr", "smc", "oasmc", "oasmc:big", "oasmc:paper"]
+[scenario.env_kwargs]
+disturbance = { kind = "sine", amplitude = 0.2, frequency = 1.0 }
+[scenario.params."oasmc:big"]
+k1_max = 5.0
+[scenario.params."oasmc:paper"]
+mode = "paper"
+"""
+    (sc,) = load_suite(write(tmp_path, text)).scenarios
+    warned = {w.split(": ")[1] for w in sc.warnings}
+    assert warned == {"smc", "oasmc"}
+    assert any("k1_max = 2 " in w and "2.41" in w for w in sc.warnings)
+
+
+def test_paper_suite_runs_the_papers_settings():
+    """1 kHz, 20 s, no actuator limit, the printed k1, a corrected cap above the disturbance bound,
+    and claim settings that cover ψ1 × ψ2, λ, φ(0) and the φ floor."""
+    paper = load_suite("paper")
+    by = {s.name: s for s in paper.scenarios}
+    for name, limit in (("pendulum-1kHz", "max_torque"), ("cartpole-1kHz", "max_force")):
+        sc = by[name]
+        assert (sc.dt, sc.horizon) == (0.001, 20.0)
+        assert sc.env_kwargs[limit] >= 1e9
+        env = sc.make_env(0).unwrapped
+        assert env.max_input >= 1e9
+    assert by["cartpole-1kHz"].env_kwargs["x_threshold"] >= 1e9
+    assert by["cartpole-1kHz"].params["oasmc"]["k1_max"] > 12.05 * 0.2
+    assert not any("oasmc:" in w.split(": ")[1] or w.split(": ")[1] == "oasmc"
+                   for s in paper.scenarios for w in s.warnings)  # every OASMC row can dominate
+    for base in ("pendulum-settings", "cartpole-settings"):
+        points = [s for s in paper.scenarios if s.base_name == base]
+        assert len(points) == 15 and all(s.claims for s in points)
+        labels = " ".join(str(s.sweep_point[1]) for s in points)
+        for name in ("psi1", "psi2", "lam", "phi=", "phi_min"):
+            assert name in labels
+
+
+def _row(controller, setting="nominal", **kw):
+    base = {
+        "scenario": f"p[{setting}]", "scenario_base": "p", "controller": controller, "sweep_value": setting,
+        "seed": 0, "horizon": 10.0, "stable": 1.0, "initial_error": 1.0, "tail_error": 0.1, "falls": 0.0,
+        "reaching_time_s": 10.0, "reached_s": 0.0, "chattering_energy": 1.0, "cost": 1.0, "ultimate_bound": 0.1,
+        "phi_initial": float("nan"), "final_phi": float("nan"), "phi_lowest": float("nan"),
+        "phi_tail_spread": float("nan"), "phi_zero_time": float("nan"), "k1_initial": 1.0, "final_k1": 1.0,
+        "k1_lowest": 1.0, "disturbance_bound": 2.0, "gain_limit": float("nan"), "success_tol": 0.2,
+    }
+    base.update(kw)
+    return base
+
+
+ROLES = {"p": {"lqr": "lqr", "smc": "smc", "paper": "oasmc:paper", "corrected": "oasmc"}}
+
+
+def _verdict(verdicts, claim, law=""):
+    (v,) = [v for v in verdicts if v.claim == claim and v.law == law]
+    return v
+
+
+def test_verdicts_are_computed_from_the_rows():
+    """Synthetic rows with known answers: each claim's count follows the rows, with the numbers in its sentence."""
+    from oasmc_gym.bench.claims import evaluate_claims
+
+    rows = []
+    for setting, oasmc_reach in (("a", 1.0), ("b", 3.0), ("c", None)):
+        rows += [
+            _row("lqr", setting, stable=0.0, tail_error=5.0, cost=50.0, ultimate_bound=5.0),
+            _row("smc", setting, reaching_time_s=2.0, reached_s=1.0, chattering_energy=1e6, cost=20.0,
+                 ultimate_bound=0.01),
+            _row("oasmc", setting, reaching_time_s=oasmc_reach or 10.0, reached_s=float(oasmc_reach is not None),
+                 chattering_energy=10.0, cost=10.0, ultimate_bound=0.005, phi_initial=0.5, final_phi=0.02,
+                 phi_lowest=0.02, phi_tail_spread=0.0, final_k1=2.5, k1_lowest=1.0),
+            _row("oasmc:paper", setting, chattering_energy=2e6, phi_initial=0.5, final_phi=0.0, phi_lowest=0.0,
+                 phi_tail_spread=0.0, phi_zero_time=1.5, final_k1=-3.0, k1_lowest=-3.0),
+        ]
+    verdicts = evaluate_claims(rows, ROLES)
+    lqr = _verdict(verdicts, "LQR is unstable under the disturbance")
+    assert (lqr.holds, lqr.total, lqr.status) == (3, 3, "supported")
+    faster = _verdict(verdicts, "OASMC reaches faster than SMC", "corrected")
+    assert (faster.holds, faster.total, faster.status) == (1, 3, "mixed")
+    text = faster.sentence()
+    assert "supported in 1 of 3 settings" in text and "b" in text and "3 s (1/1 reached)" in text
+    assert "> 10 s (0/1 reached)" in dict((s[0], s[2]) for s in faster.settings)["c"]  # censored at T, not a time
+    assert _verdict(verdicts, "OASMC reaches faster than SMC", "paper").status == "not supported"  # > T vs 2 s
+    assert _verdict(verdicts, "OASMC chatters less than SMC", "corrected").holds == 3
+    assert _verdict(verdicts, "OASMC chatters less than SMC", "paper").holds == 0
+    out = _verdict(verdicts, "OASMC outperforms LQR and SMC", "corrected")
+    assert out.status == "supported"
+    zero = _verdict(verdicts, "φ reaches 0 in finite time", "paper")
+    assert zero.status == "supported" and "t = 1.5 s" in zero.sentence()
+    assert _verdict(verdicts, "φ reaches 0 in finite time", "corrected").status == "not supported"
+    assert _verdict(verdicts, "φ converges", "corrected").status == "supported"
+    k1 = _verdict(verdicts, "k1 adapts to the disturbance bound", "paper")
+    assert k1.status == "not supported" and "negative" in k1.sentence()
+    assert _verdict(verdicts, "k1 adapts to the disturbance bound", "corrected").status == "supported"
+    # a row change flips the verdict: the rows decide, nothing else
+    rows[0]["stable"] = 1.0
+    assert _verdict(evaluate_claims(rows, ROLES), "LQR is unstable under the disturbance").holds == 2
+    # a scenario without declared roles gets no verdict
+    assert evaluate_claims(rows, {}) == []
+
+
+def test_borderline_flag_and_summary_marks_the_best():
+    """An ultimate bound within ±20 % of the tolerance is borderline; the summary marks each column's best."""
+    from oasmc_gym.bench.report import borderline, summary_table
+    from oasmc_gym.bench.scenarios import Scenario
+
+    rows = [_row("lqr", ultimate_bound=0.21, success=0.0), _row("smc", ultimate_bound=0.17, success=1.0, reaching_time_s=2.0, reached_s=1.0),
+            _row("oasmc", ultimate_bound=0.05, success=1.0, cost=0.5), _row("zero", ultimate_bound=0.239)]
+    for r in rows:
+        r.update(scenario="p", duration=10.0, control_effort=1.0)
+    flagged = {r["controller"] for r in borderline(rows)}
+    assert flagged == {"lqr", "smc", "zero"}  # 0.21, 0.17 and 0.239 lie in [0.16, 0.24]; 0.05 does not
+    sc = Scenario(name="p", env="OasmcPendulum-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0,),
+                  controllers=("zero", "lqr", "smc", "oasmc"))
+    groups = {("p", r["controller"]): [r] for r in rows}
+    lines, para = summary_table(sc, groups)
+    oasmc = next(line for line in lines if line.startswith("| oasmc |"))
+    assert "**0.5**" in oasmc and "**0.05**" in oasmc
+    assert "[" not in "".join(lines)  # one seed: no interval
+    assert "lqr's failure is borderline" in para and "smc's success is borderline" in para
+    assert "; smc does not" not in para and "oasmc does not reach its s band in 1/1" in para
+    assert "> 10" in oasmc and "**2 (1/1)**" in next(x for x in lines if x.startswith("| smc |"))
+    assert "lqr does not reach" not in para  # s is only measured for LQR, not its goal
+
+
+def test_oasmc_gym_table_equals_the_report(tmp_path):
+    """`oasmc-gym` prints the numbers `oasmc-bench` reports for the same scenario (same code, same horizon)."""
+    import re
+
+    from oasmc_gym import cli as gym_cli
+
+    paper = (Path(builtin_suites()["paper"])).read_text(encoding="utf-8")
+    # the paper suite's cart-pole scenario alone
+    block = paper.split("[[scenario]]")[2]
+    assert 'name = "cartpole-1kHz"' in block
+    suite = write(tmp_path, "[suite]\nname = 'one'\n[[scenario]]" + block)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    report = (run_dirs(out)[0] / "report.md").read_text(encoding="utf-8")
+    table = {r[0]: r for r in gym_cli.table_rows("OasmcCartPole-v0")}
+    assert set(table) == {"zero", "lqr", "smc", "osmc", "oasmc:paper", "oasmc"}
+    summary = report.split("## Summary", 1)[1].split("## All metrics", 1)[0]
+    for name, r in table.items():
+        line = next(x for x in summary.splitlines() if x.startswith(f"| {name} |"))
+        cells = [re.sub(r"\*\*|\s*\(\d+/\d+\)", "", c).strip() for c in line.strip("|").split("|")]
+        # summary: controller, reaching, chattering, effort, cost, ultimate bound, falls
+        assert cells[1] == r[7] and cells[2] == r[5] and cells[3] == r[4], (name, cells, r)
+        assert cells[4] == r[3] and cells[5] == r[2], (name, cells, r)
+    assert table["lqr"][3] == "203"  # cost J: measured with the same 20 s horizon as the report

@@ -85,6 +85,9 @@ SUMMARY_COLUMNS = (
     ("falls", "falls"),
 )
 
+#: Controllers designed to reach s = 0 (for the others s is only measured, on the default SMC surface).
+SLIDING_KINDS = ("smc", "osmc", "oasmc")
+
 #: Per-episode numbers the runner adds beside the metrics module's.
 EXTRA_METRICS = ("stable", "initial_error", "tail_error", "final_k1", "final_phi")
 
@@ -255,7 +258,8 @@ def _reach_text(stat: tuple[float, float, float, int, int], horizon: float) -> s
     def t(v: float) -> str:
         return f"> {horizon:g}" if math.isinf(v) else _fmt(v)
 
-    text = t(med) + (f" [{t(lo)}, {t(hi)}]" if n >= 5 and not math.isnan(lo) else "")
+    show_ci = n >= 5 and not math.isnan(lo) and not (math.isinf(lo) and math.isinf(hi))
+    text = t(med) + (f" [{t(lo)}, {t(hi)}]" if show_ci else "")
     return f"{text} ({k}/{n})"
 
 
@@ -342,7 +346,7 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                          f"{_fmt(max(float(r['tail_error']) for r in unstable))} against ‖x(0)‖ "
                          f"{_fmt(float(unstable[0]['initial_error']))})")
         k = reach_stat(rs)[3]
-        if c != "zero" and k < len(rs) and not fell:
+        if sc.controller_kind(c) in SLIDING_KINDS and k < len(rs) and not fell:
             fails.append(f"{c} does not reach its s band in {len(rs) - k}/{len(rs)}")
         border = [r for r in borderline(rs) if float(r.get("falls", 0.0)) < 1.0]
         if border:
