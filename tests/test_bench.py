@@ -581,3 +581,22 @@ def test_oasmc_gym_table_equals_the_report(tmp_path):
         assert cells[1] == r[7] and cells[2] == r[5] and cells[3] == r[4], (name, cells, r)
         assert cells[4] == r[3] and cells[5] == r[2], (name, cells, r)
     assert table["lqr"][3] == "203"  # cost J: measured with the same 20 s horizon as the report
+
+
+def test_summary_names_a_fall_with_its_time_and_never_marks_it_best():
+    """A learned agent that falls early has the least chattering of its short episode: it is not marked
+    best, and the paragraph names the fall, its time and that its start lies outside its training box."""
+    from oasmc_gym.bench.report import summary_table
+    from oasmc_gym.bench.scenarios import Scenario
+
+    rows = [_row("lqr", chattering_energy=2000.0), _row("oasmc", chattering_energy=1e4),
+            _row("ppo", chattering_energy=60.0, falls=1.0, stable=0.0, duration=0.22, start_in_training_box=0.0)]
+    for r in rows:
+        r.setdefault("duration", 10.0)
+        r.update(scenario="c", control_effort=1.0)
+    sc = Scenario(name="c", env="OasmcCartPole-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0,),
+                  controllers=("lqr", "oasmc", "ppo"))
+    lines, para = summary_table(sc, {("c", r["controller"]): [r] for r in rows})
+    assert "**2000**" in next(x for x in lines if x.startswith("| lqr |"))
+    assert "**" not in next(x for x in lines if x.startswith("| ppo |"))
+    assert "ppo falls in 1/1 episode(s) (at 0.22 s; its start lies outside the initial-state box" in para

@@ -118,7 +118,11 @@ class _Entry:
 
     def reach_text(self) -> str:
         med, k = self.reach()
-        return (f"{_f(med)} s" if math.isfinite(med) else f"> {_f(self.horizon)} s") + f" ({k}/{self.n} reached)"
+        text = (f"{_f(med)} s" if math.isfinite(med) else f"> {_f(self.horizon)} s") + f" ({k}/{self.n} reached)"
+        band, floor = self.mean("eps_s"), self.mean("phi_lowest")
+        if k < self.n and math.isfinite(band) and math.isfinite(floor) and floor > band:
+            text += f", its band |s| <= {_f(band)} is narrower than its smallest φ {_f(floor)}"
+        return text
 
 
 Roles = Mapping[str, _Entry]
@@ -137,8 +141,12 @@ def _stable(role: str, name: str) -> Callable[[Roles], tuple[bool, str]]:
         r = e[role]
         ok = r.all("stable")
         falls = int(sum(float(x.get("falls", 0.0)) for x in r.rows))
-        return ok, (f"{name}: ‖x‖ from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} over the "
-                    f"last quarter, {falls} fall(s)" + ("" if ok else " (not below ‖x(0)‖)" if not falls else ""))
+        why = (f"{name}: ‖x‖ from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} over the "
+               f"last quarter, {falls} fall(s)" + ("" if ok else " (not below ‖x(0)‖)" if not falls else ""))
+        lowest = min(float(x.get("k1_lowest", math.nan)) for x in r.rows)
+        if not ok and role == "oasmc" and lowest < 0:
+            why += f"; k1 went negative (lowest {_f(lowest)}), so the switching term pushes s away from 0"
+        return ok, why
     return check
 
 

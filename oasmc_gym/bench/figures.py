@@ -36,6 +36,12 @@ def _color(entry: str) -> str:
     return _SPARE[zlib.crc32(entry.encode()) % len(_SPARE)]
 
 
+def _order(entry: str) -> tuple[int, str]:
+    """Controllers in a fixed order in every figure: the listed ones first, then by name."""
+    keys = list(_COLORS)
+    return (keys.index(entry) if entry in keys else len(keys), entry)
+
+
 def _style(entry: str) -> str:
     """Paper-law variants dashed, everything else solid."""
     return "--" if entry.endswith(":paper") else "-"
@@ -122,7 +128,7 @@ def make_figures(
     for r in rows:
         by_sc[str(r["scenario"])].append(r)
     for sc in sorted(by_sc):
-        ctrls = list(dict.fromkeys(str(r["controller"]) for r in by_sc[sc]))
+        ctrls = sorted(dict.fromkeys(str(r["controller"]) for r in by_sc[sc]), key=_order)
         files.append(_metrics_figure(plt, out_dir, sc, ctrls, summary, by_sc[sc]))
         files.append(_reaching_curve(plt, out_dir, sc, ctrls, by_sc[sc]))
     files.extend(_sweep_figures(plt, out_dir, rows))

@@ -311,7 +311,9 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 texts[c][m] = _cell(mstat, n)
     best: dict[str, list[str]] = {}
     for m, _ in SUMMARY_COLUMNS:
-        cand = [(vals[c][m], c) for c in ctrls if c != "zero" and math.isfinite(vals[c][m])]
+        # A controller that fell ran a shorter episode: its integrals are not comparable, it is never best.
+        cand = [(vals[c][m], c) for c in ctrls if c != "zero" and math.isfinite(vals[c][m])
+                and (m == "falls" or vals[c]["falls"] == 0)]
         if not cand:
             best[m] = []
             continue
@@ -329,7 +331,9 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     for m, h in SUMMARY_COLUMNS:
         if best[m]:
             words.append(f"{h.split(' (')[0]}: {', '.join(best[m])}")
-    para = ("Best (excluding the zero-input baseline): " + "; ".join(words) + ".") if words else ""
+    para = ""
+    if words:
+        para = "Best (excluding the zero-input baseline and controllers that fell): " + "; ".join(words) + "."
     fails = []
     for c in ctrls:
         rs = groups[(sc.name, c)]
@@ -347,7 +351,9 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                          f"{_fmt(float(unstable[0]['initial_error']))})")
         k = reach_stat(rs)[3]
         if sc.controller_kind(c) in SLIDING_KINDS and k < len(rs) and not fell:
-            fails.append(f"{c} does not reach its s band in {len(rs) - k}/{len(rs)}")
+            eps = [float(r["eps_s"]) for r in rs if math.isfinite(float(r.get("eps_s", math.nan)))]
+            band = f" (|s| <= {_fmt(eps[0])}{' or less' if len(set(eps)) > 1 else ''})" if eps else ""
+            fails.append(f"{c} does not reach its s band{band} in {len(rs) - k}/{len(rs)}")
         border = [r for r in borderline(rs) if float(r.get("falls", 0.0)) < 1.0]
         if border:
             ok = sum(float(r.get("success", 0.0)) >= 1.0 for r in border)
@@ -389,7 +395,8 @@ def markdown_report(
             "Reaching time: Kaplan–Meier median of the censored reaching time of s (a run that does not stay in "
             "its band to the end, for the minimum dwell, or falls, is censored at the horizon T; \"> T\": fewer "
             "than half reach), with a 95 % bootstrap interval when n >= 5, and (reached/runs). Other columns: "
-            "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column."]
+            "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column "
+            "(the zero-input baseline and controllers that fell, whose episodes are shorter, are never marked)."]
     for sc in suite.scenarios:
         if sc.base_name in claims or not any((sc.name, c) in groups for c in sc.controllers):
             continue
