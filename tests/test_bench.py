@@ -538,7 +538,8 @@ def test_borderline_flag_and_summary_marks_the_best():
     from oasmc_gym.bench.report import borderline, summary_table
     from oasmc_gym.bench.scenarios import Scenario
 
-    rows = [_row("lqr", ultimate_bound=0.21, success=0.0), _row("smc", ultimate_bound=0.17, success=1.0, reaching_time_s=2.0, reached_s=1.0),
+    rows = [_row("lqr", ultimate_bound=0.21, success=0.0),
+            _row("smc", ultimate_bound=0.17, success=1.0, reaching_time_s=2.0, reached_s=1.0),
             _row("oasmc", ultimate_bound=0.05, success=1.0, cost=0.5), _row("zero", ultimate_bound=0.239)]
     for r in rows:
         r.update(scenario="p", duration=10.0, control_effort=1.0)

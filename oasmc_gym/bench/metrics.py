@@ -116,7 +116,9 @@ METRIC_INFO: dict[str, tuple[str, str]] = {
 
 
 def curve_keys(fraction: float) -> tuple[str, str]:
-    """The row keys of one reaching-curve band: ``curve_keys(0.005) == ("reaching_time_s_0p5pct", "reached_s_0p5pct")``."""
+    """The row keys of one reaching-curve band.
+
+    ``curve_keys(0.005) == ("reaching_time_s_0p5pct", "reached_s_0p5pct")``."""
     pct = f"{100.0 * fraction:g}".replace(".", "p")
     return f"reaching_time_s_{pct}pct", f"reached_s_{pct}pct"
 

@@ -439,7 +439,8 @@ def markdown_report(
         if sc.description:
             out += [sc.description, ""]
         out.append(f"`{sc.env}`, dt = {sc.dt:g} s, {sc.substeps} substep(s), {sc.horizon:g} s, "
-                   f"{len(sc.seeds)} seed(s)" + (f", {sc.sweep_point[0]} = {sc.sweep_point[1]}" if sc.sweep_point else "")
+                   f"{len(sc.seeds)} seed(s)"
+                   + (f", {sc.sweep_point[0]} = {sc.sweep_point[1]}" if sc.sweep_point else "")
                    + (f", true plant {dict(sc.true_kwargs)}" if sc.true_kwargs else "") + "; "
                    + _band_text(sc, [r for c in ctrls for r in groups[(sc.name, c)]]) + ".")
         out += ["", "| controller | " + " | ".join(TABLE_METRICS) + " |",

@@ -159,7 +159,8 @@ def _gains(cell: Cell) -> dict[str, float]:
     sc = cell.scenario
     env = sc.make_env(cell.seed, true_plant=True)
     kind = sc.controller_kind(cell.controller)
-    dist = disturbance_bound(env.unwrapped.disturbance)
+    base: Any = env.unwrapped
+    dist = disturbance_bound(base.disturbance)
     if kind in LEARNED_KINDS or kind not in ("smc", "osmc", "oasmc"):
         surface = SMC.from_env(sc.make_env(cell.seed))
         gd = float(surface._core.disturbance_gain)

@@ -378,7 +378,8 @@ def _fmt_value(v: Any) -> str:
 
 
 def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[Scenario]:
-    forms = "{key = \"...\", values = [...]}, {grid = {\"<key>\" = [...], ...}} or {settings = [{\"<key>\" = ...}, ...]}"
+    forms = ("{key = \"...\", values = [...]}, {grid = {\"<key>\" = [...], ...}} "
+             "or {settings = [{\"<key>\" = ...}, ...]}")
     if not isinstance(sweep, Mapping) or set(sweep) not in ({"key", "values"}, {"grid"}, {"settings"},
                                                             {"grid", "settings"}):
         raise _fail(source, f"{where}.sweep", f"must be a table {forms} (grid and settings may be combined)")
@@ -466,7 +467,8 @@ def gain_check(ctrl: Any, dist_bound: float | None) -> tuple[float, float, str |
         what = "k1"
     warning = None
     if gain <= bound:
-        warning = (f"{what} = {gain:g} is not above the disturbance bound γ_d·max|d| = {float(core.disturbance_gain):.4g}"
+        gd = float(core.disturbance_gain)
+        warning = (f"{what} = {gain:g} is not above the disturbance bound γ_d·max|d| = {gd:.4g}"
                    f" × {dist_bound:g} = {bound:.3g}: the sliding gain cannot dominate the disturbance, "
                    "so reaching s = 0 is not guaranteed")
     return bound, gain, warning
@@ -488,7 +490,8 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
             sc.make_env(sc.seeds[0], true_plant=True).close()
         except (TypeError, ValueError) as exc:
             raise _fail(source, f"{where}.true_kwargs", str(exc)) from None
-    dist = disturbance_bound(env.unwrapped.disturbance)
+    base: Any = env.unwrapped
+    dist = disturbance_bound(base.disturbance)
     warnings = []
     for entry in sc.controllers:
         kind = sc.controller_kind(entry)
