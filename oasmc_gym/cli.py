@@ -73,8 +73,9 @@ def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | 
     for env_id in env_ids:
         _, horizon, text = SCENARIOS[env_id]
         step = 1e-3 if dt is None else dt
+        where = TABLE_SCENARIOS[env_id] + ("" if dt is None else f" with dt = {dt:g} s")
         print(f"\n{env_id}: {text}; {horizon:g} s at {1 / step:g} Hz, RK4, no actuator limit "
-              f"(the `paper` suite's {TABLE_SCENARIOS[env_id]})", file=out)
+              f"(the `paper` suite's {where})", file=out)
         rows = [TABLE_HEADER, *table_rows(env_id, controllers, dt)]
         widths = [max(len(r[i]) for r in rows) for i in range(len(TABLE_HEADER))]
         for k, r in enumerate(rows):
