@@ -352,7 +352,10 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         k = reach_stat(rs)[3]
         if sc.controller_kind(c) in SLIDING_KINDS and k < len(rs) and not fell:
             eps = [float(r["eps_s"]) for r in rs if math.isfinite(float(r.get("eps_s", math.nan)))]
-            band = f" (|s| <= {_fmt(eps[0])}{' or less' if len(set(eps)) > 1 else ''})" if eps else ""
+            band = ""
+            if eps:
+                lo_e, hi_e = min(eps), max(eps)
+                band = f" (|s| <= {_fmt(lo_e)})" if lo_e == hi_e else f" (|s| <= {_fmt(lo_e)} to {_fmt(hi_e)} by run)"
             fails.append(f"{c} does not reach its s band{band} in {len(rs) - k}/{len(rs)}")
         border = [r for r in borderline(rs) if float(r.get("falls", 0.0)) < 1.0]
         if border:
