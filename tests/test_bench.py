@@ -601,3 +601,8 @@ def test_summary_names_a_fall_with_its_time_and_never_marks_it_best():
     assert "**2000**" in next(x for x in lines if x.startswith("| lqr |"))
     assert "**" not in next(x for x in lines if x.startswith("| ppo |"))
     assert "ppo falls in 1/1 episode(s) (at 0.22 s; its start lies outside the initial-state box" in para
+    # an unstable controller is not marked best either, even with the least chattering
+    rows[0]["stable"] = 0.0
+    lines, _ = summary_table(sc, {("c", r["controller"]): [r] for r in rows})
+    assert "**2000**" not in next(x for x in lines if x.startswith("| lqr |"))
+    assert "**1.00e+04**" in next(x for x in lines if x.startswith("| oasmc |"))

@@ -309,11 +309,13 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 mstat = mean_ci(v) if v else (math.nan, math.nan, math.nan)
                 vals[c][m] = mstat[0]
                 texts[c][m] = _cell(mstat, n)
+    stable = {c: all(float(r.get("stable", 1.0)) >= 1.0 for r in groups[(sc.name, c)]) for c in ctrls}
     best: dict[str, list[str]] = {}
     for m, _ in SUMMARY_COLUMNS:
-        # A controller that fell ran a shorter episode: its integrals are not comparable, it is never best.
+        # A controller that fell ran a shorter episode (its integrals are not comparable), and one that
+        # does not stabilize has not done the job: neither is marked best, except for falls.
         cand = [(vals[c][m], c) for c in ctrls if c != "zero" and math.isfinite(vals[c][m])
-                and (m == "falls" or vals[c]["falls"] == 0)]
+                and (m == "falls" or (vals[c]["falls"] == 0 and stable[c]))]
         if not cand:
             best[m] = []
             continue
@@ -333,7 +335,8 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
             words.append(f"{h.split(' (')[0]}: {', '.join(best[m])}")
     para = ""
     if words:
-        para = "Best (excluding the zero-input baseline and controllers that fell): " + "; ".join(words) + "."
+        para = ("Best (among the stable controllers that did not fall, zero input excluded): "
+                + "; ".join(words) + ".")
     fails = []
     for c in ctrls:
         rs = groups[(sc.name, c)]
@@ -399,7 +402,8 @@ def markdown_report(
             "its band to the end, for the minimum dwell, or falls, is censored at the horizon T; \"> T\": fewer "
             "than half reach), with a 95 % bootstrap interval when n >= 5, and (reached/runs). Other columns: "
             "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column "
-            "(the zero-input baseline and controllers that fell, whose episodes are shorter, are never marked)."]
+            "among the controllers that are stable in every run and never fall (a fall shortens the episode), "
+            "the zero-input baseline excluded."]
     for sc in suite.scenarios:
         if sc.base_name in claims or not any((sc.name, c) in groups for c in sc.controllers):
             continue
