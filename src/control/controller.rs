@@ -10,10 +10,13 @@
 //! the measured state, the input is held (zero-order hold), and the adaptation
 //! laws are integrated with explicit Euler over `dt`.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 use super::lqr;
+use super::mlp::Mlp;
 use super::smc::{sat, Equivalent, SlidingPlant, Switching};
 use crate::disturbance::Disturbance;
 use crate::episode::{wrap_angle, Env};
@@ -35,6 +38,9 @@ pub enum ControllerKind {
     /// `u = 0`: the baseline every controller is compared with (the paper's
     /// pendulum is stable at the origin, so doing nothing costs little).
     Zero,
+    /// A learned policy ([`Mlp`]): `u = a·max_input`, `a` the network's
+    /// action in `[−1, 1]`. Built by [`Controller::learned`], not by name.
+    Learned,
 }
 
 impl ControllerKind {
@@ -62,6 +68,7 @@ impl ControllerKind {
             ControllerKind::Osmc => "osmc",
             ControllerKind::Oasmc => "oasmc",
             ControllerKind::Zero => "zero",
+            ControllerKind::Learned => "learned",
         }
     }
 
@@ -253,6 +260,19 @@ pub struct Controller<P, const N: usize> {
     disturbance: Disturbance,
     gamma_d: f64,
     paper_factor: f64,
+    /// The network of a [`ControllerKind::Learned`] controller (shared by clones).
+    policy: Option<Arc<Mlp>>,
+}
+
+fn check_policy_dims<const N: usize>(m: &Mlp) -> Result<()> {
+    if m.obs_dim() != N || m.act_dim() != 1 {
+        return Err(Error::Shape {
+            name: "policy network".into(),
+            expected: format!("{N} inputs (the plant's observation) and 1 output (its one input)"),
+            got: format!("{} inputs and {} outputs", m.obs_dim(), m.act_dim()),
+        });
+    }
+    Ok(())
 }
 
 fn check_range(name: &str, v: f64, lo: f64, hi: f64) -> Result<f64> {
@@ -426,7 +446,27 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             disturbance,
             gamma_d,
             paper_factor,
+            policy: None,
         })
+    }
+
+    /// A learned policy for `env`: `u = a·max_input` with `a` the network's
+    /// action. Its diagnostics carry the plant's default sliding surface (the
+    /// one [`ControllerKind::Zero`] and LQR are measured on), `u_lqr = u_eq =
+    /// u_sw = 0` and `k1 = φ = NaN` (the policy has no such gains).
+    ///
+    /// The network must take the env's `N` observations and give one action.
+    pub fn learned(policy: Mlp, env: &Env<P, N>) -> Result<Self> {
+        check_policy_dims::<N>(&policy)?;
+        let mut c = Controller::new(ControllerKind::Zero, &ControllerParams::default(), env)?;
+        c.params.kind = ControllerKind::Learned;
+        c.policy = Some(Arc::new(policy));
+        Ok(c)
+    }
+
+    /// The network of a learned controller.
+    pub fn policy(&self) -> Option<&Mlp> {
+        self.policy.as_deref()
     }
 
     /// Checks the invariants that deserialized data may break (λ, bounds,
@@ -456,6 +496,18 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                     format!("must be a state index < {N}"),
                 ));
             }
+        }
+        match (p.kind, &self.policy) {
+            (ControllerKind::Learned, Some(m)) => {
+                m.check()?;
+                check_policy_dims::<N>(m)?;
+            }
+            (ControllerKind::Learned, None) | (_, Some(_)) => {
+                return Err(Error::State(
+                    "a learned controller without its network, or a network on another kind".into(),
+                ));
+            }
+            _ => {}
         }
         self.plant.validate()?;
         for (i, d) in self.disturbance.specs().iter().enumerate() {
@@ -526,6 +578,14 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// (physical units, before actuator saturation), records the diagnostics
     /// in `st.last`, and advances the adaptation by one period.
     pub fn control(&self, st: &mut ControllerState, t: f64, x: &SVector<f64, N>) -> f64 {
+        if let Some(m) = &self.policy {
+            let mut a = [0f32];
+            // The sizes match (checked at construction): forward cannot fail.
+            if m.forward(x.as_slice(), &mut a).is_err() {
+                a[0] = f32::NAN;
+            }
+            return self.learned_step(st, t, x, a[0]);
+        }
         let p = &self.params;
         let (xr, xr_dot) = reference::evaluate(&self.reference, t);
         let e = self.error(x, &xr);
@@ -557,6 +617,48 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             self.adapt(st, s);
         }
         u
+    }
+
+    /// Records a learned policy's step (action `a`) in `st`; returns `u`.
+    fn learned_step(&self, st: &mut ControllerState, t: f64, x: &SVector<f64, N>, a: f32) -> f64 {
+        let u = f64::from(a) * self.max_input;
+        st.last = Diagnostics {
+            s: self.surface(t, x),
+            u_eq: 0.0,
+            u_sw: 0.0,
+            u_lqr: 0.0,
+            u,
+            k1: f64::NAN,
+            phi: f64::NAN,
+        };
+        st.steps = st.steps.saturating_add(1);
+        u
+    }
+
+    /// Normalized actions for a batch of observations (`obs` row-major, `N`
+    /// per row), one step of each row's state on its own clock: the same as
+    /// [`Controller::control_step`] and [`Controller::action`] row by row (to
+    /// the bit), with a learned policy's network evaluated on the whole batch
+    /// at once.
+    pub fn predict_batch(&self, states: &mut [ControllerState], obs: &[f64], out: &mut [f32]) {
+        let rows = obs.chunks_exact(N).take(states.len().min(out.len()));
+        if let Some(m) = &self.policy {
+            let n = rows.len();
+            let mut a = vec![0f32; n];
+            if m.forward(&obs[..n * N], &mut a).is_err() {
+                a.fill(f32::NAN);
+            }
+            for (((st, row), o), &ai) in states.iter_mut().zip(rows).zip(out.iter_mut()).zip(&a) {
+                let x = SVector::<f64, N>::from_column_slice(row);
+                let t = st.steps as f64 * self.dt;
+                *o = self.action(self.learned_step(st, t, &x, ai));
+            }
+            return;
+        }
+        for ((st, row), o) in states.iter_mut().zip(rows).zip(out.iter_mut()) {
+            let x = SVector::<f64, N>::from_column_slice(row);
+            *o = self.action(self.control_step(st, &x));
+        }
     }
 
     /// The law on the controller's own clock `t = steps·dt` (what `predict` uses).
@@ -836,6 +938,48 @@ mod tests {
         });
         assert!(st.phi_collapsed && st.phi == 0.0);
         assert!(x.iter().all(|v| v.is_finite()));
+    }
+
+    fn tiny_policy(n_in: usize) -> Mlp {
+        use crate::control::mlp::{Activation, Dense, OutputTransform};
+        let w = |o: usize, i: usize, k: f32| Dense {
+            n_out: o,
+            n_in: i,
+            weight: (0..o * i).map(|j| ((j as f32 * 0.37 + k).sin()) * 0.5).collect(),
+            bias: (0..o).map(|j| (j as f32 * 0.11 - k).cos() * 0.1).collect(),
+        };
+        Mlp::new(
+            vec![w(8, n_in, 0.3), w(1, 8, 0.7)],
+            Activation::Tanh,
+            OutputTransform::Clip,
+            None,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn learned_batch_equals_step_by_step_and_is_checked() {
+        let env = cartpole_env(0.01, vec![], 20.0);
+        let c = Controller::learned(tiny_policy(4), &env).unwrap();
+        assert_eq!(c.params().kind, ControllerKind::Learned);
+        assert!(c.check().is_ok());
+        let obs: Vec<f64> = (0..40).map(|i| (i as f64 * 0.713).sin() * 2.0).collect();
+        let mut states = vec![c.initial_state(); 10];
+        let mut out = vec![0f32; 10];
+        c.predict_batch(&mut states, &obs, &mut out);
+        for (i, row) in obs.chunks_exact(4).enumerate() {
+            let mut st = c.initial_state();
+            let x = SVector::<f64, 4>::from_column_slice(row);
+            let a = c.action(c.control_step(&mut st, &x));
+            assert_eq!(a.to_bits(), out[i].to_bits());
+            assert_eq!(st.last.s.to_bits(), states[i].last.s.to_bits());
+            assert_eq!(st.last.s.to_bits(), c.surface(0.0, &x).to_bits());
+            assert!(st.last.k1.is_nan() && states[i].steps == 1);
+            assert_eq!(st.last.u, f64::from(a) * 20.0);
+        }
+        // A network for the other plant is refused, naming what is wrong.
+        let e = Controller::learned(tiny_policy(2), &env).unwrap_err().to_string();
+        assert!(e.contains("policy network") && e.contains("4 inputs"), "{e}");
     }
 
     #[test]

@@ -4,13 +4,16 @@
 //! * [`lqr`]: CARE / DARE solvers and gains.
 //! * [`smc`]: sliding surfaces and switching functions of each plant.
 //! * [`controller`]: the four controllers behind one type, with their
-//!   per-episode adaptive state.
+//!   per-episode adaptive state, and learned policies as controllers.
+//! * [`mlp`]: the multilayer-perceptron policy of learned agents.
 
 pub mod controller;
 pub mod lqr;
+pub mod mlp;
 pub mod smc;
 
 pub use controller::{
     AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Diagnostics,
 };
+pub use mlp::{Activation, Dense, Mlp, ObsNormalization, OutputTransform};
 pub use smc::{Equivalent, SlidingPlant, Switching};

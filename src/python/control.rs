@@ -3,7 +3,7 @@
 
 use nalgebra::{DMatrix, SVector};
 use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use super::env::{mat_to_py, vec_n, AnyEnv, PyEnvCore};
 use crate::control::lqr;
 use crate::control::{
-    AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Equivalent, SlidingPlant,
-    Switching,
+    Activation, AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Dense,
+    Equivalent, Mlp, ObsNormalization, OutputTransform, Switching,
 };
 use crate::error::Error;
 use crate::plant::{CartPole, Pendulum};
@@ -132,15 +132,16 @@ fn trajectory_dict<'py, const N: usize>(py: Python<'py>, tr: Trajectory<N>) -> P
     Ok(d)
 }
 
-fn predict_rows<P: SlidingPlant<N>, const N: usize>(
-    c: &Controller<P, N>,
-    states: &mut [ControllerState],
-    obs: &[f64],
-    out: &mut [f32],
-) {
-    for ((st, row), o) in states.iter_mut().zip(obs.chunks_exact(N)).zip(out.iter_mut()) {
-        let x = SVector::<f64, N>::from_column_slice(row);
-        *o = c.action(c.control_step(st, &x));
+/// One layer as Python passes it: weight (out, in) and bias (out,).
+type PyLayer<'py> = (PyReadonlyArray2<'py, f32>, PyReadonlyArray1<'py, f32>);
+
+fn layer_of((w, b): &PyLayer<'_>) -> Dense {
+    let wv = w.as_array();
+    Dense {
+        n_out: wv.nrows(),
+        n_in: wv.ncols(),
+        weight: wv.iter().copied().collect(),
+        bias: b.as_array().iter().copied().collect(),
     }
 }
 
@@ -207,7 +208,86 @@ impl PyControllerCore {
         Ok(PyControllerCore { inner, states })
     }
 
-    /// `"lqr"`, `"smc"`, `"osmc"` or `"oasmc"`.
+    /// A learned policy for `env`'s plant: dense `layers` `[(weight (out, in),
+    /// bias (out,)), ...]` (float32), hidden `activation` `"tanh"` or
+    /// `"relu"`, `output` `"clip"` or `"tanh"`, and the frozen observation
+    /// statistics (`obs_mean`, `obs_var`, `epsilon`, `clip_obs`; none of them
+    /// for a network that takes raw observations).
+    #[staticmethod]
+    #[pyo3(signature = (env, layers, activation, output, *, obs_mean=None, obs_var=None, epsilon=1e-8, clip_obs=10.0))]
+    #[allow(clippy::too_many_arguments)]
+    fn learned(
+        env: PyRef<'_, PyEnvCore>,
+        layers: Vec<PyLayer<'_>>,
+        activation: &str,
+        output: &str,
+        obs_mean: Option<Vec<f64>>,
+        obs_var: Option<Vec<f64>>,
+        epsilon: f64,
+        clip_obs: f64,
+    ) -> PyResult<Self> {
+        let normalization = match (obs_mean, obs_var) {
+            (Some(mean), Some(var)) => Some(ObsNormalization {
+                mean,
+                var,
+                epsilon,
+                clip_obs,
+            }),
+            (None, None) => None,
+            _ => {
+                return Err(PyValueError::new_err(
+                    "obs_mean and obs_var go together: give both (a normalized policy) or neither",
+                ))
+            }
+        };
+        let layers = layers.iter().map(layer_of).collect();
+        let mlp = Mlp::new(
+            layers,
+            Activation::parse(activation)?,
+            OutputTransform::parse(output)?,
+            normalization,
+        )?;
+        let inner = match &env.inner {
+            AnyEnv::Pendulum(e) => AnyCtrl::Pendulum(Box::new(Controller::learned(mlp, e)?)),
+            AnyEnv::CartPole(e) => AnyCtrl::CartPole(Box::new(Controller::learned(mlp, e)?)),
+        };
+        let init = match &inner {
+            AnyCtrl::Pendulum(c) => c.initial_state(),
+            AnyCtrl::CartPole(c) => c.initial_state(),
+        };
+        Ok(PyControllerCore {
+            inner,
+            states: vec![init],
+        })
+    }
+
+    /// The network of a learned controller: `layers` (weight, bias) pairs,
+    /// `activation`, `output`, and `obs_mean`, `obs_var`, `epsilon`,
+    /// `clip_obs` when it normalizes its input; `None` for the other kinds.
+    fn network<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        let Some(m) = with_ctrl!(self, c => c.policy().cloned()) else {
+            return Ok(None);
+        };
+        let d = PyDict::new(py);
+        let mut layers = Vec::new();
+        for l in m.layers() {
+            let w = Array2::from_shape_vec((l.n_out, l.n_in), l.weight.clone())
+                .map_err(|e| PyValueError::new_err(e.to_string()))?;
+            layers.push((w.into_pyarray(py), PyArray1::from_slice(py, &l.bias)));
+        }
+        d.set_item("layers", layers)?;
+        d.set_item("activation", m.activation().name())?;
+        d.set_item("output", m.output().name())?;
+        if let Some(n) = m.normalization() {
+            d.set_item("obs_mean", PyArray1::from_slice(py, &n.mean))?;
+            d.set_item("obs_var", PyArray1::from_slice(py, &n.var))?;
+            d.set_item("epsilon", n.epsilon)?;
+            d.set_item("clip_obs", n.clip_obs)?;
+        }
+        Ok(Some(d))
+    }
+
+    /// `"lqr"`, `"smc"`, `"osmc"`, `"oasmc"`, `"zero"` or `"learned"`.
     #[getter]
     fn kind(&self) -> &'static str {
         with_ctrl!(self, c => c.params().kind.name())
@@ -363,8 +443,8 @@ impl PyControllerCore {
         let states = &mut self.states;
         let inner = &self.inner;
         py.detach(|| match inner {
-            AnyCtrl::Pendulum(c) => predict_rows(c, states, flat, &mut out),
-            AnyCtrl::CartPole(c) => predict_rows(c, states, flat, &mut out),
+            AnyCtrl::Pendulum(c) => c.predict_batch(states, flat, &mut out),
+            AnyCtrl::CartPole(c) => c.predict_batch(states, flat, &mut out),
         });
         Array2::from_shape_vec((n, 1), out)
             .map(|a| a.into_pyarray(py))
