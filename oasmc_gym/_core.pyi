@@ -133,6 +133,19 @@ class ControllerCore:
         gain: Sequence[float] | None = None,
         discrete: bool = False,
     ) -> None: ...
+    @staticmethod
+    def learned(
+        env: EnvCore,
+        layers: Sequence[tuple[NDArray[np.float32], NDArray[np.float32]]],
+        activation: Literal["tanh", "relu"],
+        output: Literal["clip", "tanh"],
+        *,
+        obs_mean: Sequence[float] | None = None,
+        obs_var: Sequence[float] | None = None,
+        epsilon: float = 1e-8,
+        clip_obs: float = 10.0,
+    ) -> ControllerCore: ...
+    def network(self) -> dict[str, Any] | None: ...
     @property
     def kind(self) -> str: ...
     @property

@@ -21,10 +21,15 @@ class      law                                          paper
 ``OSMC``   u = u_LQR + u_SMC                            eq. (22)
 ``OASMC``  OSMC with k1, φ adapted by gradient descent  eqs. (25)–(26), (35)–(41), (49)–(50)
 =========  ===========================================  ==================
+
+:class:`LearnedPolicy` runs a learned agent (PPO, SAC, TD3) from its policy
+file (:mod:`oasmc_gym.agents.policy_file`) through the same machinery, in Rust.
 """
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
@@ -42,6 +47,7 @@ __all__ = [
     "OSMC",
     "OASMC",
     "ZeroInput",
+    "LearnedPolicy",
     "CONTROLLERS",
     "RiccatiSolution",
     "solve_care",
@@ -352,6 +358,112 @@ class ZeroInput(Controller):
     """
 
     kind: ClassVar[str] = "zero"
+
+
+#: The env id each plant's policy files are made for.
+_PLANT_ENV_IDS = {"pendulum": "OasmcPendulum-v0", "cartpole": "OasmcCartPole-v0"}
+
+
+class LearnedPolicy(Controller):
+    """A learned agent (SB3 PPO, SAC or TD3) run in Rust from its policy file, without torch.
+
+    The network computes exactly SB3's deterministic ``predict`` (with the frozen
+    ``VecNormalize`` observation statistics applied first): an MLP whose action
+    ``a`` in [-1, 1] is the Gaussian mean clipped (PPO) or the tanh-squashed
+    output (SAC, TD3). The command is ``u = a · max_input``. Batched ``predict``
+    evaluates the whole batch in one Rust call with the interpreter released;
+    :func:`oasmc_gym.rollout` runs its episodes in Rust like every controller.
+
+    Its :attr:`diagnostics` carry the sliding variable ``s`` of the plant's default
+    SMC surface (the surface every controller is measured on), ``u_lqr = u_eq =
+    u_sw = 0`` and ``k1 = phi = nan`` (a network has no such gains).
+
+    Args:
+        env: an oasmc-gym env (wrapped or not) of the plant the agent was trained on.
+        path: the policy file (``.npz``, see :mod:`oasmc_gym.agents.policy_file`).
+
+    Raises:
+        ValueError: the file is missing or unreadable, or its network does not fit
+            ``env`` (another plant, other observation or action widths).
+    """
+
+    kind: ClassVar[str] = "learned"
+
+    def __init__(self, env: gym.Env | OasmcEnv, path: str | os.PathLike[str]) -> None:
+        from oasmc_gym.agents.policy_file import load_policy_file
+
+        self._env = _oasmc_env(env)
+        if not isinstance(path, (str, os.PathLike)):
+            raise TypeError(f"path must be a path to a policy file, got {type(path).__name__}")
+        pf = load_policy_file(path)
+        plant = self._env.plant
+        env_id = _PLANT_ENV_IDS.get(plant, plant)
+        if pf.metadata["env_id"] != env_id:
+            raise ValueError(
+                f"policy file {path}: trained for {pf.metadata['env_id']!r}, but the env is {env_id!r}"
+            )
+        kwargs: dict[str, Any] = {}
+        if pf.obs_mean is not None:
+            kwargs = {
+                "obs_mean": [float(v) for v in pf.obs_mean],
+                "obs_var": [float(v) for v in pf.obs_var] if pf.obs_var is not None else None,
+                "epsilon": float(pf.metadata["epsilon"]),
+                "clip_obs": float(pf.metadata["clip_obs"]),
+            }
+        try:
+            self._core = _core.ControllerCore.learned(
+                self._env._core, pf.layers, pf.metadata["activation"], pf.metadata["output"], **kwargs
+            )
+        except ValueError as exc:
+            raise ValueError(f"policy file {path} does not fit {env_id}: {exc}") from None
+        self._path = Path(path)
+        self._metadata = pf.metadata
+
+    @classmethod
+    def from_file(cls, env: gym.Env | OasmcEnv, path: str | os.PathLike[str]) -> LearnedPolicy:
+        """The agent stored in ``path``, for ``env``."""
+        return cls(env, path)
+
+    @classmethod
+    def from_env(  # type: ignore[override]
+        cls,
+        env: gym.Env | OasmcEnv,
+        path: str | os.PathLike[str] | None = None,
+        *,
+        algorithm: str = "ppo",
+        variant: str | None = None,
+    ) -> LearnedPolicy:
+        """The agent in ``path``; by default the shipped ``algorithm`` agent for ``env``'s plant.
+
+        See :func:`oasmc_gym.agents.shipped_agent` for ``algorithm`` and ``variant``.
+        """
+        if path is None:
+            from oasmc_gym.agents import shipped_agent
+
+            plant = _oasmc_env(env).plant
+            path = shipped_agent(algorithm, _PLANT_ENV_IDS.get(plant, plant), variant)
+        return cls(env, path)
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The policy file's metadata record (algorithm, env id, training record ...)."""
+        return dict(self._metadata)
+
+    @property
+    def algorithm(self) -> str:
+        """``"ppo"``, ``"sac"`` or ``"td3"`` (from the file)."""
+        return str(self._metadata["algorithm"])
+
+    @property
+    def path(self) -> Path:
+        """The policy file it was loaded from."""
+        return self._path
+
+    def __repr__(self) -> str:
+        core = getattr(self, "_core", None)
+        if core is None:
+            return "<LearnedPolicy (not built)>"
+        return f"LearnedPolicy({core.plant}, algorithm={self.algorithm!r}, path={str(self._path)!r})"
 
 
 #: The controllers by name, as the benchmark and the CLI spell them.

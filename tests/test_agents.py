@@ -1,0 +1,307 @@
+"""Learned agents without torch: the policy file, the Rust MLP controller, the SB3 exporter."""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from conftest import CARTPOLE, ENV_IDS, PENDULUM
+
+from oasmc_gym.agents import ALGORITHMS, shipped_agent
+from oasmc_gym.agents.policy_file import FORMAT, VERSION, load_policy_file, save_policy_file
+from oasmc_gym.control import SMC, LearnedPolicy
+from oasmc_gym.rollout import rollout
+
+N_OBS = 10_000
+
+
+def _random_obs(env: gym.Env, n: int, seed: int) -> np.ndarray:
+    """Observations spread over (a bounded part of) the observation box, float32 like the env's."""
+    high = np.minimum(env.observation_space.high, 15.0).astype(np.float64)
+    return (np.random.default_rng(seed).uniform(-1.0, 1.0, size=(n, high.size)) * high).astype(np.float32)
+
+
+def _write_net(path: Path, env_id: str, *, dims=(16, 16), activation="tanh", output="clip", normalize=True, seed=0):
+    rng = np.random.default_rng(seed)
+    obs_dim = 2 if env_id == PENDULUM else 4
+    sizes = [obs_dim, *dims, 1]
+    layers = [(rng.normal(0, 0.7, (o, i)).astype(np.float32), rng.normal(0, 0.3, o).astype(np.float32))
+              for i, o in itertools.pairwise(sizes)]
+    meta = {"algorithm": "ppo", "env_id": env_id, "activation": activation, "output": output,
+            "normalize_obs": normalize, "training": {"seed": seed}}
+    kw = {}
+    if normalize:
+        meta.update(clip_obs=5.0, epsilon=1e-8)
+        kw = {"obs_mean": rng.normal(0, 0.5, obs_dim), "obs_var": rng.uniform(0.2, 4.0, obs_dim)}
+    return save_policy_file(path, layers, meta, **kw)
+
+
+# --------------------------------------------------------------------------
+# Torch-free import
+# --------------------------------------------------------------------------
+def test_evaluation_path_imports_no_torch():
+    """Loading and running a shipped agent, and the benchmark runner, never import torch."""
+    code = (
+        "import sys, gymnasium as gym, oasmc_gym\n"
+        "from oasmc_gym.agents import shipped_agent\n"
+        "from oasmc_gym.control import LearnedPolicy\n"
+        "from oasmc_gym.rollout import rollout\n"
+        "import oasmc_gym.bench.runner, oasmc_gym.bench.scenarios\n"
+        "env = gym.make('OasmcCartPole-v0')\n"
+        "rollout(env, LearnedPolicy.from_env(env), steps=10, seed=0)\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'stable_baselines3'))\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+# --------------------------------------------------------------------------
+# Equality with stable-baselines3's deterministic predict
+# --------------------------------------------------------------------------
+def _sb3_model(algo: str, env_id: str, seed: int):
+    th = pytest.importorskip("torch")
+    sb3 = pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    venv = VecNormalize(DummyVecEnv([lambda: gym.make(env_id)]), clip_obs=4.0)
+    rng = np.random.default_rng(seed)
+    venv.obs_rms.mean = rng.normal(0.0, 0.5, venv.observation_space.shape)
+    venv.obs_rms.var = rng.uniform(0.1, 5.0, venv.observation_space.shape)
+    venv.training = False
+    cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
+    model = cls("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs={"net_arch": [64, 64]})
+    # Spread the weights (the initial action layers are nearly zero), then
+    # scale the output layer until the actions cover [-1, 1] with 10-50 % of
+    # them saturated, so that the comparison covers the clip and the squash.
+    gen = th.Generator().manual_seed(seed)
+    pol = model.policy
+    last = pol.action_net if algo == "ppo" else (pol.actor.mu if algo == "sac" else pol.actor.mu[-2])
+    obs = venv.normalize_obs(_random_obs(gym.make(env_id), 2000, seed=seed))
+    with th.no_grad():
+        for p in pol.parameters():
+            p.copy_(th.randn(p.shape, generator=gen) * 0.3)
+        for _ in range(40):
+            saturated = float((np.abs(model.predict(obs, deterministic=True)[0]) > 0.999).mean())
+            if 0.1 <= saturated <= 0.5:
+                break
+            last.weight.mul_(1.3 if saturated < 0.1 else 0.8)
+            last.bias.mul_(1.3 if saturated < 0.1 else 0.8)
+    return model, venv
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_actions_equal_sb3_predict(tmp_path, env_id, algo):
+    model, venv = _sb3_model(algo, env_id, seed=3)
+    from oasmc_gym.agents.export import export_sb3
+
+    path = export_sb3(model, tmp_path / "agent.npz", vecnormalize=venv, env_id=env_id, training={"seed": 3})
+    env = gym.make(env_id)
+    policy = LearnedPolicy.from_file(env, path)
+    obs = _random_obs(env, N_OBS, seed=11)
+    expected, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+    got, _ = policy.predict(obs)
+    assert got.dtype == np.float32 and got.shape == (N_OBS, 1)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+    # The test exercises the whole range, saturation included.
+    assert 0.05 < (np.abs(got) > 0.999).mean() < 0.6 and (np.abs(got) < 0.9).mean() > 0.2
+    meta = policy.metadata
+    assert meta["algorithm"] == algo and meta["env_id"] == env_id and meta["training"]["seed"] == 3
+    assert meta["activation"] == ("tanh" if algo == "ppo" else "relu")
+    assert meta["output"] == ("clip" if algo == "ppo" else "tanh")
+    assert "torch" in meta["training"]["versions"]
+
+
+def test_without_vecnormalize_the_raw_observation_is_the_input(tmp_path):
+    model, _ = _sb3_model("ppo", CARTPOLE, seed=5)
+    from oasmc_gym.agents.export import export_sb3
+
+    path = export_sb3(model, tmp_path / "raw.npz", env_id=CARTPOLE)
+    assert load_policy_file(path).obs_mean is None
+    env = gym.make(CARTPOLE)
+    obs = _random_obs(env, N_OBS, seed=2)
+    expected, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_allclose(LearnedPolicy.from_file(env, path).predict(obs)[0], expected, rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_shipped_ppo_agents_equal_their_sb3_originals(env_id):
+    pytest.importorskip("torch")
+    from oasmc_gym.bench.ppo import load_policy
+
+    original = load_policy(env_id)
+    env = gym.make(env_id)
+    converted = LearnedPolicy.from_env(env, algorithm="ppo")
+    assert converted.path == shipped_agent("ppo", env_id)
+    obs = _random_obs(env, N_OBS, seed=7)
+    np.testing.assert_allclose(converted.predict(obs)[0], original.predict(obs)[0], rtol=0, atol=1e-5)
+    record = converted.metadata["training"]
+    assert record["converted_from"]["model"].endswith(f"{env_id}.zip")
+
+
+def test_exporter_refuses_what_it_cannot_express(tmp_path):
+    pytest.importorskip("torch")
+    from stable_baselines3 import PPO
+
+    from oasmc_gym.agents.export import export_sb3
+
+    with pytest.raises(TypeError, match="PPO, SAC or TD3"):
+        export_sb3(object(), tmp_path / "x.npz", env_id=CARTPOLE)
+    sde = PPO("MlpPolicy", gym.make(PENDULUM), use_sde=True, device="cpu")
+    with pytest.raises(ValueError, match="gSDE"):
+        export_sb3(sde, tmp_path / "x.npz", env_id=PENDULUM)
+    model, _ = _sb3_model("ppo", PENDULUM, seed=0)
+    with pytest.raises(ValueError, match="not plain JSON"):
+        export_sb3(model, tmp_path / "x.npz", env_id=PENDULUM, training={"f": object()})
+
+
+# --------------------------------------------------------------------------
+# The controller: same machinery as the classical ones
+# --------------------------------------------------------------------------
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("activation,output", [("tanh", "clip"), ("relu", "tanh")])
+def test_rollout_equals_a_python_predict_step_loop(tmp_path, env_id, activation, output):
+    path = _write_net(tmp_path / "p.npz", env_id, activation=activation, output=output)
+    env = gym.make(env_id, obs_noise_std=0.01)
+    policy = LearnedPolicy.from_file(env, path)
+    tr = rollout(env, policy, steps=300, seed=4)
+    surface = SMC.from_env(env)
+    obs, _ = env.reset(seed=4)
+    policy.reset(1)
+    core = env.unwrapped
+    xs, actions, s = [core.state.copy()], [], []
+    for _ in range(tr.steps):
+        s.append(surface.surface(core.t, core.state))
+        a, _ = policy.predict(obs)
+        actions.append(a[0])
+        obs, _, terminated, truncated, _ = env.step(a)
+        xs.append(core.state.copy())
+        if terminated or truncated:
+            break
+    assert len(actions) == tr.steps
+    np.testing.assert_array_equal(np.asarray(actions, dtype=np.float32), tr.action)
+    np.testing.assert_array_equal(np.asarray(xs), tr.x)
+    np.testing.assert_array_equal(np.asarray(s), tr.s_true)
+    assert np.isnan(tr.k1).all() and np.isnan(tr.phi).all() and (tr.u_lqr == 0).all()
+    np.testing.assert_array_equal(tr.u_cmd, tr.action.astype(np.float64) * core.max_input)
+
+
+def test_batch_predict_equals_one_env_at_a_time_and_diagnostics_carry_the_smc_surface(tmp_path):
+    env = gym.make(CARTPOLE)
+    policy = LearnedPolicy.from_file(env, _write_net(tmp_path / "p.npz", CARTPOLE))
+    obs = _random_obs(env, 513, seed=1)
+    batch, _ = policy.predict(obs)
+    single = np.array([policy.predict(o)[0] for o in obs])
+    np.testing.assert_array_equal(batch, single)
+    d = policy.diagnostics
+    assert d["s"] == SMC.from_env(env).surface(0.0, obs[-1].astype(np.float64))
+    assert d["u"] == float(single[-1][0]) * env.unwrapped.max_input
+
+
+def test_pickle_and_deepcopy_keep_the_network(tmp_path):
+    env = gym.make(PENDULUM)
+    policy = LearnedPolicy.from_file(env, _write_net(tmp_path / "p.npz", PENDULUM))
+    obs = _random_obs(env, 64, seed=9)
+    for clone in (pickle.loads(pickle.dumps(policy)), copy.deepcopy(policy)):
+        np.testing.assert_array_equal(clone.predict(obs)[0], policy.predict(obs)[0])
+        assert clone.metadata == policy.metadata
+        net = clone._core.network()
+        assert net is not None and net["activation"] == "tanh" and len(net["layers"]) == 3
+
+
+# --------------------------------------------------------------------------
+# Bad input
+# --------------------------------------------------------------------------
+def _rewrite(src: Path, dst: Path, *, drop=(), add=None, meta_update=None, replace=None) -> Path:
+    with np.load(src, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    for k in drop:
+        del data[k]
+    if meta_update is not None:
+        meta = json.loads(str(data["metadata"]))
+        meta.update(meta_update)
+        data["metadata"] = np.array(json.dumps(meta))
+    data.update(add or {})
+    data.update(replace or {})
+    with open(dst, "wb") as fh:
+        np.savez(fh, **data)
+    return dst
+
+
+def test_bad_policy_files_are_value_errors_naming_the_file(tmp_path):
+    env = gym.make(CARTPOLE)
+    good = _write_net(tmp_path / "good.npz", CARTPOLE)
+    LearnedPolicy.from_file(env, good)  # the base file is fine
+
+    missing = tmp_path / "missing.npz"
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"PK\x03\x04 this is not a zip archive")
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good.read_bytes()[:200])
+    pickled = tmp_path / "pickled.npz"
+    np.savez(pickled, metadata=np.array([{"a": 1}], dtype=object))
+    cases = {
+        missing: "does not exist",
+        garbage: "not a readable .npz",
+        truncated: "not a readable .npz",
+        pickled: "not a readable .npz",
+        _rewrite(good, tmp_path / "nometa.npz", drop=["metadata"]): "no 'metadata'",
+        _rewrite(good, tmp_path / "nobias.npz", drop=["layer1.bias"]): "missing layer1.bias",
+        _rewrite(good, tmp_path / "extra.npz", add={"layer9.weight": np.zeros((1, 1), np.float32)}):
+            "unexpected layer9.weight",
+        _rewrite(good, tmp_path / "foreign.npz", meta_update={"format": "other"}): "format 'other'",
+        _rewrite(good, tmp_path / "v2.npz", meta_update={"version": 2}): "version 2",
+        _rewrite(good, tmp_path / "badjson.npz", replace={"metadata": np.array("{not json")}): "not valid JSON",
+        _rewrite(good, tmp_path / "act.npz", meta_update={"activation": "gelu"}): "activation 'gelu'",
+        _rewrite(good, tmp_path / "nan.npz", replace={"layer0.weight": np.full((16, 4), np.nan, np.float32)}):
+            "non-finite",
+        _rewrite(good, tmp_path / "chain.npz", replace={"layer1.weight": np.zeros((16, 15), np.float32)}):
+            "layer1.weight takes 15 inputs",
+        _rewrite(good, tmp_path / "var.npz", replace={"obs_var": -np.ones(4)}): "obs_var",
+        _rewrite(good, tmp_path / "dims.npz", meta_update={"obs_dim": 3}): "obs_dim",
+    }
+    for path, what in cases.items():
+        with pytest.raises(ValueError, match=what) as info:
+            LearnedPolicy.from_file(env, path)
+        assert str(path) in str(info.value), info.value
+
+
+def test_a_policy_for_another_plant_or_shape_is_refused(tmp_path):
+    pend = _write_net(tmp_path / "pend.npz", PENDULUM)
+    with pytest.raises(ValueError, match=r"trained for 'OasmcPendulum-v0'.*'OasmcCartPole-v0'"):
+        LearnedPolicy.from_file(gym.make(CARTPOLE), pend)
+    # A file that claims the right env but has the other plant's input width.
+    lying = _rewrite(pend, tmp_path / "lying.npz", meta_update={"env_id": CARTPOLE})
+    with pytest.raises(ValueError, match=r"lying.npz does not fit OasmcCartPole-v0.*4 inputs"):
+        LearnedPolicy.from_file(gym.make(CARTPOLE), lying)
+    with pytest.raises(TypeError, match="path"):
+        LearnedPolicy(gym.make(CARTPOLE), 3)  # type: ignore[arg-type]
+
+
+def test_shipped_agent_lookup_errors():
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+        shipped_agent("dqn", CARTPOLE)
+    with pytest.raises(ValueError, match=r"no shipped ppo agent \(variant 'nope'\) for OasmcCartPole-v0"):
+        shipped_agent("ppo", CARTPOLE, "nope")
+    with pytest.raises(TypeError, match="env_id"):
+        shipped_agent("ppo", "../x")
+
+
+def test_save_refuses_inconsistent_networks(tmp_path):
+    meta = {"algorithm": "ppo", "env_id": PENDULUM, "activation": "tanh", "output": "clip", "normalize_obs": False}
+    w = np.zeros((1, 2), np.float32)
+    with pytest.raises(ValueError, match="bias"):
+        save_policy_file(tmp_path / "a.npz", [(w, np.zeros(2, np.float32))], meta)
+    with pytest.raises(ValueError, match="normalize_obs is false"):
+        save_policy_file(tmp_path / "a.npz", [(w, np.zeros(1, np.float32))], meta, obs_mean=[0, 0], obs_var=[1, 1])
+    p = save_policy_file(tmp_path / "a.npz", [(w, np.zeros(1, np.float32))], meta)
+    pf = load_policy_file(p)
+    assert pf.metadata["format"] == FORMAT and pf.metadata["version"] == VERSION and pf.obs_dim == 2
