@@ -104,6 +104,12 @@ def test_builtin_suites_load():
          "env='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["unique"]),
         ("[[scenario]\nname='a'\n", ["not valid TOML"]),
         ("[suite]\nname='x'\n", ["[[scenario]]"]),
+        # Learned agents: a missing policy file, an algorithm with no shipped agent, a foreign parameter.
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['ppo']\n[scenario.params.ppo]\n"
+         "path='/nonexistent/agent.npz'\n", ["params.ppo.path", "/nonexistent/agent.npz", "does not exist"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['sac']\n[scenario.params.sac]\nk1=1\n",
+         ["params.sac.k1", "sac takes only 'path'"]),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['dqn']\n", ["unknown controller 'dqn'", "td3"]),
     ],
 )
 def test_bad_scenario_files_name_file_key_and_allowed_values(tmp_path, text, needles):
@@ -116,6 +122,18 @@ def test_bad_scenario_files_name_file_key_and_allowed_values(tmp_path, text, nee
     for n in needles:
         assert n in msg, (n, msg)
     assert isinstance(err.value, ValueError)
+
+
+def test_a_missing_shipped_agent_fails_at_load_naming_algorithm_and_env(tmp_path, monkeypatch):
+    """An agent entry without ``path`` needs a shipped agent for its env: without one, the suite does not load."""
+    import oasmc_gym.agents
+
+    empty = tmp_path / "no-agents"
+    empty.mkdir()
+    monkeypatch.setattr(oasmc_gym.agents, "_shipped_dir", lambda: empty)
+    path = write(tmp_path, "[[scenario]]\nname='a'\nenv='OasmcCartPole-v0'\ncontrollers=['lqr', 'td3:wide']\n")
+    with pytest.raises(ScenarioError, match=r"scenario 'a'\.controllers: td3:wide.*no shipped td3 agent for OasmcCartPole-v0"):
+        load_suite(path)
 
 
 def test_unknown_suite_name_lists_the_builtin_ones():
@@ -242,11 +260,19 @@ def test_resume_completes_only_missing_cells(tmp_path):
     assert sorted(r["cell"] for r in rows[5:]) == sorted(json.loads(x)["cell"] for x in dropped)
 
 
-def test_a_failing_cell_does_not_lose_the_others(tmp_path):
-    """A controller that fails (PPO with a missing policy file) is reported; every other cell finishes."""
-    text = TINY.replace('controllers = ["lqr", "osmc"]', 'controllers = ["lqr", "ppo"]') + (
-        '[scenario.params.ppo]\npath = "/nonexistent/policy.zip"\n'
-    )
+def test_a_failing_cell_does_not_lose_the_others(tmp_path, monkeypatch):
+    """A controller that fails while its cells run (here PPO's, made to raise) is reported; every other cell finishes."""
+    from oasmc_gym.bench import runner
+
+    build = runner._controller
+
+    def failing(sc, entry, env):
+        if entry == "ppo":
+            raise RuntimeError("this agent fails on purpose")
+        return build(sc, entry, env)
+
+    monkeypatch.setattr(runner, "_controller", failing)
+    text = TINY.replace('controllers = ["lqr", "osmc"]', 'controllers = ["lqr", "ppo"]')
     suite = write(tmp_path, text)
     out = tmp_path / "runs"
     assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
@@ -342,7 +368,16 @@ def test_end_to_end_with_a_freshly_trained_ppo(tmp_path):
     its rows are in the CSV/JSON, the report has a PPO row, and the learning-curve figure is drawn."""
     from oasmc_gym.bench.ppo import train
 
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from oasmc_gym.agents.export import export_sb3
+
     res = train("OasmcPendulum-v0", seed=0, total_timesteps=2048, out_dir=tmp_path / "ppo")
+    stats = VecNormalize.load(str(res.vecnormalize_path), DummyVecEnv([lambda: gym.make("OasmcPendulum-v0")]))
+    agent = export_sb3(PPO.load(str(res.model_path), device="cpu"), tmp_path / "ppo.npz", vecnormalize=stats,
+                       env_id="OasmcPendulum-v0")
     text = f"""
 [suite]
 name = "with-ppo"
@@ -354,7 +389,7 @@ horizon = 2.0
 seeds = [0, 1]
 controllers = ["zero", "lqr", "ppo", "ppo:shipped"]
 [scenario.params.ppo]
-path = "{res.model_path}"
+path = "{agent}"
 """
     suite = write(tmp_path, text)
     out = tmp_path / "runs"

@@ -193,7 +193,10 @@ def load_policy_file(path: str | os.PathLike[str]) -> PolicyFile:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise _fail(where, f"is not a readable .npz archive ({type(exc).__name__}: {exc})") from None
     if "metadata" not in data:
-        raise _fail(where, f"has no 'metadata' entry (entries: {', '.join(sorted(data)) or 'none'}): not a {FORMAT} file")
+        hint = (" (a stable-baselines3 model? convert it with oasmc_gym.agents.export.export_sb3)"
+                if p.suffix == ".zip" else "")
+        raise _fail(where, f"has no 'metadata' entry (entries: {', '.join(sorted(data)) or 'none'}): "
+                           f"not a {FORMAT} file{hint}")
     raw = data.pop("metadata")
     if raw.dtype.kind != "U" or raw.ndim != 0:
         raise _fail(where, f"'metadata' must be a JSON string, got an array of {raw.dtype} with shape {raw.shape}")

@@ -1,14 +1,15 @@
 """Running benchmark cells: one episode of one controller in one scenario with one seed.
 
-Classical controllers run in Rust (:func:`oasmc_gym.rollout`); PPO runs through
-the same env from Python. Every cell returns the same metrics (defined once in
+Every controller, learned agents (PPO, SAC, TD3 from their policy files)
+included, runs in Rust through one episode engine (:func:`oasmc_gym.rollout`),
+and every cell returns the same metrics (defined once in
 :mod:`oasmc_gym.bench.metrics`), so all controllers are measured identically:
-the sliding variable of PPO and LQR is the one of the scenario's SMC surface.
+the sliding variable of a learned agent and of LQR is the one of the plant's
+default SMC surface.
 """
 
 from __future__ import annotations
 
-import functools
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -20,7 +21,8 @@ import numpy as np
 
 from oasmc_gym.bench.metrics import episode_metrics
 from oasmc_gym.bench.scenarios import Scenario
-from oasmc_gym.control import CONTROLLERS, SMC
+from oasmc_gym.agents import ALGORITHMS
+from oasmc_gym.control import CONTROLLERS, Controller, LearnedPolicy
 from oasmc_gym.rollout import rollout
 
 __all__ = ["Cell", "CellResult", "cells_of", "run_cell", "run_cell_safe", "run_cells"]
@@ -62,59 +64,34 @@ def cells_of(scenarios: Iterable[Scenario]) -> list[Cell]:
     return [Cell(sc, c, seed) for sc in scenarios for c in sc.controllers for seed in sc.seeds]
 
 
-@functools.lru_cache(maxsize=8)
-def _policy(env_id: str, path: str | None) -> Any:
-    """A loaded PPO policy, once per process (loading costs far more than an episode)."""
-    from oasmc_gym.bench.ppo import load_policy
+def _controller(sc: Scenario, entry: str, env: Any) -> Controller:
+    """The controller of a scenario entry, built from ``env`` (the nominal design env).
 
-    return load_policy(env_id, path)
-
-
-def _ppo_episode(cell: Cell) -> tuple[dict[str, Any], float]:
-    sc = cell.scenario
-    env = sc.make_env(cell.seed, true_plant=True)
-    params = dict(sc.params.get(cell.controller, {}))
-    policy = _policy(sc.env, params.pop("path", None))
-    if params:
-        raise ValueError(f"ppo takes only the parameter 'path', got {sorted(params)}")
-    surface = SMC.from_env(sc.make_env(cell.seed))
-    options = {"state": list(sc.state)} if sc.state is not None else None
-    obs, info = env.reset(seed=cell.seed, options=options)
-    core = env.unwrapped
-    xs, us, ds, rs, ss, ts = [core.state.copy()], [], [], [], [], [info["t"]]
-    terminated = truncated = False
-    t0 = time.perf_counter()
-    while not (terminated or truncated):
-        ss.append(surface.surface(core.t, core.state))
-        action, _ = policy.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, info = env.step(action)
-        xs.append(core.state.copy())
-        us.append(info["u"])
-        ds.append(info["d"])
-        rs.append(reward)
-        ts.append(info["t"])
-    wall = time.perf_counter() - t0
-    n = len(us)
-    traj = {
-        "t": np.asarray(ts), "x": np.asarray(xs), "u": np.asarray(us), "d": np.asarray(ds),
-        "reward": np.asarray(rs), "s": np.asarray(ss), "k1": np.full(n, np.nan), "phi": np.full(n, np.nan),
-        "terminated": bool(terminated), "truncated": bool(truncated), "steps": n,
-    }
-    return traj, wall
+    A learned agent's entry (``ppo``, ``sac``, ``td3``) takes one optional
+    parameter, ``path``, a policy file; by default it is the shipped agent of
+    that algorithm for the scenario's env. It runs in Rust like the others.
+    """
+    kind = sc.controller_kind(entry)
+    params = dict(sc.params.get(entry, {}))
+    if kind in ALGORITHMS:
+        path = params.pop("path", None)
+        if params:
+            raise ValueError(f"{kind} takes only the parameter 'path', got {sorted(params)}")
+        return LearnedPolicy.from_env(env, path, algorithm=kind)
+    return CONTROLLERS[kind].from_env(env, **params)
 
 
 def _classical_episode(cell: Cell) -> tuple[dict[str, Any], float]:
     sc = cell.scenario
     design_env = sc.make_env(cell.seed)
-    kind = sc.controller_kind(cell.controller)
-    ctrl = CONTROLLERS[kind].from_env(design_env, **dict(sc.params.get(cell.controller, {})))
+    ctrl = _controller(sc, cell.controller, design_env)
     env = sc.make_env(cell.seed, true_plant=True) if sc.true_kwargs else design_env
     t0 = time.perf_counter()
     tr = rollout(env, ctrl, state=list(sc.state) if sc.state is not None else None, seed=cell.seed)
     wall = time.perf_counter() - t0
     traj = tr.as_dict()
-    # Reaching is measured on the true state (as for PPO), not on the
-    # controller's noisy measurement of it.
+    # Reaching is measured on the true state, not on the controller's noisy
+    # measurement of it.
     traj["s"] = traj["s_true"]
     return traj, wall
 
@@ -133,8 +110,7 @@ def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:
 def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
     """Run one cell and compute its metrics."""
     sc = cell.scenario
-    kind = sc.controller_kind(cell.controller)
-    traj, wall = _ppo_episode(cell) if kind == "ppo" else _classical_episode(cell)
+    traj, wall = _classical_episode(cell)
     env = sc.make_env(cell.seed)
     u_max = env.unwrapped.max_input
     steps = int(traj["steps"])
@@ -167,12 +143,6 @@ def run_cell_safe(cell: Cell, keep_trace: bool = False) -> CellResult:
 
 
 def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
-    try:  # one BLAS/torch thread per worker process: the workers are the parallelism
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:
-        pass
     return run_cell_safe(*args)
 
 
@@ -233,7 +203,7 @@ def run_cells(
             for fut in as_completed(futures):
                 try:
                     yield fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker died (e.g. a crashing PPO run)
+                except Exception as exc:  # noqa: BLE001 - a worker died
                     yield CellResult(futures[fut].key, None, None, f"{type(exc).__name__}: {exc}")
         except BaseException:
             for f in futures:

@@ -23,9 +23,13 @@ A suite file holds a ``[suite]`` table and any number of ``[[scenario]]`` tables
     psi1 = 0.5
 
 A controller entry is a name from :data:`oasmc_gym.control.CONTROLLERS`
-(``zero``, ``lqr``, ``smc``, ``osmc``, ``oasmc``) or ``ppo``, optionally with a
-variant label after a colon, whose parameters live under
+(``zero``, ``lqr``, ``smc``, ``osmc``, ``oasmc``) or a learned agent's
+algorithm (``ppo``, ``sac``, ``td3``: :data:`oasmc_gym.agents.ALGORITHMS`),
+optionally with a variant label after a colon, whose parameters live under
 ``[scenario.params."<entry>"]`` (e.g. ``"oasmc:paper"`` with ``mode = "paper"``).
+A learned agent takes one parameter, ``path`` (a policy file); without it, the
+agent shipped for that algorithm and env is used, and a scenario naming an
+algorithm with no shipped agent for its env fails at load.
 ``sweep`` (optional) repeats the scenario over values of one key:
 ``sweep = { key = "dt", values = [0.001, 0.005, 0.02] }`` or an env keyword
 (``key = "env_kwargs.max_force"``), a keyword of the true plant only (model
@@ -45,6 +49,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from oasmc_gym.agents import ALGORITHMS
 from oasmc_gym.control import CONTROLLERS
 
 __all__ = ["ScenarioError", "Scenario", "Suite", "load_suite", "builtin_suites", "SUITE_KEYS", "SCENARIO_KEYS"]
@@ -200,7 +205,7 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
             or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
         raise _fail(source, f"{where}.seeds", f"must be a non-empty list of integers >= 0, got {seeds!r}")
     ctrls = raw["controllers"]
-    allowed = [*CONTROLLERS, "ppo"]
+    allowed = [*CONTROLLERS, *ALGORITHMS]
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
         raise _fail(source, f"{where}.controllers", f"must be a non-empty list of strings from {allowed}")
     for c in ctrls:
@@ -315,6 +320,7 @@ def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[S
 def _check_env(source: str, where: str, sc: Scenario) -> None:
     """Build the env and every controller once, so bad values fail at load time, naming the key."""
     from oasmc_gym.control import CONTROLLERS as ctrl_classes
+    from oasmc_gym.control import LearnedPolicy
 
     try:
         env = sc.make_env(sc.seeds[0])
@@ -327,10 +333,16 @@ def _check_env(source: str, where: str, sc: Scenario) -> None:
             raise _fail(source, f"{where}.true_kwargs", str(exc)) from None
     for entry in sc.controllers:
         kind = sc.controller_kind(entry)
-        if kind == "ppo":
-            extra = sorted(set(sc.params.get(entry, {})) - {"path"})
+        if kind in ALGORITHMS:
+            params = dict(sc.params.get(entry, {}))
+            extra = sorted(set(params) - {"path"})
             if extra:
-                raise _fail(source, f"{where}.params.{entry}.{extra[0]}", "unknown key; ppo takes only 'path'")
+                raise _fail(source, f"{where}.params.{entry}.{extra[0]}", f"unknown key; {kind} takes only 'path'")
+            key = f"{where}.params.{entry}.path" if "path" in params else f"{where}.controllers"
+            try:
+                LearnedPolicy.from_env(env, params.get("path"), algorithm=kind)
+            except (TypeError, ValueError) as exc:
+                raise _fail(source, key, f"{entry}: {exc}") from None
             continue
         try:
             ctrl_classes[kind].from_env(env, **dict(sc.params.get(entry, {})))
