@@ -286,6 +286,10 @@ class Controller:
         return f"{type(self).__name__}({core.plant}, {self.params})"
 
 
+#: An array of numbers, a scalar, or None (the default).
+_Numbers = ArrayLike | None
+
+
 class LQR(Controller):
     """Linear-quadratic regulator u = −K e (eq. 20).
 
@@ -294,59 +298,161 @@ class LQR(Controller):
     Q = I4, R = 1). It reproduces the paper's printed gains.
 
     Args:
-        Q, R: weights of the design (default: the env's reward weights).
+        env: an oasmc-gym env (wrapped or not): nominal model, ``dt``, actuator
+            limit and reference.
+        Q: state weight of the design, (N, N) (default: the env's reward weight).
+        R: input weight of the design, a number > 0 (default: the env's).
         gain: an explicit K (N numbers) instead of solving the CARE.
         discrete: design for the sampled loop (DARE on the zero-order-hold
-            discretization at the env's ``dt``).
+            discretization at the env's ``dt``) instead of the CARE.
+        lam: the sliding surface the diagnostics' ``s`` is measured on (as for
+            :class:`SMC`; it does not change the law).
+
+    A parameter of another controller (``k1``, ``mode``, ...) is a TypeError.
     """
 
     kind: ClassVar[str] = "lqr"
+
+    def __init__(
+        self,
+        env: gym.Env | OasmcEnv,
+        *,
+        Q: _Numbers = None,  # noqa: N803
+        R: _Numbers = None,  # noqa: N803
+        gain: _Numbers = None,
+        discrete: bool = False,
+        lam: _Numbers = None,
+    ) -> None:
+        Controller.__init__(self, env, Q=Q, R=R, gain=gain, discrete=discrete, lam=lam)
 
 
 class SMC(Controller):
     """Sliding mode control u = (−α − k1·sw(s))/β, so that ṡ = −k1·sw(s) + γ_d·d.
 
     Pendulum: s = e2 + λ e1 (eq. 30) and u_eq of eq. (33). Cart-pole: the
-    normal-form surface s = λ1 z1 + λ2 z2 + λ3 z3 + z4 with the corrected law
-    (NOTES items 9–10).
+    normal-form surface s = λ1 z1 + λ2 z2 + λ3 z3 + z4 with the corrected
+    equivalent control (see ``docs/theory.md``).
 
     Args:
+        env: an oasmc-gym env (wrapped or not): nominal model, ``dt``, actuator
+            limit, reference and (with ``known_disturbance``) disturbance.
         lam: λ (pendulum, default 2; λ = 1 gives s(0) = 0 at the paper's x(0))
             or (λ1, λ2, λ3) (cart-pole, default (3.375, 6.75, 4.5); needs λ2 λ3 > λ1).
-        k1: sliding gain (default: the paper's, 2 and 0.2).
-        phi: boundary layer for ``sat`` / ``tanh`` (default 0.5 and 1.0).
+        k1: sliding gain k1 >= 0 (default: the paper's, 2 and 0.2).
+        phi: boundary layer φ > 0 for ``sat`` / ``tanh`` (default 0.5 and 1.0).
         switching: ``"sign"`` (default, eq. 5), ``"sat"`` (eq. 24) or ``"tanh"``.
         equivalent: cart-pole ``"nonlinear"`` (default) or ``"linear"`` (eq. 43) model.
-        known_disturbance: cancel d(t) in u_eq (eq. 48's assumption; default False).
+        known_disturbance: cancel d(t) in u_eq (eq. 48's assumption; default
+            False; deterministic disturbances only).
+
+    A parameter of another controller (``Q``, ``mode``, ...) is a TypeError.
     """
 
     kind: ClassVar[str] = "smc"
 
+    def __init__(
+        self,
+        env: gym.Env | OasmcEnv,
+        *,
+        lam: _Numbers = None,
+        k1: float | None = None,
+        phi: float | None = None,
+        switching: str | None = None,
+        equivalent: str | None = None,
+        known_disturbance: bool = False,
+    ) -> None:
+        Controller.__init__(self, env, lam=lam, k1=k1, phi=phi, switching=switching, equivalent=equivalent,
+                         known_disturbance=known_disturbance)
+
 
 class OSMC(SMC):
-    """LQR + SMC, u = u_LQR + u_SMC (eq. 22). Takes SMC's and LQR's parameters."""
+    """LQR + SMC, u = u_LQR + u_SMC (eq. 22), with fixed k1 and φ.
+
+    Args:
+        env: an oasmc-gym env (wrapped or not).
+        lam, k1, phi, switching, equivalent, known_disturbance: the SMC part
+            (see :class:`SMC`).
+        Q, R, gain, discrete: the LQR part (see :class:`LQR`).
+
+    A parameter of another controller (``mode``, ``psi1``, ...) is a TypeError.
+    """
 
     kind: ClassVar[str] = "osmc"
+
+    def __init__(
+        self,
+        env: gym.Env | OasmcEnv,
+        *,
+        lam: _Numbers = None,
+        k1: float | None = None,
+        phi: float | None = None,
+        switching: str | None = None,
+        equivalent: str | None = None,
+        known_disturbance: bool = False,
+        Q: _Numbers = None,  # noqa: N803
+        R: _Numbers = None,  # noqa: N803
+        gain: _Numbers = None,
+        discrete: bool = False,
+    ) -> None:
+        Controller.__init__(self, env, lam=lam, k1=k1, phi=phi, switching=switching, equivalent=equivalent,
+                         known_disturbance=known_disturbance, Q=Q, R=R, gain=gain, discrete=discrete)
 
 
 class OASMC(OSMC):
     """Optimal adaptive SMC: OSMC whose k1 and φ follow gradient descent on s·ṡ.
 
     Args:
+        env: an oasmc-gym env (wrapped or not).
         mode: ``"corrected"`` (default): φ̇ = −ψ1 k1 s²/φ² inside the layer,
-            k̇1 = ψ2 s sat(s/φ) (the true gradient; eq. 41 drops the s, NOTES
-            item 4), φ kept in [phi_min, phi_max] and k1 in [k1_min, k1_max]
+            k̇1 = ψ2 s sat(s/φ) (the true gradient; the printed eq. 41 drops the
+            factor s), φ kept in [phi_min, phi_max] and k1 in [k1_min, k1_max]
             by projection. ``"paper"``: eqs. (38), (41) (pendulum) or (49), (50)
             (cart-pole) exactly as printed, no floor on φ (it may reach 0, where
             sat(s/φ) becomes sgn(s)) and no bounds on k1.
-        psi1, psi2: learning rates (default 0.5, 1.0).
-        k1_min, k1_max (or k1_bounds=(lo, hi)): default 0 and 10·k1(0).
-        phi_min: default k1_max·dt (keeps the sampled layer's loop gain ≤ 1);
-        phi_max: default φ(0).
-        Plus every OSMC parameter; ``switching`` must be ``"sat"``.
+        psi1: learning rate ψ1 >= 0 of φ (eq. 25; default 0.5).
+        psi2: learning rate ψ2 >= 0 of k1 (eq. 26; default 1.0).
+        k1: k1(0) (default: the paper's, 2 and 0.2).
+        phi: φ(0) (default 0.5 and 1.0).
+        k1_min, k1_max: bounds of k1 in corrected mode (default 0 and
+            max(10·k1(0), 1)); or ``k1_bounds=(lo, hi)``.
+        phi_min: floor of φ (default k1_max·dt: keeps the sampled layer's loop
+            gain ≤ 1); phi_max: ceiling (default φ(0)).
+        lam, equivalent, known_disturbance: the SMC part (see :class:`SMC`);
+            ``switching`` must be ``"sat"`` (the default here).
+        Q, R, gain, discrete: the LQR part (see :class:`LQR`).
+
+    A parameter of another controller is a TypeError.
     """
 
     kind: ClassVar[str] = "oasmc"
+
+    def __init__(
+        self,
+        env: gym.Env | OasmcEnv,
+        *,
+        mode: str | None = None,
+        psi1: float | None = None,
+        psi2: float | None = None,
+        k1: float | None = None,
+        phi: float | None = None,
+        k1_min: float | None = None,
+        k1_max: float | None = None,
+        k1_bounds: tuple[float, float] | None = None,
+        phi_min: float | None = None,
+        phi_max: float | None = None,
+        lam: _Numbers = None,
+        switching: str | None = None,
+        equivalent: str | None = None,
+        known_disturbance: bool = False,
+        Q: _Numbers = None,  # noqa: N803
+        R: _Numbers = None,  # noqa: N803
+        gain: _Numbers = None,
+        discrete: bool = False,
+    ) -> None:
+        Controller.__init__(self, env, mode=mode, psi1=psi1, psi2=psi2, k1=k1, phi=phi, k1_min=k1_min, k1_max=k1_max,
+                         k1_bounds=k1_bounds, phi_min=phi_min, phi_max=phi_max, lam=lam, switching=switching,
+                         equivalent=equivalent, known_disturbance=known_disturbance, Q=Q, R=R, gain=gain,
+                         discrete=discrete)
 
 
 class ZeroInput(Controller):
@@ -354,10 +460,19 @@ class ZeroInput(Controller):
 
     The paper's pendulum is damped and stable at x = 0, so doing nothing already
     costs little; this baseline shows how much each controller actually adds.
-    Its diagnostics still carry the sliding variable s (default λ) for metrics.
+
+    Args:
+        env: an oasmc-gym env (wrapped or not).
+        lam: the sliding surface the diagnostics' ``s`` is measured on
+            (default: SMC's).
+
+    Any other parameter is a TypeError.
     """
 
     kind: ClassVar[str] = "zero"
+
+    def __init__(self, env: gym.Env | OasmcEnv, *, lam: _Numbers = None) -> None:
+        Controller.__init__(self, env, lam=lam)
 
 
 #: The env id each plant's policy files are made for.
