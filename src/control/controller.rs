@@ -305,7 +305,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         let cfg = env.config();
         let plant = cfg.nominal.clone();
         let dt = cfg.dt;
-        let is_cart = P::N_LAMBDA == 3;
+        let (default_k1, default_phi) = P::default_gains();
         let lam = params.lam.clone().unwrap_or_else(P::default_lambda);
         P::validate_lambda(&lam)?;
         let switching = params.switching.unwrap_or(match kind {
@@ -319,8 +319,8 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 "OASMC adapts k1 and phi through sat(s/phi) (eqs. 23-26): must be 'sat'",
             ));
         }
-        let k1 = non_negative("k1", params.k1.unwrap_or(if is_cart { 0.2 } else { 2.0 }))?;
-        let phi = positive("phi", params.phi.unwrap_or(if is_cart { 1.0 } else { 0.5 }))?;
+        let k1 = non_negative("k1", params.k1.unwrap_or(default_k1))?;
+        let phi = positive("phi", params.phi.unwrap_or(default_phi))?;
         let psi1 = non_negative("psi1", params.psi1.unwrap_or(0.5))?;
         let psi2 = non_negative("psi2", params.psi2.unwrap_or(1.0))?;
         let k1_min = non_negative("k1_min", params.k1_min.unwrap_or(0.0))?;
@@ -701,11 +701,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 // Pendulum: eqs. (38), (41); cart-pole: eqs. (49), (50) with c.
                 let c = self.paper_factor;
                 let phi_dot = -p.psi1 * k1 * c * ratio2;
-                let k1_dot = if P::N_LAMBDA == 1 {
-                    p.psi2 * sat(s, phi)
-                } else {
-                    p.psi2 * s * c * sat(s, phi)
-                };
+                let k1_dot = P::paper_k1_rate(p.psi2, s, phi, c);
                 let next = phi + self.dt * phi_dot;
                 if next <= 0.0 || !next.is_finite() {
                     st.phi = 0.0;

@@ -181,10 +181,26 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
     fn paper_adaptation_factor(&self) -> f64 {
         1.0
     }
+    /// The paper's initial sliding gain `k1(0)` and boundary layer `φ(0)`
+    /// for this plant (the controllers' defaults).
+    fn default_gains() -> (f64, f64);
+    /// `k̇1` of the adaptation law as the paper prints it (`paper` mode), at
+    /// `s` and `φ`, with learning rate `ψ2` and the factor `c` of
+    /// [`SlidingPlant::paper_adaptation_factor`].
+    fn paper_k1_rate(psi2: f64, s: f64, phi: f64, c: f64) -> f64;
 }
 
 impl SlidingPlant<2> for Pendulum {
     const N_LAMBDA: usize = 1;
+
+    fn default_gains() -> (f64, f64) {
+        (2.0, 0.5)
+    }
+
+    /// Eq. (41): `k̇1 = ψ2 sat(s/φ)` (without the factor `s` of the true gradient).
+    fn paper_k1_rate(psi2: f64, s: f64, phi: f64, _c: f64) -> f64 {
+        psi2 * sat(s, phi)
+    }
 
     fn default_lambda() -> Vec<f64> {
         // NOTES item 3: λ = 1 makes s(0) = 0 at the paper's x(0) = [−1, 1] (no
@@ -304,6 +320,15 @@ impl SlidingPlant<4> for CartPole {
     fn paper_adaptation_factor(&self) -> f64 {
         let (a1, a2, a3, a4) = self.upright_coefficients();
         a2 - a1 * a4 / a3
+    }
+
+    fn default_gains() -> (f64, f64) {
+        (0.2, 1.0)
+    }
+
+    /// Eq. (50): `k̇1 = ψ2 s c sat(s/φ)`.
+    fn paper_k1_rate(psi2: f64, s: f64, phi: f64, c: f64) -> f64 {
+        psi2 * s * c * sat(s, phi)
     }
 }
 
