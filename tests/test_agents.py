@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
 import json
 import pickle
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 from conftest import CARTPOLE, ENV_IDS, PENDULUM
 
-from oasmc_gym.agents import ALGORITHMS, shipped_agent
+from oasmc_gym.agents import ALGORITHMS, shipped_agent, shipped_agents
 from oasmc_gym.agents.policy_file import FORMAT, VERSION, load_policy_file, save_policy_file
 from oasmc_gym.control import SMC, LearnedPolicy
 from oasmc_gym.rollout import rollout
@@ -137,19 +138,34 @@ def test_without_vecnormalize_the_raw_observation_is_the_input(tmp_path):
     np.testing.assert_allclose(LearnedPolicy.from_file(env, path).predict(obs)[0], expected, rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize("env_id", ENV_IDS)
-def test_shipped_ppo_agents_equal_their_sb3_originals(env_id):
+def _converted_agents() -> list[Path]:
+    """Shipped agents whose training record says they were converted from an SB3 zip."""
+    return [p for p in shipped_agents() if "converted_from" in load_policy_file(p).metadata["training"]]
+
+
+@pytest.mark.parametrize("path", _converted_agents(), ids=lambda p: p.stem)
+def test_converted_shipped_agents_equal_their_sb3_originals(path):
+    """A shipped agent converted from an SB3 zip acts as that zip does (and its record names the right files)."""
     pytest.importorskip("torch")
     from oasmc_gym.bench.ppo import load_policy
 
-    original = load_policy(env_id)
-    env = gym.make(env_id)
-    converted = LearnedPolicy.from_env(env, algorithm="ppo")
-    assert converted.path == shipped_agent("ppo", env_id)
+    meta = load_policy_file(path).metadata
+    src = meta["training"]["converted_from"]
+    root = Path(__file__).resolve().parent.parent
+    model, stats = root / src["model"], root / src["vecnormalize"]
+    assert hashlib.sha256(model.read_bytes()).hexdigest() == src["model_sha256"]
+    assert hashlib.sha256(stats.read_bytes()).hexdigest() == src["vecnormalize_sha256"]
+    original = load_policy(meta["env_id"], model)
+    env = gym.make(meta["env_id"])
+    converted = LearnedPolicy.from_env(env, algorithm=meta["algorithm"])
+    assert converted.path == path == shipped_agent(meta["algorithm"], meta["env_id"])
     obs = _random_obs(env, N_OBS, seed=7)
     np.testing.assert_allclose(converted.predict(obs)[0], original.predict(obs)[0], rtol=0, atol=1e-5)
-    record = converted.metadata["training"]
-    assert record["converted_from"]["model"].endswith(f"{env_id}.zip")
+
+
+def test_every_env_has_a_shipped_ppo_agent():
+    for env_id in ENV_IDS:
+        assert load_policy_file(shipped_agent("ppo", env_id)).metadata["env_id"] == env_id
 
 
 def test_exporter_refuses_what_it_cannot_express(tmp_path):

@@ -6,8 +6,8 @@ import inspect
 
 import gymnasium as gym
 import pytest
-
 from conftest import CARTPOLE, PENDULUM
+
 from oasmc_gym.control import LQR, OASMC, OSMC, SMC, ZeroInput
 
 LQR_PARAMS = {"Q", "R", "gain", "discrete"}
