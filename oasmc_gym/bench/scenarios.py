@@ -23,9 +23,13 @@ A suite file holds a ``[suite]`` table and any number of ``[[scenario]]`` tables
     psi1 = 0.5
 
 A controller entry is a name from :data:`oasmc_gym.control.CONTROLLERS`
-(``zero``, ``lqr``, ``smc``, ``osmc``, ``oasmc``) or ``ppo``, optionally with a
-variant label after a colon, whose parameters live under
+(``zero``, ``lqr``, ``smc``, ``osmc``, ``oasmc``) or a learned agent's
+algorithm (``ppo``, ``sac``, ``td3``: :data:`oasmc_gym.agents.ALGORITHMS`),
+optionally with a variant label after a colon, whose parameters live under
 ``[scenario.params."<entry>"]`` (e.g. ``"oasmc:paper"`` with ``mode = "paper"``).
+A learned agent takes one parameter, ``path`` (a policy file); without it, the
+agent shipped for that algorithm and env is used, and a scenario naming an
+algorithm with no shipped agent for its env fails at load.
 ``sweep`` (optional) repeats the scenario over values of one key:
 ``sweep = { key = "dt", values = [0.001, 0.005, 0.02] }`` or an env keyword
 (``key = "env_kwargs.max_force"``), a keyword of the true plant only (model
@@ -62,6 +66,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from oasmc_gym.agents import ALGORITHMS
 from oasmc_gym.bench.metrics import DEFAULT_BANDS, SUCCESS_TOL
 from oasmc_gym.control import CONTROLLERS
 
@@ -95,7 +100,7 @@ SCENARIO_KEYS = {
 CLAIM_ROLES = ("lqr", "smc", "paper", "corrected")
 ENV_IDS = ("OasmcPendulum-v0", "OasmcCartPole-v0")
 #: Controller kinds that are learned agents (optional parameter ``path``).
-LEARNED_KINDS = ("ppo", "sac", "td3")
+LEARNED_KINDS: tuple[str, ...] = tuple(ALGORITHMS)
 
 
 class ScenarioError(ValueError):
@@ -480,6 +485,7 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
     Returns the scenario's warnings (a controller gain that cannot dominate the
     scenario's disturbance bound)."""
     from oasmc_gym.control import CONTROLLERS as ctrl_classes
+    from oasmc_gym.control import LearnedPolicy
 
     try:
         env = sc.make_env(sc.seeds[0])
@@ -496,9 +502,15 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
     for entry in sc.controllers:
         kind = sc.controller_kind(entry)
         if kind in LEARNED_KINDS:
-            extra = sorted(set(sc.params.get(entry, {})) - {"path"})
+            params = dict(sc.params.get(entry, {}))
+            extra = sorted(set(params) - {"path"})
             if extra:
                 raise _fail(source, f"{where}.params.{entry}.{extra[0]}", f"unknown key; {kind} takes only 'path'")
+            key = f"{where}.params.{entry}.path" if "path" in params else f"{where}.controllers"
+            try:
+                LearnedPolicy.from_env(env, params.get("path"), algorithm=kind)
+            except (TypeError, ValueError) as exc:
+                raise _fail(source, key, f"{entry}: {exc}") from None
             continue
         try:
             ctrl = ctrl_classes[kind].from_env(env, **dict(sc.params.get(entry, {})))
