@@ -147,20 +147,40 @@ def _gains(cell: Cell) -> dict[str, float]:
     return {"disturbance_bound": bound, "gain_limit": gain}
 
 
-def _in_training_box(sc: Scenario) -> float:
-    """1 if the scenario's initial state (or box) lies inside the env's default initial-state
-    box, the distribution the shipped agents were trained on; else 0."""
+def _default_box(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """The env class's default initial-state box (its ``init_low``/``init_high`` defaults)."""
     import inspect
 
     cls = type(sc.make_env().unwrapped)
     params = inspect.signature(cls.__init__).parameters
-    lo = np.asarray(params["init_low"].default, dtype=float)
-    hi = np.asarray(params["init_high"].default, dtype=float)
+    return (np.asarray(params["init_low"].default, dtype=float),
+            np.asarray(params["init_high"].default, dtype=float))
+
+
+def _training_box(sc: Scenario, entry: str) -> tuple[np.ndarray, np.ndarray]:
+    """The initial-state box a learned agent was trained on: the ``init_low``/``init_high``
+    of its training env as recorded in its policy file (``training.hyperparams.env``),
+    else the env's default box (the registered env's reset distribution)."""
+    lo, hi = _default_box(sc)
+    policy = _controller(sc, entry, sc.make_env(sc.seeds[0]))
+    meta: Any = getattr(policy, "metadata", {}) or {}
+    env_hp = ((meta.get("training") or {}).get("hyperparams") or {}).get("env") or {}
+    if "init_low" in env_hp and "init_high" in env_hp:
+        lo = np.asarray(env_hp["init_low"], dtype=float)
+        hi = np.asarray(env_hp["init_high"], dtype=float)
+    return lo, hi
+
+
+def _in_training_box(sc: Scenario, entry: str) -> float:
+    """1 if the scenario's initial state (or its whole start box) lies inside the box the
+    learned agent of ``entry`` was trained on; else 0."""
+    lo, hi = _training_box(sc, entry)
     if sc.state is not None:
         x_lo = x_hi = np.asarray(sc.state, dtype=float)
     else:
-        x_lo = np.asarray(sc.low if sc.low is not None else lo, dtype=float)
-        x_hi = np.asarray(sc.high if sc.high is not None else hi, dtype=float)
+        d_lo, d_hi = _default_box(sc)
+        x_lo = np.asarray(sc.env_kwargs.get("init_low", d_lo), dtype=float)
+        x_hi = np.asarray(sc.env_kwargs.get("init_high", d_hi), dtype=float)
     return float(bool(np.all(x_lo >= lo - 1e-12) and np.all(x_hi <= hi + 1e-12)))
 
 
@@ -191,8 +211,8 @@ def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
         **_adaptation(traj),
         **_gains(cell),
     }
-    if kind in LEARNED_KINDS:
-        row["start_in_training_box"] = _in_training_box(sc)
+    if sc.controller_kind(cell.controller) in LEARNED_KINDS:
+        row["start_in_training_box"] = _in_training_box(sc, cell.controller)
     trace = {k: np.asarray(traj[k]) for k in TRACE_KEYS} if keep_trace else None
     return CellResult(cell.key, row, trace)
 
