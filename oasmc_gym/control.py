@@ -135,7 +135,23 @@ def _floats(value: ArrayLike, name: str) -> list[float]:
 def _number(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond float64
+        raise ValueError(f"{name} = {value} is invalid: must be a finite number") from None
+
+
+#: The most adaptive states (envs) one controller holds.
+MAX_CONTROLLER_ENVS = 10_000_000
+
+
+def _count(value: Any, name: str, low: int, high: int) -> int:
+    """An integer in [low, high] (a TypeError or ValueError naming ``name`` otherwise)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if not low <= value <= high:
+        raise ValueError(f"{name} = {value} is invalid: must be an integer in [{low}, {high}]")
+    return int(value)
 
 
 class Controller:
@@ -226,8 +242,9 @@ class Controller:
         return (actions[0] if single else actions), state
 
     def reset(self, n_envs: int | None = None) -> None:
-        """Fresh adaptive states (k1(0), φ(0), clock 0) for ``n_envs`` envs."""
-        self._core.reset(n_envs)
+        """Fresh adaptive states (k1(0), φ(0), clock 0) for ``n_envs`` envs
+        (1 to 10⁷; default: as many as now)."""
+        self._core.reset(None if n_envs is None else _count(n_envs, "n_envs", 1, MAX_CONTROLLER_ENVS))
 
     def control(self, t: float, x: ArrayLike) -> float:
         """The raw law: command u in physical units (before saturation) at time t, state x.
@@ -247,7 +264,7 @@ class Controller:
 
     def diagnostics_of(self, i: int) -> dict[str, float]:
         """The last step of env ``i`` of the batch."""
-        return self._core.diagnostics(int(i))
+        return self._core.diagnostics(_count(i, "i", 0, MAX_CONTROLLER_ENVS))
 
     @property
     def adaptive_state(self) -> dict[str, NDArray[np.float64]]:

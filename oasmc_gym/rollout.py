@@ -12,7 +12,10 @@ import gymnasium as gym
 
 from oasmc_gym.control import Controller, _oasmc_env
 
-__all__ = ["Trajectory", "rollout", "time_limit"]
+__all__ = ["Trajectory", "rollout", "time_limit", "MAX_ROLLOUT_STEPS"]
+
+#: The most steps of one rollout (its arrays are allocated up front).
+MAX_ROLLOUT_STEPS = 10_000_000
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,10 @@ def rollout(
     Resets ``env`` (``env.reset(seed=seed, options={"state": state})``; a random
     initial state from the env's distribution when ``state`` is None) and the
     controller, then steps the env's core until it terminates or ``steps``
-    steps have passed (``None``: the env's time limit, see :func:`time_limit`).
+    steps have passed (``None``: the env's time limit, see :func:`time_limit`;
+    at most ``MAX_ROLLOUT_STEPS`` = 10⁷). A controller law or surface that is
+    not finite at a (finite, accepted) state raises a ValueError naming the
+    state, at the start state before anything runs.
     The trajectory equals stepping ``env`` from Python with
     ``controller.predict``, to the last bit. Wrappers are reset but not
     stepped (the core is driven directly).
@@ -88,12 +94,30 @@ def rollout(
     if steps is None:
         n = limit
     else:
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ValueError(f"steps must be an integer >= 1 or None, got {steps!r}")
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)):
+            raise TypeError(f"steps must be an integer in [1, {MAX_ROLLOUT_STEPS}] or None, got {steps!r}")
+        if not 1 <= steps <= MAX_ROLLOUT_STEPS:
+            raise ValueError(f"steps = {steps} is invalid: must be an integer in [1, {MAX_ROLLOUT_STEPS}] or None")
         n = int(steps)
+    if n > MAX_ROLLOUT_STEPS:  # a time limit beyond what one trajectory holds
+        raise ValueError(
+            f"steps = None means the env's time limit, {n} steps, more than a rollout holds "
+            f"({MAX_ROLLOUT_STEPS}): pass steps"
+        )
     options = None if state is None else {"state": state}
     env.reset(seed=seed, options=options)
     controller.reset(1)
+    # The surface at the start state: a state so large that it overflows is
+    # refused here (ValueError naming the state), not returned as inf.
+    controller.surface(core_env.t, core_env.state)
     out = controller._core.rollout(core_env._core, n)
+    bad = [k for k in ("s_true", "s", "u_cmd") if not np.isfinite(out[k]).all()]
+    if bad:
+        k = bad[0]
+        i = int(np.flatnonzero(~np.isfinite(out[k]))[0])
+        raise ValueError(
+            f"the rollout's {k}[{i}] = {out[k][i]} is not finite: the state x[{i}] = {out['x'][i].tolist()} "
+            "is too large for this controller"
+        )
     truncated = (not out["terminated"]) and out["steps"] >= limit
     return Trajectory(truncated=truncated, **out)

@@ -28,7 +28,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
         "oasmc_gym.sb3 needs stable-baselines3: pip install 'oasmc-gym[rl]'"
     ) from exc
 
-from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv
+from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv, check_num_envs
 
 __all__ = ["OasmcSB3VecEnv", "make_vec_env"]
 
@@ -38,12 +38,41 @@ _VECTOR = {
 }
 
 
+#: The largest float32: SB3 stores rewards, episode returns (``VecMonitor``)
+#: and advantages as float32.
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 class OasmcSB3VecEnv(VecEnv):
-    """SB3 ``VecEnv`` over an :class:`oasmc_gym.vector.OasmcVectorEnv` (SameStep autoreset)."""
+    """SB3 ``VecEnv`` over an :class:`oasmc_gym.vector.OasmcVectorEnv` (SameStep autoreset).
+
+    Rewards are float32, as SB3's buffers and ``VecMonitor`` store them. A
+    configuration whose reward bound does not fit float32 is refused with a
+    ValueError: the bound on one step's ``|reward|`` and, with a time limit,
+    on an episode's ``|return|`` (see ``OasmcEnv`` for the bound: the stage
+    cost with errors at the observation bounds and full input, plus the fall
+    penalty) must be at most 3.4e38. Large ``Q``, ``R`` or actuator limits
+    (``R = 1e100``, ``max_force = 1e38``) are therefore for the Gymnasium
+    envs, whose rewards are float64.
+    """
 
     def __init__(self, vec: OasmcVectorEnv) -> None:
+        if not isinstance(vec, OasmcVectorEnv):
+            raise TypeError(f"OasmcSB3VecEnv needs an oasmc_gym.vector.OasmcVectorEnv, got {type(vec).__name__}")
         if vec.metadata["autoreset_mode"] != gym.vector.AutoresetMode.SAME_STEP:
             raise ValueError("OasmcSB3VecEnv needs a vector env with autoreset_mode=SAME_STEP")
+        step_bound, episode_bound = vec._reward_bounds
+        if step_bound > _FLOAT32_MAX:
+            raise ValueError(
+                f"the reward of one step can reach {step_bound:.3e}, beyond float32 (SB3's reward dtype, max "
+                f"{_FLOAT32_MAX:.3e}): lower Q, R or the actuator limit, or use the Gymnasium env (float64 rewards)"
+            )
+        if episode_bound > _FLOAT32_MAX:
+            raise ValueError(
+                f"an episode's return can reach {episode_bound:.3e} over max_episode_steps = "
+                f"{vec._max_episode_steps}, beyond float32 (VecMonitor's and SB3's dtype, max {_FLOAT32_MAX:.3e}): "
+                "lower Q, R, the actuator limit or max_episode_steps"
+            )
         self.vec = vec
         self._actions: np.ndarray | None = None
         super().__init__(vec.num_envs, vec.single_observation_space, vec.single_action_space)
@@ -59,13 +88,27 @@ class OasmcSB3VecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = actions
+        """Checks ``actions`` (what ``step(actions)`` passes): real numbers, one per sub-env."""
+        n = self.num_envs
+        if (isinstance(actions, np.ndarray) and actions.dtype == np.bool_) or not _is_real_array(actions):
+            raise TypeError(
+                f"OasmcSB3VecEnv.step(actions): actions must be an array of n_envs={n} real numbers "
+                f"(shape ({n}, 1) or ({n},)), got {type(actions).__name__}"
+            )
+        arr = np.asarray(actions, dtype=np.float64)
+        if arr.size != n or arr.ndim > 2 or (arr.ndim == 2 and arr.shape[1] != 1):
+            raise ValueError(
+                f"OasmcSB3VecEnv.step(actions): actions must have shape ({n}, 1) or ({n},), got {arr.shape}"
+            )
+        self._actions = arr.reshape(n, 1)
 
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:
-            raise RuntimeError("step_wait() called without step_async()")
-        obs, rew, term, trunc, info = self.vec.step(np.asarray(self._actions).reshape(self.num_envs, -1))
-        self._actions = None
+            raise RuntimeError(
+                "OasmcSB3VecEnv.step_wait() needs actions: call venv.step(actions), or step_async(actions) first"
+            )
+        actions, self._actions = self._actions, None
+        obs, rew, term, trunc, info = self.vec.step(actions)
         dones = term | trunc
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for i in np.flatnonzero(dones):
@@ -93,6 +136,14 @@ class OasmcSB3VecEnv(VecEnv):
         return [False for _ in self._get_indices(indices)]
 
 
+def _is_real_array(value: Any) -> bool:
+    try:
+        arr = np.asarray(value)
+    except Exception:  # ragged lists etc.
+        return False
+    return arr.dtype.kind in "iuf"
+
+
 def make_vec_env(
     env_id: str,
     n_envs: int = 1,
@@ -114,6 +165,7 @@ def make_vec_env(
     key = env_id.split(":", 1)[1] if env_id.startswith("oasmc_gym:") else env_id
     if key not in _VECTOR:
         raise ValueError(f"unknown env id {env_id!r}: expected one of {sorted(_VECTOR)}")
+    n_envs = check_num_envs(n_envs, "n_envs")  # before anything is allocated
     vec = _VECTOR[key](
         n_envs,
         autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,

@@ -11,6 +11,7 @@ modify them in place.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -23,11 +24,47 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from oasmc_gym import _core
-from oasmc_gym.envs.base import OasmcEnv, _check_seed
+from oasmc_gym.envs.base import MAX_STEPS, OasmcEnv, _check_seed
 from oasmc_gym.envs.cartpole import OasmcCartPoleEnv
 from oasmc_gym.envs.pendulum import OasmcPendulumEnv
 
-__all__ = ["OasmcVectorEnv", "OasmcPendulumVectorEnv", "OasmcCartPoleVectorEnv", "rust_seed"]
+__all__ = ["OasmcVectorEnv", "OasmcPendulumVectorEnv", "OasmcCartPoleVectorEnv", "rust_seed", "MAX_NUM_ENVS"]
+
+
+#: The most sub-envs of one vector env (``num_envs``, SB3's ``n_envs``).
+MAX_NUM_ENVS = 2**20
+#: The most worker threads of one vector env.
+MAX_THREADS = 1024
+#: What one sub-env costs while a vector env is built (bytes): a single env
+#: (its Python object and its Rust core) per sub-env, about 4.5 KiB measured
+#: on CPython 3.11 for both plants, with headroom.
+BYTES_PER_SUB_ENV = 8192
+
+
+def _physical_memory() -> int | None:
+    """The machine's physical memory in bytes, where the OS reports it."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def check_num_envs(value: Any, name: str) -> int:
+    """``value`` as a sub-env count, checked before anything is allocated: an
+    integer in [1, MAX_NUM_ENVS] whose estimated memory (``BYTES_PER_SUB_ENV``
+    each) is at most half the machine's physical memory."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer in [1, {MAX_NUM_ENVS}], got {value!r}")
+    if not 1 <= value <= MAX_NUM_ENVS:
+        raise ValueError(f"{name} = {value} is invalid: must be an integer in [1, {MAX_NUM_ENVS}]")
+    n = int(value)
+    memory = _physical_memory()
+    if memory is not None and n * BYTES_PER_SUB_ENV > memory // 2:
+        raise ValueError(
+            f"{name} = {n} is invalid: its sub-envs need about {n * BYTES_PER_SUB_ENV / 2**30:.1f} GiB, "
+            f"more than half of this machine's {memory / 2**30:.1f} GiB of memory"
+        )
+    return n
 
 
 def rust_seed(seed: int) -> int:
@@ -40,16 +77,19 @@ class OasmcVectorEnv(VectorEnv):
     """A batch of oasmc-gym environments in one Rust object.
 
     Args:
-        num_envs: number of sub-envs (>= 1).
+        num_envs: number of sub-envs, in [1, 2²⁰]; checked before anything is
+            allocated, together with an estimate of the memory they need
+            (8 KiB each while they are built), which must stay below half of
+            the machine's physical memory.
         autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
             ``DISABLED`` (then reset finished sub-envs with
             ``reset(options={"reset_mask": mask})``).
-        max_episode_steps: truncation limit in steps (default: the id's);
+        max_episode_steps: truncation limit in steps, at most 10¹⁵ (default: the id's);
             ``-1`` for none. Like ``gymnasium.make(..., max_episode_steps=...)``
             it does not change the fall penalty's horizon: pass
             ``horizon_steps`` too when you shorten episodes, so that sub-envs
             stay equal to single envs made with the same keyword arguments.
-        num_threads: worker threads for ``step`` (default 1). Threads pay off
+        num_threads: worker threads for ``step``, in [1, 1024] (default 1). Threads pay off
             only for large batches: see ``benchmarks/throughput.py``.
         per_env_kwargs: optional list of ``num_envs`` dicts overriding the
             keyword arguments per sub-env (a different mass, disturbance phase,
@@ -74,9 +114,7 @@ class OasmcVectorEnv(VectorEnv):
         render_mode: str | None = None,
         **kwargs: Any,
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        num_envs = int(num_envs)
+        num_envs = check_num_envs(num_envs, "num_envs")
         try:
             mode = AutoresetMode(autoreset_mode)
         except ValueError:
@@ -87,13 +125,17 @@ class OasmcVectorEnv(VectorEnv):
             max_episode_steps = self.env_cls.default_max_episode_steps
         if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, (int, np.integer)):
             raise TypeError(f"max_episode_steps must be an integer >= 1 or -1, got {max_episode_steps!r}")
-        if max_episode_steps == 0 or max_episode_steps < -1:
-            raise ValueError(f"max_episode_steps must be >= 1 or -1 (no limit), got {max_episode_steps}")
+        if max_episode_steps == 0 or not -1 <= max_episode_steps <= MAX_STEPS:
+            raise ValueError(
+                f"max_episode_steps = {max_episode_steps} is invalid: must be in [1, {MAX_STEPS}] or -1 (no limit)"
+            )
         limit = None if max_episode_steps == -1 else int(max_episode_steps)
-        if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)) or num_threads < 1:
-            raise ValueError(f"num_threads must be an integer >= 1, got {num_threads!r}")
+        if isinstance(num_threads, bool) or not isinstance(num_threads, (int, np.integer)):
+            raise ValueError(f"num_threads must be an integer in [1, {MAX_THREADS}], got {num_threads!r}")
+        if not 1 <= num_threads <= MAX_THREADS:
+            raise ValueError(f"num_threads = {num_threads} is invalid: must be an integer in [1, {MAX_THREADS}]")
         if per_env_kwargs is not None:
-            if isinstance(per_env_kwargs, Mapping) or len(per_env_kwargs) != num_envs:
+            if isinstance(per_env_kwargs, Mapping) or not isinstance(per_env_kwargs, Sequence) or len(per_env_kwargs) != num_envs:
                 raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'")
@@ -114,6 +156,11 @@ class OasmcVectorEnv(VectorEnv):
             num_threads=int(num_threads),
         )
         self._template = first
+        self._max_episode_steps = limit
+        # Bounds on |reward| of a step and |return| of an episode over the
+        # sub-envs (for the SB3 VecEnv, whose rewards are float32).
+        bounds = [e._reward_bound(limit) for e in (envs if per_env_kwargs is not None else envs[:1])]
+        self._reward_bounds = (max(b[0] for b in bounds), max(b[1] for b in bounds))
         self.num_envs = num_envs
         self.render_mode = render_mode
         self.single_observation_space = first.observation_space
@@ -229,6 +276,10 @@ class OasmcVectorEnv(VectorEnv):
 
     def true_params(self, i: int) -> dict[str, float]:
         """The true plant parameters of sub-env ``i``'s current episode."""
+        if isinstance(i, bool) or not isinstance(i, (int, np.integer)):
+            raise TypeError(f"i must be an integer, got {type(i).__name__}")
+        if not 0 <= i < self.num_envs:
+            raise ValueError(f"i = {i} is invalid: must be a sub-env index in [0, {self.num_envs - 1}]")
         return self._batch.true_params(int(i))
 
     @property

@@ -65,6 +65,17 @@ pub enum DisturbanceSpec {
     },
 }
 
+/// The largest disturbance scale: the sum over the terms of each term's
+/// amplitude (sine, step, impulse), `|value|` (constant) or `std` (noise)
+/// must stay at or below it, as must each term's own. It equals the largest
+/// actuator limit: `d` enters the dynamics as an input does. With it, `d(t)`
+/// and every noise sample are finite: a standard normal variate of the
+/// sampler is below 40 in magnitude, and an Ornstein–Uhlenbeck sample is at
+/// most `std · 40 · (1 + √((1 + a)/(1 − a)))` with `a = e^{−dt/τ}`, where
+/// `1 − a >= 2⁻⁵³` whenever `a < 1` (and `a = 1` holds the first sample), so
+/// below `std · 6e9`.
+pub const MAX_DISTURBANCE: f64 = 1e38;
+
 /// The kind names [`DisturbanceSpec::from_params`] accepts.
 pub const DISTURBANCE_KINDS: &[&str] = &["sine", "constant", "step", "impulse", "white_noise", "ou"];
 
@@ -150,7 +161,29 @@ impl DisturbanceSpec {
                 allowed: format!("kind, {}", keys.join(", ")),
             });
         }
+        let (key, scale) = spec.scale();
+        if scale > MAX_DISTURBANCE {
+            return Err(Error::param(
+                format!("{label}.{key}"),
+                format!("{scale:e}"),
+                format!("must be at most {MAX_DISTURBANCE:e} in magnitude"),
+            ));
+        }
         Ok(spec)
+    }
+
+    /// The parameter that scales the term and its magnitude: the amplitude
+    /// (`|value|` of a constant) or the noise's `std`.
+    fn scale(&self) -> (&'static str, f64) {
+        match *self {
+            DisturbanceSpec::Sine { amplitude, .. }
+            | DisturbanceSpec::Step { amplitude, .. }
+            | DisturbanceSpec::Impulse { amplitude, .. } => ("amplitude", amplitude.abs()),
+            DisturbanceSpec::Constant { value } => ("value", value.abs()),
+            DisturbanceSpec::WhiteNoise { std } | DisturbanceSpec::OrnsteinUhlenbeck { std, .. } => {
+                ("std", std)
+            }
+        }
     }
 
     /// The kind name.
@@ -252,6 +285,21 @@ impl DisturbanceSpec {
             }
         }
     }
+}
+
+/// Checks that the terms' scales (amplitudes, `|value|`s, `std`s) sum to at
+/// most [`MAX_DISTURBANCE`] (each term is checked on its own by
+/// [`DisturbanceSpec::validate`]), so that their sum `d(t)` stays finite.
+pub fn check_total(specs: &[DisturbanceSpec]) -> Result<()> {
+    let total: f64 = specs.iter().map(|s| s.scale().1).sum();
+    if total > MAX_DISTURBANCE {
+        return Err(Error::param(
+            "disturbance",
+            format!("terms whose amplitudes and stds sum to {total:e}"),
+            format!("the sum must be at most {MAX_DISTURBANCE:e}"),
+        ));
+    }
+    Ok(())
 }
 
 /// A sum of disturbance terms with the held values of its random terms.
@@ -401,6 +449,49 @@ mod tests {
 
     fn kv(pairs: &[(&str, f64)]) -> Vec<(String, f64)> {
         pairs.iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    }
+
+    #[test]
+    fn scales_are_bounded_alone_and_summed() {
+        let c = |v: f64| DisturbanceSpec::from_params("constant", &kv(&[("value", v)]), "d");
+        assert!(c(-MAX_DISTURBANCE).is_ok());
+        let err = c(1.0000001e38).unwrap_err().to_string();
+        assert!(err.starts_with("d.value = 1.0000001e38 is invalid"), "{err}");
+        let ou = DisturbanceSpec::from_params("ou", &kv(&[("std", 1e308)]), "d").unwrap_err();
+        assert!(ou.to_string().starts_with("d.std = 1e308"), "{ou}");
+        let s = DisturbanceSpec::from_params("sine", &kv(&[("amplitude", 1e39)]), "d").unwrap_err();
+        assert!(s.to_string().starts_with("d.amplitude"), "{s}");
+        // Each term within the bound, their sum beyond it.
+        let two = vec![c(1e38).unwrap(), c(-1e38).unwrap()];
+        assert!(check_total(&two[..1]).is_ok());
+        let err = check_total(&two).unwrap_err().to_string();
+        assert!(
+            err.starts_with("disturbance = terms whose amplitudes and stds sum to 2e38"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn the_largest_accepted_noise_stays_finite() {
+        // std at the bound, a correlation time that makes a = e^{-dt/τ} the
+        // largest double below 1 (the worst case of the OU recursion).
+        let specs = vec![
+            DisturbanceSpec::OrnsteinUhlenbeck {
+                std: MAX_DISTURBANCE / 2.0,
+                tau: 1e-3 / 1.2e-16,
+            },
+            DisturbanceSpec::WhiteNoise {
+                std: MAX_DISTURBANCE / 2.0,
+            },
+        ];
+        check_total(&specs).unwrap();
+        let mut d = Disturbance::new(specs);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        d.reset(&mut rng);
+        for _ in 0..10_000 {
+            d.advance(&mut rng, 1e-3);
+            assert!(d.eval(0.0).is_finite());
+        }
     }
 
     #[test]

@@ -423,10 +423,12 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
         for (i, d) in self.disturbance.iter().enumerate() {
             d.validate(&format!("disturbance[{i}]"))?;
         }
+        crate::disturbance::check_total(&self.disturbance)?;
         for (i, r) in self.reference.iter().enumerate() {
             // (its parameters and its coordinate, a position index)
             r.validate(&format!("reference[{i}]"), P::POSITION_INDICES)?;
         }
+        reference::check_total(&self.reference)?;
         Ok(())
     }
 }

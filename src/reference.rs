@@ -48,6 +48,14 @@ pub struct ReferenceSpec {
     pub coordinate: usize,
 }
 
+/// The largest reference magnitude: for each term, `|value|`, `|offset| +
+/// |amplitude|` and, for a sine, `|amplitude·frequency|` and
+/// `|amplitude·frequency²|` (the peaks of `r`, `ṙ`, `r̈`), summed over the
+/// terms, must stay at or below it. It equals the largest limit of the
+/// state (observations are float32), so `x_d`, `ẋ_d` and the tracking error
+/// of any finite state are finite.
+pub const MAX_REFERENCE: f64 = 1e38;
+
 /// The kind names [`ReferenceSpec::from_params`] accepts.
 pub const REFERENCE_KINDS: &[&str] = &["constant", "sine", "step"];
 
@@ -127,10 +135,51 @@ impl ReferenceSpec {
                 format!("must be a position index of the state: one of {}", allowed()),
             ));
         }
-        Ok(ReferenceSpec {
+        let spec = ReferenceSpec {
             shape,
             coordinate: c as usize,
-        })
+        };
+        for (key, what, v) in spec.peaks() {
+            if v.is_nan() || v > MAX_REFERENCE {
+                return Err(Error::param(
+                    format!("{label}.{key}"),
+                    format!("{:e}", params.iter().find(|(k, _)| k == key).map_or(0.0, |p| p.1)),
+                    format!("{what} = {v:e} must be at most {MAX_REFERENCE:e}"),
+                ));
+            }
+        }
+        Ok(spec)
+    }
+
+    /// Bounds on `|r|`, `|ṙ|`, `|r̈|` over all times, named by what they
+    /// bound (computed as `signal` computes them, so that an overflow there
+    /// shows here as inf).
+    fn peaks(&self) -> [(&'static str, &'static str, f64); 3] {
+        match self.shape {
+            ReferenceShape::Constant { value } => [
+                ("value", "|value|", value.abs()),
+                ("value", "|ṙ|", 0.0),
+                ("value", "|r̈|", 0.0),
+            ],
+            ReferenceShape::Sine {
+                amplitude,
+                frequency,
+                offset,
+                ..
+            } => {
+                let (a, f) = (amplitude.abs(), frequency.abs());
+                [
+                    ("amplitude", "|offset| + |amplitude|", offset.abs() + a),
+                    ("frequency", "|amplitude·frequency|", a * f),
+                    ("frequency", "|amplitude·frequency²|", a * f * f),
+                ]
+            }
+            ReferenceShape::Step { amplitude, .. } => [
+                ("amplitude", "|amplitude|", amplitude.abs()),
+                ("amplitude", "|ṙ|", 0.0),
+                ("amplitude", "|r̈|", 0.0),
+            ],
+        }
     }
 
     /// The kind name.
@@ -197,6 +246,23 @@ impl ReferenceSpec {
     }
 }
 
+/// Checks that the terms' peaks of `r`, `ṙ` and `r̈` (see [`MAX_REFERENCE`])
+/// sum to at most `MAX_REFERENCE` (each term is checked on its own by
+/// [`ReferenceSpec::validate`]), so that their sums stay finite.
+pub fn check_total(specs: &[ReferenceSpec]) -> Result<()> {
+    for k in 0..3 {
+        let total: f64 = specs.iter().map(|s| s.peaks()[k].2).sum();
+        if total.is_nan() || total > MAX_REFERENCE {
+            return Err(Error::param(
+                "reference",
+                format!("terms whose peaks of {} sum to {total:e}", ["r", "ṙ", "r̈"][k]),
+                format!("the sum must be at most {MAX_REFERENCE:e}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// `x_d(t)` and `ẋ_d(t)` from a sum of reference terms (zero when there are none).
 pub fn evaluate<const N: usize>(specs: &[ReferenceSpec], t: f64) -> (SVector<f64, N>, SVector<f64, N>) {
     let mut x = SVector::<f64, N>::zeros();
@@ -237,6 +303,38 @@ mod tests {
         assert!((x[3] - 1.0 * 0.6f64.cos()).abs() < 1e-15);
         assert_eq!(xd[2], x[3]);
         assert!((xd[3] + 2.0 * 0.6f64.sin()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn peaks_of_r_and_its_derivatives_are_bounded() {
+        let sine = |a: f64, f: f64| {
+            ReferenceSpec::from_params(
+                "sine",
+                &kv(&[("amplitude", a), ("frequency", f)]),
+                "reference",
+                &[0],
+            )
+        };
+        // The issue's case: r̈ = a·f² overflows to inf.
+        let err = sine(1e160, 1e160).unwrap_err().to_string();
+        assert!(err.starts_with("reference.amplitude = 1e160 is invalid"), "{err}");
+        let err = sine(1e20, 1e10).unwrap_err().to_string();
+        assert!(
+            err.starts_with("reference.frequency = 1e10 is invalid: |amplitude·frequency²| = 1e40"),
+            "{err}"
+        );
+        assert!(sine(1e18, 1e10).is_ok());
+        // a = 0 makes every derivative 0, however large f (no 0·inf).
+        let zero = sine(0.0, 1e300).unwrap();
+        let (x, xd) = evaluate::<2>(&[zero], 1.0);
+        assert!(x.iter().chain(xd.iter()).all(|v| v.is_finite()));
+        let c = |v: f64| ReferenceSpec::from_params("constant", &kv(&[("value", v)]), "r", &[0]).unwrap();
+        assert!(check_total(&[c(1e38)]).is_ok());
+        let err = check_total(&[c(1e38), c(1e38)]).unwrap_err().to_string();
+        assert!(
+            err.starts_with("reference = terms whose peaks of r sum to 2e38"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, SupportsFloat
 
@@ -123,11 +124,13 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         elif isinstance(fall_penalty, bool) or not isinstance(fall_penalty, (int, float, np.floating, np.integer)):
             raise TypeError(f"fall_penalty must be 'auto' or a number >= 0, got {type(fall_penalty).__name__}")
         else:
-            penalty = float(fall_penalty)
+            penalty = _real("fall_penalty", fall_penalty, finite=False)  # its range: the core's
         if horizon_steps is None:
             horizon_steps = self.default_max_episode_steps
-        if isinstance(horizon_steps, bool) or not isinstance(horizon_steps, (int, np.integer)) or horizon_steps < 0:
-            raise ValueError(f"horizon_steps must be an integer >= 0, got {horizon_steps!r}")
+        if isinstance(horizon_steps, bool) or not isinstance(horizon_steps, (int, np.integer)):
+            raise TypeError(f"horizon_steps must be an integer in [0, {MAX_STEPS}], got {horizon_steps!r}")
+        if not 0 <= horizon_steps <= MAX_STEPS:
+            raise ValueError(f"horizon_steps = {horizon_steps} is invalid: must be an integer in [0, {MAX_STEPS}]")
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)):
             raise TypeError(f"substeps must be an integer >= 1, got {substeps!r}")
         if not 1 <= substeps <= MAX_SUBSTEPS:
@@ -144,12 +147,9 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         kwargs: dict[str, Any] = {}
         if model is not None:
             kwargs["model"] = model
-        for name, value in params.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
         self._core = EnvCore(
             self.plant,
-            params={k: float(v) for k, v in params.items()},
+            params={k: _real(k, v, finite=False) for k, v in params.items()},  # ranges: the core's
             dt=dt,
             substeps=int(substeps),
             integrator=integrator,
@@ -174,6 +174,28 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.metadata = {**type(self).metadata, "render_fps": max(1, round(1.0 / self._core.dt))}
         self._core_seeded = False
+        self._fall_penalty = penalty
+        self._obs_high = _as_vector(obs_high, n, "obs_high")
+
+    def _reward_bound(self, max_episode_steps: int | None) -> tuple[float, float]:
+        """Bounds on ``|reward|`` of one step and on ``|return|`` of an episode
+        of at most ``max_episode_steps`` steps (``None``: no limit, inf).
+
+        The stage cost's error is clipped to the observation bounds ``h`` and
+        the input to ``max_input``, so a step costs at most
+        ``dt · (Σ|Q_ij| h_i h_j + R·max_input²)`` plus the fall penalty (the
+        same rate held over the remaining horizon, or the constant penalty).
+        Every term is below 1e300 (the core's limits on Q, R, the input and
+        the observation bounds), so the bound itself is finite."""
+        h = np.asarray(self._obs_high)
+        rate = float(np.abs(self._core.Q) @ h @ h) + self._core.R * self._core.max_input**2
+        step = rate * self._core.dt
+        if self._fall_penalty is None:
+            penalty = step * self._core.horizon_steps
+        else:
+            penalty = self._fall_penalty
+        episode = math.inf if max_episode_steps is None else step * max_episode_steps + penalty
+        return step + penalty, episode
 
     state_names_default: ClassVar[tuple[str, ...]]
 
@@ -193,6 +215,8 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 uniform initial-state box (numbers or arrays).
         """
         _check_seed(seed)
+        if seed is not None:
+            seed = int(seed)  # numpy integers too (Gymnasium's own check wants a Python int)
         super().reset(seed=seed)
         if seed is not None or not self._core_seeded:
             # The core's RNG (ChaCha8) is seeded from the Gymnasium generator, so
@@ -369,6 +393,10 @@ MAX_LIMIT = 1.0e38
 #: Most physics steps per control period (the core checks it too; checking here
 #: first turns a huge Python int into a ValueError instead of an OverflowError).
 MAX_SUBSTEPS = 100_000
+#: The largest step count of a horizon or time limit (``horizon_steps``,
+#: ``max_episode_steps``, a rollout's ``steps``): 10¹⁵ < 2⁵³, so step counts
+#: and times ``k·dt`` stay exact in float64.
+MAX_STEPS = 10**15
 
 
 def positive_limit(name: str, value: SupportsFloat) -> float:
@@ -389,10 +417,18 @@ def _check_seed(seed: Any) -> None:
         raise ValueError(f"seed = {seed} is invalid: must be an integer >= 0")
 
 
-def _real(name: str, value: SupportsFloat) -> float:
+def _real(name: str, value: SupportsFloat, *, finite: bool = True) -> float:
+    """``value`` as a float: a TypeError for non-numbers, a ValueError for an
+    int beyond float64 and (``finite``) for nan or ±inf."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
-    v = float(value)
-    if not math.isfinite(v):
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond float64's range
+        raise ValueError(
+            f"{name} = an integer of {int(value).bit_length()} bits is invalid: must be a finite number "
+            f"(at most {sys.float_info.max:.4g})"
+        ) from None
+    if finite and not math.isfinite(v):
         raise ValueError(f"{name} = {v} is invalid: must be a finite number")
     return v

@@ -565,8 +565,27 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         self.control(st, t, x)
     }
 
+    /// `Ok(u)` when the law `u` computed at `(t, x)` is finite, else an error
+    /// naming the state (`what` says where it came from, e.g. `observation[3]`):
+    /// a law that overflows is refused rather than sent as an action.
+    pub fn finite_law(&self, u: f64, what: &str, t: f64, x: &SVector<f64, N>) -> Result<f64> {
+        if u.is_finite() {
+            Ok(u)
+        } else {
+            Err(Error::param(
+                what,
+                format!("{:?} at t = {t}", x.as_slice()),
+                format!(
+                    "gives a non-finite control law (u = {u}): the state is too large for this \
+                     controller's parameters and nominal model"
+                ),
+            ))
+        }
+    }
+
     /// The normalized action for the env: `clip(u / max_input, −1, 1)` as `f32`
-    /// (the action space's dtype).
+    /// (the action space's dtype). A non-finite `u` maps to 0: callers that
+    /// take `u` from a user's state refuse it first ([`Controller::finite_law`]).
     #[inline]
     pub fn action(&self, u: f64) -> f32 {
         if u.is_finite() {

@@ -137,11 +137,23 @@ fn predict_rows<P: SlidingPlant<N>, const N: usize>(
     states: &mut [ControllerState],
     obs: &[f64],
     out: &mut [f32],
-) {
-    for ((st, row), o) in states.iter_mut().zip(obs.chunks_exact(N)).zip(out.iter_mut()) {
+) -> crate::error::Result<()> {
+    // The states advance only when every row's law is finite, so that a
+    // refused call leaves the controller as it was.
+    let mut next = states.to_vec();
+    for (i, ((st, row), o)) in next
+        .iter_mut()
+        .zip(obs.chunks_exact(N))
+        .zip(out.iter_mut())
+        .enumerate()
+    {
         let x = SVector::<f64, N>::from_column_slice(row);
-        *o = c.action(c.control_step(st, &x));
+        let t = st.steps as f64 * c.dt();
+        let u = c.finite_law(c.control_step(st, &x), &format!("observation[{i}]"), t, &x)?;
+        *o = c.action(u);
     }
+    states.copy_from_slice(&next);
+    Ok(())
 }
 
 #[pymethods]
@@ -365,7 +377,7 @@ impl PyControllerCore {
         py.detach(|| match inner {
             AnyCtrl::Pendulum(c) => predict_rows(c, states, flat, &mut out),
             AnyCtrl::CartPole(c) => predict_rows(c, states, flat, &mut out),
-        });
+        })?;
         Array2::from_shape_vec((n, 1), out)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
@@ -379,27 +391,51 @@ impl PyControllerCore {
             self.reset(Some(1))?;
         }
         let st = &mut self.states[0];
-        match &self.inner {
+        // On a copy of the state: a refused law leaves the controller as it was.
+        let mut next = *st;
+        let u = match &self.inner {
             AnyCtrl::Pendulum(c) => {
                 let x = vec_n::<2>(&x, "x")?;
                 check_finite(&x)?;
-                Ok(c.control(st, t, &x))
+                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
             }
             AnyCtrl::CartPole(c) => {
                 let x = vec_n::<4>(&x, "x")?;
                 check_finite(&x)?;
-                Ok(c.control(st, t, &x))
+                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
             }
-        }
+        };
+        *st = next;
+        Ok(u)
     }
 
     /// The sliding variable s at `(t, x)` (for any controller: the common surface).
     fn surface(&self, t: f64, x: Vec<f64>) -> PyResult<f64> {
         crate::error::finite("t", t)?;
-        match &self.inner {
-            AnyCtrl::Pendulum(c) => Ok(c.surface(t, &vec_n::<2>(&x, "x")?)),
-            AnyCtrl::CartPole(c) => Ok(c.surface(t, &vec_n::<4>(&x, "x")?)),
+        let (s, x) = match &self.inner {
+            AnyCtrl::Pendulum(c) => {
+                let x = vec_n::<2>(&x, "x")?;
+                check_finite(&x)?;
+                (c.surface(t, &x), x.as_slice().to_vec())
+            }
+            AnyCtrl::CartPole(c) => {
+                let x = vec_n::<4>(&x, "x")?;
+                check_finite(&x)?;
+                (c.surface(t, &x), x.as_slice().to_vec())
+            }
+        };
+        if !s.is_finite() {
+            return Err(Error::param(
+                "x",
+                format!("{x:?} at t = {t}"),
+                format!(
+                    "gives a non-finite sliding variable (s = {s}): the state, or the nominal model and lam \
+                     of this surface, are too large"
+                ),
+            )
+            .into());
         }
+        Ok(s)
     }
 
     /// The last step's diagnostics of env `i`: s, u_eq, u_sw, u_lqr, u, k1, phi,
