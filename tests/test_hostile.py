@@ -597,3 +597,18 @@ def test_gymnasium_env_checker_after_a_failed_first_reset(env_id):
         env.reset(seed=-1)
     env.reset(seed=0)
     assert np.all(np.isfinite(env.step(env.action_space.sample())[0]))
+    # With the checker, a refused first step or later reset leaves the env usable.
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    if env_id.startswith("Oasmc"):
+        with pytest.raises(ValueError, match="action"):
+            env.step(np.array([np.nan]))
+    with pytest.raises(Exception):  # noqa: B017
+        env.reset(seed=-1)
+    for _ in range(2):
+        assert np.all(np.isfinite(env.step(env.action_space.sample())[0]))
+    vec = gym.make_vec("OasmcCartPole-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    with pytest.raises(ValueError, match="seed"):
+        vec.reset(seed=-1)
+    vec.reset(seed=0)
+    assert np.all(np.isfinite(vec.step(np.zeros((2, 1)))[1]))

@@ -124,7 +124,7 @@ class OasmcCartPoleEnv(OasmcEnv):
       or 4×4 PSD), `R`, `init_low`, `init_high`, `fall_penalty`, `horizon_steps`,
       `obs_noise_std` (measurement noise, a number or 4 standard deviations in
       [x, ẋ, θ, θ̇] order): as for `OasmcPendulum-v0`.
-    * `max_force` (N, > 0), `x_threshold` (m), `theta_threshold` (rad),
+    * `max_force` (N, in (0, 1e38]), `x_threshold` (m), `theta_threshold` (rad),
       `max_speed` (limit on |ẋ| and |θ̇|).
 
     ## Version History

@@ -96,15 +96,19 @@ class OasmcPendulumEnv(OasmcEnv):
       `sine` (amplitude, frequency [rad/s], phase), `constant` (value),
       `step` (amplitude, time), `impulse` (amplitude, time, duration),
       `white_noise` (std), `ou` (std, tau). Random kinds draw from the seeded RNG.
+      Each term's scale (amplitude, |value| or std) and their sum over the
+      terms are at most 1e38, so that `d(t)` and its noise stay finite.
     * `reference`: `None` (regulation to 0), or spec dicts `constant` (value),
       `sine` (amplitude, frequency, phase, offset), `step` (amplitude, time)
-      driving θ (its rate follows).
+      driving θ (its rate follows). The peaks of the reference and of its first
+      two derivatives (`|offset| + |amplitude|`, `|amplitude·frequency|`,
+      `|amplitude·frequency²|`), summed over the terms, are at most 1e38.
     * `param_ranges`: e.g. `{"m": (0.8, 1.2)}`: the true plant's parameters drawn
       uniformly per episode; `env.unwrapped.nominal_params` stays nominal.
-    * `max_torque` (> 0), `Q` (number, diagonal or 2×2 PSD), `R` (> 0),
+    * `max_torque` (in (0, 1e38]), `Q` (number, diagonal or 2×2 PSD, |Q_ij| ≤ 1e100), `R` (in (0, 1e100]),
       `max_speed` (rad/s), `init_low` / `init_high`.
     * `fall_penalty`: `"auto"` (remaining-horizon penalty, see the README) or a number ≥ 0;
-      `horizon_steps`: the horizon for `"auto"` (default: the registered time limit).
+      `horizon_steps`: the horizon for `"auto"`, in [0, 10¹⁵] (default: the registered time limit).
     * `obs_noise_std`: measurement noise, a number or one standard deviation per
       observed coordinate (≥ 0, at most the observation bound; default 0, exact).
       Each reset and step draws a fresh, independent zero-mean Gaussian sample from
