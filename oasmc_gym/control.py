@@ -129,6 +129,8 @@ def _floats(value: ArrayLike, name: str) -> list[float]:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a number or an array of numbers, got {type(value).__name__}") from None
+    except OverflowError:  # an int beyond float64
+        raise ValueError(f"{name} holds an integer too large for float64: values must be finite numbers") from None
     return [float(v) for v in arr.reshape(-1)]
 
 
@@ -221,7 +223,10 @@ class Controller:
         Returns ``(actions, state)``: shape (1,) for one observation, (n, 1) for
         a batch; ``state`` is passed through (the adaptive state lives here).
         """
-        obs = np.asarray(observation, dtype=np.float64)
+        try:
+            obs = np.asarray(observation, dtype=np.float64)
+        except OverflowError:  # an int beyond float64
+            raise ValueError("observation holds an integer too large for float64: values must be finite") from None
         single = obs.ndim == 1
         if single:
             obs = obs[None, :]

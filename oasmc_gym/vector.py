@@ -212,7 +212,10 @@ class OasmcVectorEnv(VectorEnv):
                 if not mask.any():
                     raise ValueError("options['reset_mask'] must contain at least one True value")
             if options.get("state") is not None:
-                state = np.ascontiguousarray(options["state"], dtype=np.float64)
+                try:
+                    state = np.ascontiguousarray(options["state"], dtype=np.float64)
+                except OverflowError:  # an int beyond float64
+                    raise ValueError("options['state'] holds an integer too large for float64") from None
                 if state.shape != (self.num_envs, self._batch.dim):
                     raise ValueError(
                         f"options['state'] must have shape ({self.num_envs}, {self._batch.dim}), got {state.shape}"
@@ -239,6 +242,8 @@ class OasmcVectorEnv(VectorEnv):
                 actions = np.asarray(actions, dtype=np.float64)
             except (TypeError, ValueError):
                 raise TypeError(f"actions must be an array of numbers, got {type(actions).__name__}") from None
+            except OverflowError:  # an int beyond float64
+                raise ValueError("actions hold an integer too large for float64: actions must be in [-1, 1]") from None
         obs, rew, term, trunc, info, extra = self._batch.step(actions)
         if extra is not None:
             fmask = extra["final_mask"]

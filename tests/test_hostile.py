@@ -33,6 +33,7 @@ nasty_floats = st.one_of(
 nasty_values = st.one_of(
     nasty_floats,
     st.integers(min_value=-(2**70), max_value=2**70),
+    st.sampled_from([10**400, -(10**400), [10**400]]),  # ints beyond float64
     st.none(),
     st.booleans(),
     st.text(max_size=5),
