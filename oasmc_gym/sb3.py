@@ -67,7 +67,7 @@ class OasmcSB3VecEnv(VecEnv):
                 f"the reward of one step can reach {step_bound:.3e}, beyond float32 (SB3's reward dtype, max "
                 f"{_FLOAT32_MAX:.3e}): lower Q, R or the actuator limit, or use the Gymnasium env (float64 rewards)"
             )
-        if episode_bound > _FLOAT32_MAX:
+        if vec._max_episode_steps is not None and episode_bound > _FLOAT32_MAX:
             raise ValueError(
                 f"an episode's return can reach {episode_bound:.3e} over max_episode_steps = "
                 f"{vec._max_episode_steps}, beyond float32 (VecMonitor's and SB3's dtype, max {_FLOAT32_MAX:.3e}): "

@@ -613,3 +613,12 @@ def test_gymnasium_env_checker_after_a_failed_first_reset(env_id):
         vec.reset(seed=-1)
     vec.reset(seed=0)
     assert np.all(np.isfinite(vec.step(np.zeros((2, 1)))[1]))
+
+
+def test_sb3_refuses_episode_returns_beyond_float32():
+    """VecMonitor sums a float32 return: with a time limit, the return's bound must fit too."""
+    kwargs = {"R": 1e33, "horizon_steps": 1000}  # a step's bound about 5e37: fits
+    assert oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", env_kwargs=kwargs, max_episode_steps=1000)
+    with pytest.raises(ValueError, match=r"an episode's return can reach .* max_episode_steps = 100000"):
+        oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", env_kwargs=kwargs, max_episode_steps=100_000)
+    assert oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", env_kwargs=kwargs, max_episode_steps=-1)

@@ -179,7 +179,8 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     def _reward_bound(self, max_episode_steps: int | None) -> tuple[float, float]:
         """Bounds on ``|reward|`` of one step and on ``|return|`` of an episode
-        of at most ``max_episode_steps`` steps (``None``: no limit, inf).
+        of at most ``max_episode_steps`` steps (``None``: no limit, inf), for
+        ``oasmc_gym.sb3``'s float32 check.
 
         The stage cost's error is clipped to the observation bounds ``h`` and
         the input to ``max_input``, so a step costs at most
