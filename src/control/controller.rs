@@ -640,25 +640,35 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// [`Controller::control_step`] and [`Controller::action`] row by row (to
     /// the bit), with a learned policy's network evaluated on the whole batch
     /// at once.
-    pub fn predict_batch(&self, states: &mut [ControllerState], obs: &[f64], out: &mut [f32]) {
-        let rows = obs.chunks_exact(N).take(states.len().min(out.len()));
+    ///
+    /// A row whose law is not finite is refused ([`Controller::finite_law`],
+    /// naming `observation[i]`), and then no state advances: a refused call
+    /// leaves the controller as it was.
+    pub fn predict_batch(&self, states: &mut [ControllerState], obs: &[f64], out: &mut [f32]) -> Result<()> {
+        let n = (obs.len() / N).min(states.len()).min(out.len());
+        let mut next = states[..n].to_vec();
+        let rows = obs.chunks_exact(N).take(n);
         if let Some(m) = &self.policy {
-            let n = rows.len();
             let mut a = vec![0f32; n];
-            if m.forward(&obs[..n * N], &mut a).is_err() {
-                a.fill(f32::NAN);
-            }
-            for (((st, row), o), &ai) in states.iter_mut().zip(rows).zip(out.iter_mut()).zip(&a) {
+            m.forward(&obs[..n * N], &mut a)?;
+            for (i, (((st, row), o), &ai)) in
+                next.iter_mut().zip(rows).zip(out.iter_mut()).zip(&a).enumerate()
+            {
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
-                *o = self.action(self.learned_step(st, t, &x, ai));
+                let u = self.learned_step(st, t, &x, ai);
+                *o = self.action(self.finite_law(u, &format!("observation[{i}]"), t, &x)?);
             }
-            return;
+        } else {
+            for (i, ((st, row), o)) in next.iter_mut().zip(rows).zip(out.iter_mut()).enumerate() {
+                let x = SVector::<f64, N>::from_column_slice(row);
+                let t = st.steps as f64 * self.dt;
+                let u = self.control_step(st, &x);
+                *o = self.action(self.finite_law(u, &format!("observation[{i}]"), t, &x)?);
+            }
         }
-        for ((st, row), o) in states.iter_mut().zip(rows).zip(out.iter_mut()) {
-            let x = SVector::<f64, N>::from_column_slice(row);
-            *o = self.action(self.control_step(st, &x));
-        }
+        states[..n].clone_from_slice(&next);
+        Ok(())
     }
 
     /// The law on the controller's own clock `t = steps·dt` (what `predict` uses).
@@ -667,8 +677,27 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         self.control(st, t, x)
     }
 
+    /// `Ok(u)` when the law `u` computed at `(t, x)` is finite, else an error
+    /// naming the state (`what` says where it came from, e.g. `observation[3]`):
+    /// a law that overflows is refused rather than sent as an action.
+    pub fn finite_law(&self, u: f64, what: &str, t: f64, x: &SVector<f64, N>) -> Result<f64> {
+        if u.is_finite() {
+            Ok(u)
+        } else {
+            Err(Error::param(
+                what,
+                format!("{:?} at t = {t}", x.as_slice()),
+                format!(
+                    "gives a non-finite control law (u = {u}): the state is too large for this \
+                     controller's parameters and nominal model"
+                ),
+            ))
+        }
+    }
+
     /// The normalized action for the env: `clip(u / max_input, −1, 1)` as `f32`
-    /// (the action space's dtype).
+    /// (the action space's dtype). A non-finite `u` maps to 0: callers that
+    /// take `u` from a user's state refuse it first ([`Controller::finite_law`]).
     #[inline]
     pub fn action(&self, u: f64) -> f32 {
         if u.is_finite() {
@@ -962,7 +991,7 @@ mod tests {
         let obs: Vec<f64> = (0..40).map(|i| (i as f64 * 0.713).sin() * 2.0).collect();
         let mut states = vec![c.initial_state(); 10];
         let mut out = vec![0f32; 10];
-        c.predict_batch(&mut states, &obs, &mut out);
+        c.predict_batch(&mut states, &obs, &mut out).unwrap();
         for (i, row) in obs.chunks_exact(4).enumerate() {
             let mut st = c.initial_state();
             let x = SVector::<f64, 4>::from_column_slice(row);

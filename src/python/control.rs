@@ -445,7 +445,7 @@ impl PyControllerCore {
         py.detach(|| match inner {
             AnyCtrl::Pendulum(c) => c.predict_batch(states, flat, &mut out),
             AnyCtrl::CartPole(c) => c.predict_batch(states, flat, &mut out),
-        });
+        })?;
         Array2::from_shape_vec((n, 1), out)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
@@ -459,27 +459,51 @@ impl PyControllerCore {
             self.reset(Some(1))?;
         }
         let st = &mut self.states[0];
-        match &self.inner {
+        // On a copy of the state: a refused law leaves the controller as it was.
+        let mut next = *st;
+        let u = match &self.inner {
             AnyCtrl::Pendulum(c) => {
                 let x = vec_n::<2>(&x, "x")?;
                 check_finite(&x)?;
-                Ok(c.control(st, t, &x))
+                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
             }
             AnyCtrl::CartPole(c) => {
                 let x = vec_n::<4>(&x, "x")?;
                 check_finite(&x)?;
-                Ok(c.control(st, t, &x))
+                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
             }
-        }
+        };
+        *st = next;
+        Ok(u)
     }
 
     /// The sliding variable s at `(t, x)` (for any controller: the common surface).
     fn surface(&self, t: f64, x: Vec<f64>) -> PyResult<f64> {
         crate::error::finite("t", t)?;
-        match &self.inner {
-            AnyCtrl::Pendulum(c) => Ok(c.surface(t, &vec_n::<2>(&x, "x")?)),
-            AnyCtrl::CartPole(c) => Ok(c.surface(t, &vec_n::<4>(&x, "x")?)),
+        let (s, x) = match &self.inner {
+            AnyCtrl::Pendulum(c) => {
+                let x = vec_n::<2>(&x, "x")?;
+                check_finite(&x)?;
+                (c.surface(t, &x), x.as_slice().to_vec())
+            }
+            AnyCtrl::CartPole(c) => {
+                let x = vec_n::<4>(&x, "x")?;
+                check_finite(&x)?;
+                (c.surface(t, &x), x.as_slice().to_vec())
+            }
+        };
+        if !s.is_finite() {
+            return Err(Error::param(
+                "x",
+                format!("{x:?} at t = {t}"),
+                format!(
+                    "gives a non-finite sliding variable (s = {s}): the state, or the nominal model and lam \
+                     of this surface, are too large"
+                ),
+            )
+            .into());
         }
+        Ok(s)
     }
 
     /// The last step's diagnostics of env `i`: s, u_eq, u_sw, u_lqr, u, k1, phi,
