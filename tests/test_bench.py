@@ -270,13 +270,14 @@ def test_resume_completes_only_missing_cells(tmp_path):
 
 
 def test_a_failing_cell_does_not_lose_the_others(tmp_path):
-    """A controller that fails (PPO with a missing policy file) is reported; every other cell finishes."""
+    """A controller that fails (PPO with a missing policy file) is reported; every other cell finishes,
+    and the run exits non-zero."""
     text = TINY.replace('controllers = ["lqr", "osmc"]', 'controllers = ["lqr", "ppo"]') + (
         '[scenario.params.ppo]\npath = "/nonexistent/policy.zip"\n'
     )
     suite = write(tmp_path, text)
     out = tmp_path / "runs"
-    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == cli.EXIT_CELLS_FAILED
     (run,) = run_dirs(out)
     rows = ResultLog(run / "results.jsonl").read()
     failed = [r for r in rows if "error" in r]

@@ -9,7 +9,11 @@ fresh run folder under ``runs/`` with ``report.md``, ``results.csv``,
 from __future__ import annotations
 
 import argparse
+import hashlib
+import io
 import json
+import re
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -20,14 +24,24 @@ import numpy as np
 
 from oasmc_gym.bench.report import (
     ResultLog,
+    RunFolderBusy,
+    RunLock,
     atomic_write,
     markdown_report,
     new_run_dir,
     suite_config,
+    suite_hash,
     versions,
     write_tables,
 )
-from oasmc_gym.bench.runner import Cell, cells_of, run_cells
+from oasmc_gym.bench.runner import (
+    RAY_CONNECT_TIMEOUT,
+    Cell,
+    RayConnectError,
+    cells_of,
+    check_ray_address,
+    run_cells,
+)
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
 
 __all__ = ["main"]
@@ -54,17 +68,40 @@ def _progress(total: int, desc: str) -> Any:
         return _Plain()
 
 
-def _trace_path(run_dir: Path, cell_key: str) -> Path:
-    scenario, controller, _ = cell_key.split("|")
-    safe = f"{scenario}__{controller}".replace("/", "_").replace(":", "-")
-    return run_dir / "traces" / f"{safe}.npz"
+#: Exit codes of ``oasmc-bench run``.
+EXIT_OK = 0
+EXIT_CELLS_FAILED = 1  # the run finished and its report is written, but some cells raised
+EXIT_USAGE = 2  # a bad suite, argument or run folder (nothing was run)
+EXIT_IO = 3  # the run folder cannot be written (read-only, full disk); every finished cell is kept
+EXIT_INTERRUPTED = 130  # Ctrl-C (128 + SIGINT)
+EXIT_TERMINATED = 143  # SIGTERM (128 + SIGTERM)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: stop the workers, keep what finished, write the report."""
+
+
+class _RunFolderError(Exception):
+    """A run folder that cannot be resumed (the message says why)."""
+
+
+def _trace_path(run_dir: Path, cell: Cell) -> Path:
+    """``traces/<scenario>__<controller>.npz``, with any character outside ``[A-Za-z0-9._=,+-]``
+    replaced, and a short hash of the cell so two names never share a file."""
+    safe = re.sub(r"[^A-Za-z0-9._=,+-]", "_", f"{cell.scenario.name}__{cell.controller}")[:150]
+    tag = hashlib.sha256(f"{cell.scenario.name}\0{cell.controller}".encode()).hexdigest()[:8]
+    return run_dir / "traces" / f"{safe}-{tag}.npz"
 
 
 def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, all_cells: list[Cell],
-            figures: bool) -> tuple[Path, list[str]]:
-    rows = [r for r in log.read() if "error" not in r]
-    done = {r["cell"] for r in rows}
-    missing = [c.key for c in all_cells if c.key not in done]
+            figures: bool) -> tuple[Path, list[str], list[dict[str, Any]]]:
+    """Write the tables, figures and report; return the report's path, the missing cells and the failures."""
+    by_key = {c.key: c for c in all_cells}
+    finished, failed, warnings = log.load(by_key)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    rows = list(finished.values())
+    missing = [c.key for c in all_cells if c.key not in finished]
     write_tables(run_dir, rows, config)
     fig_files: list[str] = []
     if figures and rows:
@@ -72,7 +109,7 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
 
         traces = {}
         for r in rows:
-            p = _trace_path(run_dir, r["cell"])
+            p = _trace_path(run_dir, by_key[r["cell"]])
             if p.exists():
                 with np.load(p) as z:
                     traces[(r["scenario"], r["controller"])] = {k: z[k] for k in z.files}
@@ -89,69 +126,143 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
         if why:
             print(f"no figures: {why}", file=sys.stderr)
     report = markdown_report(suite, rows, config, fig_files, missing)
-    errors = [r for r in log.read() if "error" in r]
+    errors = list(failed.values())
     if errors:
         report += "\n## Cells that failed\n\n" + "\n".join(f"- `{e['cell']}`: {e['error']}" for e in errors) + "\n"
     atomic_write(run_dir / "report.md", report)
-    return run_dir / "report.md", missing
+    return run_dir / "report.md", missing, errors
+
+
+def _read_config(run_dir: Path, suite: Any) -> dict[str, Any]:
+    """config.json of a run folder to resume, checked to belong to ``suite``."""
+    path = run_dir / "config.json"
+    try:
+        config = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _RunFolderError(f"{path} is damaged (not JSON: {exc}); it cannot be resumed: start a fresh run") from None
+    if not isinstance(config, dict) or not isinstance(config.get("suite"), dict):
+        raise _RunFolderError(f"{path} holds no suite; it cannot be resumed: start a fresh run")
+    stored = config.get("suite_hash")
+    if not isinstance(stored, str):  # written before config.json stored the hash: hash what it stores
+        stored = suite_hash(config["suite"])
+    current = suite_hash(suite_config(suite))
+    if stored != current:
+        raise _RunFolderError(
+            f"{run_dir} belongs to suite {config['suite'].get('name')!r} (hash {stored[:12]}) but this is suite "
+            f"{suite.name!r} from {suite.source} (hash {current[:12]}): resume it with the suite it was started "
+            "with, or start a fresh run")
+    return config
+
+
+def _io_error(exc: OSError) -> str:
+    where = exc.filename if exc.filename is not None else "the run folder"
+    return f"cannot write {where}: {exc.strerror or exc}"
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    """``oasmc-bench run``: see the exit codes above."""
     try:
         suite = load_suite(args.suite)
     except ScenarioError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if args.resume:
-        run_dir = Path(args.resume)
-        if not (run_dir / "config.json").exists():
-            print(f"error: {run_dir} is not a run folder (no config.json)", file=sys.stderr)
-            return 2
-        config = json.loads((run_dir / "config.json").read_text(encoding="utf-8"))
-    else:
-        run_dir = new_run_dir(args.out, suite.name)
-        config = {"suite": suite_config(suite), "versions": versions(),
-                  "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "argv": sys.argv[1:]}
-        atomic_write(run_dir / "config.json", json.dumps(config, indent=1))
+        return EXIT_USAGE
+    if args.ray is not None:
+        try:
+            check_ray_address(args.ray, args.ray_timeout)
+        except RayConnectError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    lock: RunLock | None = None
+    run_dir: Path | None = None
+    try:
+        if args.resume:
+            run_dir = Path(args.resume)
+            if not (run_dir / "config.json").is_file():
+                print(f"error: {run_dir} is not a run folder (no config.json)", file=sys.stderr)
+                return EXIT_USAGE
+            lock = RunLock(run_dir).acquire()
+            config = _read_config(run_dir, suite)
+        else:
+            run_dir = new_run_dir(args.out, suite.name)
+            lock = RunLock(run_dir).acquire()
+            cfg = suite_config(suite)
+            config = {"suite": cfg, "suite_hash": suite_hash(cfg), "versions": versions(),
+                      "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "argv": sys.argv[1:]}
+            atomic_write(run_dir / "config.json", json.dumps(config, indent=1))
+        return _run(args, suite, run_dir, config)
+    except (RunFolderBusy, _RunFolderError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"error: {_io_error(exc)}", file=sys.stderr)
+        if run_dir is not None and (run_dir / "config.json").is_file():
+            print(f"every finished cell is kept in {run_dir / 'results.jsonl'}; when the disk is writable, "
+                  f"finish with: oasmc-bench run {args.suite} --resume {run_dir}", file=sys.stderr)
+        return EXIT_IO
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _run(args: argparse.Namespace, suite: Any, run_dir: Path, config: dict[str, Any]) -> int:
     log = ResultLog(run_dir / "results.jsonl")
     all_cells = cells_of(suite.scenarios)
-    done = {r["cell"] for r in log.read() if "error" not in r}
-    todo = [c for c in all_cells if c.key not in done]
+    finished, _, warnings = log.load({c.key: c for c in all_cells})
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    todo = [c for c in all_cells if c.key not in finished]
     # Traces (for figures) of the first seed, except in the settings sweeps behind the claims.
     first_seed = {(c.scenario.name, c.controller): c.scenario.seeds[0] for c in all_cells if not c.scenario.claims}
     print(f"{suite.name}: {len(all_cells)} cells ({len(todo)} to run) -> {run_dir}", file=sys.stderr)
     for w in dict.fromkeys(w for sc in suite.scenarios for w in sc.warnings):
         print(f"warning: {w}", file=sys.stderr)
     bar = _progress(len(todo), suite.name)
-    interrupted = False
+    by_key = {c.key: c for c in todo}
+    interrupted: int | None = None
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise _Terminated
+
     try:
-        for res in run_cells(todo, workers=args.workers, ray_address=args.ray,
-                             keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller))):
+        previous = signal.signal(signal.SIGTERM, on_term)
+    except ValueError:  # not the main thread: SIGTERM keeps its default action
+        previous = None
+    results = run_cells(todo, workers=args.workers, ray_address=args.ray, ray_timeout=args.ray_timeout,
+                        keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller)))
+    try:
+        for res in results:
             if res.row is None:
                 log.append(res.cell_key, {"error": res.error})
             else:
                 if res.trace is not None:
-                    p = _trace_path(run_dir, res.cell_key)
+                    p = _trace_path(run_dir, by_key[res.cell_key])
                     p.parent.mkdir(exist_ok=True)
-                    import io
-
                     buf = io.BytesIO()
                     np.savez_compressed(buf, **res.trace)
                     atomic_write(p, buf.getvalue())
                 log.append(res.cell_key, res.row)
             bar.update(1)
+    except _Terminated:
+        interrupted = EXIT_TERMINATED
     except KeyboardInterrupt:
-        interrupted = True
+        interrupted = EXIT_INTERRUPTED
     finally:
+        results.close()  # ends the worker processes now, whatever happened
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         bar.close()
-    report, missing = _finish(run_dir, suite, config, log, all_cells, not args.no_figures)
+    report, missing, errors = _finish(run_dir, suite, config, log, all_cells, not args.no_figures)
     print(f"report: {report}", file=sys.stderr)
-    if interrupted:
+    if interrupted is not None:
         print(f"interrupted: {len(missing)} cell(s) left; finish with: oasmc-bench run {args.suite} "
               f"--resume {run_dir}", file=sys.stderr)
-        return 130
+        return interrupted
     print(report.read_text(encoding="utf-8") if args.print_report else "", end="")
-    return 0
+    if errors:
+        print(f"error: {len(errors)} cell(s) failed (listed in {report}); rerun them with: oasmc-bench run "
+              f"{args.suite} --resume {run_dir}", file=sys.stderr)
+        return EXIT_CELLS_FAILED
+    return EXIT_OK
 
 
 def cmd_list(_: argparse.Namespace) -> int:
@@ -183,6 +294,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")
     run.add_argument("--ray", default=None, metavar="ADDRESS",
                      help="run one Ray task per cell on the cluster at ADDRESS ('local': a Ray instance here)")
+    run.add_argument("--ray-timeout", type=float, default=RAY_CONNECT_TIMEOUT, metavar="SECONDS",
+                     help=f"give up when the Ray head at ADDRESS does not answer within SECONDS "
+                          f"(default: {RAY_CONNECT_TIMEOUT:g})")
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--print-report", action="store_true", help="print report.md when done")
     sub.add_parser("list", help="list the built-in suites")
@@ -199,8 +313,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cmd_list(args)
     if args.command == "train":
         return cmd_train(args)
-    if args.workers is not None and args.workers < 1:
-        run.error("--workers must be >= 1")
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        run.error(f"--workers must be an integer in [1, 1024], got {args.workers}")
+    if not (args.ray_timeout > 0 and args.ray_timeout <= 3600):
+        run.error(f"--ray-timeout must be a number of seconds in (0, 3600], got {args.ray_timeout}")
     return cmd_run(args)
 
 

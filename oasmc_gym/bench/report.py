@@ -41,6 +41,10 @@ __all__ = [
     "new_run_dir",
     "atomic_write",
     "ResultLog",
+    "RunLock",
+    "RunFolderBusy",
+    "suite_hash",
+    "row_problem",
     "versions",
     "summarize",
     "write_tables",
@@ -113,21 +117,150 @@ def new_run_dir(root: str | Path, suite: str) -> Path:
 
 
 def atomic_write(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and an atomic rename."""
+    """Write ``data`` to ``path`` through a temporary file and an atomic rename
+    (on failure, e.g. a full disk, the temporary file is removed and ``path`` is untouched)."""
     tmp = path.with_name(f".{path.name}.tmp")
     mode = "wb" if isinstance(data, bytes) else "w"
-    with open(tmp, mode, **({} if isinstance(data, bytes) else {"encoding": "utf-8"})) as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, mode, **({} if isinstance(data, bytes) else {"encoding": "utf-8"})) as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        if isinstance(exc, OSError) and exc.errno is not None:  # name the file meant, not the temporary one
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
+
+
+class RunFolderBusy(RuntimeError):
+    """Another process holds the run folder's lock."""
+
+
+class RunLock:
+    """An exclusive lock on a run folder: ``fcntl.flock`` on ``<run>/.lock``, which records
+    the holder's pid, host and start time.
+
+    A second writer is refused with :class:`RunFolderBusy` naming the holder. The
+    kernel drops the lock when the holder's process ends, however it ends (a
+    SIGKILL too), so a lock file left by a dead process is never in the way.
+    On platforms without ``fcntl`` the folder is not locked.
+    """
+
+    def __init__(self, run_dir: Path) -> None:
+        self.path = Path(run_dir) / ".lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        try:
+            import fcntl
+        except ImportError:  # pragma: no cover - not POSIX
+            return self
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip() or "an unknown process"
+            os.close(fd)
+            raise RunFolderBusy(f"{self.path.parent} is in use by {holder}; wait for it to finish "
+                                "(or stop it) before resuming") from None
+        except BaseException:
+            os.close(fd)
+            raise
+        info = (f"pid {os.getpid()} on host {platform.node() or '?'} since "
+                f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n").encode()
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, info, 0)
+        except OSError:  # a full disk: the lock holds all the same
+            pass
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _canonical(v: Any) -> Any:
+    """Plain data without the file paths (the same suite loaded from another path has the same hash)."""
+    if isinstance(v, Mapping):
+        return {str(k): _canonical(x) for k, x in v.items() if k != "source"}
+    if isinstance(v, (list, tuple)):
+        return [_canonical(x) for x in v]
+    return v
+
+
+def suite_hash(suite_cfg: Mapping[str, Any]) -> str:
+    """SHA-256 of a resolved suite (as :func:`suite_config` gives it, or as config.json stores it):
+    every scenario after sweep expansion, every parameter and seed; not the file's path."""
+    import hashlib
+
+    text = json.dumps(_canonical(json.loads(json.dumps(_jsonable(suite_cfg)))), sort_keys=True,
+                      ensure_ascii=True, allow_nan=True)
+    return hashlib.sha256(text.encode("ascii")).hexdigest()
+
+
+#: Numbers every finished row must carry (any missing, or not a number, and the line is quarantined).
+ROW_NUMBERS = ("seed", "steps", *METRIC_INFO, *EXTRA_METRICS)
+
+
+def row_problem(row: Any, known: Mapping[str, Any]) -> str | None:
+    """Why one parsed ``results.jsonl`` line cannot be used, or None when it is a
+    finished row or a failure record of a cell in ``known`` (cell key -> cell)."""
+    if not isinstance(row, dict):
+        return f"not a JSON object but {type(row).__name__}"
+    key = row.get("cell")
+    if not isinstance(key, str):
+        return "no cell key"
+    if key not in known:
+        return "a cell that is not in this suite"
+    if "error" in row:
+        return None if isinstance(row["error"], str) else "an error that is not a string"
+    cell = known[key]
+    for field_name, want in (("scenario", cell.scenario.name), ("controller", cell.controller), ("seed", cell.seed)):
+        if row.get(field_name) != want or type(row.get(field_name)) is not type(want):
+            return f"{field_name} {row.get(field_name)!r} does not match the cell key (expected {want!r})"
+    for m in ROW_NUMBERS:
+        v = row.get(m)
+        if v is None:
+            return f"no metric {m!r}"
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            return f"metric {m!r} is {type(v).__name__} {v!r}, not a number"
+    return None
+
+
+_RERUN = " (its cell, if any, runs again)"
+_AFTER = {"a cell that is not in this suite": " (dropped)", "a second row of a finished cell": " (kept the first)"}
 
 
 class ResultLog:
-    """``results.jsonl``: one JSON object per finished cell, appended and synced at once."""
+    """``results.jsonl``: one JSON object per finished cell, appended and synced at once.
+
+    :meth:`load` reads it back for a resume: every line that cannot be used (not
+    JSON, not UTF-8, cut short, a row without its metrics, of an unknown cell,
+    or a second row of a cell already finished) is moved to
+    ``results.quarantine.jsonl`` with the reason, a warning says so, and the
+    cell (if it belongs to the suite) counts as not done.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
+
+    @property
+    def quarantine_path(self) -> Path:
+        return self.path.with_name(self.path.stem + ".quarantine.jsonl")
 
     def append(self, cell_key: str, row: Mapping[str, Any]) -> None:
         line = json.dumps({"cell": cell_key, **_jsonable(row)}, allow_nan=True)
@@ -137,22 +270,82 @@ class ResultLog:
             with open(self.path, "rb") as f:
                 f.seek(-1, os.SEEK_END)
                 cut = f.read(1) != b"\n"
-        with open(self.path, "a", encoding="utf-8") as f:
-            f.write(("\n" if cut else "") + line + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            with open(self.path, "a", encoding="utf-8") as f:
+                f.write(("\n" if cut else "") + line + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:  # e.g. a full disk: name the file (a write error has no file name of its own)
+            if exc.errno is None:
+                raise
+            raise OSError(exc.errno, exc.strerror, str(self.path)) from exc
 
     def read(self) -> list[dict[str, Any]]:
-        """Every complete line (a line cut by a crash is ignored)."""
+        """Every complete line that is a JSON object (anything else is ignored; see :meth:`load`)."""
         if not self.path.exists():
             return []
         rows = []
-        for line in self.path.read_text(encoding="utf-8").splitlines():
+        for line in self.path.read_bytes().split(b"\n"):
             try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
+                row = json.loads(line.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError):
                 continue
+            if isinstance(row, dict):
+                rows.append(row)
         return rows
+
+    def load(self, known: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]], list[str]]:
+        """``(finished, failed, warnings)`` for the cells ``known`` (cell key -> cell).
+
+        ``finished``: cell key -> its first valid row. ``failed``: cell key -> its
+        last failure record, for cells without a finished row. Unusable lines
+        are moved to the quarantine file and ``results.jsonl`` is rewritten
+        without them (through an atomic rename), so each warning is given once.
+        """
+        finished: dict[str, dict[str, Any]] = {}
+        failed: dict[str, dict[str, Any]] = {}
+        if not self.path.exists():
+            return finished, failed, []
+        data = self.path.read_bytes()
+        lines = data.split(b"\n")
+        last_cut = not data.endswith(b"\n")
+        keep: list[bytes] = []
+        bad: list[tuple[int, bytes, str]] = []
+        for i, raw in enumerate(lines, 1):
+            if not raw.strip():
+                continue
+            try:
+                row: Any = json.loads(raw.decode("utf-8"))
+                why = row_problem(row, known)
+            except UnicodeDecodeError as exc:
+                why = f"not UTF-8 (byte {exc.start})"
+            except json.JSONDecodeError as exc:
+                why = ("cut short (the run was killed while writing it)" if i == len(lines) and last_cut
+                       else f"not JSON ({exc.msg})")
+            if why is None and "error" not in row and row["cell"] in finished:
+                why = "a second row of a finished cell"
+            if why is not None:
+                bad.append((i, raw, why))
+                continue
+            keep.append(raw)
+            if "error" in row:
+                if row["cell"] not in finished:
+                    failed[row["cell"]] = row
+            else:
+                finished[row["cell"]] = row
+                failed.pop(row["cell"], None)
+        warnings = []
+        if bad:
+            with open(self.quarantine_path, "a", encoding="utf-8") as f:
+                for i, raw, why in bad:
+                    f.write(json.dumps({"line": i, "reason": why, "text": raw.decode("utf-8", "backslashreplace"),
+                                        "moved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+            atomic_write(self.path, b"".join(k + b"\n" for k in keep))
+            warnings = [f"{self.path}: line {i}: {why}; moved to {self.quarantine_path.name}" + _AFTER.get(why, _RERUN)
+                        for i, _, why in bad]
+        return finished, failed, warnings
 
 
 def _jsonable(v: Any) -> Any:
@@ -177,7 +370,7 @@ def versions() -> dict[str, str]:
 
 
 def suite_config(suite: Suite) -> dict[str, Any]:
-    """The suite as plain data (for config.json)."""
+    """The suite as plain data (for config.json; :func:`suite_hash` fingerprints it)."""
     return {
         "name": suite.name,
         "description": suite.description,

@@ -9,9 +9,13 @@ the sliding variable of PPO and LQR is the one of the scenario's SMC surface.
 from __future__ import annotations
 
 import functools
+import json
 import os
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
@@ -19,11 +23,16 @@ from typing import Any
 import numpy as np
 
 from oasmc_gym.bench.metrics import episode_metrics
-from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
+from oasmc_gym.bench.scenarios import (
+    LEARNED_KINDS,
+    Scenario,
+    disturbance_bound,
+    gain_check,
+)
 from oasmc_gym.control import CONTROLLERS, SMC
 from oasmc_gym.rollout import rollout
 
-__all__ = ["Cell", "CellResult", "cells_of", "run_cell", "run_cell_safe", "run_cells"]
+__all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell", "run_cell_safe", "run_cells"]
 
 #: Trajectory arrays kept for figures (per cell, first seed only).
 TRACE_KEYS = ("t", "x", "u", "s", "k1", "phi", "d")
@@ -39,8 +48,14 @@ class Cell:
 
     @property
     def key(self) -> str:
-        """A stable identifier, also used to resume a run."""
-        return f"{self.scenario.name}|{self.controller}|{self.seed}"
+        """A stable identifier, also used to resume a run: the JSON array
+        ``[scenario, controller, seed]`` (unambiguous whatever characters the names hold)."""
+        return cell_key(self.scenario.name, self.controller, self.seed)
+
+
+def cell_key(scenario: str, controller: str, seed: int) -> str:
+    """The key of the cell ``(scenario, controller, seed)`` (see :attr:`Cell.key`)."""
+    return json.dumps([scenario, controller, seed], ensure_ascii=False)
 
 
 @dataclass
@@ -229,6 +244,43 @@ def run_cell_safe(cell: Cell, keep_trace: bool = False) -> CellResult:
         return CellResult(cell.key, None, None, f"{type(exc).__name__}: {exc}")
 
 
+def _die_with(parent: int) -> None:
+    """Worker initializer: end this worker when the process that started the run dies.
+
+    On Linux the kernel sends SIGKILL when the worker's parent dies
+    (``prctl(PR_SET_PDEATHSIG)``); everywhere a daemon thread also checks once
+    a second that the run's process ``parent`` is still alive and still our
+    ancestor, and exits the worker when not. So a ``kill -9`` of ``oasmc-bench``
+    leaves no worker behind. SIGINT is ignored: Ctrl-C reaches the whole
+    process group, and the parent, not each worker, decides what to do.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    ppid = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            try:
+                os.kill(parent, 0)
+                alive = os.getppid() == ppid
+            except ProcessLookupError:
+                alive = False
+            except PermissionError:  # the pid exists (reused by another user's process: cannot tell)
+                alive = os.getppid() == ppid
+            if not alive:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="oasmc-bench-parent-watch", daemon=True).start()
+
+
 def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
     try:  # one BLAS/torch thread per worker process: the workers are the parallelism
         import torch
@@ -239,12 +291,58 @@ def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
     return run_cell_safe(*args)
 
 
-def _run_cells_ray(cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str) -> Iterator[CellResult]:
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool at once: cancel what has not started and end the workers mid-cell
+    (a cell is deterministic and is run again on resume)."""
+    for proc in list(getattr(pool, "_processes", {}).values() or []):
+        try:
+            proc.terminate()
+        except (OSError, AttributeError):
+            pass
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+#: Seconds ``--ray ADDRESS`` waits for the cluster's head node to accept a connection.
+RAY_CONNECT_TIMEOUT = 10.0
+
+
+class RayConnectError(RuntimeError):
+    """The Ray cluster at the given address cannot be reached."""
+
+
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Fail within ``timeout`` seconds, with a clear message, when nothing listens at a
+    ``host:port`` (or ``ray://host:port``) Ray address; ``"local"`` and ``"auto"`` are not checked
+    here (Ray itself finds or starts the instance)."""
+    import socket
+
+    if address in ("local", "auto"):
+        return
+    hostport = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = hostport.rstrip("/").rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise RayConnectError(f"--ray {address!r}: not an address of the form HOST:PORT, ray://HOST:PORT, "
+                              "'auto' or 'local'")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except TimeoutError:
+        raise RayConnectError(f"--ray {address}: no answer within {timeout:g} s (is the Ray head node up, "
+                              "and the port open?)") from None
+    except OSError as exc:
+        raise RayConnectError(f"--ray {address}: cannot connect: {exc.strerror or exc}") from None
+
+
+def _run_cells_ray(cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str,
+                   timeout: float = RAY_CONNECT_TIMEOUT) -> Iterator[CellResult]:
     """One Ray task per cell; ``address="local"`` starts a Ray instance on this machine.
 
     (Ray's old ``local_mode`` is gone from current Ray; a local instance is the
-    same code path as a cluster, with workers on this machine.)
+    same code path as a cluster, with workers on this machine.) A ``HOST:PORT``
+    address that does not accept a connection within ``timeout`` seconds raises
+    :class:`RayConnectError` before Ray is imported.
     """
+    check_ray_address(address, timeout)
     try:
         import ray
     except ImportError:
@@ -274,12 +372,17 @@ def run_cells(
     workers: int | None = None,
     keep_trace: Callable[[Cell], bool] = lambda c: False,
     ray_address: str | None = None,
-) -> Iterator[CellResult]:
+    ray_timeout: float = RAY_CONNECT_TIMEOUT,
+) -> Generator[CellResult, None, None]:
     """Run cells, yielding results as they finish: in parallel processes when
     ``workers > 1``, or as Ray tasks when ``ray_address`` is given (an address or
-    ``"local"``). Every cell is deterministic, so all ways give the same rows."""
+    ``"local"``). Every cell is deterministic, so all ways give the same rows.
+
+    Worker processes end with the process that started them (even after a
+    SIGKILL of it), and an exception in the consumer (Ctrl-C, SIGTERM, a full
+    disk) ends them at once."""
     if ray_address is not None:
-        yield from _run_cells_ray(cells, keep_trace, ray_address)
+        yield from _run_cells_ray(cells, keep_trace, ray_address, ray_timeout)
         return
     if workers is None:
         workers = os.cpu_count() or 1
@@ -290,15 +393,16 @@ def run_cells(
     import multiprocessing as mp
 
     ctx = mp.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_die_with, initargs=(os.getpid(),))
+    try:
         futures = {pool.submit(_run_indexed, (c, keep_trace(c))): c for c in cells}
-        try:
-            for fut in as_completed(futures):
-                try:
-                    yield fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker died (e.g. a crashing PPO run)
-                    yield CellResult(futures[fut].key, None, None, f"{type(exc).__name__}: {exc}")
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            raise
+        for fut in as_completed(futures):
+            try:
+                res = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died (e.g. a crashing PPO run)
+                res = CellResult(futures[fut].key, None, None, f"{type(exc).__name__}: {exc}")
+            yield res
+    except BaseException:  # Ctrl-C, SIGTERM, a full disk in the consumer, or the consumer stopped early
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=True)

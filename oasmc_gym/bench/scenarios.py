@@ -53,6 +53,7 @@ import copy
 import fnmatch
 import itertools
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -75,8 +76,8 @@ SCENARIO_KEYS = {
     "env": "string (OasmcPendulum-v0 or OasmcCartPole-v0)",
     "dt": "number > 0 (control period, s)",
     "substeps": "integer >= 1",
-    "horizon": "number > 0 (s)",
-    "seeds": "list of integers >= 0",
+    "horizon": "number > 0 (s); horizon / dt <= 10 000 000 control steps",
+    "seeds": "list of distinct integers in [0, 2**63 - 1]",
     "state": "list of numbers (exact initial state)",
     "low": "list of numbers (initial-state box)",
     "high": "list of numbers (initial-state box)",
@@ -194,12 +195,64 @@ def _fail(source: str, where: str, message: str) -> ScenarioError:
     return ScenarioError(f"{source}: {where}: {message}")
 
 
+#: Largest magnitude of a number in a suite file (larger values overflow the episode arithmetic).
+MAX_NUMBER = 1e12
+#: Largest number of control steps per episode, and of physics steps (control steps × substeps).
+MAX_STEPS = 10_000_000
+MAX_PHYSICS_STEPS = 100_000_000
+#: Largest seed (seeds are passed on as unsigned 64-bit integers; 2**63 - 1 keeps them signed-safe too).
+MAX_SEED = 2**63 - 1
+#: Scenario names and controller labels: letters, digits and ``_ - . + ~ @``, plus spaces and
+#: ``= , * ( )`` inside; never a path separator, the cell-key separator ``|``, a bracket (``[`` starts
+#: the sweep label) or a control character. At most 100 characters.
+_NAME_RE = re.compile(r"[A-Za-z0-9_.+~@-][A-Za-z0-9_.+~@ =,*()-]{0,99}")
+
+
 def _number(source: str, where: str, v: Any, *, positive: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _fail(source, where, f"must be a number, got {type(v).__name__} {v!r}")
+    if not (math.isfinite(v) and abs(v) <= MAX_NUMBER):
+        raise _fail(source, where, f"must be a finite number with |value| <= {MAX_NUMBER:g}, got {v!r}")
     if positive and not v > 0:
         raise _fail(source, where, f"must be > 0, got {v!r}")
     return float(v)
+
+
+def _check_name(source: str, where: str, name: Any, what: str) -> None:
+    """Names end up in cell keys, file names and Markdown tables: refuse anything that could break them."""
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or name != name.strip():
+        raise _fail(source, where, f"{what} {name!r} is not allowed: use 1 to 100 letters, digits and _ - . + ~ @ "
+                    "(spaces and = , * ( ) inside), no '|', '/', '\\', ':', brackets or control characters")
+
+
+def _check_seeds(source: str, where: str, seeds: Any) -> tuple[int, ...]:
+    """A non-empty list of distinct integers in [0, MAX_SEED] (a repeated seed would repeat a cell)."""
+    if (not isinstance(seeds, list) or not seeds
+            or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED for s in seeds)):
+        raise _fail(source, where, f"must be a non-empty list of integers in [0, 2**63 - 1], got {seeds!r}")
+    dup = sorted({s for s in seeds if seeds.count(s) > 1})
+    if dup:
+        raise _fail(source, where, f"repeats the seed(s) {dup}: every seed must be distinct")
+    return tuple(seeds)
+
+
+def _check_finite_state(source: str, where: str, sc: Scenario) -> None:
+    """The start state (or box) must be finite: a NaN/inf start would fail every cell of the scenario."""
+    for key in ("state", "low", "high"):
+        v = getattr(sc, key)
+        if v is not None and not all(math.isfinite(x) for x in v):
+            raise _fail(source, f"{where}.{key}", f"must hold finite numbers, got {list(v)}")
+
+
+def _check_budget(source: str, where: str, sc: Scenario) -> None:
+    """Episode length within bounds (after any sweep): ``horizon / dt`` control steps, ``× substeps`` physics steps."""
+    ratio = sc.horizon / sc.dt
+    if not ratio <= MAX_STEPS:
+        raise _fail(source, f"{where}.horizon", f"horizon / dt = {sc.horizon:g} / {sc.dt:g} = {ratio:.3g} control "
+                    f"steps; allowed: at most {MAX_STEPS:,} (shorten the horizon or raise dt)")
+    if sc.steps * sc.substeps > MAX_PHYSICS_STEPS:
+        raise _fail(source, f"{where}.substeps", f"{sc.steps:,} control steps × {sc.substeps} substeps exceeds "
+                    f"{MAX_PHYSICS_STEPS:,} physics steps per episode")
 
 
 def _numbers(source: str, where: str, v: Any) -> tuple[float, ...]:
@@ -221,6 +274,7 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     name = raw["name"]
     if not isinstance(name, str) or not name:
         raise _fail(source, f"{where}.name", "must be a non-empty string")
+    _check_name(source, f"{where}.name", name, "the name")
     where = f"scenario {name!r}"
     env = raw["env"]
     if env not in ENV_IDS:
@@ -229,13 +283,10 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     dt = _number(source, f"{where}.dt", raw.get("dt", 0.01), positive=True)
     # Default: physics at (at least) 1 kHz, whatever the control period.
     substeps = raw.get("substeps", max(1, round(dt / 0.001)))
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise _fail(source, f"{where}.substeps", f"must be an integer >= 1, got {substeps!r}")
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= MAX_PHYSICS_STEPS:
+        raise _fail(source, f"{where}.substeps", f"must be an integer in [1, {MAX_PHYSICS_STEPS:,}], got {substeps!r}")
     horizon = _number(source, f"{where}.horizon", raw.get("horizon", 10.0), positive=True)
-    seeds = raw.get("seeds", [0])
-    if (not isinstance(seeds, list) or not seeds
-            or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
-        raise _fail(source, f"{where}.seeds", f"must be a non-empty list of integers >= 0, got {seeds!r}")
+    seeds = _check_seeds(source, f"{where}.seeds", raw.get("seeds", [0]))
     ctrls = raw["controllers"]
     allowed = [*CONTROLLERS, *LEARNED_KINDS]
     if not isinstance(ctrls, list) or not ctrls or not all(isinstance(c, str) for c in ctrls):
@@ -244,6 +295,9 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
         if c.split(":", 1)[0] not in allowed:
             raise _fail(source, f"{where}.controllers", f"unknown controller {c!r}; allowed: {', '.join(allowed)}"
                         " (optionally with a ':variant' label)")
+    for c in ctrls:
+        if ":" in c:
+            _check_name(source, f"{where}.controllers", c.split(":", 1)[1], f"the variant label of {c!r}")
     if len(set(ctrls)) != len(ctrls):
         raise _fail(source, f"{where}.controllers", "lists a controller twice; label variants, e.g. 'oasmc:paper'")
     env_kwargs = raw.get("env_kwargs", {})
@@ -322,6 +376,9 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
         out = [base]
     else:
         out = _expand_sweep(source, where, base, sweep)
+    for sc in out:
+        _check_finite_state(source, where, sc)
+        _check_budget(source, where, sc)
     return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
 
 
@@ -340,8 +397,9 @@ def _apply(source: str, where: str, sc: Scenario, key: Any, v: Any) -> Scenario:
     if key in ("dt", "horizon"):
         return _replace(sc, **{key: _number(source, f"{where}.sweep.values", v, positive=True)})
     if key == "substeps":
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise _fail(source, f"{where}.sweep.values", f"substeps must be integers >= 1, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_PHYSICS_STEPS:
+            raise _fail(source, f"{where}.sweep.values",
+                        f"substeps must be integers in [1, {MAX_PHYSICS_STEPS:,}], got {v!r}")
         return _replace(sc, substeps=v)
     if isinstance(key, str) and key.startswith("env_kwargs."):
         kw = dict(sc.env_kwargs)
@@ -483,12 +541,12 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
 
     try:
         env = sc.make_env(sc.seeds[0])
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise _fail(source, f"{where}.env_kwargs", str(exc)) from None
     if sc.true_kwargs:
         try:
             sc.make_env(sc.seeds[0], true_plant=True).close()
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise _fail(source, f"{where}.true_kwargs", str(exc)) from None
     base: Any = env.unwrapped
     dist = disturbance_bound(base.disturbance)
@@ -502,7 +560,7 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
             continue
         try:
             ctrl = ctrl_classes[kind].from_env(env, **dict(sc.params.get(entry, {})))
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise _fail(source, f"{where}.params.{entry}", str(exc)) from None
         _, _, warning = gain_check(ctrl, dist)
         if warning:
@@ -522,7 +580,10 @@ def load_suite(path: str | Path) -> Suite:
             raise ScenarioError(f"{path}: no such file, and not a built-in suite ({', '.join(sorted(builtin))})")
     source = str(p)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{source}: not UTF-8 text: byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r} "
+                            f"({exc.reason}); save the file as UTF-8") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     except OSError as exc:
@@ -542,11 +603,13 @@ def load_suite(path: str | Path) -> Suite:
     scenarios: list[Scenario] = []
     for i, raw in enumerate(raw_scenarios):
         scenarios.extend(_parse_scenario(source, i, raw))
+    suite_name = suite.get("name", p.stem)
+    _check_name(source, "suite.name", suite_name, "the suite name")
     names = [s.name for s in scenarios]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise _fail(source, "scenario.name", f"names must be unique, repeated: {sorted(dup)}")
-    return Suite(name=str(suite.get("name", p.stem)), description=str(suite.get("description", "")),
+    return Suite(name=suite_name, description=str(suite.get("description", "")),
                  scenarios=tuple(scenarios), source=source)
 
 
