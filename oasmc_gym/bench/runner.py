@@ -247,12 +247,14 @@ def run_cell_safe(cell: Cell, keep_trace: bool = False) -> CellResult:
 def _die_with(parent: int) -> None:
     """Worker initializer: end this worker when the process that started the run dies.
 
-    On Linux the kernel sends SIGKILL when the worker's parent dies
-    (``prctl(PR_SET_PDEATHSIG)``); everywhere a daemon thread also checks once
-    a second that the run's process ``parent`` is still alive and still our
-    ancestor, and exits the worker when not. So a ``kill -9`` of ``oasmc-bench``
-    leaves no worker behind. SIGINT is ignored: Ctrl-C reaches the whole
-    process group, and the parent, not each worker, decides what to do.
+    A daemon thread checks once a second that the run's process ``parent`` is
+    still alive and that this worker's parent is unchanged, and exits the
+    worker when not; so a ``kill -9`` of ``oasmc-bench`` leaves no worker
+    behind. (The workers' parent is the forkserver, not the run, and the
+    forkserver outlives a killed run, so a parent-death signal alone does not
+    do it; on Linux one is still set, ``prctl(PR_SET_PDEATHSIG)``, for when
+    the forkserver itself is killed.) SIGINT is ignored: Ctrl-C reaches the
+    whole process group, and the run, not each worker, decides what to do.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if sys.platform.startswith("linux"):
