@@ -206,14 +206,14 @@ def _corrupt(kind: str, lines: list[bytes]) -> list[bytes]:
         return [*lines[:1], lines[1][:20] + b"\xff\xfe" + lines[1][20:], *lines[2:]]
     if kind == "truncated middle":
         return [*lines[:1], lines[1][: len(lines[1]) // 2], *lines[2:]]
-    if kind == "old-style key":
-        row1["cell"] = f"{row1['scenario']}|{row1['controller']}|{row1['seed']}"
+    if kind == "old-style key of another cell":
+        row1["cell"] = f"{row1['scenario']}|{row1['controller']}|{row1['seed'] + 1}"
         return [*lines[:1], json.dumps(row1).encode(), *lines[2:]]
     raise AssertionError(kind)
 
 
 CORRUPTIONS = ["number", "foreign object", "list", "key without metrics", "string metric", "bool metric",
-               "null metric", "wrong seed", "non-string error", "invalid utf-8", "truncated middle", "old-style key"]
+               "null metric", "wrong seed", "non-string error", "invalid utf-8", "truncated middle", "old-style key of another cell"]
 
 
 @pytest.mark.parametrize("kind", CORRUPTIONS)
@@ -264,6 +264,21 @@ def test_resume_keeps_one_row_of_a_duplicated_cell_and_drops_unknown_cells(finis
     assert len((run / "results.quarantine.jsonl").read_text(encoding="utf-8").splitlines()) == 2
 
 
+def test_rows_with_the_older_key_format_are_converted_not_rerun(finished_run, tmp_path, capsys):
+    """A run folder whose rows are keyed ``scenario|controller|seed`` resumes without running anything:
+    its rows are rewritten with JSON keys."""
+    suite, run = copy_run(finished_run, tmp_path)
+    log = run / "results.jsonl"
+    rows = [json.loads(x) for x in log.read_bytes().splitlines()]
+    old = [{**r, "cell": f"{r['scenario']}|{r['controller']}|{r['seed']}"} for r in rows]
+    log.write_text("".join(json.dumps(r) + "\n" for r in old), encoding="utf-8")
+    capsys.readouterr()
+    assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    err = capsys.readouterr().err
+    assert "0 to run" in err and "4 row(s) keyed" in err
+    assert lines_of(run) == rows and not (run / "results.quarantine.jsonl").exists()
+
+
 def test_resume_reruns_a_line_cut_at_the_end(finished_run, tmp_path, capsys):
     """A last line cut short by a kill is quarantined as such and its cell runs again."""
     suite, run = copy_run(finished_run, tmp_path)
@@ -294,7 +309,7 @@ def test_failed_cells_are_run_again_on_resume_and_reported_once(finished_run, tm
 def test_resume_with_another_suite_is_refused_naming_both(finished_run, tmp_path, capsys):
     """config.json stores the hash of the resolved suite; another suite (even one seed more) is refused,
     the message names both suites and hashes, and nothing in the folder changes."""
-    suite, run = copy_run(finished_run, tmp_path)
+    _, run = copy_run(finished_run, tmp_path)
     other = write(tmp_path, TINY.replace('name = "tiny"', 'name = "tiny2"').replace("[0, 1]", "[0, 1, 2]"), "o.toml")
     before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and p.name != ".lock"}
     capsys.readouterr()
@@ -345,8 +360,8 @@ def test_a_second_writer_is_refused_naming_the_holder(finished_run, tmp_path, ca
     once the holder lets go, the resume goes ahead."""
     suite, run = copy_run(finished_run, tmp_path)
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from oasmc_gym.bench.report import RunLock;"
-         f"RunLock(Path({str(run)!r})).acquire(); print('held', flush=True); time.sleep(60)"],
+        [sys.executable, "-c", ("import time; from pathlib import Path; from oasmc_gym.bench.report import RunLock;"
+                                f"RunLock(Path({str(run)!r})).acquire(); print('held', flush=True); time.sleep(60)")],
         stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
@@ -373,7 +388,7 @@ def test_two_runs_on_one_folder_never_compute_a_cell_twice(tmp_path):
         time.sleep(0.05)
     run = only_run(out)
     second = subprocess.run([sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--resume", str(run),
-                             "--workers", "1", "--no-figures"], capture_output=True, text=True, timeout=120)
+                             "--workers", "1", "--no-figures"], capture_output=True, text=True, timeout=120, check=False)
     _, first_err = first.communicate(timeout=600)
     assert first.returncode == 0, first_err
     assert second.returncode == cli.EXIT_USAGE and f"pid {first.pid}" in second.stderr, second.stderr
@@ -561,7 +576,7 @@ def tiny_disk(tmp_path):
     """A 32 KiB tmpfs (root only; where mounting is not allowed the test is skipped, see the ENOSPC test above)."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=32k", "tmpfs", str(mnt)], capture_output=True)
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=32k", "tmpfs", str(mnt)], capture_output=True, check=False)
     if res.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode(errors='replace').strip()}")
     yield mnt

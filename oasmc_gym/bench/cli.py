@@ -9,6 +9,7 @@ fresh run folder under ``runs/`` with ``report.md``, ``results.csv``,
 from __future__ import annotations
 
 import argparse
+import errno
 import hashlib
 import io
 import json
@@ -16,6 +17,7 @@ import re
 import signal
 import sys
 import time
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -111,8 +113,11 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
         for r in rows:
             p = _trace_path(run_dir, by_key[r["cell"]])
             if p.exists():
-                with np.load(p) as z:
-                    traces[(r["scenario"], r["controller"])] = {k: z[k] for k in z.files}
+                try:
+                    with np.load(p) as z:
+                        traces[(r["scenario"], r["controller"])] = {k: z[k] for k in z.files}
+                except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # damaged from outside
+                    print(f"warning: {p}: unreadable trace ({exc}); its figures are left out", file=sys.stderr)
         names = {sc.name: sc.make_env().unwrapped.state_names for sc in suite.scenarios}
         # The settings sweeps behind the claims feed the verdicts, not the figures.
         settings = {sc.base_name for sc in suite.scenarios if sc.claims}
@@ -156,7 +161,11 @@ def _read_config(run_dir: Path, suite: Any) -> dict[str, Any]:
 
 def _io_error(exc: OSError) -> str:
     where = exc.filename if exc.filename is not None else "the run folder"
-    return f"cannot write {where}: {exc.strerror or exc}"
+    verb = "write" if exc.errno in _WRITE_ERRORS else "use"
+    return f"cannot {verb} {where}: {exc.strerror or exc}"
+
+
+_WRITE_ERRORS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG, errno.EACCES, errno.EPERM}
 
 
 def cmd_run(args: argparse.Namespace) -> int:

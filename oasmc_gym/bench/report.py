@@ -194,9 +194,10 @@ class RunLock:
 
 
 def _canonical(v: Any) -> Any:
-    """Plain data without the file paths (the same suite loaded from another path has the same hash)."""
+    """Plain data without the file paths and the load-time warnings (the same suite loaded from another
+    path, or by a version that words its warnings differently, has the same hash)."""
     if isinstance(v, Mapping):
-        return {str(k): _canonical(x) for k, x in v.items() if k != "source"}
+        return {str(k): _canonical(x) for k, x in v.items() if k not in ("source", "warnings")}
     if isinstance(v, (list, tuple)):
         return [_canonical(x) for x in v]
     return v
@@ -239,6 +240,17 @@ def row_problem(row: Any, known: Mapping[str, Any]) -> str | None:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             return f"metric {m!r} is {type(v).__name__} {v!r}, not a number"
     return None
+
+
+def _legacy_key(row: Any, known: Mapping[str, Any]) -> str | None:
+    """The JSON cell key of a row written with the older ``scenario|controller|seed`` key, or None."""
+    if not (isinstance(row, dict) and isinstance(row.get("cell"), str) and row["cell"] not in known):
+        return None
+    parts = row["cell"].split("|")
+    if len(parts) != 3 or not parts[2].isdigit():
+        return None
+    key = json.dumps([parts[0], parts[1], int(parts[2])], ensure_ascii=False)
+    return key if key in known else None
 
 
 _RERUN = " (its cell, if any, runs again)"
@@ -311,11 +323,17 @@ class ResultLog:
         last_cut = not data.endswith(b"\n")
         keep: list[bytes] = []
         bad: list[tuple[int, bytes, str]] = []
+        converted = 0
         for i, raw in enumerate(lines, 1):
             if not raw.strip():
                 continue
             try:
                 row: Any = json.loads(raw.decode("utf-8"))
+                legacy = _legacy_key(row, known)
+                if legacy is not None:  # a row keyed "scenario|controller|seed": rewrite it with its JSON key
+                    row["cell"] = legacy
+                    raw = json.dumps(row, allow_nan=True).encode("utf-8")
+                    converted += 1
                 why = row_problem(row, known)
             except UnicodeDecodeError as exc:
                 why = f"not UTF-8 (byte {exc.start})"
@@ -335,6 +353,11 @@ class ResultLog:
                 finished[row["cell"]] = row
                 failed.pop(row["cell"], None)
         warnings = []
+        if converted and not bad:
+            atomic_write(self.path, b"".join(k + b"\n" for k in keep))
+        if converted:
+            warnings.append(f"{self.path}: {converted} row(s) keyed 'scenario|controller|seed' rewritten with "
+                            "JSON cell keys")
         if bad:
             with open(self.quarantine_path, "a", encoding="utf-8") as f:
                 for i, raw, why in bad:
@@ -343,8 +366,8 @@ class ResultLog:
                 f.flush()
                 os.fsync(f.fileno())
             atomic_write(self.path, b"".join(k + b"\n" for k in keep))
-            warnings = [f"{self.path}: line {i}: {why}; moved to {self.quarantine_path.name}" + _AFTER.get(why, _RERUN)
-                        for i, _, why in bad]
+            warnings += [f"{self.path}: line {i}: {why}; moved to {self.quarantine_path.name}" + _AFTER.get(why, _RERUN)
+                         for i, _, why in bad]
         return finished, failed, warnings
 
 

@@ -55,7 +55,7 @@ class Cell:
 
 def cell_key(scenario: str, controller: str, seed: int) -> str:
     """The key of the cell ``(scenario, controller, seed)`` (see :attr:`Cell.key`)."""
-    return json.dumps([scenario, controller, seed], ensure_ascii=False)
+    return json.dumps([scenario, controller, int(seed)], ensure_ascii=False)
 
 
 @dataclass
