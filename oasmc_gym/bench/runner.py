@@ -23,16 +23,12 @@ from typing import Any
 import numpy as np
 
 from oasmc_gym.bench.metrics import episode_metrics
-from oasmc_gym.bench.scenarios import (
-    LEARNED_KINDS,
-    Scenario,
-    disturbance_bound,
-    gain_check,
-)
+from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
 from oasmc_gym.control import CONTROLLERS, SMC
 from oasmc_gym.rollout import rollout
 
-__all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell", "run_cell_safe", "run_cells"]
+__all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell",
+           "run_cell_safe", "run_cells"]
 
 #: Trajectory arrays kept for figures (per cell, first seed only).
 TRACE_KEYS = ("t", "x", "u", "s", "k1", "phi", "d")
