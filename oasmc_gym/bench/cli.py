@@ -294,7 +294,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="oasmc-bench", description=__doc__.split("\n\n")[0],
-        epilog="Without a command, `run` is assumed: `oasmc-bench` runs the paper suite.")
+        epilog="Without a command, `run` is assumed: `oasmc-bench` runs the paper suite. Exit codes of run: "
+               "0 every cell finished; 1 some cells failed (the report lists them); 2 a bad suite, argument or "
+               "run folder; 3 the run folder cannot be written (read-only or full disk; finished cells kept); "
+               "130 Ctrl-C; 143 SIGTERM.")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a suite (the default command)")
     run.add_argument("suite", nargs="?", default="paper", help="a built-in suite name or a TOML file (default: paper)")

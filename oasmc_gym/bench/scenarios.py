@@ -236,14 +236,6 @@ def _check_seeds(source: str, where: str, seeds: Any) -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def _check_finite_state(source: str, where: str, sc: Scenario) -> None:
-    """The start state (or box) must be finite: a NaN/inf start would fail every cell of the scenario."""
-    for key in ("state", "low", "high"):
-        v = getattr(sc, key)
-        if v is not None and not all(math.isfinite(x) for x in v):
-            raise _fail(source, f"{where}.{key}", f"must hold finite numbers, got {list(v)}")
-
-
 def _check_budget(source: str, where: str, sc: Scenario) -> None:
     """Episode length within bounds (after any sweep): ``horizon / dt`` control steps, ``× substeps`` physics steps."""
     ratio = sc.horizon / sc.dt
@@ -377,7 +369,6 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     else:
         out = _expand_sweep(source, where, base, sweep)
     for sc in out:
-        _check_finite_state(source, where, sc)
         _check_budget(source, where, sc)
     return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
 
