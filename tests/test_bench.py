@@ -302,7 +302,7 @@ def test_a_failing_cell_does_not_lose_the_others(tmp_path, monkeypatch):
     text = TINY.replace('controllers = ["lqr", "osmc"]', 'controllers = ["lqr", "ppo"]')
     suite = write(tmp_path, text)
     out = tmp_path / "runs"
-    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == cli.EXIT_CELLS_FAILED
     (run,) = run_dirs(out)
     rows = ResultLog(run / "results.jsonl").read()
     failed = [r for r in rows if "error" in r]
