@@ -281,13 +281,36 @@ def _run_indexed(args: tuple[Cell, bool]) -> CellResult:
 
 def _terminate(pool: ProcessPoolExecutor) -> None:
     """Stop a pool at once: cancel what has not started and end the workers mid-cell
-    (a cell is deterministic and is run again on resume)."""
-    for proc in list(getattr(pool, "_processes", {}).values() or []):
+    (a cell is deterministic and is run again on resume).
+
+    A worker ended while it was sending a result leaves half a message in the
+    result pipe, and the pool's manager thread then waits for the rest forever;
+    ``shutdown(wait=True)`` would wait for that thread. So the workers are ended
+    and reaped first, then the parent's copy of the pipe's write end is closed
+    (the manager thread sees end-of-file and stops), and the pool is shut down
+    without waiting.
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
         try:
             proc.terminate()
         except (OSError, AttributeError):
             pass
-    pool.shutdown(wait=True, cancel_futures=True)
+    for proc in procs:
+        try:
+            proc.join(timeout=5.0)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(timeout=5.0)
+        except (OSError, AttributeError, AssertionError):
+            pass
+    writer = getattr(getattr(pool, "_result_queue", None), "_writer", None)
+    if writer is not None:
+        try:
+            writer.close()
+        except OSError:
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 #: Seconds ``--ray ADDRESS`` waits for the cluster's head node to accept a connection.
