@@ -13,7 +13,7 @@ What a student should see:
   it alternates in sign from sample to sample, and below φ = k1·dt/2 (dotted
   black) it no longer contracts, so the chattering jumps by orders of
   magnitude to the ``sign`` level (grey line). φ = k1·dt is the floor the
-  corrected OASMC puts under φ (``phi_min = k1_max·dt``, NOTES item 5).
+  corrected OASMC puts under φ (``phi_min = k1_max·dt``, docs/errata.md, erratum 5).
 * Middle, ``sign`` against ``sat`` (φ = 0.5) for control rates from 1 kHz to
   50 Hz (physics at 1 kHz throughout). ``sign`` switches about once per period,
   each jump of size ~2·k1 contributing (2k1)²/dt, with ~1/dt jumps: its

@@ -19,7 +19,7 @@ What a student should see:
 * OASMC starts with the same k1 = 2 but adapts it: k̇1 = ψ2 s sat(s/φ) grows
   while |s| is large, until k1 dominates the disturbance (bottom panel); the
   pendulum comes back to a small band around 0 and φ shrinks to its floor
-  k1_max·dt. The adaptation here is the corrected law (NOTES item 4); the
+  k1_max·dt. The adaptation here is the corrected law (docs/errata.md, erratum 4); the
   paper's eq. (41), k̇1 = ψ2 sat(s/φ), would lower k1 whenever s < 0.
 * The input panel shows what robustness costs: OASMC's torque settles around
   -8 N·m (cancelling the step) plus the noise, with visible high-frequency

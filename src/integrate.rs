@@ -1,7 +1,7 @@
 //! Fixed-step integration of `ẋ = f(x) + g(x)·u + e·d(t)` under a zero-order
 //! hold of `u`.
 //!
-//! The paper does not state its integration method or step (NOTES, "What the
+//! The paper does not state its integration method or step (docs/errata.md, "What the
 //! paper does not state"). We use classical fourth-order Runge–Kutta by
 //! default, with explicit Euler for comparisons with Gymnasium's classic
 //! control (which uses Euler). One control period `dt` is split into

@@ -1,10 +1,10 @@
 """The reference controllers of ``oasmc_gym.control`` (LQR, SMC, OSMC, OASMC).
 
 What is checked: Theorem 2's reaching behaviour on the nominal pendulum (with the
-corrected bound of NOTES item 12), bit-equality of the Rust rollout with a Python
+corrected bound of docs/errata.md, erratum 12), bit-equality of the Rust rollout with a Python
 loop over ``env.step``, the paper's scenarios (which controllers stabilize them,
 and which of the paper's own settings do not), the adaptation laws (corrected and
-as printed, NOTES items 4-5), diagnostics, batching, SB3 compatibility, parameter
+as printed, docs/errata.md, errata 4–5), diagnostics, batching, SB3 compatibility, parameter
 validation and pickling. Thresholds carry the measured values in comments.
 """
 
@@ -53,7 +53,7 @@ def paper_state(env_id: str):
 
 
 # --------------------------------------------------------------------------
-# Sliding mode on the nominal pendulum (Theorem 2, NOTES items 3 and 12)
+# Sliding mode on the nominal pendulum (Theorem 2, docs/errata.md, errata 3 and 12)
 # --------------------------------------------------------------------------
 K1, LAM, GAMMA, DT_FINE = 3.0, 2.0, 1.0, 1e-4
 
@@ -86,7 +86,7 @@ def test_smc_reaching_condition(smc_reaching):
 
 
 def test_smc_finite_time_reaching_within_corrected_bound(smc_reaching):
-    """First |s| < 1e-3 happens within |s(0)|/(k1 − γ) = 0.5 s (NOTES item 12), and not before |s(0)|/(k1 + γ) = 0.25 s."""
+    """First |s| < 1e-3 happens within |s(0)|/(k1 − γ) = 0.5 s (docs/errata.md, erratum 12), and not before |s(0)|/(k1 + γ) = 0.25 s."""
     tr = smc_reaching
     i = int(np.argmax(np.abs(tr.s) < 1e-3))
     assert abs(tr.s[i]) < 1e-3
@@ -109,7 +109,7 @@ def test_smc_stays_in_the_sliding_band(smc_reaching):
 
 
 def test_lambda_one_gives_no_reaching_phase():
-    """With λ = 1 the paper's x(0) = [−1, 1] lies on the surface: s(0) = 0 (NOTES item 3)."""
+    """With λ = 1 the paper's x(0) = [−1, 1] lies on the surface: s(0) = 0 (docs/errata.md, erratum 3)."""
     env = gym.make(PENDULUM)
     ctrl = SMC.from_env(env, lam=1.0)
     tr = rollout(env, ctrl, steps=5, state=PAPER_PENDULUM_STATE)
@@ -270,7 +270,7 @@ def test_cartpole_disturbance_gain_in_sdot():
     a1, a2, a3, a4 = A[3, 2], A[1, 2], B[3, 0], B[1, 0]
     lam2 = ctrl.params["lam"][1]
     c = a2 - a1 * a4 / a3
-    assert c == pytest.approx(9.8, rel=1e-12)  # NOTES item 9: c = g
+    assert c == pytest.approx(9.8, rel=1e-12)  # docs/errata.md, erratum 9: c = g
     gamma = c - lam2 * a4 / a3
     assert ctrl._core.disturbance_gain == pytest.approx(gamma, rel=1e-12)
     # d enters θ̈ (e = [0, 0, 0, 1]), so its gain in ṡ is ∂s/∂θ̇.
@@ -356,7 +356,7 @@ def test_corrected_oasmc_adaptation_is_bounded_and_monotone(env_id, psi):
 
 
 def test_paper_mode_drives_k1_negative():
-    """As printed, eq. (41) k̇1 = ψ2 sat(s/φ) lowers k1 whenever s < 0: with ψ1 = ψ2 = 50 k1 goes below 0 (NOTES item 4).
+    """As printed, eq. (41) k̇1 = ψ2 sat(s/φ) lowers k1 whenever s < 0: with ψ1 = ψ2 = 50 k1 goes below 0 (docs/errata.md, erratum 4).
 
     Measured on the paper's pendulum run: k1 reaches −51.6.
     """
@@ -368,7 +368,7 @@ def test_paper_mode_drives_k1_negative():
 
 
 def test_paper_mode_collapses_phi_without_dividing_by_zero():
-    """As printed, eq. (38) has no floor on φ: with ψ2 = 0, ψ1 = 5, φ reaches exactly 0 and the state stays finite (NOTES item 5).
+    """As printed, eq. (38) has no floor on φ: with ψ2 = 0, ψ1 = 5, φ reaches exactly 0 and the state stays finite (docs/errata.md, erratum 5).
 
     Measured: φ hits 0 at step 518 (0.52 s) and stays there.
     """

@@ -3,7 +3,7 @@
 Reference values come from SciPy (``solve_continuous_are`` / ``solve_discrete_are``,
 ``expm``) and from the paper's printed gains (section 3.1: k = [0.1489 0.7014];
 section 3.2: k = [−28.6767 −5.2444 −1.0000 −2.1569] in the order [θ, θ̇, x, ẋ],
-NOTES items 2 and 8), never from the package's own output.
+docs/errata.md, errata 2 and 8), never from the package's own output.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ N_RANDOM = 100
 #: The paper's printed gains (section 3.1; section 3.2 in the order [θ, θ̇, x, ẋ]).
 PAPER_PENDULUM_GAIN = np.array([0.1489, 0.7014])
 PAPER_CARTPOLE_GAIN = np.array([-28.6767, -5.2444, -1.0000, -2.1569])
-#: The pendulum linearized at the downward equilibrium (NOTES item 2).
+#: The pendulum linearized at the downward equilibrium (docs/errata.md, erratum 2).
 A_PEND = np.array([[0.0, 1.0], [-10.0, -2.0]])
 B_PEND = np.array([[0.0], [1.0]])
 
@@ -152,14 +152,14 @@ def test_solvers_accept_lists_and_scalars():
 # The paper's gains
 # --------------------------------------------------------------------------
 def test_paper_pendulum_gain():
-    """lqr_gain of A = [[0,1],[-10,-2]], B = [0,1]', Q = 3I, R = 1 is the paper's k = [0.1489 0.7014] (NOTES item 2)."""
+    """lqr_gain of A = [[0,1],[-10,-2]], B = [0,1]', Q = 3I, R = 1 is the paper's k = [0.1489 0.7014] (docs/errata.md, erratum 2)."""
     K = lqr_gain(A_PEND, B_PEND, 3 * np.eye(2), np.eye(1))
     assert K.shape == (1, 2)
     np.testing.assert_allclose(K[0], PAPER_PENDULUM_GAIN, rtol=0, atol=5e-5)
 
 
 def test_pendulum_linearization_is_the_papers():
-    """The pendulum env's linearization at the origin is NOTES item 2's A, B (so the gain test above is about the env)."""
+    """The pendulum env's linearization at the origin is docs/errata.md, erratum 2's A, B (so the gain test above is about the env)."""
     A, B = gym.make(PENDULUM).unwrapped.linearize()
     np.testing.assert_allclose(A, A_PEND, atol=1e-12)
     np.testing.assert_allclose(B, B_PEND, atol=1e-12)

@@ -13,7 +13,7 @@ from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
 __all__ = ["OasmcCartPoleEnv", "PAPER_CARTPOLE_STATE", "paper_to_gym_order", "gym_to_paper_order"]
 
 #: The paper's x(0) = [-π/3, 0, 5, 0] is printed in the order [θ, θ̇, x, ẋ]
-#: (NOTES item 8); in this env's (Gymnasium's) order [x, ẋ, θ, θ̇] it is:
+#: (docs/errata.md, erratum 8); in this env's (Gymnasium's) order [x, ẋ, θ, θ̇] it is:
 PAPER_CARTPOLE_STATE = (5.0, 0.0, -math.pi / 3.0, 0.0)
 
 _DEFAULT_DISTURBANCE = {"kind": "sine", "amplitude": 0.2, "frequency": 1.0, "phase": 0.0}
@@ -48,8 +48,8 @@ class OasmcCartPoleEnv(OasmcEnv):
     `u` drives the cart. The default is the **rigid-rod** model (inertia
     $mL^2/12$ about the rod's centre, $l = L/2$), whose linearization at the
     upright equilibrium is exactly the paper's eq. (43), the model its printed
-    LQR gain needs (NOTES item 6). `model="point_mass"` gives eq. (42). The input
-    sign of θ̈ is corrected (NOTES item 7): pushing the cart toward +x tips the
+    LQR gain needs (docs/errata.md, erratum 6). `model="point_mass"` gives eq. (42). The input
+    sign of θ̈ is corrected (docs/errata.md, erratum 7): pushing the cart toward +x tips the
     pole toward -x. The default disturbance is the paper's $d(t) = 0.2\sin t$, an
     angular acceleration on θ̈ (eq. 42's $e = [0, 0, 0, 1]^T$).
 
@@ -65,7 +65,7 @@ class OasmcCartPoleEnv(OasmcEnv):
     ## Observation Space
 
     `Box(-high, high, (4,), float32)`, the state in Gymnasium's order
-    (the paper prints its gain and x(0) as [θ, θ̇, x, ẋ]: NOTES item 8; see
+    (the paper prints its gain and x(0) as [θ, θ̇, x, ẋ]: docs/errata.md, erratum 8; see
     `paper_to_gym_order`):
 
     | Num | Observation | Min                | Max               | Unit  |
@@ -87,7 +87,7 @@ class OasmcCartPoleEnv(OasmcEnv):
     costs the **remaining-horizon fall penalty**: the stage cost of the terminal
     state at full force, held until the time limit,
     $(e_T^T Q e_T + R\,u_{max}^2)(T - t)$. Ending early is then never cheaper than
-    staying up, and the penalty scales with the task's own cost (RL_NOTES). Set
+    staying up, and the penalty scales with the task's own cost. Set
     `fall_penalty` to a number for a fixed penalty (0 disables it).
 
     ## Starting State

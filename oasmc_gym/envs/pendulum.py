@@ -29,7 +29,7 @@ class OasmcPendulumEnv(OasmcEnv):
 
     θ is measured from the **downward**, stable equilibrium: this is a regulation
     task around a stable point, not a swing-up. The damping term is the physical
-    $b/(m l^2)$ (the paper prints $b/(l m^2)$ in eq. (27); NOTES item 1), and the
+    $b/(m l^2)$ (the paper prints $b/(l m^2)$ in eq. (27); docs/errata.md, erratum 1), and the
     torque enters as $u/(m l^2)$ (the paper's $g(x) = [0, 1]^T$ with its
     $m = l = 1$). The default disturbance is the paper's $d(t) = 2\sin t$.
 

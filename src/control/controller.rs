@@ -92,8 +92,8 @@ impl ControllerKind {
 pub enum AdaptationMode {
     /// The true gradient of `s·ṡ` with safeguards (the default):
     /// `φ̇ = −ψ1 k1 s²/φ²` inside the layer (0 outside), `k̇1 = ψ2 s sat(s/φ)`
-    /// (NOTES item 4: eq. 41 drops the factor `s`), `φ` kept in
-    /// `[φ_min, φ_max]` (NOTES item 5: without a floor φ reaches 0 in finite
+    /// (docs/errata.md, erratum 4: eq. 41 drops the factor `s`), `φ` kept in
+    /// `[φ_min, φ_max]` (docs/errata.md, erratum 5: without a floor φ reaches 0 in finite
     /// time under a persistent disturbance) and `k1` in `[k1_min, k1_max]`, both
     /// by projection (clamping after each Euler step).
     #[default]
@@ -159,7 +159,7 @@ pub struct ControllerParams {
     pub k1_max: Option<f64>,
     /// Floor of φ (corrected mode). Default `k1_max·dt`: inside the layer the
     /// sampled loop then has `dt·k1/φ <= 1`, so `s` cannot change sign from one
-    /// sample to the next through the switching term alone (NOTES item 5).
+    /// sample to the next through the switching term alone (docs/errata.md, erratum 5).
     pub phi_min: Option<f64>,
     /// Ceiling of φ (corrected mode). Default `φ(0)` (the laws only shrink φ).
     pub phi_max: Option<f64>,
@@ -874,7 +874,7 @@ mod tests {
 
     #[test]
     fn finite_time_reaching_within_the_bound() {
-        // |d| <= γ = 1 < k1 = 3: T* <= |s(0)|/(k1 − γ) (NOTES item 12), s(0) = −1.
+        // |d| <= γ = 1 < k1 = 3: T* <= |s(0)|/(k1 − γ) (docs/errata.md, erratum 12), s(0) = −1.
         let d = vec![DisturbanceSpec::Sine {
             amplitude: 1.0,
             frequency: 1.0,
@@ -941,7 +941,7 @@ mod tests {
 
     #[test]
     fn paper_eq_41_drives_k1_negative() {
-        // NOTES item 4: as printed, k̇1 = ψ2 sat(s/φ) falls whenever s < 0.
+        // docs/errata.md, erratum 4: as printed, k̇1 = ψ2 sat(s/φ) falls whenever s < 0.
         let (st, _, _, _) = oasmc_run(ControllerParams {
             psi1: Some(50.0),
             psi2: Some(50.0),
@@ -953,7 +953,7 @@ mod tests {
 
     #[test]
     fn paper_eq_38_collapses_phi_without_dividing_by_zero() {
-        // NOTES item 5: with k1 fixed (ψ2 = 0) and a persistent disturbance, φ̇ < 0
+        // docs/errata.md, erratum 5: with k1 fixed (ψ2 = 0) and a persistent disturbance, φ̇ < 0
         // inside the layer has no floor and φ reaches 0 in finite time.
         let (st, _, x, _) = oasmc_run(ControllerParams {
             psi1: Some(5.0),

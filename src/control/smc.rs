@@ -203,7 +203,7 @@ impl SlidingPlant<2> for Pendulum {
     }
 
     fn default_lambda() -> Vec<f64> {
-        // NOTES item 3: λ = 1 makes s(0) = 0 at the paper's x(0) = [−1, 1] (no
+        // docs/errata.md, erratum 3: λ = 1 makes s(0) = 0 at the paper's x(0) = [−1, 1] (no
         // reaching phase). λ = 2 keeps a reaching phase (s(0) = −1).
         vec![2.0]
     }
@@ -273,7 +273,7 @@ impl SlidingPlant<4> for CartPole {
         c - lam[1] * a4 / a3
     }
 
-    /// NOTES items 9–10: with `r = a4/a3` and `c = a2 − a1 a4/a3` (= g), the
+    /// docs/errata.md, errata 9–10: with `r = a4/a3` and `c = a2 − a1 a4/a3` (= g), the
     /// normal-form coordinates of the error are `z1 = e_x − r e_θ`,
     /// `z2 = e_ẋ − r e_θ̇`, `z3 = c e_θ`, `z4 = c e_θ̇`, and eq. (46) is
     /// `s = λ1 z1 + λ2 z2 + λ3 z3 + z4`. Then
@@ -353,7 +353,7 @@ mod tests {
 
     #[test]
     fn cartpole_c_equals_g() {
-        // NOTES item 9: c = a2 − a1 a4/a3 equals g for (43)'s coefficients.
+        // docs/errata.md, erratum 9: c = a2 − a1 a4/a3 equals g for (43)'s coefficients.
         for model in [
             crate::plant::CartPoleModel::RigidRod,
             crate::plant::CartPoleModel::PointMass,

@@ -1,5 +1,5 @@
 //! The cart-pole (inverted pendulum on a cart), eq. (42) of the paper as
-//! corrected in NOTES items 6 and 7.
+//! corrected in docs/errata.md, errata 6 and 7.
 //!
 //! State `x = [x, ẋ, θ, θ̇]` (Gymnasium's order): cart position (m) and
 //! velocity, pole angle from upright (rad, `θ > 0` leaning toward `+x`) and
@@ -15,11 +15,11 @@
 //! ```
 //!
 //! * At the upright equilibrium `D(0) = (m + M) I + m M l²`, and the Jacobian is
-//!   exactly eq. (43) with its `a1 … a4` (NOTES item 6), which the printed LQR
+//!   exactly eq. (43) with its `a1 … a4` (docs/errata.md, erratum 6), which the printed LQR
 //!   gain needs. The paper's eq. (42) is the point-mass model (`I = 0`:
 //!   `D = m l² (M + m sin²θ)`), offered as [`CartPoleModel::PointMass`].
 //! * The input term of θ̈ is `−m l cos θ / D`, not `+1/(M l + m l sin²θ)` as
-//!   printed (NOTES item 7): pushing the cart toward `+x` tips the pole toward
+//!   printed (docs/errata.md, erratum 7): pushing the cart toward `+x` tips the pole toward
 //!   `−x`. This matches `a3 < 0` in eq. (43).
 //! * `d(t)` is an angular acceleration (rad/s²) added to θ̈, as `e = [0,0,0,1]ᵀ`
 //!   in eq. (42).
@@ -311,7 +311,7 @@ mod tests {
         assert_relative_eq!(c2, a2, epsilon = 1e-12);
         assert_relative_eq!(c3, a3, epsilon = 1e-12);
         assert_relative_eq!(c4, a4, epsilon = 1e-12);
-        assert!(a3 < 0.0, "NOTES item 7: a3 < 0");
+        assert!(a3 < 0.0, "docs/errata.md, erratum 7: a3 < 0");
     }
 
     #[test]

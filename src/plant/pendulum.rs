@@ -8,10 +8,10 @@
 //!
 //! * Damping: the paper prints `b/(l m²)` in eqs. (27)/(28) but `b/(m l²)` in
 //!   eqs. (32)–(34); the physical term (viscous friction torque `b·θ̇` divided
-//!   by the inertia `m l²`) is `b/(m l²)` (NOTES item 1).
+//!   by the inertia `m l²`) is `b/(m l²)` (docs/errata.md, erratum 1).
 //! * Input: `u` is a torque in N·m, so it enters as `u/(m l²)`. The paper writes
 //!   `g(x) = [0, 1]ᵀ`; with its parameters `m = l = 1` the two coincide, and the
-//!   printed LQR gain is reproduced either way (NOTES item 2).
+//!   printed LQR gain is reproduced either way (docs/errata.md, erratum 2).
 //! * `d(t)` is an angular acceleration (rad/s²), added to θ̈ as in eq. (27).
 
 use nalgebra::{SMatrix, SVector};
@@ -160,7 +160,7 @@ mod tests {
 
     #[test]
     fn damping_is_b_over_m_l_squared() {
-        // NOTES item 1: with m != l the two printed forms differ; ours is b/(m l²).
+        // docs/errata.md, erratum 1: with m != l the two printed forms differ; ours is b/(m l²).
         let p = Pendulum {
             g: 0.0,
             l: 2.0,
