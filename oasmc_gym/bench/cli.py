@@ -1,4 +1,4 @@
-"""``oasmc-bench``: run a benchmark suite, list the suites, train PPO.
+"""``oasmc-bench``: run a benchmark suite, list the suites, train learned agents.
 
 ``oasmc-bench`` with no arguments runs the built-in ``paper`` suite: the paper's
 two scenarios with every controller at 1 kHz, and at 100 Hz with PPO, writing a
@@ -156,12 +156,77 @@ def cmd_list(_: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from oasmc_gym.bench.ppo import train
+def _seed_list(text: str) -> list[int]:
+    """``"0-4"``, ``"3"``, ``"0,2,5"`` or ``"0-2,7"`` -> sorted distinct seeds >= 0."""
+    seeds: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        a, dash, b = part.partition("-")
+        try:
+            lo = int(a)
+            hi = int(b) if dash else lo
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"invalid seed range {text!r}: expected N, A-B with 0 <= A <= B, or a comma-separated list of them"
+            ) from None
+        if lo > hi:
+            raise argparse.ArgumentTypeError(f"invalid seed range {part!r}: the first seed must not exceed the last")
+        seeds.update(range(lo, hi + 1))
+    return sorted(seeds)
 
-    res = train(args.env, seed=args.seed, total_timesteps=args.timesteps, out_dir=args.out, progress_bar=True)
-    print(f"model: {res.model_path}\nbest checkpoint: {res.best_model_path}\n"
-          f"learning curve: {res.learning_curve_csv}")
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid --timesteps {text!r}: expected an integer >= 1") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"invalid --timesteps {value}: must be >= 1")
+    return value
+
+
+def _override(text: str) -> tuple[str, Any]:
+    import tomllib
+
+    key, eq, value = text.partition("=")
+    if not eq or not key.strip():
+        raise argparse.ArgumentTypeError(f"invalid --set {text!r}: expected KEY=TOML_VALUE, e.g. algo.gamma=0.99")
+    try:
+        return key.strip(), tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"invalid --set {text!r}: the value is not TOML ({exc})") from None
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    try:
+        from oasmc_gym.agents.train import default_run_dir, train_seeds
+    except ImportError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    root = default_run_dir(args.algo, args.env, args.variant, args.out)
+    print(f"training {args.algo} on {args.env} ({args.variant}), seeds {args.seeds} -> {root}/seed<k>/",
+          file=sys.stderr)
+    try:
+        outcomes = train_seeds(
+            args.algo, args.env, args.seeds, root, total_timesteps=args.timesteps, variant=args.variant,
+            overrides=dict(args.set), ray_address=args.ray, ray_timeout=args.ray_timeout,
+            progress_bar=not args.no_progress and args.ray is None, verbose=args.verbose,
+        )
+    except (ConnectionError, ValueError, KeyError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    failed = [o for o in outcomes if o.error is not None]
+    for o in outcomes:
+        if o.error is None:
+            s = o.summary or {}
+            print(f"seed {o.seed}: best validation cost {s['best_validation_cost']:.4g} at {s['best_timesteps']} steps, "
+                  f"final {s['final_validation_cost']:.4g}, {s['total_timesteps']} steps in {s['wall_time_s']:.0f} s "
+                  f"-> {o.out_dir}")
+        else:
+            print(f"seed {o.seed}: FAILED: {o.error} (traceback in {o.out_dir / 'error.txt'})")
+    if failed:
+        print(f"error: {len(failed)} of {len(outcomes)} seeds failed: {[o.seed for o in failed]}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -180,11 +245,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--print-report", action="store_true", help="print report.md when done")
     sub.add_parser("list", help="list the built-in suites")
-    tr = sub.add_parser("train", help="train PPO for one env (reproduces the shipped policy)")
-    tr.add_argument("env", choices=["OasmcPendulum-v0", "OasmcCartPole-v0"])
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--timesteps", type=int, default=None, help="default: the hyperparameter file's")
-    tr.add_argument("--out", default=None, help="output folder (default: runs/ppo-<env>-<seed>)")
+    tr = sub.add_parser(
+        "train", help="train PPO, SAC or TD3 over seeds (reproduces the shipped agents)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Train one algorithm on one env, one run per seed, with the hyperparameters of "
+                    "oasmc_gym/agents/hyperparams/<algo>.toml.",
+        epilog="Each seed writes OUT/<algo>-<env>-<variant>/seed<k>/: model.zip and vecnormalize.pkl (final),\n"
+               "best_model.zip and best_vecnormalize.pkl (the checkpoint with the lowest validation cost),\n"
+               "learning_curve.csv/.json, train_info.json (config, budget, wall time, versions), train.log,\n"
+               "and policy.npz (the exported best checkpoint) when the exporter is installed.\n"
+               "A seed that fails writes error.txt there; the others still run (exit status 1).\n"
+               "Needs the [rl] extra (torch, stable-baselines3); --ray needs the [ray] extra.")
+    tr.add_argument("algo", choices=["ppo", "sac", "td3"], help="the algorithm")
+    tr.add_argument("env", choices=["OasmcPendulum-v0", "OasmcCartPole-v0"], help="the env id")
+    tr.add_argument("--seeds", type=_seed_list, default=[0], metavar="RANGE",
+                    help="training seeds: N, A-B (inclusive) or a comma-separated list (default: 0)")
+    tr.add_argument("--timesteps", type=_positive_int, default=None, metavar="N",
+                    help="env steps per seed (default: the hyperparameter file's total_timesteps)")
+    tr.add_argument("--out", default="runs/train", metavar="DIR",
+                    help="parent folder of the run folders (default: runs/train)")
+    tr.add_argument("--variant", choices=["default", "robust"], default="default",
+                    help="robust: domain randomization over masses and disturbances (default: default)")
+    tr.add_argument("--ray", default=None, metavar="ADDRESS",
+                    help="one Ray task per seed on the cluster at HOST:PORT, or 'local' (a Ray instance here)")
+    tr.add_argument("--ray-timeout", type=float, default=30.0, metavar="S",
+                    help="seconds to wait for the Ray cluster's address to answer (default: 30)")
+    tr.add_argument("--set", action="append", default=[], type=_override, metavar="KEY=VALUE",
+                    help="override one hyperparameter (dotted key, TOML value), e.g. --set algo.gamma=0.99")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument("--verbose", action="store_true", help="print the learning curve as it is measured")
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("run", "list", "train", "-h", "--help"):
         argv = ["run", *argv]
