@@ -520,7 +520,7 @@ def _export(model: BaseAlgorithm, venv: VecNormalize, out: Path, env_id: str, tr
         from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
     except ImportError:
         return None
-    path = export_sb3(model, out / "policy", vecnormalize=venv, env_id=env_id, training=training)
+    path = export_sb3(model, out / "policy.npz", vecnormalize=venv, env_id=env_id, training=training)
     return str(path)
 
 
