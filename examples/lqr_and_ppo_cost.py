@@ -10,12 +10,14 @@ falls) is charged the env's remaining-horizon fall penalty (the terminal
 stage cost at full force until the time limit); hollow circles show what the
 same episode costs without it: falling early would otherwise look cheap.
 
-The PPO policy is the one shipped in ``oasmc_gym/bench/policies/``
-(reproduce it with ``oasmc-bench train OasmcCartPole-v0 --seed 0``), loaded
-with ``oasmc_gym.bench.ppo.load_policy``. If it is missing, or when
+The PPO agent is the one shipped in ``oasmc_gym/agents/shipped/`` (its
+``.json`` record gives the ``oasmc-bench train ppo OasmcCartPole-v0 ...``
+command that reproduces it), run without torch by
+``oasmc_gym.control.LearnedPolicy``. If it is missing, or when
 ``--train-steps N`` is given, the script trains a tiny PPO for N steps
-(default 20 000, a few seconds) with the shipped hyperparameters instead, and
-says so in the figure: such a policy has barely started learning.
+(default 20 000, a few seconds; this needs the ``[rl]`` extra) with the
+shipped hyperparameters instead, and says so in the figure: such a policy has
+barely started learning.
 
 What a student should see:
 
@@ -49,7 +51,7 @@ import numpy as np  # noqa: E402
 import gymnasium as gym  # noqa: E402
 
 import oasmc_gym  # noqa: E402,F401  (registers the env ids)
-from oasmc_gym.bench.ppo import evaluate, load_policy, shipped_policy_paths, train  # noqa: E402
+from oasmc_gym.agents.evaluate import evaluate  # noqa: E402
 from oasmc_gym.control import LQR, ZeroInput  # noqa: E402
 
 ENV_ID = "OasmcCartPole-v0"
@@ -59,16 +61,22 @@ SEED_START = 20_000
 
 def get_policy(train_steps: int | None, policy_path: str | None) -> tuple[object, str]:
     """The PPO policy and a label saying where it came from."""
+    from oasmc_gym.agents import shipped_agents
+    from oasmc_gym.control import LearnedPolicy
+
+    env = gym.make(ENV_ID)
     if policy_path is not None:
-        return load_policy(ENV_ID, policy_path), f"PPO ({policy_path})"
-    model, stats = shipped_policy_paths(ENV_ID)
-    if train_steps is None and model.is_file() and stats.is_file():
-        return load_policy(ENV_ID), "PPO (shipped policy)"
+        return LearnedPolicy.from_file(env, policy_path), f"PPO ({policy_path})"
+    shipped = [p for p in shipped_agents() if p.stem == f"ppo-{ENV_ID}"]
+    if train_steps is None and shipped:
+        return LearnedPolicy.from_file(env, shipped[0]), "PPO (shipped agent)"
+    from oasmc_gym.agents.train import load_sb3_policy, train
+
     steps = 20_000 if train_steps is None else train_steps
     with tempfile.TemporaryDirectory() as tmp:
-        res = train(ENV_ID, seed=0, total_timesteps=steps, out_dir=tmp, checkpoint_every=0)
-        policy = load_policy(ENV_ID, res.out_dir)
-    why = "" if train_steps is not None else ", no shipped policy found"
+        res = train("ppo", ENV_ID, seed=0, total_timesteps=steps, out_dir=tmp, overrides={"eval.every": steps})
+        policy = load_sb3_policy("ppo", ENV_ID, res.out_dir / "best_model.zip")
+    why = "" if train_steps is not None else ", no shipped agent found"
     return policy, f"PPO (tiny: trained here for {res.total_timesteps} steps{why})"
 
 
@@ -96,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--train-steps", type=int, default=None,
                         help="train a tiny PPO for this many steps instead of loading the shipped policy "
                              "(default: the shipped policy, else 20000)")
-    parser.add_argument("--policy", default=None, help="a PPO model .zip or training folder to load instead")
+    parser.add_argument("--policy", default=None, help="a policy file (.npz, oasmc_gym.agents.export) to load instead")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -59,7 +59,7 @@ def test_example_has_the_course_layout(script: Path) -> None:
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_example_writes_a_png(script: Path, tmp_path: Path) -> None:
-    if "oasmc_gym.bench.ppo" in script.read_text(encoding="utf-8"):
+    if "oasmc_gym.agents.train" in script.read_text(encoding="utf-8"):
         pytest.importorskip("stable_baselines3")
     out = tmp_path / "out"
     proc = subprocess.run(

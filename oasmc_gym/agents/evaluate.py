@@ -27,12 +27,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from numpy.typing import ArrayLike
 
-from gymnasium.vector import AutoresetMode
-
 import oasmc_gym  # noqa: F401  (registers the ids)
-from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv
+from oasmc_gym.vector import (
+    OasmcCartPoleVectorEnv,
+    OasmcPendulumVectorEnv,
+    OasmcVectorEnv,
+)
 
 __all__ = [
     "ENV_IDS",
@@ -161,7 +164,7 @@ def evaluate(
             if done.any():
                 term[done] = te[done]
                 trunc[done] = tr[done] & ~te[done]
-                src = info["final_obs"] if "final_obs" in info else obs
+                src = info.get("final_obs", obs)
                 for i in np.flatnonzero(done):
                     final[i] = np.asarray(src[i], dtype=np.float64)
                 active &= ~done

@@ -40,10 +40,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-import gymnasium as gym
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -55,7 +54,10 @@ try:
     from stable_baselines3 import PPO, SAC, TD3
     from stable_baselines3.common.base_class import BaseAlgorithm
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.noise import (
+        NormalActionNoise,
+        OrnsteinUhlenbeckActionNoise,
+    )
     from stable_baselines3.common.running_mean_std import RunningMeanStd
     from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
@@ -166,7 +168,7 @@ def _set_dotted(hp: dict[str, Any], dotted: str, value: Any) -> None:
     for p in parts[:-1]:
         node = node.setdefault(p, {})
         if not isinstance(node, dict):
-            raise ValueError(f"cannot set {dotted!r}: {p!r} is not a table")
+            raise ValueError(f"cannot set {dotted!r}: {p!r} is not a table")  # noqa: TRY004 - a bad key, not a type
     node[parts[-1]] = value
 
 
@@ -311,7 +313,9 @@ class SB3Policy:
         """A policy from a model and its (training) ``VecNormalize``; the statistics are copied."""
         if venv is None or not venv.norm_obs:
             return cls(model, None, env_id=env_id)
-        return cls(model, venv.obs_rms, venv.clip_obs, venv.epsilon, env_id=env_id)
+        obs_rms = venv.obs_rms
+        assert isinstance(obs_rms, RunningMeanStd)  # a flat Box observation, not a dict
+        return cls(model, obs_rms, venv.clip_obs, venv.epsilon, env_id=env_id)
 
     def normalize(self, observation: ArrayLike) -> NDArray[np.float32]:
         """Raw observations -> the network's input (the frozen ``VecNormalize`` transform)."""
@@ -501,7 +505,6 @@ class TrainResult:
 def library_versions() -> dict[str, str]:
     """Versions of the libraries a run depends on."""
     import gymnasium
-
     import stable_baselines3
 
     return {
@@ -577,7 +580,7 @@ def train(
 
     progress = None
     if progress_bar:
-        from tqdm import tqdm
+        from tqdm import tqdm  # type: ignore[import-untyped,unused-ignore]
 
         progress = tqdm(total=int(total_timesteps), desc=f"{algo} {key} seed {seed}", unit="step",
                         unit_scale=True, file=sys.stderr)

@@ -180,9 +180,11 @@ def _sweep_figures(plt: Any, out_dir: Path, rows: Sequence[Mapping[str, Any]]) -
     return files
 
 
-def learning_curves(out_dir: Path, env_ids: Sequence[str]) -> list[str]:
-    """The shipped PPO policies' learning curves (validation cost over timesteps, one line per
-    training seed, log scale), one figure per env id whose curves ship with the package."""
+def learning_curves(out_dir: Path, env_ids: Sequence[str], shipped_dir: Path | None = None) -> list[str]:
+    """The shipped learned agents' learning curves: mean validation cost over timesteps, one
+    line per algorithm, variant and training seed (log scale), one figure per env id whose
+    curves ship with the package (``oasmc_gym/agents/shipped/<agent>_seed<k>_learning_curve.csv``,
+    where ``<agent>`` is ``<algo>-<env_id>`` or ``<algo>-<env_id>-<variant>``)."""
     try:
         import matplotlib
 
@@ -190,22 +192,28 @@ def learning_curves(out_dir: Path, env_ids: Sequence[str]) -> list[str]:
         import matplotlib.pyplot as plt
     except ImportError:
         return []
-    from importlib import resources
-
-    root = resources.files("oasmc_gym.bench") / "policies"
+    root = shipped_dir if shipped_dir is not None else Path(__file__).resolve().parent.parent / "agents" / "shipped"
+    if not root.is_dir():
+        return []
     files = []
+    colors = {"ppo": "tab:purple", "sac": "tab:orange", "td3": "tab:cyan"}
+    styles = ["-", "--", ":", "-."]
     for env_id in env_ids:
-        curves = sorted(p for p in root.iterdir() if p.name.startswith(f"{env_id}_seed") and p.name.endswith(".csv"))
+        curves = sorted(p for p in root.glob("*_seed*_learning_curve.csv") if f"-{env_id}" in p.name)
         if not curves:
             continue
-        fig, ax = plt.subplots(figsize=(6, 3.4))
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
         for path in curves:
+            agent, seed = path.name[: -len("_learning_curve.csv")].rsplit("_seed", 1)
+            algo = agent.split("-", 1)[0]
+            robust = agent.endswith("-robust")
             data = np.genfromtxt(str(path), delimiter=",", names=True)
-            seed = path.name.split("_seed", 1)[1].split("_", 1)[0]
-            ax.plot(data["timesteps"], data["mean_cost"], label=f"seed {seed}", lw=1.2)
+            ax.plot(np.atleast_1d(data["timesteps"]), np.atleast_1d(data["mean_cost"]), lw=1.1,
+                    color=colors.get(algo, "0.4"), ls=styles[int(seed) % len(styles)], alpha=0.6 if robust else 1.0,
+                    label=f"{algo}{' robust' if robust else ''} seed {seed}")
         ax.set(xlabel="timesteps", ylabel="mean validation cost", yscale="log",
-               title=f"PPO learning curves: {env_id}")
-        ax.legend(fontsize=7)
+               title=f"learning curves: {env_id}")
+        ax.legend(fontsize=6, ncol=2)
         out_dir.mkdir(parents=True, exist_ok=True)
-        files.append(_save(fig, out_dir / f"ppo_learning_curve__{env_id}.png"))
+        files.append(_save(fig, out_dir / f"learning_curves__{env_id}.png"))
     return files

@@ -1,0 +1,200 @@
+"""Select, export and summarize finished training runs: the shipped agents.
+
+``python -m oasmc_gym.agents.ship RUNS_ROOT`` reads every run group
+``RUNS_ROOT/<algo>-<env_id>-<variant>/seed<k>/`` written by ``oasmc-bench train``,
+and for each group:
+
+* selects the seed whose best checkpoint has the lowest **validation** cost
+  (never the test episodes);
+* exports that checkpoint (``best_model.zip`` + ``best_vecnormalize.pkl``) with
+  :func:`oasmc_gym.agents.export.export_sb3` to
+  ``DEST/<algo>-<env_id>[-<variant>].npz`` (no suffix for the default variant);
+* writes ``DEST/<algo>-<env_id>[-<variant>].json``: algorithm, selected seed,
+  configuration, budget, wall time, library versions and every seed's summary;
+* copies every seed's learning curve to ``DEST/<name>_seed<k>_learning_curve.csv``.
+
+Then it scores every seed's selected checkpoint (and LQR) on the test
+episodes (:data:`~oasmc_gym.agents.evaluate.TEST_SEEDS` from each validation
+box, and each validation start state) and writes ``DEST/training_summary.json``
+and ``DEST/training_summary.md``: per seed the best and final validation
+cost, wall time, steps, and the test costs. ``DEST`` defaults to the package's
+``oasmc_gym/agents/shipped/``.
+
+A group with no finished seed is reported and skipped; the exit status is
+1 if any group was skipped, so nothing is silently missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from oasmc_gym.agents.evaluate import (
+    TEST_SEEDS,
+    ValidationSet,
+    env_key,
+    evaluate,
+    summarize,
+)
+
+__all__ = ["main", "ship", "shipped_name"]
+
+SHIPPED_DIR = Path(__file__).with_name("shipped")
+
+
+def shipped_name(algo: str, env_id: str, variant: str) -> str:
+    """``<algo>-<env_id>`` for the default variant, ``<algo>-<env_id>-<variant>`` otherwise."""
+    return f"{algo}-{env_key(env_id)}" + ("" if variant == "default" else f"-{variant}")
+
+
+def _runs(group: Path) -> tuple[list[tuple[Path, dict[str, Any]]], list[str]]:
+    runs, problems = [], []
+    for d in sorted(group.glob("seed*")):
+        info = d / "train_info.json"
+        if not info.is_file():
+            why = "error.txt" if (d / "error.txt").is_file() else "no train_info.json (unfinished?)"
+            problems.append(f"{d}: {why}")
+            continue
+        if not (d / "best_model.zip").is_file() or not (d / "best_vecnormalize.pkl").is_file():
+            problems.append(f"{d}: best_model.zip or best_vecnormalize.pkl missing")
+            continue
+        runs.append((d, json.loads(info.read_text(encoding="utf-8"))))
+    return runs, problems
+
+
+def _test_scores(policy: Any, env_id: str, vset: ValidationSet) -> dict[str, Any]:
+    """Mean cost and falls on the test seeds from each validation box, and the cost from each start state."""
+    out: dict[str, Any] = {}
+    for name, (low, high, _) in vset.boxes.items():
+        kw = {**vset.env_kwargs, "init_low": list(low), "init_high": list(high)}
+        s = summarize(evaluate(policy, env_id, TEST_SEEDS, kw))
+        out[f"test_{name}_mean_cost"] = s["mean_cost"]
+        out[f"test_{name}_falls"] = s["falls"]
+        out[f"test_{name}_n"] = s["n_episodes"]
+    for name, state in vset.states.items():
+        r = evaluate(policy, env_id, [TEST_SEEDS[0]], dict(vset.env_kwargs), states=list(state))[0]
+        out[f"{name}_cost"] = r.cost
+        out[f"{name}_fell"] = r.terminated
+    return out
+
+
+def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
+    """Select, export and summarize every run group under ``root`` (see the module docs)."""
+    from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from oasmc_gym.agents.train import load_sb3_policy
+    from oasmc_gym.control import LQR
+    from oasmc_gym.sb3 import make_vec_env
+
+    root = Path(root)
+    dest = Path(dest) if dest is not None else SHIPPED_DIR
+    dest.mkdir(parents=True, exist_ok=True)
+    summary: dict[str, Any] = {"test_seeds": list(TEST_SEEDS), "groups": {}, "skipped": []}
+    lqr_cache: dict[str, dict[str, Any]] = {}
+    for group in sorted(p for p in root.iterdir() if p.is_dir() and (p.name.count("-") >= 2)):
+        runs, problems = _runs(group)
+        summary["skipped"] += problems
+        if not runs:
+            if any(group.glob("seed*")):
+                summary["skipped"].append(f"{group}: no finished seed")
+            continue
+        first = runs[0][1]
+        algo, env_id, variant = first["algo"], first["env_id"], first["variant"]
+        name = shipped_name(algo, env_id, variant)
+        best_dir, best_info = min(runs, key=lambda r: r[1]["best_validation_cost"])
+        model = load_sb3_policy(algo, env_id, best_dir / "best_model.zip").model
+        venv = make_vec_env(env_id, 1, monitor=False)
+        stats = VecNormalize.load(str(best_dir / "best_vecnormalize.pkl"), venv)
+        training = {k: v for k, v in best_info.items() if k not in ("exported",)}
+        training["selected_from"] = str(best_dir.relative_to(root))
+        training["selection"] = "lowest best_validation_cost over the seeds"
+        path = export_sb3(model, dest / f"{name}.npz", vecnormalize=stats, env_id=env_id, training=training)
+        venv.close()
+        seeds = []
+        vset = ValidationSet.from_table(best_info["hyperparams"]["eval"])
+        for d, info in runs:
+            shutil.copyfile(d / "learning_curve.csv", dest / f"{name}_seed{info['seed']}_learning_curve.csv")
+            row = {k: info[k] for k in ("seed", "total_timesteps", "requested_timesteps", "wall_time_s",
+                                        "stopped_by_wall_time", "best_timesteps", "best_validation_cost",
+                                        "final_validation_cost")}
+            if score:
+                row.update(_test_scores(load_sb3_policy(algo, env_id, d / "best_model.zip"), env_id, vset))
+            seeds.append(row)
+        if score and env_id not in lqr_cache:
+            lqr_cache[env_id] = _test_scores(LQR.from_env(gym.make(env_id)), env_id, vset)
+        record = {
+            "algorithm": algo, "env_id": env_id, "variant": variant, "selected_seed": best_info["seed"],
+            "file": path.name, "config": best_info["hyperparams"], "budget": {
+                "total_timesteps": best_info["total_timesteps"], "best_timesteps": best_info["best_timesteps"],
+                "wall_time_s": best_info["wall_time_s"]},
+            "versions": best_info["versions"], "machine": best_info.get("machine"),
+            "command": best_info.get("command"), "seeds": seeds,
+            "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
+        }
+        (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
+        summary["groups"][name] = {k: record[k] for k in ("algorithm", "env_id", "variant", "selected_seed",
+                                                           "file", "budget", "seeds", "command")}
+    summary["lqr"] = lqr_cache
+    (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+    (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
+    return summary
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, bool):
+        return "fell" if v else "up"
+    if isinstance(v, float):
+        return f"{v:.4g}" if np.isfinite(v) else str(v)
+    return str(v)
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    lines = ["# Training summary", "",
+             "Per seed: steps, wall time, the best and final validation cost (checkpoint selection), and the",
+             (f"selected checkpoint's test costs (seeds {TEST_SEEDS[0]}..{TEST_SEEDS[-1]} from each validation box; "
+              "the exact start states). `*` marks the shipped seed."), ""]
+    for name, g in summary["groups"].items():
+        lines += [f"## {name}", ""]
+        keys = list(g["seeds"][0].keys())
+        lines.append("| " + " | ".join(keys) + " |")
+        lines.append("|" + "---|" * len(keys))
+        for r in g["seeds"]:
+            cells = [_fmt(r[k]) + ("*" if k == "seed" and r["seed"] == g["selected_seed"] else "") for k in keys]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    for env_id, row in summary.get("lqr", {}).items():
+        lines.append(f"LQR on {env_id}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in row.items()))
+    if summary["skipped"]:
+        lines += ["", "## Skipped", ""] + [f"- {s}" for s in summary["skipped"]]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score]``."""
+    ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
+    ap.add_argument("root", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
+    ap.add_argument("--dest", default=None, help="where to write the agents (default: oasmc_gym/agents/shipped/)")
+    ap.add_argument("--no-score", action="store_true", help="skip the test-episode scores")
+    args = ap.parse_args(argv)
+    if not Path(args.root).is_dir():
+        print(f"error: {args.root} is not a folder", file=sys.stderr)
+        return 2
+    summary = ship(args.root, args.dest, score=not args.no_score)
+    print((Path(args.dest) if args.dest else SHIPPED_DIR).joinpath("training_summary.md").read_text(encoding="utf-8"))
+    if summary["skipped"]:
+        print(f"error: {len(summary['skipped'])} run folder(s) skipped (see above)", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

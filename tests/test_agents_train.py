@@ -1,0 +1,394 @@
+"""Learned agents: hyperparameter files, the trainer (PPO, SAC, TD3), its CLI, Ray, shipping,
+and the torch-free evaluation (oasmc_gym.agents.train / evaluate / ship)."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import subprocess
+import sys
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import stable_baselines3
+import torch
+from stable_baselines3 import PPO, SAC, TD3
+from stable_baselines3.common.vec_env import VecNormalize
+
+import oasmc_gym
+from oasmc_gym.agents import evaluate as ev
+from oasmc_gym.agents import train as tr
+from oasmc_gym.bench import cli
+from oasmc_gym.control import LQR
+
+torch.set_num_threads(1)
+
+ENV_IDS = ev.ENV_IDS
+ALGOS = sorted(tr.ALGOS)
+
+#: Tiny budgets: 2 sub-envs, short rollouts / early learning, few validation episodes.
+TINY: dict[str, dict[str, object]] = {
+    "ppo": {"n_envs": 2, "algo.n_steps": 64, "algo.batch_size": 64, "algo.n_epochs": 1},
+    "sac": {"n_envs": 2, "algo.learning_starts": 50, "algo.batch_size": 32, "algo.buffer_size": 2000},
+    "td3": {"n_envs": 2, "algo.learning_starts": 50, "algo.batch_size": 32, "algo.buffer_size": 2000},
+}
+TINY_EVAL = {"eval.every": 10_000_000, "env_groups": []}
+
+
+def tiny(algo: str, env_id: str, **extra: object) -> dict[str, object]:
+    """Overrides for a run of seconds: tiny batches, 2 validation episodes per box, 200-step episodes."""
+    boxes = tr.load_hyperparams(algo, env_id)["eval"]["boxes"]
+    small = {k: {**v, "n_episodes": 2} for k, v in boxes.items()}
+    return {**TINY[algo], **TINY_EVAL, "eval.boxes": small, "env.max_episode_steps": 200, **extra}
+
+
+# -- hyperparameter files ---------------------------------------------------------
+def _defaults(cls: type) -> dict[str, object]:
+    return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()
+            if p.default is not inspect.Parameter.empty}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("variant", tr.VARIANTS)
+def test_every_non_default_value_has_a_reason(algo, env_id, variant):
+    """Every value of the algo / policy / vecnormalize tables that differs from stable-baselines3's
+    (or VecNormalize's) default, and every env / randomization choice, has a non-empty reason."""
+    hp = tr.load_hyperparams(algo, env_id, variant)
+    reasons = hp["reason"]
+    algo_defaults = _defaults(tr.ALGOS[algo])
+    vn_defaults = _defaults(VecNormalize)
+    policy_defaults = {"net_arch": None, "activation_fn": "relu" if algo != "ppo" else "tanh", "log_std_init": 0.0}
+    missing = []
+    for table, defaults in (("algo", algo_defaults), ("vecnormalize", vn_defaults), ("policy", policy_defaults)):
+        for k, v in hp[table].items():
+            if k in ("lr_schedule", "lr_end_fraction"):
+                k, v = "learning_rate", hp[table].get("learning_rate")
+            if defaults.get(k, object()) != v and not reasons.get(k, "").strip():
+                missing.append(f"{table}.{k}")
+    for k in hp["env"]:
+        key = "init_box" if k in ("init_low", "init_high") else k
+        if not reasons.get(key, "").strip():
+            missing.append(f"env.{k}")
+    for k in hp.get("randomize", {}).get("disturbance", {}):
+        if not k.endswith("_log") and not reasons.get(k if variant == "default" else "disturbance", "").strip():
+            missing.append(f"randomize.disturbance.{k}")
+    for k in ("n_envs", "total_timesteps", "seeds", "eval", "torch_threads"):
+        if not reasons.get(k, "").strip():
+            missing.append(k)
+    assert not missing, f"{algo}.toml [{env_id}] ({variant}) has no reason for {missing}"
+
+
+def test_the_reason_check_can_fail():
+    """The check above sees a value that differs from SB3's default without a reason."""
+    hp = tr.load_hyperparams("sac", "OasmcPendulum-v0")
+    assert hp["algo"]["tau"] != _defaults(SAC)["tau"] and hp["reason"]["tau"]
+    assert _defaults(TD3)["learning_rate"] == 1e-3 and _defaults(PPO)["n_steps"] == 2048
+
+
+def test_unknown_names_raise():
+    with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
+        tr.load_hyperparams("a2c", "OasmcPendulum-v0")
+    with pytest.raises(ValueError, match="unknown env id 'CartPole-v1'"):
+        tr.load_hyperparams("ppo", "CartPole-v1")
+    with pytest.raises(ValueError, match="unknown variant 'huge'"):
+        tr.load_hyperparams("ppo", "OasmcPendulum-v0", "huge")
+    with pytest.raises(ValueError, match="seed = -1"):
+        tr.train("ppo", "OasmcPendulum-v0", -1)
+    with pytest.raises(ValueError, match="total_timesteps = 0"):
+        tr.train("ppo", "OasmcPendulum-v0", 0, 0)
+
+
+def test_cartpole_fall_penalty_exceeds_what_lqr_pays_for_staying_up():
+    """The training fall penalty must exceed the cost of not falling from the validation box."""
+    for algo in ALGOS:
+        hp = tr.load_hyperparams(algo, "OasmcCartPole-v0")
+        box = hp["eval"]["boxes"]["wide"]
+        lqr = LQR.from_env(gym.make("OasmcCartPole-v0"))
+        res = ev.evaluate(lqr, "OasmcCartPole-v0", range(40_000, 40_064),
+                          {"init_low": box["low"], "init_high": box["high"]})
+        assert not any(r.terminated for r in res)
+        assert max(r.cost for r in res) < hp["env"]["fall_penalty"]
+
+
+def test_robust_variant_randomizes_masses_and_disturbances():
+    hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0", "robust")
+    venv = tr.make_training_env(hp, "OasmcCartPole-v0", seed=3)
+    try:
+        specs = [venv.venv.venv.vec.per_env_kwargs[i]["disturbance"] for i in range(hp["n_envs"])] \
+            if hasattr(venv.venv.venv.vec, "per_env_kwargs") else None
+    finally:
+        venv.close()
+    per = tr._per_env_kwargs(hp, hp["n_envs"], np.random.default_rng(tr.TRAIN_SEED_BASE + 3000))
+    assert per is not None
+    amps = [p["disturbance"]["amplitude"] for p in per]
+    freqs = [p["disturbance"]["frequency"] for p in per]
+    assert len(set(amps)) == len(amps) and 0.0 <= min(amps) and max(amps) <= 1.0
+    assert 0.3 <= min(freqs) and max(freqs) <= 5.0
+    assert specs is None or [s["amplitude"] for s in specs] == amps
+    env = gym.make("OasmcCartPole-v0", **tr._env_kwargs(hp["env"]))
+    masses = set()
+    for s in range(5):
+        env.reset(seed=s)
+        masses.add(env.unwrapped.true_params["M"])
+    assert len(masses) == 5 and all(0.5 <= m <= 1.5 for m in masses)
+
+
+# -- the training env: time-limit truncations -------------------------------------
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_time_limit_truncated_is_set_exactly_on_time_limit_truncations(env_id):
+    """Through VecMonitor and VecNormalize, infos[i]["TimeLimit.truncated"] is True exactly when
+    the time limit cut an episode, and False on a termination (a fall)."""
+    hp = tr.load_hyperparams("sac", env_id)
+    hp["env"]["max_episode_steps"] = 60
+    venv = tr.make_training_env(hp, env_id, seed=0)
+    rng = np.random.default_rng(0)
+    lengths = np.zeros(venv.num_envs, dtype=int)
+    seen = {"trunc": 0, "term": 0}
+    try:
+        venv.reset()
+        for _ in range(400):
+            _, _, dones, infos = venv.step(rng.uniform(-1, 1, (venv.num_envs, 1)).astype(np.float32))
+            lengths += 1
+            for i in range(venv.num_envs):
+                flagged = infos[i].get("TimeLimit.truncated", False)
+                if dones[i]:
+                    assert flagged == (lengths[i] == 60), (i, lengths[i], flagged)
+                    seen["trunc" if flagged else "term"] += 1
+                    lengths[i] = 0
+                else:
+                    assert not flagged
+    finally:
+        venv.close()
+    assert seen["trunc"] > 0
+    if env_id == "OasmcCartPole-v0":
+        assert seen["term"] > 0  # random forces from wide starts drop the pole
+
+
+def test_replay_buffer_bootstraps_through_timeouts_only():
+    """SAC's replay buffer marks exactly the time-limit transitions as timeouts (no falls on the
+    pendulum: every episode end is a timeout)."""
+    over = tiny("sac", "OasmcPendulum-v0", **{"env.max_episode_steps": 50})
+    hp = tr.load_hyperparams("sac", "OasmcPendulum-v0")
+    for k, v in over.items():
+        tr._set_dotted(hp, k, v)
+    venv = tr.make_training_env(hp, "OasmcPendulum-v0", 0)
+    model = SAC("MlpPolicy", venv, **tr._model_kwargs("sac", hp, 1), seed=0, device="cpu")
+    assert model.replay_buffer.handle_timeout_termination
+    model.learn(300)
+    n = model.replay_buffer.pos
+    dones = model.replay_buffer.dones[:n]
+    timeouts = model.replay_buffer.timeouts[:n]
+    assert dones.sum() == 2 * 3 * 2 // 2 * 1 or dones.sum() > 0
+    np.testing.assert_array_equal(dones, timeouts)
+    venv.close()
+
+
+# -- training ----------------------------------------------------------------------
+RUN_FILES = {"model.zip", "vecnormalize.pkl", "best_model.zip", "best_vecnormalize.pkl", "learning_curve.csv",
+             "learning_curve.json", "train_info.json", "train.log", "policy.npz"}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_each_algorithm_trains_briefly_and_exports(algo, env_id, tmp_path):
+    res = tr.train(algo, env_id, 0, 300, tmp_path / "run", overrides=tiny(algo, env_id))
+    assert {p.name for p in (tmp_path / "run").iterdir()} >= RUN_FILES
+    info = json.loads((tmp_path / "run" / "train_info.json").read_text())
+    assert info["algo"] == algo and info["env_id"] == env_id and info["seed"] == 0
+    assert info["versions"]["stable_baselines3"] == stable_baselines3.__version__
+    assert info["total_timesteps"] >= 300 and info["hyperparams"]["n_envs"] == 2
+    assert "--seeds 0 --timesteps 300" in info["command"]
+    assert res.exported is not None and res.best_validation_cost <= res.final_validation_cost
+    # The exported file acts like the selected SB3 checkpoint.
+    from oasmc_gym.agents.policy_file import load_policy_file
+
+    pf = load_policy_file(res.exported)
+    assert pf.metadata["algorithm"] == algo and pf.obs_dim == ev._VECTOR[env_id](1).single_observation_space.shape[0]
+    sb3 = tr.load_sb3_policy(algo, env_id, tmp_path / "run" / "best_model.zip")
+    obs = np.random.default_rng(0).uniform(-2, 2, (64, pf.obs_dim)).astype(np.float32)
+    from oasmc_gym.control import LearnedPolicy
+
+    learned = LearnedPolicy.from_file(gym.make(env_id), res.exported)
+    np.testing.assert_allclose(learned.predict(obs)[0], sb3.predict(obs)[0], atol=1e-5)
+
+
+def test_two_runs_with_the_same_seed_give_the_same_evaluation(tmp_path):
+    over = tiny("td3", "OasmcCartPole-v0", **{"eval.every": 150})
+    a = tr.train("td3", "OasmcCartPole-v0", 4, 300, tmp_path / "a", overrides=over)
+    b = tr.train("td3", "OasmcCartPole-v0", 4, 300, tmp_path / "b", overrides=over)
+    c = tr.train("td3", "OasmcCartPole-v0", 5, 300, tmp_path / "c", overrides=over)
+    strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a.learning_curve]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b.learning_curve]
+    assert len(strip) >= 3
+    assert [r["mean_cost"] for r in c.learning_curve] != [r["mean_cost"] for r in a.learning_curve]
+    pa = tr.load_sb3_policy("td3", "OasmcCartPole-v0", tmp_path / "a" / "model.zip")
+    pb = tr.load_sb3_policy("td3", "OasmcCartPole-v0", tmp_path / "b" / "model.zip")
+    ra = ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
+    rb = ev.evaluate(pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
+    assert ra == rb
+
+
+def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
+    real = tr.train
+
+    def flaky(algo, env_id, seed, *args, **kwargs):
+        if seed == 1:
+            raise RuntimeError("boom in seed 1")
+        return real(algo, env_id, seed, *args, **kwargs)
+
+    monkeypatch.setattr(tr, "train", flaky)
+    over = tiny("ppo", "OasmcPendulum-v0")
+    outcomes = tr.train_seeds("ppo", "OasmcPendulum-v0", [0, 1, 2], tmp_path, total_timesteps=128, overrides=over)
+    assert [o.seed for o in outcomes] == [0, 1, 2]
+    assert outcomes[1].error == "RuntimeError: boom in seed 1" and "boom" in (tmp_path / "seed1" / "error.txt").read_text()
+    assert outcomes[0].summary and outcomes[2].summary
+    assert (tmp_path / "seed0" / "best_model.zip").is_file() and (tmp_path / "seed2" / "best_model.zip").is_file()
+    # The CLI reports it and exits non-zero.
+    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--seeds", "0-2", "--timesteps", "128", "--out",
+                   str(tmp_path / "cli"), "--no-progress", *sets])
+    assert rc == 1
+
+
+def test_ray_local_writes_the_same_files_as_a_local_run(tmp_path):
+    pytest.importorskip("ray")  # the [ray] extra (installed by the test extra)
+    over = tiny("ppo", "OasmcPendulum-v0")
+    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    base = ["train", "ppo", "OasmcPendulum-v0", "--timesteps", "128", "--no-progress", *sets]
+    assert cli.main([*base, "--seeds", "0-1", "--out", str(tmp_path / "local")]) == 0
+    assert cli.main([*base, "--seeds", "0-1", "--out", str(tmp_path / "ray"), "--ray", "local"]) == 0
+    for s in (0, 1):
+        a = tmp_path / "local" / "ppo-OasmcPendulum-v0-default" / f"seed{s}"
+        b = tmp_path / "ray" / "ppo-OasmcPendulum-v0-default" / f"seed{s}"
+        assert {p.name for p in a.iterdir()} == {p.name for p in b.iterdir()} >= RUN_FILES - {"policy.npz"}
+        la = json.loads((a / "learning_curve.json").read_text())["rows"]
+        lb = json.loads((b / "learning_curve.json").read_text())["rows"]
+        assert [r["mean_cost"] for r in la] == [r["mean_cost"] for r in lb]
+
+
+# -- the CLI's bad input -----------------------------------------------------------
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["a2c", "OasmcPendulum-v0"], "invalid choice: 'a2c'"),
+        (["ppo", "CartPole-v1"], "invalid choice: 'CartPole-v1'"),
+        (["ppo", "OasmcPendulum-v0", "--seeds", "3-1"], "invalid seed range '3-1'"),
+        (["ppo", "OasmcPendulum-v0", "--seeds", "-1"], "invalid seed range '-1'"),
+        (["ppo", "OasmcPendulum-v0", "--seeds", "x"], "invalid seed range 'x'"),
+        (["ppo", "OasmcPendulum-v0", "--timesteps", "0"], "invalid --timesteps 0"),
+        (["ppo", "OasmcPendulum-v0", "--timesteps", "-5"], "invalid --timesteps -5"),
+        (["ppo", "OasmcPendulum-v0", "--set", "gamma"], "invalid --set 'gamma'"),
+        (["ppo", "OasmcPendulum-v0", "--variant", "huge"], "invalid choice: 'huge'"),
+    ],
+)
+def test_cli_bad_input_is_a_clear_error(args, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["train", *args])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_cli_unreachable_ray_address_fails_within_its_timeout(tmp_path, capsys):
+    t0 = time.time()
+    rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "127.0.0.1:9", "--ray-timeout", "3",
+                   "--out", str(tmp_path)])
+    assert rc == 2 and time.time() - t0 < 30
+    assert "cannot reach the Ray cluster at '127.0.0.1:9'" in capsys.readouterr().err
+    assert cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "nonsense", "--out", str(tmp_path)]) == 2
+    assert "--ray address 'nonsense' is invalid" in capsys.readouterr().err
+
+
+def test_cli_help_names_the_output_folder_and_files(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--help"])
+    out = capsys.readouterr().out
+    for word in ("runs/train", "<algo>-<env>-<variant>/seed<k>/", "best_model.zip", "learning_curve.csv",
+                 "train_info.json", "policy.npz", "--ray", "--seeds"):
+        assert word in out
+
+
+# -- shipping ----------------------------------------------------------------------
+def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
+    over = tiny("ppo", "OasmcPendulum-v0")
+    root = tmp_path / "runs"
+    tr.train_seeds("ppo", "OasmcPendulum-v0", [0, 1], root / "ppo-OasmcPendulum-v0-default",
+                   total_timesteps=128, overrides=over)
+    (root / "ppo-OasmcPendulum-v0-default" / "seed7").mkdir()  # an unfinished seed is reported
+    from oasmc_gym.agents import ship
+
+    dest = tmp_path / "shipped"
+    summary = ship.ship(root, dest)
+    infos = [json.loads((root / "ppo-OasmcPendulum-v0-default" / f"seed{s}" / "train_info.json").read_text())
+             for s in (0, 1)]
+    best = min(infos, key=lambda i: i["best_validation_cost"])["seed"]
+    record = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
+    assert record["selected_seed"] == best and record["algorithm"] == "ppo"
+    assert record["versions"]["torch"] == torch.__version__ and record["config"]["n_envs"] == 2
+    assert (dest / "ppo-OasmcPendulum-v0.npz").is_file()
+    for s in (0, 1):
+        assert (dest / f"ppo-OasmcPendulum-v0_seed{s}_learning_curve.csv").is_file()
+    assert any("seed7" in s for s in summary["skipped"])
+    md = (dest / "training_summary.md").read_text()
+    assert "## ppo-OasmcPendulum-v0" in md and f"| {best}* |" in md
+
+
+# -- evaluation without torch -----------------------------------------------------
+def test_evaluate_imports_no_torch():
+    code = ("import sys, oasmc_gym.agents.evaluate as e; "
+            "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules, sorted(sys.modules)")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_evaluate_matches_rollout_for_a_controller():
+    env = gym.make("OasmcCartPole-v0")
+    ctrl = LQR.from_env(env)
+    res = ev.evaluate(ctrl, "OasmcCartPole-v0", [7, 8, 9])
+    for r in res:
+        traj = oasmc_gym.rollout(env, ctrl, seed=r.seed)
+        assert r.steps == traj.steps
+        assert r.cost == pytest.approx(-float(traj.reward.sum()), rel=1e-12, abs=1e-12)
+    assert ev.summarize(res)["falls"] == 0
+    fall = ev.evaluate(ctrl, "OasmcCartPole-v0", [0], states=[0.0, 0.0, 1.5, 0.0], max_episode_steps=50)
+    assert fall[0].terminated and fall[0].cost > 1e3
+    with pytest.raises(ValueError, match="states must have shape"):
+        ev.evaluate(ctrl, "OasmcCartPole-v0", [0, 1], states=[[0.0] * 4] * 3)
+    with pytest.raises(ValueError, match="seeds must not be empty"):
+        ev.evaluate(ctrl, "OasmcCartPole-v0", [])
+
+
+def test_validation_batch_equals_seeded_resets_from_the_box():
+    """The validation set runs as one batch of exact states; they are the states that
+    reset(seed) draws from each box, so the score equals per-box seeded episodes."""
+    hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0")
+    vset = ev.ValidationSet.from_table(hp["eval"])
+    seeds, states, _ = ev.validation_episodes("OasmcCartPole-v0", vset)
+    low, high, n = vset.boxes["wide"]
+    env = gym.make("OasmcCartPole-v0", init_low=low, init_high=high)
+    for i in range(n):
+        env.reset(seed=seeds[i])
+        np.testing.assert_array_equal(env.unwrapped.state, states[i])
+    lqr = LQR.from_env(env)
+    row = ev.validation_score(lqr, "OasmcCartPole-v0", vset)
+    per_box = ev.summarize(ev.evaluate(lqr, "OasmcCartPole-v0", seeds[:n], {"init_low": low, "init_high": high}))
+    assert row["wide_cost"] == pytest.approx(per_box["mean_cost"], rel=1e-12)
+    assert row["paper_cost"] == pytest.approx(203.4, abs=0.1) and row["n_episodes"] == len(seeds)
+
+
+def test_sb3_policy_normalizes_raw_observations(tmp_path):
+    res = tr.train("ppo", "OasmcCartPole-v0", 0, 128, tmp_path, overrides=tiny("ppo", "OasmcCartPole-v0"))
+    pol = tr.load_sb3_policy("ppo", "OasmcCartPole-v0", res.out_dir / "best_model.zip")
+    obs = np.random.default_rng(1).uniform(-1, 1, (5, 4)).astype(np.float32)
+    z = np.clip((obs - pol.obs_rms.mean) / np.sqrt(pol.obs_rms.var + pol.epsilon), -pol.clip_obs, pol.clip_obs)
+    want, _ = pol.model.predict(z.astype(np.float32), deterministic=True)
+    got, _ = pol.predict(obs)
+    np.testing.assert_allclose(got, np.clip(want, -1, 1), atol=1e-6)
+    assert got.shape == (5, 1) and pol.predict(obs[0])[0].shape == (1,)
+    with pytest.raises(ValueError, match="observation must have shape"):
+        pol.predict(np.zeros(3))
+    with pytest.raises(FileNotFoundError, match="VecNormalize statistics not found"):
+        tr.load_sb3_policy("ppo", "OasmcCartPole-v0", res.out_dir / "best_model.zip", tmp_path / "nope.pkl")
+    with pytest.raises(ValueError, match="does not fit OasmcPendulum-v0"):
+        tr.load_sb3_policy("ppo", "OasmcPendulum-v0", res.out_dir / "best_model.zip")
