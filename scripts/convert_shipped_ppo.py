@@ -18,7 +18,8 @@ import json
 from pathlib import Path
 
 from oasmc_gym.agents.export import export_sb3
-from oasmc_gym.bench.ppo import ENV_IDS, load_hyperparams, load_policy, shipped_policy_paths
+from oasmc_gym.agents.evaluate import ENV_IDS
+from oasmc_gym.agents.train import load_sb3_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,8 +31,9 @@ def _sha256(p: Path) -> str:
 def main() -> None:
     summary = json.loads((ROOT / "oasmc_gym/bench/policies/training_summary.json").read_text())
     for env_id in ENV_IDS:
-        model_path, stats_path = shipped_policy_paths(env_id)
-        policy = load_policy(env_id)
+        model_path = ROOT / "oasmc_gym/bench/policies" / f"{env_id}.zip"
+        stats_path = ROOT / "oasmc_gym/bench/policies" / f"{env_id}_vecnormalize.pkl"
+        policy = load_sb3_policy("ppo", env_id, model_path, stats_path)
         record = {
             "converted_from": {
                 "model": str(model_path.relative_to(ROOT)),
@@ -42,7 +44,6 @@ def main() -> None:
             },
             "summary": summary[env_id],
             "test_seeds": summary["test_seeds"],
-            "hyperparams": load_hyperparams(env_id),
         }
         stats = policy.obs_rms
         # The frozen statistics as PPOPolicy applies them (a VecNormalize-like view).

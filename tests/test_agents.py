@@ -135,9 +135,11 @@ def test_without_vecnormalize_the_raw_observation_is_the_input(tmp_path):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_shipped_ppo_agents_equal_their_sb3_originals(env_id):
     pytest.importorskip("torch")
-    from oasmc_gym.bench.ppo import load_policy
+    import oasmc_gym
+    from oasmc_gym.agents.train import load_sb3_policy
 
-    original = load_policy(env_id)
+    policies = Path(oasmc_gym.__file__).parent / "bench" / "policies"
+    original = load_sb3_policy("ppo", env_id, policies / f"{env_id}.zip", policies / f"{env_id}_vecnormalize.pkl")
     env = gym.make(env_id)
     converted = LearnedPolicy.from_env(env, algorithm="ppo")
     assert converted.path == shipped_agent("ppo", env_id)

@@ -215,20 +215,29 @@ def test_each_algorithm_trains_briefly_and_exports(algo, env_id, tmp_path):
     np.testing.assert_allclose(learned.predict(obs)[0], sb3.predict(obs)[0], atol=1e-5)
 
 
-def test_two_runs_with_the_same_seed_give_the_same_evaluation(tmp_path):
+def test_the_recorded_command_reproduces_the_run(tmp_path):
+    """train_info.json's command (oasmc-bench train with the recorded seed, budget and overrides)
+    gives the same learning curve and the same final policy; another seed does not."""
+    import shlex
+
     over = tiny("td3", "OasmcCartPole-v0", **{"eval.every": 150})
     a = tr.train("td3", "OasmcCartPole-v0", 4, 300, tmp_path / "a", overrides=over)
-    b = tr.train("td3", "OasmcCartPole-v0", 4, 300, tmp_path / "b", overrides=over)
+    command = json.loads((tmp_path / "a" / "train_info.json").read_text())["command"]
+    argv = shlex.split(command)
+    assert argv[:2] == ["oasmc-bench", "train"]
+    assert cli.main([*argv[1:], "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    b_dir = tmp_path / "b" / "td3-OasmcCartPole-v0-default" / "seed4"
+    b_rows = json.loads((b_dir / "learning_curve.json").read_text())["rows"]
     c = tr.train("td3", "OasmcCartPole-v0", 5, 300, tmp_path / "c", overrides=over)
-    strip = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in a.learning_curve]
-    assert strip == [{k: v for k, v in r.items() if k != "wall_time_s"} for r in b.learning_curve]
-    assert len(strip) >= 3
+
+    def strip(curve):  # wall times differ; NaN (no finished training episode yet) compares as a string
+        return [{k: repr(v) for k, v in r.items() if k != "wall_time_s"} for r in curve]
+
+    assert len(a.learning_curve) >= 3 and strip(a.learning_curve) == strip(b_rows)
     assert [r["mean_cost"] for r in c.learning_curve] != [r["mean_cost"] for r in a.learning_curve]
     pa = tr.load_sb3_policy("td3", "OasmcCartPole-v0", tmp_path / "a" / "model.zip")
-    pb = tr.load_sb3_policy("td3", "OasmcCartPole-v0", tmp_path / "b" / "model.zip")
-    ra = ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
-    rb = ev.evaluate(pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
-    assert ra == rb
+    pb = tr.load_sb3_policy("td3", "OasmcCartPole-v0", b_dir / "model.zip")
+    assert ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4]) == ev.evaluate(pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
 
 
 def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
@@ -247,7 +256,7 @@ def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
     assert outcomes[0].summary and outcomes[2].summary
     assert (tmp_path / "seed0" / "best_model.zip").is_file() and (tmp_path / "seed2" / "best_model.zip").is_file()
     # The CLI reports it and exits non-zero.
-    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    sets = [x for k, v in over.items() for x in ("--set", f"{k}={tr.toml_value(v)}")]
     rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--seeds", "0-2", "--timesteps", "128", "--out",
                    str(tmp_path / "cli"), "--no-progress", *sets])
     assert rc == 1
@@ -256,7 +265,7 @@ def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
 def test_ray_local_writes_the_same_files_as_a_local_run(tmp_path):
     pytest.importorskip("ray")  # the [ray] extra (installed by the test extra)
     over = tiny("ppo", "OasmcPendulum-v0")
-    sets = [x for k, v in over.items() for x in ("--set", f"{k}={json.dumps(v)}")]
+    sets = [x for k, v in over.items() for x in ("--set", f"{k}={tr.toml_value(v)}")]
     base = ["train", "ppo", "OasmcPendulum-v0", "--timesteps", "128", "--no-progress", *sets]
     assert cli.main([*base, "--seeds", "0-1", "--out", str(tmp_path / "local")]) == 0
     assert cli.main([*base, "--seeds", "0-1", "--out", str(tmp_path / "ray"), "--ray", "local"]) == 0

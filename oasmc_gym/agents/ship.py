@@ -86,6 +86,22 @@ def _test_scores(policy: Any, env_id: str, vset: ValidationSet) -> dict[str, Any
     return out
 
 
+def _check_export(path: Path, sb3_policy: Any, env_id: str, n: int = 10_000) -> dict[str, Any]:
+    """The exported file's actions against SB3's deterministic predict on ``n`` random observations
+    within the observation bounds; a ValueError if they differ by more than 1e-5."""
+    from oasmc_gym.control import LearnedPolicy
+
+    env = gym.make(env_id)
+    high = np.minimum(np.asarray(env.observation_space.high, dtype=np.float64), 20.0)
+    obs = np.random.default_rng(0).uniform(-high, high, (n, high.shape[0])).astype(np.float32)
+    got = np.asarray(LearnedPolicy.from_file(env, path).predict(obs)[0], dtype=np.float64)
+    want = np.asarray(sb3_policy.predict(obs)[0], dtype=np.float64)
+    diff = float(np.max(np.abs(got - want)))
+    if not diff <= 1e-5:
+        raise ValueError(f"{path}: exported actions differ from SB3's by {diff:.3g} (> 1e-5)")
+    return {"n_observations": n, "max_abs_action_difference": diff}
+
+
 def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
     """Select, export and summarize every run group under ``root`` (see the module docs)."""
     from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
@@ -119,6 +135,7 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
         training["selection"] = "lowest best_validation_cost over the seeds"
         path = export_sb3(model, dest / f"{name}.npz", vecnormalize=stats, env_id=env_id, training=training)
         venv.close()
+        check = _check_export(path, load_sb3_policy(algo, env_id, best_dir / "best_model.zip"), env_id)
         seeds = []
         vset = ValidationSet.from_table(best_info["hyperparams"]["eval"])
         for d, info in runs:
@@ -137,7 +154,7 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
                 "total_timesteps": best_info["total_timesteps"], "best_timesteps": best_info["best_timesteps"],
                 "wall_time_s": best_info["wall_time_s"]},
             "versions": best_info["versions"], "machine": best_info.get("machine"),
-            "command": best_info.get("command"), "seeds": seeds,
+            "command": best_info.get("command"), "export_check": check, "seeds": seeds,
             "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
         }
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")

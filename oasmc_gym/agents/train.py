@@ -172,6 +172,19 @@ def _set_dotted(hp: dict[str, Any], dotted: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+def toml_value(value: Any) -> str:
+    """``value`` as a TOML value (inline tables for dicts): the text ``--set KEY=VALUE`` parses back."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float, str)):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"cannot write {type(value).__name__} as a TOML value")
+
+
 def _linear_schedule(start: float, end_fraction: float) -> Callable[[float], float]:
     def schedule(progress_remaining: float) -> float:
         return start * (end_fraction + (1.0 - end_fraction) * progress_remaining)
@@ -617,7 +630,7 @@ def train(
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "torch_threads": torch.get_num_threads()},
         "overrides": dict(overrides or {}),
         "command": f"oasmc-bench train {algo} {key} --seeds {seed} --timesteps {int(total_timesteps)} --variant {variant}"
-        + "".join(f" --set '{k}={json.dumps(v)}'" for k, v in (overrides or {}).items()),
+        + "".join(f" --set '{k}={toml_value(v)}'" for k, v in (overrides or {}).items()),
     }
     exported = None
     try:
