@@ -344,6 +344,21 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     assert "## ppo-OasmcPendulum-v0" in md and f"| {best}* |" in md
 
 
+def test_learning_curve_figure_draws_every_shipped_curve(tmp_path):
+    pytest.importorskip("matplotlib")
+    from oasmc_gym.bench.figures import learning_curves
+
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    header = "timesteps,wall_time_s,mean_cost,falls\n"
+    for name in ("ppo-OasmcPendulum-v0_seed0", "sac-OasmcPendulum-v0-robust_seed2", "td3-OasmcCartPole-v0_seed1"):
+        (shipped / f"{name}_learning_curve.csv").write_text(header + "0,1.0,30.0,0\n5000,2.0,21.5,0\n")
+    files = learning_curves(tmp_path / "fig", list(ENV_IDS), shipped)
+    assert sorted(files) == ["learning_curves__OasmcCartPole-v0.png", "learning_curves__OasmcPendulum-v0.png"]
+    assert all((tmp_path / "fig" / f).stat().st_size > 1000 for f in files)
+    assert learning_curves(tmp_path / "fig2", ["OasmcPendulum-v0"], tmp_path / "none") == []
+
+
 # -- evaluation without torch -----------------------------------------------------
 def test_evaluate_imports_no_torch():
     code = ("import sys, oasmc_gym.agents.evaluate as e; "
