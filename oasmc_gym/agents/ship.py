@@ -104,9 +104,9 @@ def _check_export(path: Path, sb3_policy: Any, env_id: str, n: int = 10_000) -> 
 
 def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
     """Select, export and summarize every run group under ``root`` (see the module docs)."""
-    from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
     from oasmc_gym.agents.train import load_sb3_policy
     from oasmc_gym.control import LQR
     from oasmc_gym.sb3 import make_vec_env

@@ -47,7 +47,10 @@ from numpy.typing import ArrayLike, NDArray
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+    try:
+        import tomli as tomllib
+    except ImportError as exc:
+        raise ImportError("oasmc_gym.agents.train on Python 3.10 needs tomli: pip install tomli") from exc
 
 try:
     import torch

@@ -186,7 +186,10 @@ def _positive_int(text: str) -> int:
 
 
 def _override(text: str) -> tuple[str, Any]:
-    import tomllib
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover - Python 3.10
+        import tomli as tomllib
 
     key, eq, value = text.partition("=")
     if not eq or not key.strip():
