@@ -92,7 +92,9 @@ def _check_export(path: Path, sb3_policy: Any, env_id: str, n: int = 10_000) -> 
     from oasmc_gym.control import LearnedPolicy
 
     env = gym.make(env_id)
-    high = np.minimum(np.asarray(env.observation_space.high, dtype=np.float64), 20.0)
+    space = env.observation_space
+    assert isinstance(space, gym.spaces.Box)
+    high = np.minimum(np.asarray(space.high, dtype=np.float64), 20.0)
     obs = np.random.default_rng(0).uniform(-high, high, (n, high.shape[0])).astype(np.float32)
     got = np.asarray(LearnedPolicy.from_file(env, path).predict(obs)[0], dtype=np.float64)
     want = np.asarray(sb3_policy.predict(obs)[0], dtype=np.float64)
