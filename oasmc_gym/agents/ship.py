@@ -168,9 +168,11 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
     return summary
 
 
-def _fmt(v: Any) -> str:
+def _fmt(v: Any, key: str = "") -> str:
     if isinstance(v, bool):
-        return "fell" if v else "up"
+        if key.endswith("_fell"):
+            return "fell" if v else "up"
+        return "yes" if v else "no"
     if isinstance(v, float):
         return f"{v:.4g}" if np.isfinite(v) else str(v)
     return str(v)
@@ -187,11 +189,11 @@ def _markdown(summary: dict[str, Any]) -> str:
         lines.append("| " + " | ".join(keys) + " |")
         lines.append("|" + "---|" * len(keys))
         for r in g["seeds"]:
-            cells = [_fmt(r[k]) + ("*" if k == "seed" and r["seed"] == g["selected_seed"] else "") for k in keys]
+            cells = [_fmt(r[k], k) + ("*" if k == "seed" and r["seed"] == g["selected_seed"] else "") for k in keys]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     for env_id, row in summary.get("lqr", {}).items():
-        lines.append(f"LQR on {env_id}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in row.items()))
+        lines.append(f"LQR on {env_id}: " + ", ".join(f"{k} {_fmt(v, k)}" for k, v in row.items()))
     if summary["skipped"]:
         lines += ["", "## Skipped", ""] + [f"- {s}" for s in summary["skipped"]]
     return "\n".join(lines) + "\n"
