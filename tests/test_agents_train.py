@@ -240,6 +240,23 @@ def test_the_recorded_command_reproduces_the_run(tmp_path):
     assert ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4]) == ev.evaluate(pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
 
 
+def test_a_run_stopped_by_its_wall_time_guard_is_reproduced_up_to_its_checkpoint(tmp_path):
+    over = tiny("td3", "OasmcPendulum-v0", **{"eval.every": 100, "max_wall_time_s": 1e-9})
+    a = tr.train("td3", "OasmcPendulum-v0", 2, 100_000, tmp_path / "a", overrides=over)
+    info = json.loads((tmp_path / "a" / "train_info.json").read_text())
+    assert a.stopped_by_wall_time and info["stopped_by_wall_time"] and a.total_timesteps < 100_000
+    import shlex
+
+    argv = shlex.split(tr.reproduce_command(info))
+    assert f"--timesteps {info['best_timesteps'] or 1}" in " ".join(argv) and "max_wall_time_s=0" in argv[-1]
+    assert cli.main([*argv[1:], "--out", str(tmp_path / "b"), "--no-progress"]) == 0
+    b = tmp_path / "b" / "td3-OasmcPendulum-v0-default" / "seed2"
+    pa = tr.load_sb3_policy("td3", "OasmcPendulum-v0", tmp_path / "a" / "best_model.zip")
+    pb = tr.load_sb3_policy("td3", "OasmcPendulum-v0", b / "best_model.zip")
+    obs = np.random.default_rng(0).uniform(-2, 2, (32, 2)).astype(np.float32)
+    np.testing.assert_array_equal(pa.predict(obs)[0], pb.predict(obs)[0])
+
+
 def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
     real = tr.train
 

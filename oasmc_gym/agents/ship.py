@@ -109,7 +109,7 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
     from stable_baselines3.common.vec_env import VecNormalize
 
     from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
-    from oasmc_gym.agents.train import load_sb3_policy
+    from oasmc_gym.agents.train import load_sb3_policy, reproduce_command
     from oasmc_gym.control import LQR
     from oasmc_gym.sb3 import make_vec_env
 
@@ -156,12 +156,13 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
                 "total_timesteps": best_info["total_timesteps"], "best_timesteps": best_info["best_timesteps"],
                 "wall_time_s": best_info["wall_time_s"]},
             "versions": best_info["versions"], "machine": best_info.get("machine"),
-            "command": best_info.get("command"), "export_check": check, "seeds": seeds,
+            "command": best_info.get("command"), "reproduce": reproduce_command(best_info),
+            "export_check": check, "seeds": seeds,
             "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
         }
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         summary["groups"][name] = {k: record[k] for k in ("algorithm", "env_id", "variant", "selected_seed",
-                                                           "file", "budget", "seeds", "command")}
+                                                           "file", "budget", "seeds", "command", "reproduce")}
     summary["lqr"] = lqr_cache
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")

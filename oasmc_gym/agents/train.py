@@ -86,6 +86,7 @@ __all__ = [
     "TrainResult",
     "load_hyperparams",
     "load_sb3_policy",
+    "reproduce_command",
     "make_training_env",
     "train",
     "train_seeds",
@@ -652,6 +653,19 @@ def train(
         best_validation_cost=curve.best_cost, final_validation_cost=float(curve.rows[-1]["mean_cost"]),
         stopped_by_wall_time=curve.stopped_by_wall_time, exported=exported, learning_curve=curve.rows,
     )
+
+
+def reproduce_command(info: Mapping[str, Any]) -> str:
+    """The ``oasmc-bench train`` command that reproduces a run's selected checkpoint, from its
+    ``train_info.json``. A run stopped by ``max_wall_time_s`` is re-run without the guard up to the
+    selected checkpoint's step (SAC and TD3 have a constant learning rate, so the steps before it do
+    not depend on the budget); otherwise the run's own command."""
+    command = str(info["command"])
+    if not info.get("stopped_by_wall_time"):
+        return command
+    steps = int(info["best_timesteps"]) or 1
+    command = command.replace(f"--timesteps {info['requested_timesteps']}", f"--timesteps {steps}")
+    return command + " --set 'max_wall_time_s=0'"
 
 
 def default_run_dir(algo: str, env_id: str, variant: str, root: str | os.PathLike[str]) -> Path:
