@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+import oasmc_gym
+
 from oasmc_gym.bench import cli
 from oasmc_gym.bench.report import ResultLog
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
@@ -393,18 +395,12 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
 def test_end_to_end_with_a_freshly_trained_ppo(tmp_path):
     """PPO trained for a few thousand steps runs through the benchmark beside the classical controllers:
     its rows are in the CSV/JSON, the report has a PPO row, and the learning-curve figure is drawn."""
-    from oasmc_gym.bench.ppo import train
+    from oasmc_gym.agents.train import train
 
-    import gymnasium as gym
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-    from oasmc_gym.agents.export import export_sb3
-
-    res = train("OasmcPendulum-v0", seed=0, total_timesteps=2048, out_dir=tmp_path / "ppo")
-    stats = VecNormalize.load(str(res.vecnormalize_path), DummyVecEnv([lambda: gym.make("OasmcPendulum-v0")]))
-    agent = export_sb3(PPO.load(str(res.model_path), device="cpu"), tmp_path / "ppo.npz", vecnormalize=stats,
-                       env_id="OasmcPendulum-v0")
+    # A run exports its selected checkpoint as policy.npz (oasmc_gym.agents.export).
+    res = train("ppo", "OasmcPendulum-v0", seed=0, total_timesteps=2048, out_dir=tmp_path / "ppo",
+                overrides={"n_envs": 2, "eval.every": 2048})
+    agent = res.exported
     text = f"""
 [suite]
 name = "with-ppo"
@@ -427,7 +423,10 @@ path = "{agent}"
     assert len(ppo) == 4 and all(math.isfinite(r["cost"]) for r in ppo)
     report = (run / "report.md").read_text(encoding="utf-8")
     assert "| ppo |" in report and "| ppo:shipped |" in report and "Cells that failed" not in report
-    assert (run / "figures" / "ppo_learning_curve__OasmcPendulum-v0.png").is_file()
+    # The learning-curve figure shows the shipped agents' curves: drawn exactly when some ship.
+    shipped = Path(oasmc_gym.__file__).parent / "agents" / "shipped"
+    has_curves = any(shipped.glob("*-OasmcPendulum-v0*_seed*_learning_curve.csv"))
+    assert (run / "figures" / "learning_curves__OasmcPendulum-v0.png").is_file() == has_curves
 
 
 # -- parameter sweeps, warnings, the paper suite's settings -----------------------------
