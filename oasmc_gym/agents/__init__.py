@@ -19,7 +19,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["ALGORITHMS", "shipped_agent", "shipped_agents"]
+__all__ = ["ALGORITHMS", "agent_variant", "shipped_agent", "shipped_agents"]
 
 #: The algorithms whose agents the benchmark runs (controller kinds of the same names).
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -57,6 +57,19 @@ def shipped_agent(algo: str, env_id: str, variant: str | None = None) -> Path:
         what = f"{algo} agent" + (f" (variant {variant!r})" if variant else "")
         raise ValueError(f"no shipped {what} for {env_id}: {path} does not exist (shipped: {have})")
     return path
+
+
+def agent_variant(algo: str, env_id: str, label: str | None) -> str | None:
+    """The shipped variant a benchmark entry ``algo:label`` names: ``label`` when a file
+    ``<algo>-<env_id>-<label>.npz`` ships (e.g. ``ppo:robust``), else None (the default agent;
+    the label then only tells two entries apart)."""
+    if not label:
+        return None
+    try:
+        shipped_agent(algo, env_id, label)
+    except (ValueError, TypeError):
+        return None
+    return label
 
 
 def shipped_agents() -> list[Path]:

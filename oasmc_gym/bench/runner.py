@@ -25,7 +25,7 @@ import numpy as np
 
 from oasmc_gym.bench.metrics import episode_metrics
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
-from oasmc_gym.agents import ALGORITHMS
+from oasmc_gym.agents import ALGORITHMS, agent_variant
 from oasmc_gym.control import CONTROLLERS, SMC, Controller, LearnedPolicy
 from oasmc_gym.rollout import rollout
 
@@ -80,7 +80,8 @@ def _controller(sc: Scenario, entry: str, env: Any) -> Controller:
 
     A learned agent's entry (``ppo``, ``sac``, ``td3``) takes one optional
     parameter, ``path``, a policy file; by default it is the shipped agent of
-    that algorithm for the scenario's env. It runs in Rust like the others.
+    that algorithm for the scenario's env, or its variant when the entry's label
+    names a shipped one (``ppo:robust``). It runs in Rust like the others.
     """
     kind = sc.controller_kind(entry)
     params = dict(sc.params.get(entry, {}))
@@ -88,7 +89,9 @@ def _controller(sc: Scenario, entry: str, env: Any) -> Controller:
         path = params.pop("path", None)
         if params:
             raise ValueError(f"{kind} takes only the parameter 'path', got {sorted(params)}")
-        return LearnedPolicy.from_env(env, path, algorithm=kind)
+        label = entry.split(":", 1)[1] if ":" in entry else None
+        variant = None if path is not None else agent_variant(kind, sc.env, label)
+        return LearnedPolicy.from_env(env, path, algorithm=kind, variant=variant)
     return CONTROLLERS[kind].from_env(env, **params)
 
 

@@ -557,7 +557,11 @@ def _check_env(source: str, where: str, sc: Scenario) -> tuple[str, ...]:
                 raise _fail(source, f"{where}.params.{entry}.{extra[0]}", f"unknown key; {kind} takes only 'path'")
             key = f"{where}.params.{entry}.path" if "path" in params else f"{where}.controllers"
             try:
-                LearnedPolicy.from_env(env, params.get("path"), algorithm=kind)
+                from oasmc_gym.agents import agent_variant
+
+                label = entry.split(":", 1)[1] if ":" in entry else None
+                variant = None if "path" in params else agent_variant(kind, sc.env, label)
+                LearnedPolicy.from_env(env, params.get("path"), algorithm=kind, variant=variant)
             except (TypeError, ValueError) as exc:
                 raise _fail(source, key, f"{entry}: {exc}") from None
             continue
