@@ -135,6 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="oasmc-gym", description=__doc__.split("\n\n")[0],
         epilog="Without a command: the table of every controller on the paper's scenarios (see `table`).")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {oasmc_gym.__version__}")
     sub = parser.add_subparsers(dest="command")
     t = sub.add_parser("table", help="every controller on the paper's scenarios, one table per plant (the default)")
     t.add_argument("--env", choices=[*SCENARIOS, "all"], default="all")
@@ -146,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     d.add_argument("--out", default=None, help="write an animation (.gif or .mp4) instead of opening a window")
     d.add_argument("--seconds", type=float, default=0.0, help="length (default: the scenario's horizon)")
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("table", "demo", "-h", "--help"):
+    if not argv or argv[0] not in ("table", "demo", "-h", "--help", "--version"):
         argv = ["table", *argv]
     args = parser.parse_args(argv)
     if args.command == "demo":

@@ -46,3 +46,11 @@ def test_license_file_matches_the_declared_license() -> None:
     assert text.startswith("MIT License")
     assert 'license = { text = "MIT" }' in (ROOT / "pyproject.toml").read_text(encoding="utf-8")
     assert 'license = "MIT"' in (ROOT / "Cargo.toml").read_text(encoding="utf-8")
+
+
+def test_both_command_lines_print_the_version() -> None:
+    """`oasmc-gym --version` and `oasmc-bench --version` print the package version and exit 0."""
+    for module, prog in (("oasmc_gym.cli", "oasmc-gym"), ("oasmc_gym.bench.cli", "oasmc-bench")):
+        proc = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip() == f"{prog} {oasmc_gym.__version__}"

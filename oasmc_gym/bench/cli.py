@@ -366,6 +366,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                "0 every cell finished; 1 some cells failed (the report lists them); 2 a bad suite, argument or "
                "run folder; 3 the run folder cannot be written (read-only or full disk; finished cells kept); "
                "130 Ctrl-C; 143 SIGTERM.")
+    from oasmc_gym import __version__
+
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a suite (the default command)")
     run.add_argument("suite", nargs="?", default="paper", help="a built-in suite name or a TOML file (default: paper)")
@@ -410,7 +413,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument("--verbose", action="store_true", help="print the learning curve as it is measured")
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] not in ("run", "list", "train", "-h", "--help"):
+    if not argv or argv[0] not in ("run", "list", "train", "-h", "--help", "--version"):
         argv = ["run", *argv]
     args = parser.parse_args(argv)
     if args.command == "list":
