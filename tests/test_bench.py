@@ -68,8 +68,12 @@ def test_builtin_suites_load():
     period = [s for s in robust.scenarios if s.name.startswith("pendulum-period")]
     assert [s.dt for s in period] == [0.001, 0.002, 0.005, 0.01, 0.02]
     for env in ("pendulum", "cartpole"):
-        mismatch = [s for s in robust.scenarios if s.name.startswith(f"{env}-mismatch")]
+        mismatch = [s for s in robust.scenarios if s.base_name == f"{env}-mismatch"]
         assert len(mismatch) == 4 and all(s.sweep_point[0] == "true_kwargs.m" for s in mismatch)
+        # The learned agents stand beside OASMC at their own 100 Hz, both PPO variants.
+        agents = [s for s in robust.scenarios if s.base_name == f"{env}-mismatch-100Hz"]
+        assert len(agents) == 4 and all(s.dt == 0.01 for s in agents)
+        assert all({"oasmc", "ppo", "ppo:robust"} <= set(s.controllers) for s in agents)
         for s in mismatch:
             # The design env keeps the nominal mass, the true plant gets the swept one.
             assert s.make_env(0).unwrapped.nominal_params["m"] == (1.0 if env == "pendulum" else 0.1)
