@@ -322,9 +322,9 @@ def test_cli_unreachable_ray_address_fails_within_its_timeout(tmp_path, capsys):
     rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "127.0.0.1:9", "--ray-timeout", "3",
                    "--out", str(tmp_path)])
     assert rc == 2 and time.time() - t0 < 30
-    assert "cannot reach the Ray cluster at '127.0.0.1:9'" in capsys.readouterr().err
+    assert "--ray 127.0.0.1:9: cannot connect" in capsys.readouterr().err
     assert cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "nonsense", "--out", str(tmp_path)]) == 2
-    assert "--ray address 'nonsense' is invalid" in capsys.readouterr().err
+    assert "--ray 'nonsense': not an address of the form HOST:PORT" in capsys.readouterr().err
 
 
 def test_cli_help_names_the_output_folder_and_files(capsys):

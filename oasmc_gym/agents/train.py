@@ -699,23 +699,6 @@ def _train_one(job: tuple[str, str, int, int | None, str, str, dict[str, Any], b
     return res.summary()
 
 
-def _check_ray_address(address: str, timeout: float) -> None:
-    """A ConnectionError naming ``address`` if nothing listens there within ``timeout`` seconds."""
-    import socket
-
-    if address in ("local", "auto"):
-        return
-    host_port = address.split("://", 1)[-1]
-    host, _, port = host_port.rpartition(":")
-    if not host or not port.isdigit():
-        raise ValueError(f"--ray address {address!r} is invalid: expected 'local', 'auto' or HOST:PORT")
-    try:
-        with socket.create_connection((host, int(port)), timeout=timeout):
-            pass
-    except OSError as exc:
-        raise ConnectionError(f"cannot reach the Ray cluster at {address!r} within {timeout:g} s: {exc}") from None
-
-
 def train_seeds(
     algo: str,
     env_id: str,
@@ -754,30 +737,15 @@ def train_seeds(
                 (Path(job[4]) / "error.txt").write_text(traceback.format_exc())
             outcomes.append(oc)
         return outcomes
-    _check_ray_address(ray_address, ray_timeout)
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--ray needs Ray: pip install 'oasmc-gym[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=None if ray_address == "local" else ray_address, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
-    try:
-        task = ray.remote(num_cpus=1, max_retries=0)(_train_one)
-        pending = {task.remote(job): job for job in jobs}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            job = pending.pop(done[0])
-            oc = SeedOutcome(job[2], Path(job[4]))
-            try:
-                oc.summary = ray.get(done[0])
-            except Exception as exc:  # noqa: BLE001 - a task or its worker died
-                oc.error = f"{type(exc).__name__}: {exc}"
-                Path(job[4]).mkdir(parents=True, exist_ok=True)
-                (Path(job[4]) / "error.txt").write_text(oc.error)
-            outcomes.append(oc)
-    finally:
-        if started:
-            ray.shutdown()
+    from oasmc_gym._ray import ray_tasks
+
+    for job, summary, err in ray_tasks(_train_one, jobs, ray_address, timeout=ray_timeout, max_retries=0):
+        oc = SeedOutcome(job[2], Path(job[4]))
+        if err is None:
+            oc.summary = summary
+        else:
+            oc.error = err
+            Path(job[4]).mkdir(parents=True, exist_ok=True)
+            (Path(job[4]) / "error.txt").write_text(err)
+        outcomes.append(oc)
     return sorted(outcomes, key=lambda o: o.seed)

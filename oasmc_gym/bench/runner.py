@@ -27,6 +27,7 @@ from oasmc_gym.bench.metrics import episode_metrics
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
 from oasmc_gym.agents import ALGORITHMS, agent_variant
 from oasmc_gym.control import CONTROLLERS, SMC, Controller, LearnedPolicy
+from oasmc_gym._ray import RAY_CONNECT_TIMEOUT, RayConnectError, check_ray_address, ray_tasks
 from oasmc_gym.rollout import rollout
 
 __all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell",
@@ -316,68 +317,12 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-#: Seconds ``--ray ADDRESS`` waits for the cluster's head node to accept a connection.
-RAY_CONNECT_TIMEOUT = 10.0
-
-
-class RayConnectError(RuntimeError):
-    """The Ray cluster at the given address cannot be reached."""
-
-
-def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
-    """Fail within ``timeout`` seconds, with a clear message, when nothing listens at a
-    ``host:port`` (or ``ray://host:port``) Ray address; ``"local"`` and ``"auto"`` are not checked
-    here (Ray itself finds or starts the instance)."""
-    import socket
-
-    if address in ("local", "auto"):
-        return
-    hostport = address.split("://", 1)[1] if "://" in address else address
-    host, sep, port = hostport.rstrip("/").rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise RayConnectError(f"--ray {address!r}: not an address of the form HOST:PORT, ray://HOST:PORT, "
-                              "'auto' or 'local'")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
-            pass
-    except TimeoutError:
-        raise RayConnectError(f"--ray {address}: no answer within {timeout:g} s (is the Ray head node up, "
-                              "and the port open?)") from None
-    except OSError as exc:
-        raise RayConnectError(f"--ray {address}: cannot connect: {exc.strerror or exc}") from None
-
-
 def _run_cells_ray(cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str,
                    timeout: float = RAY_CONNECT_TIMEOUT) -> Iterator[CellResult]:
-    """One Ray task per cell; ``address="local"`` starts a Ray instance on this machine.
-
-    (Ray's old ``local_mode`` is gone from current Ray; a local instance is the
-    same code path as a cluster, with workers on this machine.) A ``HOST:PORT``
-    address that does not accept a connection within ``timeout`` seconds raises
-    :class:`RayConnectError` before Ray is imported.
-    """
-    check_ray_address(address, timeout)
-    try:
-        import ray
-    except ImportError:
-        raise RuntimeError("--ray needs Ray: pip install 'oasmc-gym[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        ray.init(address=None if address == "local" else address, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
-    try:
-        task = ray.remote(num_cpus=1)(_run_indexed)
-        pending = {task.remote((c, keep_trace(c))): c for c in cells}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            cell = pending.pop(done[0])
-            try:
-                yield ray.get(done[0])
-            except Exception as exc:  # noqa: BLE001 - a task or its worker died
-                yield CellResult(cell.key, None, None, f"{type(exc).__name__}: {exc}")
-    finally:
-        if started:
-            ray.shutdown()
+    """One Ray task per cell (:func:`oasmc_gym._ray.ray_tasks`)."""
+    for (cell, _), res, err in ray_tasks(_run_indexed, [(c, keep_trace(c)) for c in cells], address,
+                                         timeout=timeout):
+        yield res if err is None else CellResult(cell.key, None, None, err)
 
 
 def run_cells(
