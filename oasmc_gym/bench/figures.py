@@ -24,7 +24,7 @@ __all__ = ["make_figures"]
 #: not listed gets a colour from its name (stable across runs and figures).
 _COLORS = {"zero": "0.55", "lqr": "tab:blue", "smc": "tab:red", "osmc": "tab:orange", "oasmc": "tab:green",
            "oasmc:paper": "tab:olive", "smc:paper": "tab:pink", "ppo": "tab:purple", "sac": "tab:brown",
-           "td3": "tab:cyan"}
+           "td3": "tab:cyan", "ppo:robust": "indigo"}
 _SPARE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666")
 
 
@@ -302,7 +302,6 @@ def learning_curves(out_dir: Path, env_ids: Sequence[str], shipped_dir: Path | N
     if not root.is_dir():
         return []
     files = []
-    colors = {"ppo": "tab:purple", "sac": "tab:orange", "td3": "tab:cyan"}
     styles = ["-", "--", ":", "-."]
     for env_id in env_ids:
         curves = sorted(p for p in root.glob("*_seed*_learning_curve.csv") if f"-{env_id}" in p.name)
@@ -315,7 +314,7 @@ def learning_curves(out_dir: Path, env_ids: Sequence[str], shipped_dir: Path | N
             robust = agent.endswith("-robust")
             data = np.genfromtxt(str(path), delimiter=",", names=True)
             ax.plot(np.atleast_1d(data["timesteps"]), np.atleast_1d(data["mean_cost"]), lw=1.1,
-                    color=colors.get(algo, "0.4"), ls=styles[int(seed) % len(styles)], alpha=0.6 if robust else 1.0,
+                    color=_color(algo), ls=styles[int(seed) % len(styles)], alpha=0.6 if robust else 1.0,
                     label=f"{algo}{' robust' if robust else ''} seed {seed}")
         ax.set(xlabel="timesteps", ylabel="mean validation cost", yscale="log",
                title=f"learning curves: {env_id}")
