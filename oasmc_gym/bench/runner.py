@@ -11,6 +11,7 @@ default SMC surface.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -26,7 +27,7 @@ import numpy as np
 from oasmc_gym.bench.metrics import episode_metrics
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
 from oasmc_gym.agents import ALGORITHMS, agent_variant
-from oasmc_gym.control import CONTROLLERS, SMC, Controller, LearnedPolicy
+from oasmc_gym.control import CONTROLLERS, Controller, LearnedPolicy
 from oasmc_gym._ray import RAY_CONNECT_TIMEOUT, RayConnectError, check_ray_address, ray_tasks
 from oasmc_gym.rollout import rollout
 
@@ -96,7 +97,10 @@ def _controller(sc: Scenario, entry: str, env: Any) -> Controller:
     return CONTROLLERS[kind].from_env(env, **params)
 
 
-def _classical_episode(cell: Cell) -> tuple[dict[str, Any], float]:
+def _episode(cell: Cell) -> tuple[dict[str, Any], float, Controller, Any]:
+    """One closed-loop episode: the trajectory, the controller's wall time, the
+    controller and the design env it was built from (reused for the row's
+    gain and training-box fields, so no cell builds either twice)."""
     sc = cell.scenario
     design_env = sc.make_env(cell.seed)
     ctrl = _controller(sc, cell.controller, design_env)
@@ -108,7 +112,7 @@ def _classical_episode(cell: Cell) -> tuple[dict[str, Any], float]:
     # Reaching is measured on the true state, not on the controller's noisy
     # measurement of it.
     traj["s"] = traj["s_true"]
-    return traj, wall
+    return traj, wall, ctrl, design_env
 
 
 def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:
@@ -144,21 +148,14 @@ def _adaptation(traj: dict[str, Any]) -> dict[str, float]:
     return out
 
 
-def _gains(cell: Cell) -> dict[str, float]:
+def _gains(ctrl: Controller, env: Any) -> dict[str, float]:
     """The disturbance bound the sliding gain must dominate (γ_d·max|d|, γ_d of the
-    entry's surface; the default SMC surface for learned agents and LQR) and the
+    entry's own surface: the default SMC surface for learned agents and LQR) and the
     largest gain the entry's law can use (nan for a controller without one)."""
-    sc = cell.scenario
-    env = sc.make_env(cell.seed, true_plant=True)
-    kind = sc.controller_kind(cell.controller)
-    base: Any = env.unwrapped
-    dist = disturbance_bound(base.disturbance)
-    if kind in LEARNED_KINDS or kind not in ("smc", "osmc", "oasmc"):
-        surface = SMC.from_env(sc.make_env(cell.seed))
-        gd = float(surface._core.disturbance_gain)
-        return {"disturbance_bound": gd * dist if dist is not None else float("nan"), "gain_limit": float("nan")}
-    ctrl = CONTROLLERS[kind].from_env(sc.make_env(cell.seed), **dict(sc.params.get(cell.controller, {})))
+    dist = disturbance_bound(env.unwrapped.disturbance)
     bound, gain, _ = gain_check(ctrl, dist)
+    if math.isnan(bound) and dist is not None:
+        bound = float(ctrl._core.disturbance_gain) * dist
     return {"disturbance_bound": bound, "gain_limit": gain}
 
 
@@ -172,12 +169,11 @@ def _default_box(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
             np.asarray(params["init_high"].default, dtype=float))
 
 
-def _training_box(sc: Scenario, entry: str) -> tuple[np.ndarray, np.ndarray]:
+def _training_box(sc: Scenario, policy: Controller) -> tuple[np.ndarray, np.ndarray]:
     """The initial-state box a learned agent was trained on: the ``init_low``/``init_high``
     of its training env as recorded in its policy file (``training.hyperparams.env``),
     else the env's default box (the registered env's reset distribution)."""
     lo, hi = _default_box(sc)
-    policy = _controller(sc, entry, sc.make_env(sc.seeds[0]))
     meta: Any = getattr(policy, "metadata", {}) or {}
     env_hp = ((meta.get("training") or {}).get("hyperparams") or {}).get("env") or {}
     if "init_low" in env_hp and "init_high" in env_hp:
@@ -186,10 +182,10 @@ def _training_box(sc: Scenario, entry: str) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _in_training_box(sc: Scenario, entry: str) -> float:
+def _in_training_box(sc: Scenario, policy: Controller) -> float:
     """1 if the scenario's initial state (or its whole start box) lies inside the box the
-    learned agent of ``entry`` was trained on; else 0."""
-    lo, hi = _training_box(sc, entry)
+    learned agent ``policy`` was trained on; else 0."""
+    lo, hi = _training_box(sc, policy)
     if sc.state is not None:
         x_lo = x_hi = np.asarray(sc.state, dtype=float)
     else:
@@ -202,8 +198,7 @@ def _in_training_box(sc: Scenario, entry: str) -> float:
 def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
     """Run one cell and compute its metrics (the same ones for every controller)."""
     sc = cell.scenario
-    traj, wall = _classical_episode(cell)
-    env = sc.make_env(cell.seed)
+    traj, wall, ctrl, env = _episode(cell)
     u_max = env.unwrapped.max_input
     steps = int(traj["steps"])
     metrics = episode_metrics(traj, dt=sc.dt, u_max=u_max, horizon=sc.horizon, bands=sc.bands,
@@ -224,10 +219,10 @@ def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
         **{k: float(v) for k, v in metrics.items()},
         **_stability(np.asarray(traj["x"]), bool(traj["terminated"])),
         **_adaptation(traj),
-        **_gains(cell),
+        **_gains(ctrl, env),
     }
     if sc.controller_kind(cell.controller) in LEARNED_KINDS:
-        row["start_in_training_box"] = _in_training_box(sc, cell.controller)
+        row["start_in_training_box"] = _in_training_box(sc, ctrl)
     trace = {k: np.asarray(traj[k]) for k in TRACE_KEYS} if keep_trace else None
     return CellResult(cell.key, row, trace)
 
