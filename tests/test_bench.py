@@ -427,10 +427,10 @@ path = "{agent}"
     assert len(ppo) == 4 and all(math.isfinite(r["cost"]) for r in ppo)
     report = (run / "report.md").read_text(encoding="utf-8")
     assert "| ppo |" in report and "| ppo:shipped |" in report and "Cells that failed" not in report
-    # The learning-curve figure shows the shipped agents' curves: drawn exactly when some ship.
+    # The learning-curve figure shows the shipped agents' curves (every shipped agent has them).
     shipped = Path(oasmc_gym.__file__).parent / "agents" / "shipped"
-    has_curves = any(shipped.glob("*-OasmcPendulum-v0*_seed*_learning_curve.csv"))
-    assert (run / "figures" / "learning_curves__OasmcPendulum-v0.png").is_file() == has_curves
+    assert any(shipped.glob("ppo-OasmcPendulum-v0_seed*_learning_curve.csv"))
+    assert (run / "figures" / "learning_curves__OasmcPendulum-v0.png").is_file()
 
 
 # -- parameter sweeps, warnings, the paper suite's settings -----------------------------
