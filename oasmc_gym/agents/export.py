@@ -103,30 +103,30 @@ def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str]:
     from stable_baselines3 import PPO, SAC, TD3
     from torch import nn
 
+    def trunk_and_head(algo: str, trunk: Any, trunk_name: str, head: Any, head_name: str) -> tuple[list, str]:
+        """PPO's and SAC's actor: a Linear/activation trunk, then one Linear head."""
+        hidden, acts, tail = _sequential_layers(list(trunk), f"{algo} {trunk_name}")
+        if hidden and len(tail) != 1:
+            raise ValueError(f"{algo} {trunk_name}: expected one activation after the last hidden layer, got {tail}")
+        if not isinstance(head, nn.Linear):
+            raise ValueError(f"{algo} {head_name} {type(head).__name__} is not a Linear layer")
+        out, _, _ = _sequential_layers([head], f"{algo} {head_name}")
+        return hidden + out, _activation_name(acts + tail, algo)
+
     if isinstance(model, PPO):
         pol = model.policy
         if getattr(pol, "use_sde", False) or pol.squash_output:
             raise ValueError("PPO with gSDE (use_sde=True) is not supported")
         _check_extractor(pol.pi_features_extractor, "PPO")
-        hidden, acts, tail = _sequential_layers(list(pol.mlp_extractor.policy_net), "PPO policy_net")
-        if hidden and len(tail) != 1:
-            raise ValueError(f"PPO policy_net: expected one activation after the last hidden layer, got {tail}")
-        if not isinstance(pol.action_net, nn.Linear):
-            raise ValueError(f"PPO action_net {type(pol.action_net).__name__} is not a Linear layer")
-        out, _, _ = _sequential_layers([pol.action_net], "PPO action_net")
-        return "ppo", hidden + out, _activation_name(acts + tail, "PPO"), "clip"
+        layers, act = trunk_and_head("PPO", pol.mlp_extractor.policy_net, "policy_net", pol.action_net, "action_net")
+        return "ppo", layers, act, "clip"
     if isinstance(model, SAC):
         actor = model.policy.actor
         if actor.use_sde:
             raise ValueError("SAC with gSDE (use_sde=True) is not supported")
         _check_extractor(actor.features_extractor, "SAC")
-        hidden, acts, tail = _sequential_layers(list(actor.latent_pi), "SAC latent_pi")
-        if hidden and len(tail) != 1:
-            raise ValueError(f"SAC latent_pi: expected one activation after the last hidden layer, got {tail}")
-        if not isinstance(actor.mu, nn.Linear):
-            raise ValueError(f"SAC mu {type(actor.mu).__name__} is not a Linear layer")
-        out, _, _ = _sequential_layers([actor.mu], "SAC mu")
-        return "sac", hidden + out, _activation_name(acts + tail, "SAC"), "tanh"
+        layers, act = trunk_and_head("SAC", actor.latent_pi, "latent_pi", actor.mu, "mu")
+        return "sac", layers, act, "tanh"
     if isinstance(model, TD3):
         td3_actor: Any = model.policy.actor
         _check_extractor(td3_actor.features_extractor, "TD3")
