@@ -241,13 +241,20 @@ def test_the_recorded_command_reproduces_the_run(tmp_path):
 
 
 def test_a_run_stopped_by_its_wall_time_guard_is_reproduced_up_to_its_checkpoint(tmp_path):
-    over = tiny("td3", "OasmcPendulum-v0", **{"eval.every": 100, "max_wall_time_s": 1e-9})
+    over = tiny("td3", "OasmcPendulum-v0", **{"eval.every": 100, "max_wall_time_s": 1e-9,
+                                              "algo.lr_schedule": "constant"})
     a = tr.train("td3", "OasmcPendulum-v0", 2, 100_000, tmp_path / "a", overrides=over)
     info = json.loads((tmp_path / "a" / "train_info.json").read_text())
     assert a.stopped_by_wall_time and info["stopped_by_wall_time"] and a.total_timesteps < 100_000
     import shlex
 
-    argv = shlex.split(tr.reproduce_command(info))
+    # With a scheduled learning rate the cut run depends on the budget the guard cut: no command.
+    scheduled = {**info, "hyperparams": {**info["hyperparams"], "algo": {**info["hyperparams"]["algo"],
+                                                                          "lr_schedule": "linear"}}}
+    assert tr.reproduce_command(scheduled) is None
+    command = tr.reproduce_command(info)
+    assert command is not None
+    argv = shlex.split(command)
     assert f"--timesteps {info['best_timesteps'] or 1}" in " ".join(argv) and "max_wall_time_s=0" in argv[-1]
     assert cli.main([*argv[1:], "--out", str(tmp_path / "b"), "--no-progress"]) == 0
     b = tmp_path / "b" / "td3-OasmcPendulum-v0-default" / "seed2"
