@@ -363,6 +363,18 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     assert (dest / "ppo-OasmcPendulum-v0.npz").is_file()
     for s in (0, 1):
         assert (dest / f"ppo-OasmcPendulum-v0_seed{s}_learning_curve.csv").is_file()
+    # Every seed ships its selected checkpoint; the selected seed's file equals the shipped agent's.
+    from oasmc_gym.agents.policy_file import load_policy_file
+
+    for s in (0, 1):
+        meta = load_policy_file(dest / f"ppo-OasmcPendulum-v0-seed{s}.npz")
+        assert meta.metadata["training"]["seed"] == s
+    shipped = load_policy_file(dest / "ppo-OasmcPendulum-v0.npz")
+    same = load_policy_file(dest / f"ppo-OasmcPendulum-v0-seed{best}.npz")
+    assert len(shipped.layers) == len(same.layers)
+    for (wa, ba), (wb, bb) in zip(shipped.layers, same.layers):
+        np.testing.assert_array_equal(wa, wb)
+        np.testing.assert_array_equal(ba, bb)
     assert any("seed7" in s for s in summary["skipped"])
     md = (dest / "training_summary.md").read_text()
     assert "## ppo-OasmcPendulum-v0" in md and f"| {best}* |" in md

@@ -291,6 +291,10 @@ def test_resume_completes_only_missing_cells(tmp_path):
     assert len(rows) == len(lines)
     assert [json.loads(x)["cell"] for x in kept] == [r["cell"] for r in rows[:5]]
     assert sorted(r["cell"] for r in rows[5:]) == sorted(json.loads(x)["cell"] for x in dropped)
+    # Without a suite, --resume uses the folder's own (not the default paper suite).
+    log.write_text("\n".join(kept) + "\n", encoding="utf-8")
+    assert cli.main(["run", "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    assert len(ResultLog(log).read()) == len(lines)
 
 
 def test_a_failing_cell_does_not_lose_the_others(tmp_path, monkeypatch):

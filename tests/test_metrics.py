@@ -560,3 +560,19 @@ BAD_CASES = [
 def test_bad_input_raises_value_error(call, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(")):
         call()
+
+
+def test_vectorized_bootstrap_km_medians_equal_the_grouped_estimate():
+    """The bootstrap's all-at-once Kaplan–Meier medians equal the one-resample-at-a-time grouped estimate,
+    ties (reachings before censorings at equal times) included."""
+    from oasmc_gym.bench import metrics as m
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        n = int(rng.integers(5, 40))
+        times = np.round(rng.uniform(0, 10, n), int(rng.integers(0, 2)))
+        ev = rng.uniform(size=n) < rng.uniform(0.2, 1.0)
+        times[~ev] = 10.0
+        idx = rng.integers(0, n, size=(100, n))
+        want = np.array([m._km_median_sorted(times[i], ev[i]) for i in idx])
+        np.testing.assert_array_equal(m._km_medians(times, ev, idx), want)

@@ -19,7 +19,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["ALGORITHMS", "agent_variant", "shipped_agent", "shipped_agents"]
+__all__ = ["ALGORITHMS", "agent_variant", "seed_label", "shipped_agent", "shipped_agents", "shipped_seeds"]
 
 #: The algorithms whose agents the benchmark runs (controller kinds of the same names).
 ALGORITHMS = ("ppo", "sac", "td3")
@@ -70,6 +70,27 @@ def agent_variant(algo: str, env_id: str, label: str | None) -> str | None:
     except (ValueError, TypeError):
         return None
     return label
+
+
+def seed_label(variant: str | None, seed: int) -> str:
+    """The variant label of one training seed's agent: ``seed1``, or ``robust-seed1`` for the
+    robust variant. Every training seed of a shipped agent ships as
+    ``<algo>-<env_id>[-<variant>]-seed<k>.npz``, so ``ppo:seed1`` in a benchmark names it."""
+    return f"{variant}-seed{seed}" if variant else f"seed{seed}"
+
+
+def shipped_seeds(algo: str, env_id: str, variant: str | None = None) -> list[int]:
+    """The training seeds shipped for ``algo`` on ``env_id`` (``variant``: e.g. ``"robust"``),
+    sorted; empty when only the selected agent ships."""
+    _check_name(algo, "algo")
+    _check_name(env_id, "env_id")
+    prefix = f"{algo}-{env_id}" + (f"-{variant}" if variant else "") + "-seed"
+    seeds = []
+    for path in shipped_agents():
+        tail = path.stem[len(prefix):] if path.stem.startswith(prefix) else ""
+        if tail.isdigit():
+            seeds.append(int(tail))
+    return sorted(seeds)
 
 
 def shipped_agents() -> list[Path]:

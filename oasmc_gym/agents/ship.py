@@ -11,6 +11,8 @@ and for each group:
   ``DEST/<algo>-<env_id>[-<variant>].npz`` (no suffix for the default variant);
 * writes ``DEST/<algo>-<env_id>[-<variant>].json``: algorithm, selected seed,
   configuration, budget, wall time, library versions and every seed's summary;
+* exports every seed's selected checkpoint to ``DEST/<name>-seed<k>.npz`` (the benchmark's
+  ``ALGO:seed<k>`` / ``ALGO:<variant>-seed<k>`` entries, for best-of-n and the spread over seeds);
 * copies every seed's learning curve to ``DEST/<name>_seed<k>_learning_curve.csv``.
 
 Then it scores every seed's selected checkpoint (and LQR) on the test
@@ -142,6 +144,17 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
         vset = ValidationSet.from_table(best_info["hyperparams"]["eval"])
         for d, info in runs:
             shutil.copyfile(d / "learning_curve.csv", dest / f"{name}_seed{info['seed']}_learning_curve.csv")
+            # Every seed's selected checkpoint ships too (``ppo:seed<k>`` in a benchmark), so the
+            # benchmark can report best-of-n and the spread over training seeds.
+            seed_training = {k: v for k, v in info.items() if k not in ("exported",)}
+            seed_training["selected_from"] = str(d.relative_to(root))
+            seed_model = load_sb3_policy(algo, env_id, d / "best_model.zip")
+            seed_venv = make_vec_env(env_id, 1, monitor=False)
+            seed_stats = VecNormalize.load(str(d / "best_vecnormalize.pkl"), seed_venv)
+            seed_path = export_sb3(seed_model.model, dest / f"{name}-seed{info['seed']}.npz",
+                                   vecnormalize=seed_stats, env_id=env_id, training=seed_training)
+            seed_venv.close()
+            _check_export(seed_path, seed_model, env_id)
             row = {k: info[k] for k in ("seed", "total_timesteps", "requested_timesteps", "wall_time_s",
                                         "stopped_by_wall_time", "best_timesteps", "best_validation_cost",
                                         "final_validation_cost")}

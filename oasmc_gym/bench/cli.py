@@ -121,7 +121,10 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
         names = {sc.name: sc.make_env().unwrapped.state_names for sc in suite.scenarios}
         # The settings sweeps behind the claims feed the verdicts, not the figures.
         settings = {sc.base_name for sc in suite.scenarios if sc.claims}
-        shown = [r for r in rows if str(r.get("scenario_base", "")) not in settings]
+        # The per-training-seed entries feed the targets table, not the figures.
+        seed_entries = {(sc.name, e) for sc in suite.scenarios for e in sc.seed_entries}
+        shown = [r for r in rows if str(r.get("scenario_base", "")) not in settings
+                 and (r["scenario"], r["controller"]) not in seed_entries]
         files, why = make_figures(run_dir / "figures", traces, shown, names)
         ppo_envs = sorted({sc.env for sc in suite.scenarios if any(c.startswith("ppo") for c in sc.controllers)})
         from oasmc_gym.bench.figures import learning_curves
@@ -159,6 +162,19 @@ def _read_config(run_dir: Path, suite: Any) -> dict[str, Any]:
     return config
 
 
+def _resumed_suite(run_dir: Path) -> str:
+    """The suite a run folder was started with (its config.json's source), for ``--resume`` without a suite;
+    ``paper`` when config.json cannot tell (the resume then reports what is wrong with the folder)."""
+    try:
+        source = json.loads((run_dir / "config.json").read_bytes().decode("utf-8"))["suite"]["source"]
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        return "paper"
+    if not isinstance(source, str):
+        return "paper"
+    builtin = {str(v): k for k, v in builtin_suites().items()}
+    return builtin.get(source, source)
+
+
 def _io_error(exc: OSError) -> str:
     where = exc.filename if exc.filename is not None else "the run folder"
     verb = "write" if exc.errno in _WRITE_ERRORS else "use"
@@ -170,6 +186,8 @@ _WRITE_ERRORS = {errno.ENOSPC, errno.EROFS, errno.EDQUOT, errno.EFBIG, errno.EAC
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``oasmc-bench run``: see the exit codes above."""
+    if args.suite is None:
+        args.suite = _resumed_suite(Path(args.resume)) if args.resume else "paper"
     try:
         suite = load_suite(args.suite)
     except ScenarioError as exc:
@@ -237,7 +255,8 @@ def _run(args: argparse.Namespace, suite: Any, run_dir: Path, config: dict[str, 
     except ValueError:  # not the main thread: SIGTERM keeps its default action
         previous = None
     results = run_cells(todo, workers=args.workers, ray_address=args.ray, ray_timeout=args.ray_timeout,
-                        keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller)))
+                        keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller))
+                        and c.controller not in c.scenario.seed_entries)
     try:
         for res in results:
             if res.row is None:
@@ -371,7 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a suite (the default command)")
-    run.add_argument("suite", nargs="?", default="paper", help="a built-in suite name or a TOML file (default: paper)")
+    run.add_argument("suite", nargs="?", default=None,
+                     help="a built-in suite name or a TOML file (default: paper; with --resume: the folder's suite)")
     run.add_argument("--out", default="runs", help="parent folder of run folders (default: runs)")
     run.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     run.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")

@@ -294,6 +294,25 @@ def _km_median_sorted(times: NDArray[np.float64], events: NDArray[np.bool_]) -> 
     return math.inf
 
 
+def _km_medians(times: NDArray[np.float64], events: NDArray[np.bool_], idx: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Kaplan–Meier medians of the resamples ``times[idx[b]]`` (one row of ``idx`` each), all at once.
+
+    The same estimate as :func:`_km_median_sorted`: sorted by time, reachings before censorings
+    at equal times, each reaching multiplies S by 1 − 1/(runs still at risk). Within a group of d
+    tied reachings the factors telescope to 1 − d/n_j, so S at the end of every group is the
+    grouped estimate, and the first sample with S <= 1/2 lies in the group whose time is the median.
+    """
+    tt, ev = times[idx], events[idx]
+    order = np.lexsort((~ev, tt), axis=-1)
+    tt = np.take_along_axis(tt, order, axis=1)
+    ev = np.take_along_axis(ev, order, axis=1)
+    at_risk = idx.shape[1] - np.arange(idx.shape[1], dtype=np.float64)
+    surv = np.cumprod(np.where(ev, 1.0 - 1.0 / at_risk, 1.0), axis=1)
+    hit = surv <= 0.5 + 1e-12
+    first = np.argmax(hit, axis=1)
+    return np.where(hit.any(axis=1), tt[np.arange(tt.shape[0]), first], math.inf)
+
+
 def km_median(times: ArrayLike, reached: ArrayLike) -> float:
     """Kaplan–Meier median of right-censored times; ``inf`` when fewer than half reach.
 
@@ -331,10 +350,7 @@ def km_median_ci(
     if n < 5:
         return med, math.nan, math.nan
     rng = np.random.default_rng(seed)
-    boot = np.empty(int(n_boot))
-    for b in range(int(n_boot)):
-        idx = rng.integers(0, n, size=n)
-        boot[b] = _km_median_sorted(tt[idx], ev[idx])
+    boot = _km_medians(tt, ev, rng.integers(0, n, size=(int(n_boot), n)))
     alpha = (1.0 - float(level)) / 2.0
     srt = np.sort(boot)
     lo = srt[int(math.floor(alpha * (n_boot - 1)))]

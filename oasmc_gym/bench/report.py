@@ -36,6 +36,7 @@ from oasmc_gym.bench.metrics import (
     min_dwell,
 )
 from oasmc_gym.bench.scenarios import Scenario, Suite
+from oasmc_gym.bench.targets import agent_targets, target_lines
 
 __all__ = [
     "new_run_dir",
@@ -504,7 +505,8 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     their own row. The zero-input baseline is shown but never marked best (doing
     nothing always has the least effort and chattering).
     """
-    ctrls = [c for c in sc.controllers if (sc.name, c) in groups]
+    # The per-training-seed entries are summarized by the targets section and listed in "All metrics".
+    ctrls = [c for c in sc.controllers if (sc.name, c) in groups and c not in sc.seed_entries]
     vals: dict[str, dict[str, float]] = {}
     texts: dict[str, dict[str, str]] = {}
     for c in ctrls:
@@ -631,6 +633,17 @@ def markdown_report(
         out += lines
         if para:
             out += ["", para]
+    targeted = [(sc, agent_targets(sc, groups)) for sc in suite.scenarios if sc.agent_targets]
+    if any(res for _, res in targeted):
+        out += ["", "## Learned agents against their targets", "",
+                "Per agent: the shipped agent (the training seed with the lowest validation cost, chosen before "
+                "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
+                "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
+                "seeds of their mean costs with a 95 % Student-t interval. Costs as multiples of the reference's "
+                "mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
+        for sc, res in targeted:
+            if res:
+                out += ["", f"### {sc.name}", ""] + target_lines(res)
     warnings: dict[str, int] = defaultdict(int)
     for sc in suite.scenarios:
         for w in sc.warnings:

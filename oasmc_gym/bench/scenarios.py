@@ -96,6 +96,8 @@ SCENARIO_KEYS = {
     "bands": "table {s_rel, s_abs, x_rel, x_abs} of numbers >= 0 (reaching bands: max(rel·|v(0)|, abs))",
     "success_tol": "number >= 0 (success: no fall and ultimate bound <= success_tol)",
     "claims": "table {lqr, smc, paper, corrected} naming controller entries of this scenario",
+    "training_seeds": "list of learned entries (e.g. ['ppo', 'ppo:robust']) to run once per shipped training seed too",
+    "agent_targets": "table {reference, cost_ratio, max_falls}: the learned agents' targets against a reference entry",
 }
 #: Roles of the ``claims`` table.
 CLAIM_ROLES = ("lqr", "smc", "paper", "corrected")
@@ -138,6 +140,16 @@ class Scenario:
     claims: Mapping[str, str] = field(default_factory=dict)
     #: Warnings found at load time (e.g. a gain that cannot dominate the disturbance).
     warnings: tuple[str, ...] = ()
+    #: Learned entry -> the entries of its training seeds (``ppo`` -> ``ppo:seed0``, ...), from
+    #: ``training_seeds``; those entries are appended to ``controllers``.
+    seed_groups: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    #: ``{reference, cost_ratio, max_falls}`` (``agent_targets``), or empty.
+    agent_targets: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def seed_entries(self) -> frozenset[str]:
+        """The entries added for training seeds (not listed in the suite file)."""
+        return frozenset(e for entries in self.seed_groups.values() for e in entries)
 
     @property
     def base_name(self) -> str:
@@ -354,9 +366,12 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
             raise _fail(source, f"{where}.claims.{k}", f"unknown role; allowed: {', '.join(CLAIM_ROLES)}")
         if v not in ctrls:
             raise _fail(source, f"{where}.claims.{k}", f"names no controller of this scenario ({', '.join(ctrls)})")
+    seed_groups = _seed_groups(source, where, env, ctrls, params, raw.get("training_seeds", []))
+    targets = _agent_targets(source, where, ctrls, raw.get("agent_targets", {}))
+    ctrls = [*ctrls, *(e for entries in seed_groups.values() for e in entries if e not in ctrls)]
     base = Scenario(
         name=name, env=env, dt=dt, substeps=substeps, horizon=horizon, seeds=tuple(seeds),
-        controllers=tuple(ctrls), env_kwargs=dict(env_kwargs), params={k: dict(v) for k, v in params.items()},
+        seed_groups=seed_groups, agent_targets=targets, controllers=tuple(ctrls), env_kwargs=dict(env_kwargs), params={k: dict(v) for k, v in params.items()},
         state=state, low=low, high=high, description=str(raw.get("description", "")),
         disturbance_phase=phase, true_kwargs=dict(true_kwargs), source=source,
         bands=bands, success_tol=tol, claims=dict(claims),
@@ -376,6 +391,59 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     for sc in out:
         _check_budget(source, where, sc)
     return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
+
+
+def _seed_groups(source: str, where: str, env: str, ctrls: list[str], params: Mapping[str, Any],
+                 raw: Any) -> dict[str, tuple[str, ...]]:
+    """``training_seeds``: every listed learned entry -> the entries of its shipped training seeds."""
+    from oasmc_gym.agents import agent_variant, seed_label, shipped_seeds
+
+    key = f"{where}.training_seeds"
+    if not isinstance(raw, list) or not all(isinstance(e, str) for e in raw):
+        raise _fail(source, key, f"must be a list of learned entries of this scenario, got {raw!r}")
+    out: dict[str, tuple[str, ...]] = {}
+    for entry in raw:
+        kind, _, label = entry.partition(":")
+        if entry not in ctrls or kind not in LEARNED_KINDS:
+            raise _fail(source, key, f"{entry!r} is not a learned entry of this scenario "
+                        f"({', '.join(c for c in ctrls if c.split(':', 1)[0] in LEARNED_KINDS) or 'none'})")
+        if "path" in params.get(entry, {}):
+            raise _fail(source, key, f"{entry!r} runs its own policy file (params.{entry}.path): "
+                        "it has no shipped training seeds")
+        variant = agent_variant(kind, env, label or None)
+        if label and variant is None:
+            raise _fail(source, key, f"{entry!r}: no shipped variant {label!r} of {kind} for {env}")
+        seeds = shipped_seeds(kind, env, variant)
+        if not seeds:
+            raise _fail(source, key, f"{entry!r}: no training seeds ship for {kind} on {env}"
+                        + (f" (variant {variant!r})" if variant else "")
+                        + f"; expected files {kind}-{env}{'-' + variant if variant else ''}-seed<k>.npz")
+        out[entry] = tuple(f"{kind}:{seed_label(variant, k)}" for k in seeds)
+    return out
+
+
+#: Keys of ``agent_targets``.
+TARGET_KEYS = {"reference": "a controller entry of the scenario", "cost_ratio": "number > 0",
+               "max_falls": "integer >= 0 (falls over the scenario's seeds)"}
+
+
+def _agent_targets(source: str, where: str, ctrls: list[str], raw: Any) -> dict[str, Any]:
+    key = f"{where}.agent_targets"
+    if not isinstance(raw, Mapping):
+        raise _fail(source, key, "must be a table {reference = \"lqr\", cost_ratio = 1.2, max_falls = 0}")
+    if not raw:
+        return {}
+    bad = sorted(set(raw) - set(TARGET_KEYS)) or sorted(set(TARGET_KEYS) - set(raw))
+    if bad:
+        raise _fail(source, f"{key}.{bad[0]}", "unknown or missing key; required: "
+                    + ", ".join(f"{k} ({v})" for k, v in TARGET_KEYS.items()))
+    if raw["reference"] not in ctrls:
+        raise _fail(source, f"{key}.reference", f"names no controller of this scenario ({', '.join(ctrls)})")
+    ratio = _number(source, f"{key}.cost_ratio", raw["cost_ratio"], positive=True)
+    falls = raw["max_falls"]
+    if isinstance(falls, bool) or not isinstance(falls, int) or falls < 0:
+        raise _fail(source, f"{key}.max_falls", f"must be an integer >= 0, got {falls!r}")
+    return {"reference": raw["reference"], "cost_ratio": ratio, "max_falls": falls}
 
 
 def _replace(sc: Scenario, **changes: Any) -> Scenario:

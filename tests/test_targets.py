@@ -1,0 +1,160 @@
+"""Learned agents against their targets: per-training-seed entries, best-of-n, the t-interval, the verdict."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from oasmc_gym.agents import seed_label, shipped_agent, shipped_seeds
+from oasmc_gym.bench.report import summary_table
+from oasmc_gym.bench.scenarios import Scenario, ScenarioError, load_suite
+from oasmc_gym.bench.targets import T975, agent_targets, t_interval, target_lines
+
+
+def _rows(sc: str, controller: str, costs, falls=()):
+    return [{"scenario": sc, "controller": controller, "cost": float(c), "falls": float(i in falls),
+             "duration": 10.0, "stable": 1.0} for i, c in enumerate(costs)]
+
+
+def _scenario(**kw) -> Scenario:
+    base = dict(name="p", env="OasmcPendulum-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0, 1),
+                controllers=("lqr", "ppo", "ppo:seed0", "ppo:seed1", "ppo:seed2"),
+                seed_groups={"ppo": ("ppo:seed0", "ppo:seed1", "ppo:seed2")},
+                agent_targets={"reference": "lqr", "cost_ratio": 1.2, "max_falls": 0})
+    base.update(kw)
+    return Scenario(**base)
+
+
+def test_t_quantiles_match_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    for df, q in enumerate(T975, start=1):
+        assert q == pytest.approx(stats.t.ppf(0.975, df), abs=1e-6)
+    vals = [3.0, 5.0, 10.0, 4.0]
+    mean, lo, hi = t_interval(vals)
+    want = stats.t.interval(0.95, len(vals) - 1, loc=np.mean(vals), scale=stats.sem(vals))
+    assert mean == pytest.approx(np.mean(vals)) and (lo, hi) == pytest.approx(want, rel=1e-6)
+    assert math.isnan(t_interval([2.0])[1]) and math.isnan(t_interval([])[0])
+
+
+def test_best_of_n_mean_over_seeds_and_the_verdict():
+    sc = _scenario()
+    groups = {("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
+              ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),        # shipped (= seed1's file)
+              ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [14.0, 16.0]),
+              ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [12.0, 12.0]),
+              ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [11.0, 12.0])}
+    (r,) = agent_targets(sc, groups)
+    assert r.reference_cost == 10.0 and r.shipped_cost == 12.0
+    assert r.best_entry == "ppo:seed2" and r.best_cost == 11.5 and r.best_ratio == pytest.approx(1.15)
+    assert r.met and r.shortfall() == ""
+    assert r.mean_cost == pytest.approx((15.0 + 12.0 + 11.5) / 3)
+    assert r.mean_lo < r.mean_cost < r.mean_hi
+    text = "\n".join(target_lines([r]))
+    assert "seed2 of 3: 1.150×, 0" in text and "**met**" in text and "(n = 3)" in text and " ± " in text
+    # A tighter target is missed, and the report says by how much.
+    (miss,) = agent_targets(_scenario(agent_targets={"reference": "lqr", "cost_ratio": 1.1, "max_falls": 0}), groups)
+    assert not miss.met and "1.150× against <= 1.1× (4.5 % over)" in miss.shortfall()
+    assert "missed: cost 1.150×" in "\n".join(target_lines([miss]))
+
+
+def test_falls_count_against_the_target_and_break_cost_ties():
+    sc = _scenario(agent_targets={"reference": "lqr", "cost_ratio": 2.0, "max_falls": 1})
+    groups = {("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
+              ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),
+              ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [12.0, 12.0], falls=(0, 1)),
+              ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [13.0, 13.0], falls=(0, 1)),
+              ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [12.0, 12.0], falls=(0,))}
+    (r,) = agent_targets(sc, groups)
+    assert r.best_entry == "ppo:seed2" and r.best_falls == 1 and r.met
+    groups[("p", "ppo:seed2")] = _rows("p", "ppo:seed2", [12.5, 12.5], falls=(0, 1))
+    (r,) = agent_targets(sc, groups)
+    assert r.best_entry == "ppo:seed0" and not r.met and "2 falls against <= 1" in r.shortfall()
+
+
+def test_without_training_seeds_the_targets_apply_to_each_learned_entry():
+    sc = _scenario(controllers=("lqr", "ppo", "sac"), seed_groups={})
+    groups = {("p", "lqr"): _rows("p", "lqr", [10.0]), ("p", "ppo"): _rows("p", "ppo", [11.0]),
+              ("p", "sac"): _rows("p", "sac", [13.0])}
+    res = agent_targets(sc, groups)
+    assert [(r.entry, r.met) for r in res] == [("ppo", True), ("sac", False)]
+    assert all(math.isnan(r.mean_lo) for r in res)  # one seed: no interval
+    assert agent_targets(_scenario(agent_targets={}), groups) == []
+    assert agent_targets(sc, {}) == []  # no reference rows yet
+
+
+def test_seed_entries_stay_out_of_the_summary_table():
+    sc = _scenario()
+    groups = {(sc.name, c): _rows(sc.name, c, [10.0, 11.0]) for c in sc.controllers}
+    for rs in groups.values():
+        for r in rs:
+            r.update(ultimate_bound=0.01, success=1.0, control_effort=1.0)
+    lines, _ = summary_table(sc, groups)
+    assert any(x.startswith("| ppo |") for x in lines) and not any(":seed" in x for x in lines)
+
+
+# -- suite files ---------------------------------------------------------------------
+SUITE = """
+[[scenario]]
+name = "a"
+env = "OasmcPendulum-v0"
+controllers = ["lqr", "ppo", "ppo:robust"]
+{extra}
+"""
+
+
+def test_training_seeds_expand_to_the_shipped_seed_files(tmp_path: Path):
+    seeds = shipped_seeds("ppo", "OasmcPendulum-v0")
+    robust = shipped_seeds("ppo", "OasmcPendulum-v0", "robust")
+    assert len(seeds) >= 3 and len(robust) >= 3
+    for k in seeds:
+        assert shipped_agent("ppo", "OasmcPendulum-v0", seed_label(None, k)).is_file()
+    p = tmp_path / "s.toml"
+    p.write_text(SUITE.format(extra='training_seeds = ["ppo", "ppo:robust"]\n'
+                              'agent_targets = { reference = "lqr", cost_ratio = 1.02, max_falls = 0 }'))
+    (sc,) = load_suite(p).scenarios
+    assert sc.seed_groups["ppo"] == tuple(f"ppo:seed{k}" for k in seeds)
+    assert sc.seed_groups["ppo:robust"] == tuple(f"ppo:robust-seed{k}" for k in robust)
+    assert sc.controllers[:3] == ("lqr", "ppo", "ppo:robust") and set(sc.seed_entries) <= set(sc.controllers)
+    assert sc.agent_targets == {"reference": "lqr", "cost_ratio": 1.02, "max_falls": 0}
+
+
+@pytest.mark.parametrize(
+    ("extra", "needles"),
+    [
+        ('training_seeds = ["lqr"]', ["training_seeds", "'lqr' is not a learned entry"]),
+        ('training_seeds = ["sac"]', ["training_seeds", "'sac' is not a learned entry"]),
+        ('training_seeds = "ppo"', ["training_seeds", "must be a list"]),
+        ('agent_targets = { reference = "smc", cost_ratio = 1.1, max_falls = 0 }',
+         ["agent_targets.reference", "names no controller"]),
+        ('agent_targets = { reference = "lqr", cost_ratio = 0, max_falls = 0 }', ["agent_targets.cost_ratio", "> 0"]),
+        ('agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = -1 }',
+         ["agent_targets.max_falls", ">= 0"]),
+        ('agent_targets = { reference = "lqr", cost_ratio = 1.1 }', ["agent_targets.max_falls", "required"]),
+        ('agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = 0, margin = 2 }',
+         ["agent_targets.margin", "unknown"]),
+    ],
+)
+def test_bad_training_seeds_and_targets_name_the_key(tmp_path: Path, extra: str, needles: list[str]):
+    p = tmp_path / "s.toml"
+    p.write_text(SUITE.format(extra=extra))
+    with pytest.raises(ScenarioError) as err:
+        load_suite(p)
+    for n in needles:
+        assert n in str(err.value), (n, str(err.value))
+
+
+def test_the_rl_suite_states_the_three_targets():
+    suite = load_suite("rl-vs-control")
+    targets = {sc.name: (sc.agent_targets["cost_ratio"], sc.agent_targets["max_falls"], sc.state)
+               for sc in suite.scenarios if sc.agent_targets}
+    assert targets["pendulum-paper-start"][:2] == (1.02, 0) and targets["pendulum-paper-start"][2] == (-1.0, 1.0)
+    assert targets["cartpole-paper-start"][:2] == (1.2, 0)
+    assert targets["cartpole-paper-start"][2] == pytest.approx((5.0, 0.0, -math.pi / 3, 0.0))
+    assert targets["cartpole"][:2] == (1.1, 1) and len(suite.scenarios[2].seeds) >= 20
+    for sc in suite.scenarios:
+        if sc.agent_targets:
+            assert set(sc.seed_groups) == {"ppo", "sac", "td3", "ppo:robust"}
+            assert all(len(v) >= 3 for v in sc.seed_groups.values())
