@@ -639,8 +639,8 @@ def markdown_report(
                 "Per agent: the shipped agent (the training seed with the lowest validation cost, chosen before "
                 "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
                 "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
-                "seeds of their mean costs with a 95 % Student-t interval. Costs as multiples of the reference's "
-                "mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
+                "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "
+                "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
         for sc, res in targeted:
             if res:
                 out += ["", f"### {sc.name}", ""] + target_lines(res)

@@ -149,7 +149,7 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
     falls = "no fall" if r0.max_falls == 0 else f"at most {r0.max_falls} fall(s)"
     lines = [f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}, "
              f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
-             "episodes, for the best training seed.", "",
+             f"episode{'s' if r0.episodes != 1 else ''}, for the best training seed.", "",
              "| agent | shipped (by validation): cost, falls | best-of-n: seed, cost, falls "
              "| mean over n seeds ± 95 % t half-width | target |",
              "|---|---|---|---|---|"]
