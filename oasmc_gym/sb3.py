@@ -9,6 +9,13 @@ Gymnasium's ``VectorEnv``).
 Finished sub-envs reset in the same step (SB3's convention); the terminal
 observation is in ``infos[i]["terminal_observation"]`` and a time-limit
 truncation is flagged by ``infos[i]["TimeLimit.truncated"]``.
+
+``step`` builds no dict for a sub-env with nothing to report: every such entry
+of ``infos`` is one shared, empty dict (SB3 reads those entries and writes only
+into the entries of finished sub-envs, which are fresh dicts). Writing into a
+shared entry would show in every other one, so the next ``step`` raises a
+RuntimeError if the shared dict is no longer empty; copy an entry before
+adding keys to it.
 """
 
 from __future__ import annotations
@@ -75,6 +82,8 @@ class OasmcSB3VecEnv(VecEnv):
             )
         self.vec = vec
         self._actions: np.ndarray | None = None
+        #: The one empty info dict shared by the sub-envs with nothing to report in a step.
+        self._no_info: dict[str, Any] = {}
         super().__init__(vec.num_envs, vec.single_observation_space, vec.single_action_space)
 
     def reset(self) -> VecEnvObs:
@@ -108,14 +117,24 @@ class OasmcSB3VecEnv(VecEnv):
                 "OasmcSB3VecEnv.step_wait() needs actions: call venv.step(actions), or step_async(actions) first"
             )
         actions, self._actions = self._actions, None
+        if self._no_info:
+            keys = sorted(map(str, self._no_info))
+            self._no_info = {}
+            raise RuntimeError(
+                f"an entry of the previous step's infos was written into (keys {keys}): the sub-envs with "
+                "nothing to report share one empty dict (see oasmc_gym.sb3); copy an entry before adding keys"
+            )
         obs, rew, term, trunc, info = self.vec.step(actions)
         dones = term | trunc
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [self._no_info] * self.num_envs
         for i in np.flatnonzero(dones):
-            infos[i]["terminal_observation"] = info["final_obs"][i]
-            infos[i]["TimeLimit.truncated"] = bool(trunc[i] and not term[i])
+            entry: dict[str, Any] = {
+                "terminal_observation": info["final_obs"][i],
+                "TimeLimit.truncated": bool(trunc[i] and not term[i]),
+            }
             if info["final_info"]["diverged"][i]:
-                infos[i]["diverged"] = True
+                entry["diverged"] = True
+            infos[i] = entry
         return obs, rew.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -81,3 +81,26 @@ def test_evaluate_policy_on_cartpole():
         assert math.isfinite(mean) and math.isfinite(std) and mean < 0
     finally:
         venv.close()
+
+
+def test_native_vec_env_shares_one_empty_info_and_refuses_writes_into_it():
+    """Sub-envs with nothing to report share one empty info dict (no dict per sub-env per step); finished
+    sub-envs get their own; a write into the shared dict is refused at the next step, naming the keys."""
+    import oasmc_gym.sb3
+
+    venv = oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", n_envs=16, seed=0, max_episode_steps=5, monitor=False)
+    venv.reset()
+    actions = np.zeros((16, 1))
+    for step in range(1, 6):
+        _, _, dones, infos = venv.step(actions)
+        if step < 5:
+            assert not dones.any() and len({id(i) for i in infos}) == 1 and infos[0] == {}
+    assert dones.all() and len({id(i) for i in infos}) == 16
+    assert all(i["TimeLimit.truncated"] and i["terminal_observation"].shape == (4,) for i in infos)
+    _, _, _, infos = venv.step(actions)
+    infos[3]["mine"] = 1  # a consumer writing into a shared entry
+    with pytest.raises(RuntimeError, match=r"written into \(keys \['mine'\]\).*copy an entry"):
+        venv.step(actions)
+    _, _, _, infos = venv.step(actions)  # the next step works again, with a clean shared dict
+    assert infos[0] == {}
+    venv.close()
