@@ -44,13 +44,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    try:
-        import tomli as tomllib
-    except ImportError as exc:
-        raise ImportError("oasmc_gym.agents.train on Python 3.10 needs tomli: pip install tomli") from exc
+from oasmc_gym._compat import tomllib
 
 try:
     import torch

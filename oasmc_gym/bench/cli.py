@@ -331,10 +331,7 @@ def _positive_int(text: str) -> int:
 
 
 def _override(text: str) -> tuple[str, Any]:
-    if sys.version_info >= (3, 11):
-        import tomllib
-    else:  # pragma: no cover - Python 3.10
-        import tomli as tomllib
+    from oasmc_gym._compat import tomllib
 
     key, eq, value = text.partition("=")
     if not eq or not key.strip():

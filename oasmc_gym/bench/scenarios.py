@@ -58,7 +58,6 @@ import fnmatch
 import itertools
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -67,6 +66,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from oasmc_gym._compat import tomllib
 from oasmc_gym.agents import ALGORITHMS
 from oasmc_gym.bench.metrics import DEFAULT_BANDS, SUCCESS_TOL
 from oasmc_gym.control import CONTROLLERS
