@@ -150,16 +150,58 @@ def test_unknown_disturbance_kind_lists_the_allowed_kinds():
     assert all(mentions(message, k) for k in DOCUMENTED_KINDS), message
 
 
-@pytest.mark.parametrize(
-    "kwargs",
-    [{"dt": 0.02}, {"Q": np.eye(2) * 2}, {"R": np.array([[2.0]])}, {"substeps": np.int64(3)}, {"g": 0.0, "b": 0.0}],
-    ids=["dt", "Q-array", "R-1x1", "numpy-int-substeps", "zero-g-b"],
-)
-def test_good_construction_variants_are_accepted(kwargs):
-    """Accepted spellings (numpy arrays, a (1, 1) R, a numpy int) construct fine (the rejection tests are not vacuous)."""
+def _same_steps_as(**reference):
+    """The variant's env steps exactly like an env built with the plain Python spelling `reference`."""
+
+    def check(env):
+        twin = OasmcPendulumEnv(**reference)
+        for e in (env, twin):
+            e.reset(seed=0, options={"state": [0.5, 0.0]})
+        a = np.full(1, 0.3, np.float32)
+        for _ in range(5):
+            env.step(a), twin.step(a)
+            assert env.state.tobytes() == twin.state.tobytes()  # float64: the observations' rounding hides a lot
+
+    return check
+
+
+def _steps_by(dt):
+    """The env's period is `dt`: a step from a reset advances time by it."""
+
+    def check(env):
+        assert env.dt == dt
+        env.reset(seed=0)
+        assert env.step(np.zeros(1, np.float32))[4]["t"] == dt
+
+    return check
+
+
+def _no_gravity_no_friction(env):
+    """With g = b = 0 the drift is θ' = ω, ω' = 0: no gravity, no friction."""
+    assert env.nominal_params["g"] == 0.0 and env.nominal_params["b"] == 0.0
+    assert env.f([0.5, 1.5]).tolist() == [1.5, 0.0]
+
+
+GOOD_VARIANTS = {
+    "dt": ({"dt": 0.02}, _steps_by(0.02)),
+    "Q-array": ({"Q": np.eye(2) * 2}, lambda env: np.array_equal(env.Q, 2 * np.eye(2))),
+    "R-1x1": ({"R": np.array([[2.0]])}, lambda env: np.array_equal(env.R, [[2.0]])),
+    # substeps=np.int64(3) is substeps=3, not the default 10 (whose states differ from the 13th digit on).
+    "numpy-int-substeps": ({"substeps": np.int64(3)}, _same_steps_as(substeps=3)),
+    "zero-g-b": ({"g": 0.0, "b": 0.0}, _no_gravity_no_friction),
+}
+
+
+@pytest.mark.parametrize("case", list(GOOD_VARIANTS))
+def test_good_construction_variants_are_accepted(case):
+    """Accepted spellings (numpy arrays, a (1, 1) R, a numpy int, zero g and b) construct an env that has the
+    given values and steps with them (so the rejection tests are not vacuous)."""
+    kwargs, check = GOOD_VARIANTS[case]
     env = OasmcPendulumEnv(**kwargs)
     env.reset(seed=0)
-    env.step(np.zeros(1, np.float32))
+    obs = env.step(np.zeros(1, np.float32))[0]
+    assert obs in env.observation_space
+    assert check(env) in (None, True), f"{case}: the env does not have the value given"
 
 
 # --------------------------------------------------------------------------

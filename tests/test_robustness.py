@@ -53,9 +53,26 @@ def test_controllers_under_abuse_stay_finite_or_end_cleanly(case, name, mode):
             p = ctrl.params
             assert np.all((tr.k1 >= p["k1_min"]) & (tr.k1 <= p["k1_max"]))
             assert np.all((tr.phi >= p["phi_min"]) & (tr.phi <= p["phi_max"]))
-    assert tr.terminated or tr.truncated or tr.steps == 1000
+    # Ending cleanly: the episode stops exactly when the true state leaves the termination bounds (or the
+    # step diverges), with the fall penalty charged; otherwise it runs to the time limit.
+    assert len(tr.reward) == tr.steps and len(tr.x) == tr.steps + 1
+    inside = np.all(np.abs(tr.x) <= termination_bounds(true), axis=1)
+    assert inside[:-1].all(), f"the state left the bounds at step {int(np.argmin(inside))} and the episode went on"
+    assert not (tr.terminated and tr.truncated)
     if tr.terminated:
+        assert tr.diverged or not inside[-1], "terminated inside the bounds without diverging"
         assert tr.reward[-1] < 0  # the fall penalty was charged, finitely
+    else:
+        assert tr.truncated and tr.steps == 1000 and inside[-1] and not tr.diverged
+
+
+def termination_bounds(env: gym.Env) -> np.ndarray:
+    """|x_i| beyond entry i ends an episode: the observation bounds are twice the termination bounds, except for the
+    pendulum's wrapped angle (never out of bounds)."""
+    bounds = np.asarray(env.observation_space.high, dtype=np.float64) / 2.0
+    if env.spec is not None and env.spec.id == "OasmcPendulum-v0":
+        bounds[0] = np.inf
+    return bounds
 
 
 def test_threads_stepping_their_own_envs_match_serial_runs():
