@@ -281,17 +281,24 @@ EQUIV_CASES = {
 }
 
 
+#: Sub-env counts of the equivalence tests with the steps each runs: a few sub-envs step one by one; from 8
+#: sub-envs that share a configuration on, the core steps them together in SIMD lanes (64 fill one chunk of
+#: lanes; 70 add a short run that steps one by one).
+EQUIV_SIZES = {4: 2000, 70: 250}
+
+
+@pytest.mark.parametrize("n", list(EQUIV_SIZES), ids=[f"n{n}" for n in EQUIV_SIZES])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP, AutoresetMode.DISABLED])
 @pytest.mark.parametrize("case", sorted(EQUIV_CASES))
-def test_bit_identical_to_sync_vector_env(case, mode):
-    """Obs, rewards, flags, info (+ masks, final_obs/final_info) equal SyncVectorEnv's bit for bit over 2000 steps, autoresets and masked resets."""
+def test_bit_identical_to_sync_vector_env(case, mode, n):
+    """Obs, rewards, flags, info (+ masks, final_obs/final_info) equal SyncVectorEnv's bit for bit through
+    autoresets and masked resets, with few sub-envs (2000 steps) and with enough for the SIMD lanes."""
     env_id, limit, kw = EQUIV_CASES[case]
-    n = 4
     lim = {} if limit is None else {"max_episode_steps": limit}
     vec = gym.make_vec(env_id, num_envs=n, autoreset_mode=mode, **lim, **kw)
     ref = sync_env(env_id, n, mode, **lim, **kw)
     n_term, n_trunc = run_against(
-        vec, ref, 2000, 123, np.random.default_rng(7), disabled=mode == AutoresetMode.DISABLED, masked_every=97
+        vec, ref, EQUIV_SIZES[n], 123, np.random.default_rng(7), disabled=mode == AutoresetMode.DISABLED, masked_every=97
     )
     if env_id == CARTPOLE or "speed" in case:
         assert n_term >= 10, n_term
@@ -576,19 +583,21 @@ def test_masked_reset_with_seed_seeds_only_masked():
 
 
 # -- per-sub-env parameters and domain randomization -------------------------------------
+@pytest.mark.parametrize(("n", "run"), [(4, 1), (64, 16)], ids=["n4-runs1", "n64-runs16"])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_per_env_kwargs_match_single_envs(mode):
-    """per_env_kwargs (mass, disturbance phase, actuator limit per sub-env): sub-env i equals a single env built with those kwargs."""
-    n = 4
+def test_per_env_kwargs_match_single_envs(mode, n, run):
+    """per_env_kwargs (mass, disturbance phase, actuator limit per sub-env): sub-env i equals a single env built
+    with those kwargs, for sub-envs that each have their own and for runs of 16 that share one (SIMD lanes)."""
     per = [
-        {"m": 0.5 + 0.25 * i, "disturbance": {"kind": "sine", "amplitude": 3.0, "frequency": 2.0, "phase": 0.7 * i}}
-        for i in range(n)
+        {"m": 0.5 + 0.25 * b, "disturbance": {"kind": "sine", "amplitude": 3.0, "frequency": 2.0, "phase": 0.7 * b}}
+        for b in (i // run for i in range(n))
     ]
-    per[3]["max_torque"] = 5.0
+    for i in range(3 * run, 4 * run):
+        per[i]["max_torque"] = 5.0
     kw = dict(max_episode_steps=80, b=1.0)
     vec = gym.make_vec(PENDULUM, num_envs=n, autoreset_mode=mode, per_env_kwargs=per, **kw)
     ref = sync_env(PENDULUM, n, mode, per_env_kwargs=per, **kw)
-    _, n_trunc = run_against(vec, ref, 400, 3, np.random.default_rng(5))
+    _, n_trunc = run_against(vec, ref, 400 if n == 4 else 170, 3, np.random.default_rng(5))
     assert n_trunc >= n
     for i in range(n):
         assert vec.true_params(i)["m"] == per[i]["m"]
