@@ -22,7 +22,9 @@ use std::fmt;
 use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, SVector};
-use oasmc::batch::{AutoresetMode, BatchEnv, SubStep};
+use std::mem::MaybeUninit;
+
+use oasmc::batch::{AutoresetMode, BatchEnv, StepBuffers, StepOut, SubStep};
 use oasmc::control::lqr;
 use oasmc::control::{
     AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Equivalent, SlidingPlant,
@@ -44,8 +46,12 @@ pub const MAX_OPS: usize = 48;
 /// Most physics substeps (summed over every env step) of one input; a step
 /// is always allowed when nothing was spent yet, so `substeps = 100_000` runs.
 pub const WORK_BUDGET: u64 = 200_000;
-/// Most sub-envs of a batch.
+/// Most sub-envs listed in a batch input.
 pub const MAX_ENVS: usize = 4;
+/// Most copies of each listed sub-env in a batch (`BatchCase::copies`): up to
+/// 160 sub-envs, runs of up to 40 that share a configuration (the SIMD lanes
+/// take runs of 8 to 64).
+pub const MAX_COPIES: usize = 40;
 
 // ---------------------------------------------------------------------------
 // Reporting.
@@ -365,6 +371,14 @@ pub enum BatchOp {
     },
     /// postcard round trip of the whole batch (its `Serialize` / `Deserialize`).
     RoundTrip,
+    /// `step_into(actions[..len], buffers)` (the caller's buffers, as the
+    /// Python vector env passes them); `bad_buffer: Some(k)` gives buffer
+    /// `k % 8` one element too many.
+    StepInto {
+        actions: [F; 4],
+        len: Option<u8>,
+        bad_buffer: Option<u8>,
+    },
 }
 
 /// Target `batch`: a `BatchEnv` of a few sub-envs.
@@ -381,6 +395,11 @@ pub struct BatchCase {
     /// `set_threads(1 + t % 3)`.
     pub threads: Option<u8>,
     pub ops: Vec<BatchOp>,
+    /// Each listed sub-env appears `1 + copies % MAX_COPIES` times in a row
+    /// (each copy with its own seed): batches of 64 and more sub-envs, whose
+    /// runs of shared configurations step in SIMD lanes. Last, so that the
+    /// saved cases from before it decode with one zero byte appended.
+    pub copies: u8,
 }
 
 /// `ControllerParams`, field by field.
@@ -598,6 +617,51 @@ pub fn baseline_cases() -> Vec<Case> {
                     CtrlOp::ClosedLoopMatrix,
                 ],
                 ..CtrlCase::default()
+            }));
+        }
+    }
+    // Batches of 72 sub-envs (two listed, 36 copies each: SIMD lanes and their
+    // scalar tails) in every autoreset mode, through `step` and `step_into`,
+    // with short episodes (autoresets) and two threads in one of them.
+    let step = |a: f64| BatchOp::Step {
+        actions: [F(a), F(-a), F(0.5 * a), F(1.0)],
+        len: None,
+    };
+    let step_into = |a: f64, bad_buffer: Option<u8>| BatchOp::StepInto {
+        actions: [F(a), F(0.2), F(-a), F(-1.0)],
+        len: None,
+        bad_buffer,
+    };
+    let reset = BatchOp::Reset {
+        mask: None,
+        states: None,
+        len: None,
+    };
+    for cartpole in [false, true] {
+        for mode in 0..3 {
+            let mut ops = vec![reset.clone()];
+            for k in 0..9 {
+                let a = 0.9 - 0.2 * f64::from(k);
+                ops.push(if k % 2 == 0 { step(a) } else { step_into(a, None) });
+            }
+            ops.extend([step_into(0.3, Some(mode * 3)), reset.clone()]);
+            ops.extend((0..5).map(|k| step_into(-0.7 + 0.3 * f64::from(k), None)));
+            ops.extend([BatchOp::RoundTrip, step(0.1)]);
+            out.push(Case::Batch(BatchCase {
+                cartpole,
+                envs: vec![
+                    SubEnvInput::default(),
+                    SubEnvInput {
+                        seed: 9,
+                        ..SubEnvInput::default()
+                    },
+                ],
+                same_config: mode == 2,
+                mode,
+                max_episode_steps: Some(6),
+                threads: (mode == 1).then_some(1),
+                ops,
+                copies: 35,
             }));
         }
     }
@@ -1252,12 +1316,167 @@ fn batch_roundtrip<P: FuzzPlant<N>, const N: usize>(b: &mut BatchEnv<P, N>, budg
     Ok(())
 }
 
+/// The batch as a twin whose sub-envs step one by one (the scalar path): a
+/// postcard copy, since decoding gives every sub-env its own configuration and
+/// a batch steps in SIMD lanes only runs of sub-envs that share one.
+fn scalar_twin<P: FuzzPlant<N>, const N: usize>(b: &BatchEnv<P, N>) -> Result<BatchEnv<P, N>, Skip> {
+    let twin = postcard::to_stdvec(b)
+        .ok()
+        .and_then(|bytes| postcard::from_bytes::<BatchEnv<P, N>>(&bytes).ok());
+    let Some(mut twin) = twin else {
+        check!(false, "roundtrip", "a batch does not survive a postcard copy");
+        unreachable!()
+    };
+    check!(
+        twin.set_threads(1).is_ok(),
+        "roundtrip",
+        "set_threads(1) failed on a decoded batch"
+    );
+    Ok(twin)
+}
+
+/// After a step of `b` and of its [`scalar_twin`] `twin`: the whole state
+/// (every sub-env's state, RNG streams, counters, done flags) is the same.
+fn check_same_state<P: FuzzPlant<N>, const N: usize>(
+    b: &BatchEnv<P, N>,
+    twin: &mut BatchEnv<P, N>,
+    what: &str,
+) -> R {
+    // (The twin stepped on one thread; the thread count is part of the encoding.)
+    check!(
+        twin.set_threads(b.threads()).is_ok(),
+        "roundtrip",
+        "set_threads failed on a decoded batch"
+    );
+    let twin = &*twin;
+    let (x, y) = (postcard::to_stdvec(b).ok(), postcard::to_stdvec(twin).ok());
+    let differs =
+        |i: &usize| postcard::to_stdvec(&b.envs()[*i]).ok() != postcard::to_stdvec(&twin.envs()[*i]).ok();
+    check!(
+        x.is_some() && x == y,
+        "lanes",
+        "{what}: the batch's state differs from its sub-envs stepped one by one ({} sub-envs; first differing sub-env {:?}):\n{:?}\nvs\n{:?}",
+        b.len(),
+        (0..b.len()).find(differs),
+        (0..b.len()).find(differs).map(|i| &b.envs()[i]),
+        (0..b.len()).find(differs).map(|i| &twin.envs()[i])
+    );
+    Ok(())
+}
+
+/// `b.step(acts)`, checked bit for bit (observations, rewards, flags, info,
+/// final steps, the state after) against the same step of its scalar twin.
+fn step_against_twin<P: FuzzPlant<N>, const N: usize>(
+    b: &mut BatchEnv<P, N>,
+    acts: &[f64],
+) -> Result<oasmc::Result<Vec<SubStep<N>>>, Skip> {
+    let mut twin = scalar_twin(b)?;
+    let want = twin.step(acts).map(|s| format!("{s:?}"));
+    let got = b.step(acts).map(|s| format!("{s:?}"));
+    match (&got, &want) {
+        (Ok(g), Ok(w)) => check!(
+            g == w,
+            "lanes",
+            "step of {} sub-envs differs from the sub-envs stepped one by one:\n{g}\nvs\n{w}",
+            b.len()
+        ),
+        _ => check!(
+            got.is_err() && want.is_err(),
+            "lanes",
+            "step of the batch and of its twin: {got:?} vs {want:?}"
+        ),
+    }
+    check_same_state(b, &mut twin, "step")?;
+    Ok(got.map(|_| b.last_step().to_substeps()))
+}
+
+/// The values of a buffer that the core wrote.
+fn written<T: Copy>(v: &[MaybeUninit<T>]) -> Vec<T> {
+    // SAFETY: every element was initialized by `filled` before the step (and
+    // the step writes only `MaybeUninit::new`), so each is initialized.
+    v.iter().map(|x| unsafe { x.assume_init() }).collect()
+}
+
+/// A buffer of `len` elements, each `fill` (initialized: `written` reads it).
+fn filled<T: Copy>(len: usize, fill: T) -> Vec<MaybeUninit<T>> {
+    vec![MaybeUninit::new(fill); len]
+}
+
+/// `b.step_into(acts, buffers)` (buffer `bad` one element too long), checked
+/// bit for bit against `step` of its scalar twin: the caller's buffers hold
+/// the main rows, `last_step` the rest. A rejected call moves nothing.
+fn step_into_against_twin<P: FuzzPlant<N>, const N: usize>(
+    b: &mut BatchEnv<P, N>,
+    acts: &[f64],
+    bad: Option<usize>,
+) -> Result<oasmc::Result<Vec<SubStep<N>>>, Skip> {
+    let n = b.len();
+    let len = |k: usize, want: usize| want + usize::from(bad == Some(k));
+    // Filled with what a step never writes there (NaN, true): a row the core
+    // failed to write shows against the twin.
+    let mut obs = filled(len(0, n * N), f32::NAN);
+    let mut reward = filled(len(1, n), f64::NAN);
+    let mut terminated = filled(len(2, n), true);
+    let mut truncated = filled(len(3, n), true);
+    let mut t = filled(len(4, n), f64::NAN);
+    let mut u = filled(len(5, n), f64::NAN);
+    let mut d = filled(len(6, n), f64::NAN);
+    let mut diverged = filled(len(7, n), true);
+    let mut twin = scalar_twin(b)?;
+    let before = postcard::to_stdvec(&*b).ok();
+    let want = twin.step(acts).cloned();
+    let res = b.step_into(
+        acts,
+        StepOut {
+            obs: &mut obs,
+            reward: &mut reward,
+            terminated: &mut terminated,
+            truncated: &mut truncated,
+            t: &mut t,
+            u: &mut u,
+            d: &mut d,
+            diverged: &mut diverged,
+        },
+    );
+    let got = res.map(|()| StepBuffers {
+        obs: written(&obs),
+        reward: written(&reward),
+        terminated: written(&terminated),
+        truncated: written(&truncated),
+        t: written(&t),
+        u: written(&u),
+        d: written(&d),
+        diverged: written(&diverged),
+        ..b.last_step().clone()
+    });
+    match (&got, &want) {
+        (Ok(g), Ok(w)) => check!(
+            format!("{g:?}") == format!("{w:?}"),
+            "lanes",
+            "step_into of {n} sub-envs differs from the sub-envs stepped one by one:\n{g:?}\nvs\n{w:?}"
+        ),
+        (Err(_), _) => check!(
+            postcard::to_stdvec(&*b).ok() == before,
+            "batch",
+            "a rejected step_into moved the batch"
+        ),
+        (Ok(_), Err(e)) => check!(false, "lanes", "step_into succeeded where step fails: {e}"),
+    }
+    if got.is_ok() {
+        check_same_state(b, &mut twin, "step_into")?;
+    }
+    Ok(got.map(|g| g.to_substeps()))
+}
+
 pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
     let mut envs = Vec::new();
+    let copies = 1 + usize::from(c.copies) % MAX_COPIES;
     for (k, s) in c.envs.iter().take(MAX_ENVS).enumerate() {
         let cfg = if c.same_config { &c.envs[0].cfg } else { &s.cfg };
-        if let Some(e) = make_env::<P, N>(cfg, s.seed.wrapping_add(k as u64))? {
-            envs.push(e);
+        for j in 0..copies {
+            if let Some(e) = make_env::<P, N>(cfg, s.seed.wrapping_add((k + j * MAX_ENVS) as u64))? {
+                envs.push(e);
+            }
         }
     }
     let mode = match c.mode % 3 {
@@ -1291,22 +1510,37 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
         let t = 1 + usize::from(t % 3);
         check!(b.set_threads(t).is_ok(), "batch", "set_threads({t}) failed");
     }
-    let cost: u64 = b.envs().iter().map(|e| u64::from(e.config().substeps)).sum();
+    // Twice: the batch and its twin that steps every sub-env on its own.
+    let cost: u64 = 2 * b
+        .envs()
+        .iter()
+        .map(|e| u64::from(e.config().substeps))
+        .sum::<u64>();
     let mut budget = WORK_BUDGET;
+    // Sub-env indices of `Seed` / `Horizon` (one past the end: no such sub-env).
+    let n_ops = n.max(MAX_ENVS) + 1;
     for op in c.ops.iter().take(MAX_OPS) {
         match op {
-            BatchOp::Step { actions, len } => {
+            BatchOp::Step { actions, len } | BatchOp::StepInto { actions, len, .. } => {
                 if budget < cost {
                     continue;
                 }
                 budget -= cost;
                 let len = len.map_or(n, |l| usize::from(l) % (MAX_ENVS + 2));
                 let acts: Vec<f64> = (0..len).map(|i| actions[i % 4].0).collect();
+                let bad_buffer = match op {
+                    BatchOp::StepInto { bad_buffer, .. } => Some(bad_buffer.map(|k| usize::from(k) % 8)),
+                    _ => None,
+                };
                 let prev_done = b.done().to_vec();
                 let expect_ok = len == n
                     && acts.iter().all(|a| a.is_finite())
-                    && !(mode == AutoresetMode::Disabled && prev_done.iter().any(|&d| d));
-                let res = b.step(&acts).map(|s| s.to_substeps());
+                    && !(mode == AutoresetMode::Disabled && prev_done.iter().any(|&d| d))
+                    && !matches!(bad_buffer, Some(Some(_)));
+                let res = match bad_buffer {
+                    None => step_against_twin(&mut b, &acts)?,
+                    Some(bad) => step_into_against_twin(&mut b, &acts, bad)?,
+                };
                 match res {
                     Ok(steps) => {
                         check!(expect_ok, "batch", "step({acts:?}) accepted invalid actions");
@@ -1379,12 +1613,12 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
                 }
             }
             BatchOp::Seed { env, seed } => {
-                if let Some(e) = b.env_mut(usize::from(*env) % (MAX_ENVS + 1)) {
+                if let Some(e) = b.env_mut(usize::from(*env) % n_ops) {
                     e.seed(*seed);
                 }
             }
             BatchOp::Horizon { env, steps } => {
-                if let Some(e) = b.env_mut(usize::from(*env) % (MAX_ENVS + 1)) {
+                if let Some(e) = b.env_mut(usize::from(*env) % n_ops) {
                     e.set_horizon_steps(*steps);
                 }
             }
