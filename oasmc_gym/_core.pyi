@@ -8,6 +8,7 @@ from numpy.typing import NDArray
 
 __version__: str
 DISTURBANCE_KINDS: list[str]
+STATE_VERSION: int
 
 _Spec = Mapping[str, Any]
 

@@ -10,6 +10,7 @@ use pyo3::types::{PyBytes, PyDict};
 use serde::{Deserialize, Serialize};
 
 use super::env::{mat_to_py, vec_n, AnyEnv, PyEnvCore};
+use super::state;
 use crate::control::lqr;
 use crate::control::{
     Activation, AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Dense,
@@ -579,13 +580,16 @@ impl PyControllerCore {
         }
     }
 
+    /// The controller (design, adaptive states) as bytes: the stored state
+    /// format of `super::state`.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let b = postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))?;
-        Ok(PyBytes::new(py, &b))
+        Ok(PyBytes::new(py, &state::tagged(state::Kind::Controller, &b)))
     }
 
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        let data = state::payload(state::Kind::Controller, data)?;
         let me: PyControllerCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
         with_ctrl!(me, c => c.check())?;
         Ok(me)

@@ -10,6 +10,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList, PyString, PyTuple};
 
+use super::state;
 use crate::disturbance::DisturbanceSpec;
 use crate::episode::{Env, EnvConfig, FallPenalty, StepOutcome};
 use crate::error::Error;
@@ -737,15 +738,17 @@ impl PyEnvCore {
             .map_err(|e| PyValueError::new_err(e.to_string()))
     }
 
-    /// The whole core (config, plant, state, RNG) as bytes.
+    /// The whole core (config, plant, state, RNG) as bytes: the stored state
+    /// format of `super::state`.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let bytes = with_env!(self, e => e.to_bytes())?;
-        Ok(PyBytes::new(py, &bytes))
+        Ok(PyBytes::new(py, &state::tagged(state::Kind::Env, &bytes)))
     }
 
     /// Rebuilds a core from [`to_bytes`].
     #[staticmethod]
     fn from_bytes(plant: &str, data: &[u8]) -> PyResult<Self> {
+        let data = state::payload(state::Kind::Env, data)?;
         let inner = match plant {
             "pendulum" => AnyEnv::Pendulum(Box::new(Env::from_bytes(data)?)),
             "cartpole" => AnyEnv::CartPole(Box::new(Env::from_bytes(data)?)),

@@ -12,6 +12,7 @@ use crate::error::Error;
 
 mod control;
 mod env;
+mod state;
 mod vector;
 
 impl From<Error> for PyErr {
@@ -29,5 +30,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(control::solve_riccati, m)?)?;
     m.add("DISTURBANCE_KINDS", DISTURBANCE_KINDS.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("STATE_VERSION", state::STATE_VERSION)?;
     Ok(())
 }

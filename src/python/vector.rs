@@ -13,6 +13,7 @@ use pyo3::types::{PyBytes, PyDict, PyTuple};
 use serde::{Deserialize, Serialize};
 
 use super::env::{AnyEnv, PyEnvCore};
+use super::state;
 use crate::batch::{AutoresetMode, BatchEnv, StepOut, SubStep};
 use crate::error::Error;
 use crate::plant::{CartPole, Pendulum, Plant};
@@ -491,13 +492,16 @@ impl PyBatchCore {
             .map_err(|e| PyValueError::new_err(e.to_string()))
     }
 
+    /// The batch (every sub-env, the bookkeeping) as bytes: the stored state
+    /// format of `super::state`.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
         let b = postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))?;
-        Ok(PyBytes::new(py, &b))
+        Ok(PyBytes::new(py, &state::tagged(state::Kind::Batch, &b)))
     }
 
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
+        let data = state::payload(state::Kind::Batch, data)?;
         let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
         with_batch!(me, b => b.check())?;
         with_batch_mut!(me, b => {
