@@ -22,9 +22,8 @@ import time
 import warnings
 from collections.abc import Callable
 
-import numpy as np
-
 import gymnasium as gym
+import numpy as np
 from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorEnv
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
@@ -149,7 +148,7 @@ def bench_vector(sizes: list[int], seconds: float) -> None:
                               [vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts) for _, kw in variants],
                               seconds * len(variants))
         print(row(f"anchor: Gymnasium CartPoleVectorEnv N={n}", n / anchor / 1e6, "M steps/s"))
-        for (label, _), (t, ratio) in zip(variants, ours):
+        for (label, _), (t, ratio) in zip(variants, ours, strict=True):
             target = ""
             if label == "1 thread (equal physics)" and n == 16:
                 target = "target >= 10x"
@@ -167,7 +166,7 @@ def bench_vector(sizes: list[int], seconds: float) -> None:
                 warnings.simplefilter("ignore")
                 ep = envpool.make("CartPole-v1", env_type="gymnasium", num_envs=n)
             ep.reset()
-            ep_t = per_call(lambda: ep.step(acts_int.astype(np.int32)), seconds)
+            ep_t = per_call(lambda ep=ep, a=acts_int: ep.step(a.astype(np.int32)), seconds)
             print(row(f"EnvPool CartPole-v1 N={n} (its default threads)", n / ep_t / 1e6, "M steps/s", anchor / ep_t))
 
 
@@ -179,7 +178,7 @@ def bench_controllers(seconds: float) -> None:
         for cls in (LQR, OASMC):
             ctrl = cls.from_env(vec.single_env)
             ctrl.predict(obs)
-            t = per_call(lambda: ctrl.predict(obs), seconds)
+            t = per_call(lambda ctrl=ctrl, obs=obs: ctrl.predict(obs), seconds)
             print(row(f"{cls.__name__}.predict on ({n}, 4)", t / n * 1e9, "ns", None, "target < 100 ns" if n == 4096 else ""))
     env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=1, max_episode_steps=20_000)
     ctrl = OASMC.from_env(env)

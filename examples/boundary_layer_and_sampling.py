@@ -36,14 +36,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402
-from oasmc_gym.bench.metrics import chattering_energy  # noqa: E402
-from oasmc_gym.control import SMC  # noqa: E402
+import oasmc_gym
+from oasmc_gym.bench.metrics import chattering_energy
+from oasmc_gym.control import SMC
 
 #: Control periods: 1 kHz to 50 Hz (each a whole number of 1 ms physics steps).
 PERIODS = (0.001, 0.002, 0.005, 0.01, 0.02)
@@ -51,7 +50,7 @@ PERIODS = (0.001, 0.002, 0.005, 0.01, 0.02)
 
 def run(dt: float, horizon: float, **params: object) -> oasmc_gym.Trajectory:
     """One SMC episode from the paper's x(0), physics at 1 kHz (RK4)."""
-    steps = int(round(horizon / dt))
+    steps = round(horizon / dt)
     env = gym.make("OasmcPendulum-v0", dt=dt, substeps=max(1, round(dt / 0.001)), max_episode_steps=steps)
     return oasmc_gym.rollout(env, SMC.from_env(env, **params), state=oasmc_gym.PAPER_PENDULUM_STATE)
 
@@ -94,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ax.grid(alpha=0.3, which="both")
     twin = ax.twinx()
     twin.loglog(phis, [band(tr, after) for tr in runs], "--", color="tab:green", label="max |s| after reaching")
-    twin.set_ylabel("max |s| for t ≥ %g s" % after, color="tab:green")
+    twin.set_ylabel(f"max |s| for t ≥ {after:g} s", color="tab:green")
     twin.tick_params(axis="y", colors="tab:green")
     lines = ax.get_legend_handles_labels()
     lines2 = twin.get_legend_handles_labels()
@@ -105,7 +104,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     colors = {"sign": "tab:red", "sat": "tab:blue"}
     periods = np.asarray(PERIODS)
     for sw, trs in results.items():
-        ce = [chattering_energy(tr.u, p) for tr, p in zip(trs, PERIODS)]
+        ce = [chattering_energy(tr.u, p) for tr, p in zip(trs, PERIODS, strict=True)]
         axes[1].loglog(periods, ce, "o-", color=colors[sw], label=sw if sw == "sign" else "sat, φ = 0.5")
         axes[2].loglog(periods, [band(tr, after) for tr in trs], "o-", color=colors[sw],
                        label=sw if sw == "sign" else "sat, φ = 0.5")

@@ -45,14 +45,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402,F401  (registers the env ids)
-from oasmc_gym.agents.evaluate import evaluate  # noqa: E402
-from oasmc_gym.control import LQR, ZeroInput  # noqa: E402
+import oasmc_gym  # noqa: F401  (registers the env ids)
+from oasmc_gym.agents.evaluate import evaluate
+from oasmc_gym.control import LQR, ZeroInput
 
 ENV_ID = "OasmcCartPole-v0"
 #: Evaluation seeds, disjoint from PPO's training (0, 1, ...) and validation (10 000, ...) seeds.
@@ -112,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ppo, ppo_label = get_policy(args.train_steps, args.policy)
     env = gym.make(ENV_ID)  # 100 Hz (dt = 0.01 s, RK4 with 10 substeps), 2000 steps
     policies = {"zero input": ZeroInput.from_env(env), "LQR": LQR.from_env(env), "PPO": ppo}
-    colors = dict(zip(policies, ("0.5", "tab:green", "tab:purple")))
+    colors = dict(zip(policies, ("0.5", "tab:green", "tab:purple"), strict=True))
     seeds = list(range(SEED_START, SEED_START + args.episodes))
     cost, quad, fell = {}, {}, {}
     for name, pol in policies.items():

@@ -35,13 +35,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402
-from oasmc_gym.control import OASMC, SMC  # noqa: E402
+import oasmc_gym
+from oasmc_gym.control import OASMC, SMC
 
 #: Initial states (θ, θ̇); the paper's x(0) = [-1, 1] first.
 STARTS = [(-1.0, 1.0), (-2.5, 0.0), (2.5, 0.0), (0.0, -4.0), (0.0, 4.0), (1.5, 3.0), (-1.5, -3.0)]
@@ -69,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    steps = int(round(args.horizon / args.dt))
+    steps = round(args.horizon / args.dt)
     env = gym.make("OasmcPendulum-v0", dt=args.dt, substeps=1, max_episode_steps=steps)
     controllers = {"SMC (sign, k1 = 2)": SMC.from_env(env), "OASMC (sat, k1 and φ adapted)": OASMC.from_env(env)}
     lam = controllers["SMC (sign, k1 = 2)"].params["lam"][0]
@@ -81,11 +80,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     dth, dom = om, -(p["g"] / p["l"]) * np.sin(th) - p["b"] / (p["m"] * p["l"] ** 2) * om
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(STARTS)))
     traces = {}
-    for ax, (name, ctrl) in zip(axes[:2], controllers.items()):
+    for ax, (name, ctrl) in zip(axes[:2], controllers.items(), strict=True):
         ax.streamplot(th, om, dth, dom, color="0.85", density=0.9, linewidth=0.6, arrowsize=0.7)
         line = np.linspace(-3.2, 3.2, 2)
         ax.plot(line, -lam * line, "k--", lw=1.5, label=f"s = 0: θ̇ = -{lam:g}θ")
-        for x0, col in zip(STARTS, colors):
+        for x0, col in zip(STARTS, colors, strict=True):
             tr = oasmc_gym.rollout(env, ctrl, state=x0)
             x = tr.x
             ax.plot(x[:, 0], x[:, 1], color=col, lw=1.4)
@@ -103,7 +102,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         ax.grid(alpha=0.3)
 
     ax = axes[2]
-    for (name, tr), col in zip(traces.items(), ("tab:blue", "tab:orange")):
+    for (name, tr), col in zip(traces.items(), ("tab:blue", "tab:orange"), strict=True):
         ax.semilogy(tr.t[:-1], np.abs(tr.s) + 1e-12, color=col, lw=1.0, label=f"|s|, {name.split(' ')[0]}")
     oasmc_tr = traces["OASMC (sat, k1 and φ adapted)"]
     ax.semilogy(oasmc_tr.t[:-1], oasmc_tr.phi, color="tab:orange", ls=":", lw=1.5, label="φ (OASMC boundary layer)")

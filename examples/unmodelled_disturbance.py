@@ -39,13 +39,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402
-from oasmc_gym.control import LQR, OASMC, OSMC  # noqa: E402
+import oasmc_gym
+from oasmc_gym.control import LQR, OASMC, OSMC
 
 #: A step far above the design bound γ = 2, plus OU noise (random, seeded).
 DISTURBANCE = [
@@ -64,10 +63,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
     dt = 0.001
-    env = gym.make("OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=int(round(args.horizon / dt)),
+    env = gym.make("OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=round(args.horizon / dt),
                    disturbance=DISTURBANCE)
     controllers = {"LQR": LQR, "OSMC (k1 = 2 fixed)": OSMC, "OASMC (k1, φ adapted)": OASMC}
-    colors = dict(zip(controllers, ("tab:green", "tab:red", "tab:blue")))
+    colors = dict(zip(controllers, ("tab:green", "tab:red", "tab:blue"), strict=True))
     trajs = {}
     for name, cls in controllers.items():
         ctrl = cls.from_env(env)  # designed for the nominal model; knows nothing of d

@@ -20,6 +20,7 @@ except ImportError as _exc:  # pragma: no cover - exercised by a test in a subpr
         "another folder than the repository root, whose oasmc_gym/ folder shadows the "
         "installed package."
     ) from None
+from oasmc_gym import control
 from oasmc_gym.envs import (
     PAPER_CARTPOLE_STATE,
     PAPER_PENDULUM_STATE,
@@ -29,9 +30,7 @@ from oasmc_gym.envs import (
     gym_to_paper_order,
     paper_to_gym_order,
 )
-
-from oasmc_gym import control  # noqa: E402  (after the envs: it builds on them)
-from oasmc_gym.rollout import Trajectory, rollout  # noqa: E402
+from oasmc_gym.rollout import Trajectory, rollout
 
 __all__ = [
     "__version__",

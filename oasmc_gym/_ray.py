@@ -69,7 +69,7 @@ def ray_tasks(func: Callable[[J], Any], jobs: Sequence[J], address: str, *,
             job = pending.pop(done[0])
             try:
                 yield job, ray.get(done[0]), None
-            except Exception as exc:  # noqa: BLE001 - a task or its worker died
+            except Exception as exc:  # a task or its worker died
                 yield job, None, f"{type(exc).__name__}: {exc}"
     finally:
         if started:

@@ -79,7 +79,7 @@ def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | 
         rows = [TABLE_HEADER, *table_rows(env_id, controllers, dt)]
         widths = [max(len(r[i]) for r in rows) for i in range(len(TABLE_HEADER))]
         for k, r in enumerate(rows):
-            print("  ".join(c.rjust(w) for c, w in zip(r, widths)), file=out)
+            print("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)), file=out)
             if k == 0:
                 print("  ".join("-" * w for w in widths), file=out)
     print(
@@ -96,7 +96,7 @@ def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: 
     seconds = horizon if seconds <= 0 else seconds
     dt = 0.01
     mode = "rgb_array" if out else "human"
-    env = gym.make(env_id, dt=dt, render_mode=mode, max_episode_steps=int(round(seconds / dt)))
+    env = gym.make(env_id, dt=dt, render_mode=mode, max_episode_steps=round(seconds / dt))
     if mode == "human":
         env.unwrapped.metadata["render_fps"] = fps
     ctrl = CONTROLLERS[controller].from_env(env)

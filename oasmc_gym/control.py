@@ -32,10 +32,9 @@ import os
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-import gymnasium as gym
 
 from oasmc_gym import _core
 from oasmc_gym.envs.base import OasmcEnv
@@ -71,7 +70,7 @@ def _matrix(value: ArrayLike, name: str) -> NDArray[np.float64]:
     return np.ascontiguousarray(arr)
 
 
-def _abqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[NDArray[np.float64], ...]:  # noqa: N803
+def _abqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[NDArray[np.float64], ...]:
     return tuple(_matrix(m, n) for m, n in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
 
 
@@ -87,7 +86,7 @@ class RiccatiSolution(NamedTuple):
 
 
 def solve_care(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False  # noqa: N803
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False
 ) -> Any:
     """Stabilizing solution P of A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
 
@@ -101,7 +100,7 @@ def solve_care(
 
 
 def solve_dare(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False  # noqa: N803
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False
 ) -> Any:
     """Stabilizing solution P of P = A'PA − A'PB(R + B'PB)⁻¹B'PA + Q (the sampled loop).
 
@@ -111,12 +110,12 @@ def solve_dare(
     return sol if full else sol.P
 
 
-def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+def lqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:
     """Continuous LQR gain K = R⁻¹B'P (eq. 20), for u = −Kx; shape (m, n)."""
     return solve_care(A, B, Q, R, full=True).K
 
 
-def dlqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:  # noqa: N803
+def dlqr_gain(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> NDArray[np.float64]:
     """Discrete LQR gain K = (R + B'PB)⁻¹B'PA, for u[k] = −Kx[k]; shape (m, n)."""
     return solve_dare(A, B, Q, R, full=True).K
 
@@ -245,7 +244,8 @@ class Controller:
             starts = np.asarray(episode_start, dtype=bool).reshape(-1)
             if starts.shape[0] != obs.shape[0]:
                 raise ValueError(
-                    f"episode_start must have one flag per observation ({obs.shape[0]}), got shape {np.shape(episode_start)}"
+                    f"episode_start must have one flag per observation ({obs.shape[0]}), "
+                    f"got shape {np.shape(episode_start)}"
                 )
             if starts.shape[0] == self._core.n_states and starts.any():
                 self._core.reset_mask([bool(s) for s in starts])
@@ -339,8 +339,8 @@ class LQR(Controller):
         self,
         env: gym.Env | OasmcEnv,
         *,
-        Q: _Numbers = None,  # noqa: N803
-        R: _Numbers = None,  # noqa: N803
+        Q: _Numbers = None,
+        R: _Numbers = None,
         gain: _Numbers = None,
         discrete: bool = False,
         lam: _Numbers = None,
@@ -411,8 +411,8 @@ class OSMC(SMC):
         switching: str | None = None,
         equivalent: str | None = None,
         known_disturbance: bool = False,
-        Q: _Numbers = None,  # noqa: N803
-        R: _Numbers = None,  # noqa: N803
+        Q: _Numbers = None,
+        R: _Numbers = None,
         gain: _Numbers = None,
         discrete: bool = False,
     ) -> None:
@@ -466,8 +466,8 @@ class OASMC(OSMC):
         switching: str | None = None,
         equivalent: str | None = None,
         known_disturbance: bool = False,
-        Q: _Numbers = None,  # noqa: N803
-        R: _Numbers = None,  # noqa: N803
+        Q: _Numbers = None,
+        R: _Numbers = None,
         gain: _Numbers = None,
         discrete: bool = False,
     ) -> None:

@@ -5,10 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-import gymnasium as gym
 
 from oasmc_gym.control import Controller, _oasmc_env
 

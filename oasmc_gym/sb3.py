@@ -16,9 +16,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
-
 import gymnasium as gym
+import numpy as np
 
 try:
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor

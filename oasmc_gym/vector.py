@@ -16,11 +16,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
-
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numpy.typing import NDArray
 
 from oasmc_gym import _core
 from oasmc_gym.envs.base import MAX_STEPS, OasmcEnv, _check_seed
@@ -133,9 +132,12 @@ class OasmcVectorEnv(VectorEnv):
             raise ValueError(f"num_threads must be an integer in [1, {MAX_THREADS}], got {num_threads!r}")
         if not 1 <= num_threads <= MAX_THREADS:
             raise ValueError(f"num_threads = {num_threads} is invalid: must be an integer in [1, {MAX_THREADS}]")
-        if per_env_kwargs is not None:
-            if isinstance(per_env_kwargs, Mapping) or not isinstance(per_env_kwargs, Sequence) or len(per_env_kwargs) != num_envs:
-                raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
+        if per_env_kwargs is not None and (
+            isinstance(per_env_kwargs, Mapping)
+            or not isinstance(per_env_kwargs, Sequence)
+            or len(per_env_kwargs) != num_envs
+        ):
+            raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'")
         envs = []

@@ -125,8 +125,8 @@ def test_robust_variant_randomizes_masses_and_disturbances():
     assert per is not None
     amps = [p["disturbance"]["amplitude"] for p in per]
     freqs = [p["disturbance"]["frequency"] for p in per]
-    assert len(set(amps)) == len(amps) and 0.0 <= min(amps) and max(amps) <= 1.0
-    assert 0.3 <= min(freqs) and max(freqs) <= 5.0
+    assert len(set(amps)) == len(amps) and min(amps) >= 0.0 and max(amps) <= 1.0
+    assert min(freqs) >= 0.3 and max(freqs) <= 5.0
     assert specs is None or [s["amplitude"] for s in specs] == amps
     env = gym.make("OasmcCartPole-v0", **tr._env_kwargs(hp["env"]))
     masses = set()

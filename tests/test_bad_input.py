@@ -9,8 +9,8 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
-
 from conftest import CARTPOLE, DEFAULT_LIMIT, DIM, ENV_IDS, PENDULUM
+
 from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv, gym_to_paper_order, paper_to_gym_order
 
 ENV_CLASS = {PENDULUM: OasmcPendulumEnv, CARTPOLE: OasmcCartPoleEnv}
@@ -287,8 +287,8 @@ def test_action_spellings_are_accepted(env_id, action, make):
 def bad_resets(n):
     zeros = [0.0] * n
     return [
-        ({"state": [math.nan] + zeros[1:]}, ValueError, ["state"]),
-        ({"state": zeros[1:] + [math.inf]}, ValueError, ["state"]),
+        ({"state": [math.nan, *zeros[1:]]}, ValueError, ["state"]),
+        ({"state": [*zeros[1:], math.inf]}, ValueError, ["state"]),
         ({"state": [0.0] * (n + 1)}, ValueError, ["state"]),
         ({"state": [0.0] * (n - 1)}, ValueError, ["state"]),
         ({"state": 0.0}, ValueError, ["state"]),
@@ -296,7 +296,7 @@ def bad_resets(n):
         ({"foo": 1}, ValueError, ["foo"]),
         ({"low": [1.0] * n, "high": zeros}, ValueError, ["low"]),
         ({"low": 0.5, "high": -0.5}, ValueError, ["low"]),
-        ({"low": [math.nan] + zeros[1:]}, ValueError, ["low"]),
+        ({"low": [math.nan, *zeros[1:]]}, ValueError, ["low"]),
         ({"high": [math.inf] * n}, ValueError, ["high"]),
         ({"low": [0.0] * (n + 1)}, ValueError, ["low"]),
         ({"state": zeros, "low": zeros}, ValueError, ["state", "low"]),

@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 
 import oasmc_gym
-
 from oasmc_gym.bench import cli
 from oasmc_gym.bench.report import ResultLog
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
@@ -294,7 +293,8 @@ def test_resume_completes_only_missing_cells(tmp_path):
 
 
 def test_a_failing_cell_does_not_lose_the_others(tmp_path, monkeypatch):
-    """A controller that fails while its cells run (here PPO's, made to raise) is reported; every other cell finishes."""
+    """A controller that fails while its cells run (here PPO's, made to raise) is reported; every other cell
+    finishes."""
     from oasmc_gym.bench import runner
 
     build = runner._controller

@@ -86,7 +86,8 @@ def test_smc_reaching_condition(smc_reaching):
 
 
 def test_smc_finite_time_reaching_within_corrected_bound(smc_reaching):
-    """First |s| < 1e-3 happens within |s(0)|/(k1 − γ) = 0.5 s (docs/errata.md, erratum 12), and not before |s(0)|/(k1 + γ) = 0.25 s."""
+    """First |s| < 1e-3 happens within |s(0)|/(k1 − γ) = 0.5 s (docs/errata.md, erratum 12), and not before |s(0)|/(k1
+    + γ) = 0.25 s."""
     tr = smc_reaching
     i = int(np.argmax(np.abs(tr.s) < 1e-3))
     assert abs(tr.s[i]) < 1e-3
@@ -101,7 +102,8 @@ def test_smc_finite_time_reaching_within_corrected_bound(smc_reaching):
 
 
 def test_smc_stays_in_the_sliding_band(smc_reaching):
-    """After reaching, |s| stays below 5·(k1 + γ)·dt = 2e-3 (the sampled sign law chatters in a band of order (k1+γ)dt)."""
+    """After reaching, |s| stays below 5·(k1 + γ)·dt = 2e-3 (the sampled sign law chatters in a band of order
+    (k1+γ)dt)."""
     tr = smc_reaching
     i = int(np.argmax(np.abs(tr.s) < 1e-3))
     band = np.abs(tr.s[i:]).max()  # measured 6.2e-4
@@ -128,7 +130,7 @@ def python_loop(env, ctrl, steps, state, seed):
     rec = {k: [] for k in ("x", "reward", "u", "k1", "phi", "s", "action")}
     for _ in range(steps):
         a, _ = ctrl.predict(obs)
-        obs, r, term, trunc, info = env.step(a)
+        obs, r, term, _trunc, info = env.step(a)
         d = ctrl.diagnostics
         for k, v in (
             ("x", env.unwrapped.state),
@@ -150,8 +152,8 @@ def python_loop(env, ctrl, steps, state, seed):
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("start", ["given-state-fresh-env", "random-state-same-env"])
 def test_rust_rollout_equals_python_loop(env_id, disturbance, variant, start):
-    """oasmc_gym.rollout gives bit-identical states, rewards, inputs, k1, φ and s to a Python predict/step loop (300 steps),
-    with measurement noise too (the controller sees the same noisy observations in both)."""
+    """oasmc_gym.rollout gives bit-identical states, rewards, inputs, k1, φ and s to a Python predict/step loop
+    (300 steps), with measurement noise too (the controller sees the same noisy observations in both)."""
     cls, kw = VARIANTS[variant]
     env_kw = {} if disturbance == "default" else {"disturbance": OU}
     if disturbance.endswith("noise"):
@@ -219,7 +221,8 @@ def pendulum_runs():
 
 @pytest.mark.parametrize("name", list(PENDULUM_TAIL))
 def test_pendulum_scenario_is_stabilized(pendulum_runs, name):
-    """Each controller keeps the paper's pendulum (x0 = [−1, 1], d = 2 sin t, 20 s at 1 kHz) bounded and |θ| small at the end."""
+    """Each controller keeps the paper's pendulum (x0 = [−1, 1], d = 2 sin t, 20 s at 1 kHz) bounded and |θ| small at
+    the end."""
     tr = pendulum_runs[name]
     assert tr.steps == 20_000 and not tr.terminated and tr.truncated
     theta = tr.x[:, 0]
@@ -252,7 +255,8 @@ CARTPOLE_STABLE = {
 
 @pytest.mark.parametrize("name", list(CARTPOLE_STABLE))
 def test_cartpole_scenario_is_stabilized(name):
-    """From the paper's x(0) (cart at 5 m, θ = −60°), d = 0.2 sin t, 30 s: the cart ends home (|x| < 0.2) and upright (|θ| < 0.05)."""
+    """From the paper's x(0) (cart at 5 m, θ = −60°), d = 0.2 sin t, 30 s: the cart ends home (|x| < 0.2) and upright
+    (|θ| < 0.05)."""
     cls, kw = CARTPOLE_STABLE[name]
     env = cartpole_scenario()
     tr = rollout(env, cls.from_env(env, **kw), state=PAPER_CARTPOLE_STATE)
@@ -263,7 +267,8 @@ def test_cartpole_scenario_is_stabilized(name):
 
 
 def test_cartpole_disturbance_gain_in_sdot():
-    """ctrl._core.disturbance_gain is the coefficient of d in ṡ: c − λ2·a4/a3 from linearize() (= 12.05), and ∂s/∂θ̇ of the surface."""
+    """ctrl._core.disturbance_gain is the coefficient of d in ṡ: c − λ2·a4/a3 from linearize() (= 12.05), and ∂s/∂θ̇ of
+    the surface."""
     env = cartpole_scenario()
     ctrl = SMC.from_env(env)
     A, B = env.unwrapped.linearize()
@@ -317,7 +322,8 @@ def test_cartpole_smc_with_the_papers_k1_does_not_bring_the_cart_home():
 
 
 def test_cartpole_smc_with_linear_equivalent_control_falls():
-    """SMC whose u_eq uses the linearization (eq. 43) from θ0 = −60° lets the pole fall: the episode terminates (|θ| > π/2).
+    """SMC whose u_eq uses the linearization (eq. 43) from θ0 = −60° lets the pole fall: the episode terminates
+    (|θ| > π/2).
 
     Measured: terminates after 366 steps (0.37 s) with θ = −1.574; the nonlinear
     equivalent control (the default) survives the same start.
@@ -336,7 +342,8 @@ def test_cartpole_smc_with_linear_equivalent_control_falls():
 @pytest.mark.parametrize("psi", [None, 50.0])
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_corrected_oasmc_adaptation_is_bounded_and_monotone(env_id, psi):
-    """Corrected mode: k1 ∈ [k1_min, k1_max], φ ∈ [φ_min, φ_max] at every step; k1 never falls, φ never grows (s·sat(s/φ) ≥ 0)."""
+    """Corrected mode: k1 ∈ [k1_min, k1_max], φ ∈ [φ_min, φ_max] at every step; k1 never falls, φ never grows
+    (s·sat(s/φ) ≥ 0)."""
     env = pendulum_scenario() if env_id == PENDULUM else cartpole_scenario()
     kw = {} if psi is None else {"psi1": psi, "psi2": psi}
     ctrl = OASMC.from_env(env, **kw)
@@ -356,7 +363,8 @@ def test_corrected_oasmc_adaptation_is_bounded_and_monotone(env_id, psi):
 
 
 def test_paper_mode_drives_k1_negative():
-    """As printed, eq. (41) k̇1 = ψ2 sat(s/φ) lowers k1 whenever s < 0: with ψ1 = ψ2 = 50 k1 goes below 0 (docs/errata.md, erratum 4).
+    """As printed, eq. (41) k̇1 = ψ2 sat(s/φ) lowers k1 whenever s < 0: with ψ1 = ψ2 = 50 k1 goes below 0
+    (docs/errata.md, erratum 4).
 
     Measured on the paper's pendulum run: k1 reaches −51.6.
     """
@@ -368,7 +376,8 @@ def test_paper_mode_drives_k1_negative():
 
 
 def test_paper_mode_collapses_phi_without_dividing_by_zero():
-    """As printed, eq. (38) has no floor on φ: with ψ2 = 0, ψ1 = 5, φ reaches exactly 0 and the state stays finite (docs/errata.md, erratum 5).
+    """As printed, eq. (38) has no floor on φ: with ψ2 = 0, ψ1 = 5, φ reaches exactly 0 and the state stays finite
+    (docs/errata.md, erratum 5).
 
     Measured: φ hits 0 at step 518 (0.52 s) and stays there.
     """
@@ -394,7 +403,8 @@ def test_paper_mode_collapses_phi_without_dividing_by_zero():
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_diagnostics_decompose_the_command(env_id, cls):
-    """u_cmd = u_lqr + u_eq + u_sw (1e-12 rel.); LQR has u_eq = u_sw = 0, SMC u_lqr = 0; action = clip(u_cmd/limit) as float32."""
+    """u_cmd = u_lqr + u_eq + u_sw (1e-12 rel.); LQR has u_eq = u_sw = 0, SMC u_lqr = 0; action = clip(u_cmd/limit) as
+    float32."""
     env = gym.make(env_id, dt=1e-3, substeps=1)
     tr = rollout(env, cls.from_env(env), steps=3000, state=paper_state(env_id))
     total = tr.u_lqr + tr.u_eq + tr.u_sw
@@ -413,7 +423,8 @@ def test_diagnostics_decompose_the_command(env_id, cls):
 
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 def test_pendulum_law_matches_the_papers_equations(cls):
-    """On the pendulum (m = l = 1): s = θ̇ + λθ, u_eq = 10 sin θ + 2θ̇ − λθ̇ (eq. 33), u_sw = −k1 sgn s, u_lqr = −K x, on the f32 observations."""
+    """On the pendulum (m = l = 1): s = θ̇ + λθ, u_eq = 10 sin θ + 2θ̇ − λθ̇ (eq. 33), u_sw = −k1 sgn s, u_lqr = −K x,
+    on the f32 observations."""
     env = gym.make(PENDULUM, dt=1e-3, substeps=1)
     ctrl = cls.from_env(env)
     tr = rollout(env, ctrl, steps=2000, state=PAPER_PENDULUM_STATE)
@@ -437,7 +448,8 @@ def test_pendulum_law_matches_the_papers_equations(cls):
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_batch_predict_equals_separate_controllers(env_id, cls):
-    """A batch of 3 observation sequences gives the same actions (and OASMC the same per-row k1, φ) as 3 separate controllers."""
+    """A batch of 3 observation sequences gives the same actions (and OASMC the same per-row k1, φ) as 3 separate
+    controllers."""
     n = 3
     envs = [gym.make(env_id) for _ in range(n)]
     obs = np.stack([e.reset(seed=10 + i)[0] for i, e in enumerate(envs)])
@@ -457,7 +469,7 @@ def test_batch_predict_equals_separate_controllers(env_id, cls):
         assert batch.diagnostics_of(i) == singles[i].diagnostics
     if cls is OASMC:
         # the rows really adapted differently (k1 may hit k1_max in several rows)
-        assert len(set(zip(state["k1"], state["phi"]))) == n, state
+        assert len(set(zip(state["k1"], state["phi"], strict=True))) == n, state
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -490,7 +502,8 @@ def test_episode_start_resets_only_flagged_rows(env_id):
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_predict_shapes_dtype_and_range(env_id, cls):
-    """predict(obs) returns shape (1,) float32 in [−1, 1] (also for far-off states that saturate); a batch gives (n, 1)."""
+    """predict(obs) returns shape (1,) float32 in [−1, 1] (also for far-off states that saturate); a batch gives (n,
+    1)."""
     env = gym.make(env_id)
     ctrl = cls.from_env(env)
     space = env.observation_space
@@ -524,7 +537,8 @@ class ZeroPolicy:
 @pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_evaluate_policy_runs_every_controller(env_id, cls):
-    """stable_baselines3's evaluate_policy(ctrl, env, n_eval_episodes=2) scores every controller on both envs (200-step limit)."""
+    """stable_baselines3's evaluate_policy(ctrl, env, n_eval_episodes=2) scores every controller on both envs (200-step
+    limit)."""
     from stable_baselines3.common.evaluation import evaluate_policy
 
     env = gym.make(env_id, max_episode_steps=200)
@@ -592,7 +606,8 @@ def _twin_check(ctrl: Controller, twin: Controller, obs) -> None:
     "cls,env_id,kw,name", BAD_PARAMS, ids=[f"{c if isinstance(c, str) else c.__name__}-{k}" for c, _, k, _ in BAD_PARAMS]
 )
 def test_bad_parameter_raises_value_error_naming_it(cls, env_id, kw, name):
-    """A bad controller parameter raises ValueError whose message names it; the env and an existing controller stay usable."""
+    """A bad controller parameter raises ValueError whose message names it; the env and an existing controller stay
+    usable."""
     env_kw = {"disturbance": WHITE} if cls == "white" else {}
     cls = SMC if cls == "white" else cls
     env = gym.make(env_id, **env_kw)
@@ -628,7 +643,8 @@ def test_from_env_on_a_foreign_env_raises_type_error():
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_bad_observations_and_states_raise_value_error(env_id):
-    """predict with a wrong obs shape or NaN/inf, and control(t, x) with the wrong length, raise ValueError and leave the state untouched."""
+    """predict with a wrong obs shape or NaN/inf, and control(t, x) with the wrong length, raise ValueError and leave
+    the state untouched."""
     env = gym.make(env_id)
     obs, _ = env.reset(seed=5)
     ctrl, twin = OASMC.from_env(env), OASMC.from_env(env)
@@ -662,7 +678,8 @@ def test_bad_observations_and_states_raise_value_error(env_id):
 @pytest.mark.parametrize("variant", list(VARIANTS))
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_pickle_and_deepcopy_mid_episode_continue_identically(env_id, variant):
-    """A controller pickled or deep-copied after 50 steps continues with the same actions, diagnostics and adaptive state."""
+    """A controller pickled or deep-copied after 50 steps continues with the same actions, diagnostics and adaptive
+    state."""
     cls, kw = VARIANTS[variant]
     env = gym.make(env_id)
     obs, _ = env.reset(seed=8)

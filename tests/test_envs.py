@@ -16,9 +16,6 @@ import warnings
 
 import numpy as np
 import pytest
-from gymnasium import spaces
-
-import oasmc_gym
 from conftest import (
     CARTPOLE,
     DEFAULT_DT,
@@ -34,6 +31,9 @@ from conftest import (
     calm_state,
     wrap,
 )
+from gymnasium import spaces
+
+import oasmc_gym
 from oasmc_gym import (
     PAPER_CARTPOLE_STATE,
     PAPER_PENDULUM_STATE,
@@ -418,7 +418,7 @@ def test_reward_is_sampled_lqr_cost(env_id, case, make, rng):
             x = env.unwrapped.state.copy()
             assert x.dtype == np.float64
             a = rng.uniform(-1.5, 1.5, size=1).astype(np.float32)
-            _, reward, term, _, info = env.step(a)
+            _, reward, term, _, _info = env.step(a)
             assert not term
             u = applied_input(a, limit)
             assert reward == pytest.approx(stage_cost(x, q, r, u, dt), rel=1e-12)
@@ -479,10 +479,10 @@ def test_info_keys_and_types(env_id, make):
     """reset and step infos carry t, u, d, x_ref (shape (N,)) and diverged (bool)."""
     env = make(env_id)
     _, info = env.reset(seed=0)
-    assert INFO_KEYS <= set(info)
+    assert set(info) >= INFO_KEYS
     assert info["t"] == 0.0
     _, _, _, _, info = env.step(act(0.1))
-    assert INFO_KEYS <= set(info)
+    assert set(info) >= INFO_KEYS
     assert isinstance(info["diverged"], bool) and info["diverged"] is False
     assert np.asarray(info["x_ref"]).shape == (DIM[env_id],)
     for key in ("t", "u", "d"):
@@ -697,7 +697,7 @@ def test_unactuated_cartpole_falls_with_penalty(fall_penalty, horizon_steps, mak
     env.reset(seed=0, options={"state": [0.0, 0.0, 0.3, 0.0]})
     q, r, dt, umax = np.eye(4), DEFAULT_R, DEFAULT_DT, DEFAULT_LIMIT[CARTPOLE]
     horizon = horizon_steps or TIME_LIMIT[CARTPOLE]
-    for k in range(1, TIME_LIMIT[CARTPOLE] + 1):
+    for k in range(1, TIME_LIMIT[CARTPOLE] + 1):  # noqa: B007 - k is read after the loop (the step of the fall)
         x_prev = env.unwrapped.state.copy()
         _, reward, term, trunc, info = env.step(act(0.0))
         if term:
@@ -738,7 +738,7 @@ def test_thresholds_terminate(env_id, kwargs, x0, action, index, threshold, make
     env = make(env_id, disturbance=None, **kwargs)
     env.reset(seed=0, options={"state": x0})
     for _ in range(200):
-        _, _, term, trunc, info = env.step(act(action))
+        _, _, term, _trunc, info = env.step(act(action))
         beyond = abs(env.unwrapped.state[index]) > threshold
         assert term == beyond
         if term:
@@ -852,16 +852,16 @@ def test_reset_with_low_high(env_id, make):
     width = high - low
     assert np.all(draws.min(0) < low + 0.1 * width) and np.all(draws.max(0) > high - 0.1 * width)
     for seed in range(50):
-        obs, _ = env.reset(seed=seed, options={"low": -0.01, "high": 0.02})
+        _obs, _ = env.reset(seed=seed, options={"low": -0.01, "high": 0.02})
         assert np.all(env.unwrapped.state >= -0.01) and np.all(env.unwrapped.state <= 0.02)
-    obs, _ = env.reset(options={"low": low, "high": low})
+    _obs, _ = env.reset(options={"low": low, "high": low})
     np.testing.assert_allclose(env.unwrapped.state, low, rtol=0, atol=1e-15)
 
 
 def test_paper_states_and_order_helpers(make, rng):
     """PAPER_CARTPOLE_STATE is the paper's [-π/3, 0, 5, 0] reordered to [x, ẋ, θ, θ̇]; the helpers round-trip."""
-    assert PAPER_CARTPOLE_STATE == paper_to_gym_order([-math.pi / 3, 0.0, 5.0, 0.0])
-    assert PAPER_CARTPOLE_STATE == (5.0, 0.0, -math.pi / 3, 0.0)  # cart at 5 m, θ = −π/3
+    assert paper_to_gym_order([-math.pi / 3, 0.0, 5.0, 0.0]) == PAPER_CARTPOLE_STATE
+    assert (5.0, 0.0, -math.pi / 3, 0.0) == PAPER_CARTPOLE_STATE  # cart at 5 m, θ = −π/3
     assert gym_to_paper_order(PAPER_CARTPOLE_STATE) == (-math.pi / 3, 0.0, 5.0, 0.0)
     assert tuple(PAPER_PENDULUM_STATE) == (-1.0, 1.0)
     for _ in range(10):
@@ -1113,7 +1113,7 @@ def test_huge_max_speed_keeps_observations_finite():
         return
     assert np.all(np.isfinite(env.observation_space.high)), env.observation_space
     env.reset(seed=0, options={"state": [0.0, 10.0]})
-    obs, reward, term, _, info = env.step(act(0.0))
+    obs, reward, _term, _, info = env.step(act(0.0))
     assert np.all(np.isfinite(obs)) and math.isfinite(reward), (obs, reward, info)
 
 

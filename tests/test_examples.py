@@ -107,7 +107,7 @@ def test_tutorial_python_blocks_run(tmp_path: Path) -> None:
     blocks = _blocks(TUTORIAL.read_text(encoding="utf-8"))
     python = [(line, code) for lang, line, code, _ in blocks if lang == "python"]
     assert len(python) >= 10, "the tutorial should have its Python blocks"
-    for lang, _, code, save in blocks:
+    for _lang, _, code, save in blocks:
         if save is not None:
             (tmp_path / save).write_text(code, encoding="utf-8")
     spec = tmp_path / "blocks.json"

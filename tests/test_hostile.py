@@ -18,9 +18,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import oasmc_gym
-from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv
 import oasmc_gym.sb3
 import oasmc_gym.vector
+from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv
 from oasmc_gym.control import CONTROLLERS
 from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv
 
@@ -45,12 +45,12 @@ def assert_usable(env) -> None:
     """After whatever happened, the env resets and steps to finite, in-space observations."""
     obs, _ = env.reset(seed=0)
     assert obs in env.observation_space
-    obs, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+    obs, reward, _terminated, _truncated, _info = env.step(np.zeros(1, dtype=np.float32))
     assert obs in env.observation_space and math.isfinite(reward)
 
 
 def check_step_output(env, out) -> None:
-    obs, reward, terminated, truncated, info = out
+    obs, reward, terminated, _truncated, info = out
     assert obs.dtype == np.float32 and np.all(np.isfinite(obs))
     assert obs in env.observation_space
     assert not math.isnan(reward), "a NaN reward must never be returned"
@@ -237,7 +237,7 @@ def bounded(fn, *args, **kwargs):
     def run():
         try:
             result["value"] = fn(*args, **kwargs)
-        except BaseException as exc:  # noqa: BLE001 (re-raised in the caller's thread)
+        except BaseException as exc:  # re-raised in the caller's thread
             result["error"] = exc
 
     worker = threading.Thread(target=run, daemon=True)
@@ -276,9 +276,9 @@ def test_vector_env_sizes_work_or_raise_fast(plant, key, value):
     except (ValueError, TypeError) as exc:
         assert key in str(exc), str(exc)
         return
-    obs, info = bounded(vec.reset, seed=0)
+    obs, _info = bounded(vec.reset, seed=0)
     assert np.all(np.isfinite(obs))
-    obs, rew, term, trunc, info = bounded(vec.step, np.zeros((vec.num_envs, 1)))
+    obs, rew, _term, _trunc, _info = bounded(vec.step, np.zeros((vec.num_envs, 1)))
     assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
 
 
@@ -300,7 +300,7 @@ def test_vector_env_reset_and_step_work_or_raise(seed, actions):
     assert np.all(np.isfinite(obs))
     assert_finite_info(info)
     try:
-        obs, rew, term, trunc, info = bounded(vec.step, actions)
+        obs, rew, _term, _trunc, info = bounded(vec.step, actions)
     except (ValueError, TypeError) as exc:
         assert "action" in str(exc), str(exc)
     else:
@@ -325,7 +325,7 @@ def test_sb3_vec_env_works_or_raises(n_envs, key, value):
         return
     bounded(venv.reset)
     for _ in range(3):
-        obs, rew, done, infos = bounded(venv.step, np.ones((venv.num_envs, 1)))
+        obs, rew, _done, _infos = bounded(venv.step, np.ones((venv.num_envs, 1)))
         assert rew.dtype == np.float32 and np.all(np.isfinite(rew)), rew
         assert np.all(np.isfinite(obs))
 
@@ -421,7 +421,7 @@ def test_sb3_rewards_and_returns_are_finite_float32():
     venv = oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", n_envs=4, seed=0, max_episode_steps=20)
     venv.reset()
     for _ in range(60):
-        obs, rew, done, infos = venv.step(np.ones((4, 1)))
+        _obs, rew, _done, infos = venv.step(np.ones((4, 1)))
         assert rew.dtype == np.float32 and np.all(np.isfinite(rew))
         for info in infos:
             if "episode" in info:
@@ -451,10 +451,10 @@ def test_the_largest_accepted_references_and_disturbances_stay_finite():
         reference={"kind": "sine", "amplitude": 1e18, "frequency": 1e10},
         disturbance=[{"kind": "ou", "std": 5e37, "tau": 1e300}, {"kind": "constant", "value": 5e37}],
     )
-    obs, info = env.reset(seed=0)
+    _obs, info = env.reset(seed=0)
     assert_finite_info(info)
     for _ in range(5):
-        obs, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+        _obs, reward, terminated, _truncated, info = env.step(np.zeros(1, dtype=np.float32))
         assert math.isfinite(reward)
         assert_finite_info(info)
         if terminated:
@@ -578,7 +578,7 @@ def test_sb3_errors_speak_of_its_api():
         venv.step(np.zeros(3))
     with pytest.raises(RuntimeError, match=r"call venv.step\(actions\)"):
         venv.step_wait()
-    obs, rew, done, infos = venv.step(np.zeros((2, 1)))  # still usable
+    _obs, rew, _done, _infos = venv.step(np.zeros((2, 1)))  # still usable
     assert np.all(np.isfinite(rew))
 
 
@@ -588,13 +588,14 @@ def test_gymnasium_env_checker_after_a_failed_first_reset(env_id):
     reset() that raised leaves every later step() raising TypeError (after the
     step ran), Gymnasium's own envs too; without the checker the env is usable."""
     env = gym.make(env_id)
-    with pytest.raises(Exception):  # noqa: B017 (Gymnasium's error.Error or our ValueError)
+    # Gymnasium's error.Error for its own envs, our ValueError for ours.
+    with pytest.raises((gym.error.Error, ValueError)):
         env.reset(seed=-1)
     env.reset(seed=0)
     with pytest.raises(TypeError, match="cannot unpack non-iterable NoneType"):
         env.step(env.action_space.sample())
     env = gym.make(env_id, disable_env_checker=True)
-    with pytest.raises(Exception):  # noqa: B017
+    with pytest.raises((gym.error.Error, ValueError)):
         env.reset(seed=-1)
     env.reset(seed=0)
     assert np.all(np.isfinite(env.step(env.action_space.sample())[0]))
@@ -604,7 +605,7 @@ def test_gymnasium_env_checker_after_a_failed_first_reset(env_id):
     if env_id.startswith("Oasmc"):
         with pytest.raises(ValueError, match="action"):
             env.step(np.array([np.nan]))
-    with pytest.raises(Exception):  # noqa: B017
+    with pytest.raises((gym.error.Error, ValueError)):
         env.reset(seed=-1)
     for _ in range(2):
         assert np.all(np.isfinite(env.step(env.action_space.sample())[0]))

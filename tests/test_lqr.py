@@ -78,7 +78,8 @@ def dare_residual(A, B, Q, R, P) -> float:
 # Solvers vs SciPy
 # --------------------------------------------------------------------------
 def test_solve_care_matches_scipy_on_random_systems():
-    """solve_care on 100 seeded random stabilizable systems: residual < 1e-8, P within 1e-6 of SciPy, P = P' ⪰ 0, A − BK Hurwitz."""
+    """solve_care on 100 seeded random stabilizable systems: residual < 1e-8, P within 1e-6 of SciPy, P = P' ⪰ 0, A −
+    BK Hurwitz."""
     failures = []
     worst = [0.0, 0.0]
     for i, (A, B, Q, R) in enumerate(systems(1)):
@@ -152,21 +153,24 @@ def test_solvers_accept_lists_and_scalars():
 # The paper's gains
 # --------------------------------------------------------------------------
 def test_paper_pendulum_gain():
-    """lqr_gain of A = [[0,1],[-10,-2]], B = [0,1]', Q = 3I, R = 1 is the paper's k = [0.1489 0.7014] (docs/errata.md, erratum 2)."""
+    """lqr_gain of A = [[0,1],[-10,-2]], B = [0,1]', Q = 3I, R = 1 is the paper's k = [0.1489 0.7014] (docs/errata.md,
+    erratum 2)."""
     K = lqr_gain(A_PEND, B_PEND, 3 * np.eye(2), np.eye(1))
     assert K.shape == (1, 2)
     np.testing.assert_allclose(K[0], PAPER_PENDULUM_GAIN, rtol=0, atol=5e-5)
 
 
 def test_pendulum_linearization_is_the_papers():
-    """The pendulum env's linearization at the origin is docs/errata.md, erratum 2's A, B (so the gain test above is about the env)."""
+    """The pendulum env's linearization at the origin is docs/errata.md, erratum 2's A, B (so the gain test above is
+    about the env)."""
     A, B = gym.make(PENDULUM).unwrapped.linearize()
     np.testing.assert_allclose(A, A_PEND, atol=1e-12)
     np.testing.assert_allclose(B, B_PEND, atol=1e-12)
 
 
 def test_paper_cartpole_gain_in_paper_order():
-    """lqr_gain of the cart-pole's linearization (Q = I4, R = 1), permuted to [θ, θ̇, x, ẋ], is the paper's printed k (4 decimals)."""
+    """lqr_gain of the cart-pole's linearization (Q = I4, R = 1), permuted to [θ, θ̇, x, ẋ], is the paper's printed k
+    (4 decimals)."""
     A, B = gym.make(CARTPOLE).unwrapped.linearize()
     assert A.shape == (4, 4) and B.shape == (4, 1)
     K = lqr_gain(A, B, np.eye(4), np.eye(1))[0]
@@ -204,7 +208,8 @@ def test_lqr_from_env_gain_is_the_papers(env_id):
 # --------------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_closed_loop_eigenvalues(env_id):
-    """closed_loop_eigenvalues() lie in the open left half-plane and equal eig(A − BK) computed from linearize() and .gain."""
+    """closed_loop_eigenvalues() lie in the open left half-plane and equal eig(A − BK) computed from linearize() and
+    .gain."""
     env = gym.make(env_id)
     ctrl = LQR.from_env(env)
     eig = np.sort_complex(ctrl.closed_loop_eigenvalues())
@@ -244,7 +249,8 @@ def test_discrete_lqr_is_dlqr_of_the_zoh_system(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_discrete_lqr_approaches_continuous_as_dt_shrinks(env_id):
-    """The sampled design differs from the CARE gain by O(dt): < 1% at dt = 1e-3 (measured 0.5%, 0.4%), ~10x less at 1e-4."""
+    """The sampled design differs from the CARE gain by O(dt): < 1% at dt = 1e-3 (measured 0.5%, 0.4%), ~10x less at
+    1e-4."""
     diffs = []
     for dt in (1e-3, 1e-4):
         env = gym.make(env_id, dt=dt)
@@ -282,7 +288,8 @@ SOLVERS = (solve_care, solve_dare, lqr_gain, dlqr_gain)
 @pytest.mark.parametrize("solver", SOLVERS, ids=lambda f: f.__name__)
 @pytest.mark.parametrize("case", list(BAD_VALUES), ids=str)
 def test_bad_inputs_raise_value_error(solver, case):
-    """Unstabilizable pairs, R not ≻ 0, Q indefinite, non-finite entries and wrong shapes raise ValueError; the solver then still works."""
+    """Unstabilizable pairs, R not ≻ 0, Q indefinite, non-finite entries and wrong shapes raise ValueError; the solver
+    then still works."""
     with pytest.raises(ValueError):
         solver(*BAD_VALUES[case])
     good = solver(A2, B2, I2, 1.0)

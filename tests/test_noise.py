@@ -9,9 +9,9 @@ import pickle
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import CARTPOLE, ENV_IDS, PENDULUM
 
 import oasmc_gym  # noqa: F401  (registers the ids)
-from conftest import CARTPOLE, ENV_IDS, PENDULUM
 from oasmc_gym import rollout
 from oasmc_gym.control import LQR, OASMC
 
@@ -44,7 +44,7 @@ def test_noise_changes_only_the_observation(env_id):
     kw = {"disturbance": WHITE, "max_episode_steps": 10_000}
     clean = run(gym.make(env_id, **kw), actions, seed=4)
     noisy = run(gym.make(env_id, obs_noise_std=STD[env_id], **kw), actions, seed=4)
-    for a, b in zip(clean[1:], noisy[1:]):
+    for a, b in zip(clean[1:], noisy[1:], strict=True):
         assert np.array_equal(a, b)
     # Without noise the observation is the (float32) state; with it, it is not.
     assert np.array_equal(clean[0], clean[1].astype(np.float32))
@@ -53,7 +53,8 @@ def test_noise_changes_only_the_observation(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_noise_statistics(env_id):
-    """obs − state is zero-mean Gaussian with the given std per coordinate, white in time and uncorrelated across coordinates."""
+    """obs − state is zero-mean Gaussian with the given std per coordinate, white in time and uncorrelated across
+    coordinates."""
     std = STD[env_id]
     # No gravity, no input, no disturbance, at rest at the origin: the state stays 0,
     # far from the observation bounds (no clipping) and the angle wrap.
@@ -157,7 +158,7 @@ def test_controllers_see_the_noise_and_s_true_is_the_true_surface(env_id):
     env = gym.make(env_id, obs_noise_std=STD[env_id])
     ctrl = OASMC.from_env(env)
     tr = rollout(env, ctrl, steps=200, seed=3)
-    expect = [ctrl.surface(t, x) for t, x in zip(tr.t[:-1], tr.x[:-1])]
+    expect = [ctrl.surface(t, x) for t, x in zip(tr.t[:-1], tr.x[:-1], strict=True)]
     assert np.array_equal(tr.s_true, expect)
     assert np.abs(tr.s - tr.s_true).max() > 1e-3  # the measurement noise reaches the controller
     clean = rollout(gym.make(env_id), OASMC.from_env(env), steps=200, seed=3)

@@ -12,8 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import oasmc_gym
-from oasmc_gym import PAPER_CARTPOLE_STATE, PAPER_PENDULUM_STATE, rollout
+from oasmc_gym import PAPER_PENDULUM_STATE, rollout
 from oasmc_gym.control import CONTROLLERS, LQR, OASMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv
 
@@ -150,7 +149,8 @@ def test_one_controller_shared_by_two_threads_is_refused_not_raced():
 SCRIPT = """
 import hashlib, gymnasium as gym, numpy as np, oasmc_gym
 from oasmc_gym.control import OASMC
-env = gym.make("OasmcCartPole-v0", disturbance=[{"kind": "ou", "std": 0.3, "tau": 0.4}, {"kind": "sine", "amplitude": 0.2}],
+ou, sine = {"kind": "ou", "std": 0.3, "tau": 0.4}, {"kind": "sine", "amplitude": 0.2}
+env = gym.make("OasmcCartPole-v0", disturbance=[ou, sine],
                param_ranges={"m": (0.08, 0.12)})
 tr = oasmc_gym.rollout(env, OASMC.from_env(env), seed=42)
 print(hashlib.sha256(tr.x.tobytes() + tr.reward.tobytes() + tr.k1.tobytes()).hexdigest())
@@ -167,7 +167,7 @@ def test_same_seed_gives_bit_identical_trajectories_across_processes_and_pickles
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        exec(SCRIPT, ns)  # noqa: S102 - the same script in this process
+        exec(SCRIPT, ns)  # the same script in this process
     assert here == again == buf.getvalue().strip()
     env = gym.make("OasmcCartPole-v0", disturbance={"kind": "ou", "std": 0.3, "tau": 0.4})
     env.reset(seed=7)

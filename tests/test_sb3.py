@@ -5,14 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 # The `rl` extra; the test extra always installs it, so a missing SB3 fails here (never a skip).
-import torch  # noqa: E402
-from stable_baselines3 import PPO  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 torch.set_num_threads(1)
 
@@ -33,7 +32,7 @@ def test_ppo_trains_on_dummy_vec_env():
         params_before = [p.detach().clone() for p in model.policy.parameters()]
         model.learn(total_timesteps=512)
         assert model.num_timesteps == 512
-        changed = any(not torch.equal(a, b) for a, b in zip(params_before, model.policy.parameters()))
+        changed = any(not torch.equal(a, b) for a, b in zip(params_before, model.policy.parameters(), strict=True))
         assert changed, "PPO did not update the policy"
         obs = venv.reset()
         assert obs.shape == (4, 2) and obs.dtype == np.float32

@@ -13,12 +13,14 @@ import functools
 import pickle
 import re
 import warnings
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import stable_baselines3 as sb3
 import torch
+from conftest import CARTPOLE, DIM, ENV_IDS, LIMIT_KW, PENDULUM, TIME_LIMIT
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from gymnasium.utils.env_match import check_environments_match
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
@@ -27,7 +29,6 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 import oasmc_gym  # noqa: F401  (registers the ids)
-from conftest import CARTPOLE, DIM, ENV_IDS, LIMIT_KW, PENDULUM, TIME_LIMIT
 import oasmc_gym.sb3 as osb3
 from oasmc_gym.control import OASMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv
@@ -54,7 +55,7 @@ def assert_same(a, b, where: str = "") -> None:
     if isinstance(a, (tuple, list)) or isinstance(b, (tuple, list)):
         assert isinstance(a, (tuple, list)) and isinstance(b, (tuple, list)), f"{where}: {type(a)} vs {type(b)}"
         assert len(a) == len(b), f"{where}: length {len(a)} vs {len(b)}"
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert_same(x, y, f"{where}[{i}]")
         return
     if a is None or b is None:
@@ -64,7 +65,7 @@ def assert_same(a, b, where: str = "") -> None:
     assert a_arr.shape == b_arr.shape, f"{where}: shape {a_arr.shape} vs {b_arr.shape}"
     if a_arr.dtype == object or b_arr.dtype == object:
         assert a_arr.dtype == b_arr.dtype == object, f"{where}: dtype {a_arr.dtype} vs {b_arr.dtype}"
-        for i, (x, y) in enumerate(zip(a_arr.ravel(), b_arr.ravel())):
+        for i, (x, y) in enumerate(zip(a_arr.ravel(), b_arr.ravel(), strict=True)):
             assert_same(x, y, f"{where}[{i}]")
         return
     assert a_arr.dtype == b_arr.dtype, f"{where}: dtype {a_arr.dtype} vs {b_arr.dtype}"
@@ -105,7 +106,7 @@ def run_against(vec, ref, steps: int, seed, rng: np.random.Generator, disabled: 
             )
         a = random_actions(rng, n)
         out_v, out_r = vec.step(a), ref.step(a)
-        for name, x, y in zip(STEP_NAMES, out_v, out_r):
+        for name, x, y in zip(STEP_NAMES, out_v, out_r, strict=True):
             assert_same(x, y, f"step {k} {name}")
         term, trunc = out_r[2], out_r[3]
         n_term += int(term.sum())
@@ -140,7 +141,7 @@ class OneEnvAdapter(gym.Env):
     `check_environments_match` exercises the masked-reset path too.
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, env_id: str, **kwargs) -> None:
         self.vec = gym.make_vec(env_id, num_envs=1, autoreset_mode=AutoresetMode.DISABLED, **kwargs)
@@ -208,7 +209,8 @@ def test_spaces_are_batched_single_spaces(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_output_dtypes_and_shapes(env_id):
-    """obs float32 (N, obs_dim) inside the batch space, rewards float64 (N,), flags bool (N,), info arrays with masks."""
+    """obs float32 (N, obs_dim) inside the batch space, rewards float64 (N,), flags bool (N,), info arrays with
+    masks."""
     n = 4
     vec = gym.make_vec(env_id, num_envs=n)
     obs, info = vec.reset(seed=0)
@@ -248,7 +250,8 @@ FULL_KWARGS = {
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_accepts_single_env_keyword_arguments(env_id):
-    """Every single-env keyword (plant params, dt, substeps, integrator, disturbance, limits, Q, R, ...) is accepted and acts the same."""
+    """Every single-env keyword (plant params, dt, substeps, integrator, disturbance, limits, Q, R, ...) is accepted
+    and acts the same."""
     kw = FULL_KWARGS[env_id]
     vec = gym.make_vec(env_id, num_envs=3, autoreset_mode="SameStep", max_episode_steps=150, **kw)
     single = gym.make(env_id, **kw).unwrapped
@@ -308,7 +311,8 @@ def test_bit_identical_to_sync_vector_env(case, mode, n):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_make_vec_time_limit_matches_gymnasium_make(env_id):
-    """make_vec(id, max_episode_steps=K) equals make_vec(..., vectorization_mode="sync"), i.e. gymnasium.make(id, max_episode_steps=K), incl. fall penalties."""
+    """make_vec(id, max_episode_steps=K) equals make_vec(..., vectorization_mode="sync"), i.e. gymnasium.make(id,
+    max_episode_steps=K), incl. fall penalties."""
     n, limit = 4, 50
     kw = dict(max_episode_steps=limit, disturbance=OU)
     if env_id == PENDULUM:
@@ -322,7 +326,8 @@ def test_make_vec_time_limit_matches_gymnasium_make(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_check_environments_match_single_env(env_id):
-    """A 1-env vector (Disabled, masked resets) passes gymnasium's check_environments_match against gymnasium.make(id)."""
+    """A 1-env vector (Disabled, masked resets) passes gymnasium's check_environments_match against
+    gymnasium.make(id)."""
     kw = dict(disturbance=OU, param_ranges=RANGES[env_id])
     env_a = OneEnvAdapter(env_id, **kw)
     env_b = gym.make(env_id, **kw)
@@ -343,7 +348,8 @@ def test_check_environments_match_single_env(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_adapted_vector_env_passes_env_checkers(env_id):
-    """The 1-env adapter passes gymnasium's and SB3's check_env without warnings (seeded masked resets are deterministic)."""
+    """The 1-env adapter passes gymnasium's and SB3's check_env without warnings (seeded masked resets are
+    deterministic)."""
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check_env(OneEnvAdapter(env_id), skip_render_check=True)
@@ -385,7 +391,8 @@ def test_sub_env_equals_single_env_with_seed_plus_i(env_id):
 
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
 def test_gymnasium_vector_wrappers_match_sync(mode):
-    """Gymnasium's vector wrappers (ClipAction, NormalizeReward, RecordEpisodeStatistics, DictInfoToList) act as on SyncVectorEnv."""
+    """Gymnasium's vector wrappers (ClipAction, NormalizeReward, RecordEpisodeStatistics, DictInfoToList) act as on
+    SyncVectorEnv."""
     from gymnasium.wrappers import vector as vw
 
     def wrap(env):
@@ -446,7 +453,8 @@ def test_next_step_autoreset_semantics():
 
 
 def test_same_step_autoreset_semantics():
-    """SameStep: the done step returns the reset obs; final_obs/final_info (masked by _final_obs) hold the terminal step."""
+    """SameStep: the done step returns the reset obs; final_obs/final_info (masked by _final_obs) hold the terminal
+    step."""
     n = 6
     vec = gym.make_vec(CARTPOLE, num_envs=n, autoreset_mode="SameStep", disturbance=OU)
     vec.reset(seed=2)
@@ -479,7 +487,8 @@ def test_same_step_autoreset_semantics():
 
 
 def test_disabled_mode_requires_masked_reset():
-    """Disabled: stepping a finished sub-env raises ValueError (nothing moves); reset_mask resets only masked sub-envs."""
+    """Disabled: stepping a finished sub-env raises ValueError (nothing moves); reset_mask resets only masked
+    sub-envs."""
     n = 4
     vec = gym.make_vec(CARTPOLE, num_envs=n, autoreset_mode=AutoresetMode.DISABLED, disturbance=OU)
     vec.reset(seed=9)
@@ -497,7 +506,7 @@ def test_disabled_mode_requires_masked_reset():
     assert np.array_equal(info["_t"], done) and np.all(info["t"][done] == 0.0)
     vec.step(np.zeros((n, 1)))  # usable again
     # the unmasked sub-envs continued their episode (their clock did not restart)
-    obs3, _, _, _, info3 = vec.step(np.zeros((n, 1)))
+    _obs3, _, _, _, info3 = vec.step(np.zeros((n, 1)))
     assert np.all(info3["t"][~done] > info3["t"][done])
 
 
@@ -509,7 +518,7 @@ def test_max_episode_steps_truncation_in_batch(mode):
     vec.reset(seed=0)
     truncs = []
     for k in range(1, 25):
-        _, _, term, trunc, info = vec.step(np.zeros((n, 1)))
+        _, _, term, trunc, _info = vec.step(np.zeros((n, 1)))
         assert not term.any()
         truncs.append(k if trunc.all() else None if not trunc.any() else -1)
         if mode == AutoresetMode.DISABLED and trunc.any():
@@ -632,7 +641,8 @@ def test_per_env_kwargs_wrong_length_rejected(per):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_param_ranges_randomize_across_batch(env_id):
-    """param_ranges: true_params(i) differ across sub-envs, lie in the ranges, are redrawn on autoreset; nominal stays."""
+    """param_ranges: true_params(i) differ across sub-envs, lie in the ranges, are redrawn on autoreset; nominal
+    stays."""
     n = 8
     ranges = RANGES[env_id]
     vec = gym.make_vec(env_id, num_envs=n, param_ranges=ranges, max_episode_steps=5)
@@ -650,7 +660,7 @@ def test_param_ranges_randomize_across_batch(env_id):
     for _ in range(6):  # truncation at 5, autoreset at 6
         vec.step(np.zeros((n, 1)))
     again = [vec.true_params(i) for i in range(n)]
-    assert all(a != b for a, b in zip(first, again)), "a new episode draws new parameters"
+    assert all(a != b for a, b in zip(first, again, strict=True)), "a new episode draws new parameters"
     with pytest.raises((ValueError, IndexError)):
         vec.true_params(n)
 
@@ -738,7 +748,8 @@ def test_bad_reset_options(options):
 
 
 def test_non_finite_state_option_leaves_batch_untouched():
-    """A non-finite row in options["state"] is a ValueError that resets no sub-env (like the single env, which stays put)."""
+    """A non-finite row in options["state"] is a ValueError that resets no sub-env (like the single env, which stays
+    put)."""
     vec = gym.make_vec(PENDULUM, num_envs=3)
     vec.reset(seed=0)
     vec.step(np.full((3, 1), 0.5))
@@ -826,7 +837,7 @@ def test_step_outputs_are_fresh_arrays():
         copies.append(copy.deepcopy(out))
     vec.reset()
     assert_same(first_reset, saved, "reset output")
-    for k, (out, cp) in enumerate(zip(outs, copies)):
+    for k, (out, cp) in enumerate(zip(outs, copies, strict=True)):
         assert_same(out, cp, f"step {k} output changed later")
     assert len({id(o[0]) for o in outs}) == len(outs)
 
@@ -898,7 +909,8 @@ def test_pickle_and_deepcopy_mid_episode(how, mode):
 # -- batched controllers ----------------------------------------------------------------------
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_batched_oasmc_equals_separate_controllers(env_id):
-    """OASMC.predict on (N, obs_dim) equals N separate controllers on N single envs, bit for bit, in closed loop with autoresets."""
+    """OASMC.predict on (N, obs_dim) equals N separate controllers on N single envs, bit for bit, in closed loop with
+    autoresets."""
     n, steps = 4, 300
     kw = dict(disturbance=OU, max_episode_steps=70, horizon_steps=70)
     vec = gym.make_vec(env_id, num_envs=n, autoreset_mode="SameStep", **kw)
@@ -950,7 +962,8 @@ def test_sb3_ppo_learns(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_sb3_terminal_observation_matches_sync_vector_env(env_id):
-    """SB3 VecEnv: obs/rewards/dones, infos['terminal_observation'] and 'TimeLimit.truncated' match SyncVectorEnv (SameStep)."""
+    """SB3 VecEnv: obs/rewards/dones, infos['terminal_observation'] and 'TimeLimit.truncated' match SyncVectorEnv
+    (SameStep)."""
     n = 3
     kw = dict(disturbance=OU, horizon_steps=25)
     if env_id == PENDULUM:
@@ -1005,7 +1018,7 @@ def test_sb3_vec_normalize_wraps():
     assert obs.shape == (4, 2) and np.all(np.isfinite(obs))
     rng = np.random.default_rng(0)
     for _ in range(50):
-        obs, rew, dones, infos = venv.step(rng.uniform(-1, 1, (4, 1)))
+        obs, rew, _dones, _infos = venv.step(rng.uniform(-1, 1, (4, 1)))
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
     assert venv.obs_rms.count > 50
     assert not np.array_equal(venv.get_original_obs(), obs)
@@ -1021,7 +1034,7 @@ def test_sb3_ids_and_errors():
     for bad in ("CartPole-v1", "oasmc_gym:Nope-v0", "OasmcPendulum-v1"):
         with pytest.raises(ValueError, match="unknown env id"):
             osb3.make_vec_env(bad, n_envs=2)
-    with pytest.raises(ValueError, match="SAME_STEP|SameStep"):
+    with pytest.raises(ValueError, match=r"SAME_STEP|SameStep"):
         osb3.OasmcSB3VecEnv(gym.make_vec(PENDULUM, num_envs=2))
     venv = osb3.make_vec_env(CARTPOLE, n_envs=2, monitor=False)
     assert venv.get_attr("dt") == [0.01, 0.01]

@@ -179,7 +179,7 @@ def _set_dotted(hp: dict[str, Any], dotted: str, value: Any) -> None:
     for p in parts[:-1]:
         node = node.setdefault(p, {})
         if not isinstance(node, dict):
-            raise ValueError(f"cannot set {dotted!r}: {p!r} is not a table")  # noqa: TRY004 - a bad key, not a type
+            raise ValueError(f"cannot set {dotted!r}: {p!r} is not a table")  # a bad key, not a type
     node[parts[-1]] = value
 
 
@@ -640,7 +640,9 @@ def train(
         "versions": library_versions(),
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "torch_threads": torch.get_num_threads()},
         "overrides": dict(overrides or {}),
-        "command": f"oasmc-bench train {algo} {key} --seeds {seed} --timesteps {int(total_timesteps)} --variant {variant}"
+        "command": (
+            f"oasmc-bench train {algo} {key} --seeds {seed} --timesteps {int(total_timesteps)} --variant {variant}"
+        )
         + "".join(f" --set '{k}={toml_value(v)}'" for k, v in (overrides or {}).items()),
     }
     exported = None
@@ -648,7 +650,7 @@ def train(
         best = load_sb3_policy(algo, key, out / "best_model.zip")
         stats = VecNormalize.load(str(out / "best_vecnormalize.pkl"), make_vec_env(key, 1, monitor=False))
         exported = _export(best.model, stats, out, key, training)
-    except Exception as exc:  # noqa: BLE001 - the SB3 files are kept; ship.py exports again
+    except Exception as exc:  # the SB3 files are kept; ship.py exports again
         log(f"export failed: {type(exc).__name__}: {exc}")
     training["exported"] = exported
     (out / "train_info.json").write_text(json.dumps(_jsonable(training), indent=1))
@@ -735,7 +737,7 @@ def train_seeds(
             try:
                 oc.summary = train(algo, key, job[2], total_timesteps, job[4], variant=variant,
                                    overrides=overrides, progress_bar=progress_bar, verbose=verbose).summary()
-            except Exception as exc:  # noqa: BLE001 - one failed seed must not lose the others
+            except Exception as exc:  # one failed seed must not lose the others
                 oc.error = f"{type(exc).__name__}: {exc}"
                 Path(job[4]).mkdir(parents=True, exist_ok=True)
                 (Path(job[4]) / "error.txt").write_text(traceback.format_exc())

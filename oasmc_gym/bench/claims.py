@@ -66,7 +66,7 @@ class Verdict:
         law = f" ({self.law} laws)" if self.law else ""
         head = f"**{self.plant}{law}: \"{self.claim}\"**: "
         if self.total == 1:
-            label, ok, why = self.settings[0]
+            _label, ok, why = self.settings[0]
             return head + f"{'supported' if ok else 'not supported'}: {why}."
         fails = [s for s in self.settings if not s[1]]
         holds = [s for s in self.settings if s[1]]

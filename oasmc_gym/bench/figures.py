@@ -144,7 +144,7 @@ def _metrics_figure(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], summ
               "reaching_time_s": "reaching time of s (s)"}
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.4), layout="constrained")
     x = np.arange(len(ctrls))
-    for ax, m in zip(axes, metrics):
+    for ax, m in zip(axes, metrics, strict=True):
         if m == "reaching_time_s":
             horizon = float(rows[0].get("horizon", rows[0].get("duration", 1.0)))
             for i, c in enumerate(ctrls):
@@ -194,7 +194,7 @@ def _reaching_curve(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], rows
             key = curve_keys(f)[0]
             if key not in rs[0]:
                 continue
-            med, _, _, k, n = reach_stat(rs, key)
+            med, _, _, _k, n = reach_stat(rs, key)
             if n:
                 pts.append((f, med))
         if not pts:
@@ -202,12 +202,12 @@ def _reaching_curve(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], rows
         fs = [p[0] for p in pts]
         ys = [p[1] if math.isfinite(p[1]) else horizon for p in pts]
         ax.plot(fs, ys, color=_color(c), ls=_style(c), lw=1.2, label=c)
-        reached = [(f, y) for (f, m), y in zip(pts, ys) if math.isfinite(m)]
-        censored = [(f, y) for (f, m), y in zip(pts, ys) if not math.isfinite(m)]
+        reached = [(f, y) for (f, m), y in zip(pts, ys, strict=True) if math.isfinite(m)]
+        censored = [(f, y) for (f, m), y in zip(pts, ys, strict=True) if not math.isfinite(m)]
         if reached:
-            ax.plot(*zip(*reached), "o", color=_color(c), ms=4)
+            ax.plot(*zip(*reached, strict=True), "o", color=_color(c), ms=4)
         if censored:
-            ax.plot(*zip(*censored), "o", mfc="none", color=_color(c), ms=6)
+            ax.plot(*zip(*censored, strict=True), "o", mfc="none", color=_color(c), ms=6)
     ax.axhline(horizon, color="0.3", lw=0.6, ls=":")
     ax.plot([], [], "o", mfc="none", color="0.3", label=f"not reached by half (drawn at T = {horizon:g} s)")
     ax.set_xscale("log")
@@ -265,7 +265,7 @@ def _sweep_figures(plt: Any, out_dir: Path, rows: Sequence[Mapping[str, Any]]) -
     files = []
     for base, key in sorted(set().union(*series.values())):
         fig, axes = plt.subplots(1, len(metrics), figsize=(10.5, 3.4), layout="constrained")
-        for ax, m in zip(axes, metrics):
+        for ax, m in zip(axes, metrics, strict=True):
             for ctrl, pts in series[m].get((base, key), {}).items():
                 pos = [p for p in pts if p[1] > 0]  # log scale: a zero (the zero input's chattering) is left out
                 if pos:

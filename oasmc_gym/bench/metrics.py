@@ -266,7 +266,7 @@ def ultimate_bound(e: ArrayLike, fraction: float = 0.25) -> float:
     if f > 1.0:
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
     norms = _row_norm(ee)
-    tail = norms[-max(1, int(math.ceil(f * norms.shape[0]))):]
+    tail = norms[-max(1, math.ceil(f * norms.shape[0])):]
     if not np.all(np.isfinite(tail)):
         return math.inf if not np.any(np.isnan(tail)) else math.nan
     return float(tail.max())
@@ -337,8 +337,8 @@ def km_median_ci(
         boot[b] = _km_median_sorted(tt[idx], ev[idx])
     alpha = (1.0 - float(level)) / 2.0
     srt = np.sort(boot)
-    lo = srt[int(math.floor(alpha * (n_boot - 1)))]
-    hi = srt[int(math.ceil((1.0 - alpha) * (n_boot - 1)))]
+    lo = srt[math.floor(alpha * (n_boot - 1))]
+    hi = srt[math.ceil((1.0 - alpha) * (n_boot - 1))]
     return med, float(lo), float(hi)
 
 

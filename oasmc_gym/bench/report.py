@@ -9,6 +9,7 @@ atomic rename, so no reader ever sees half a file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -128,10 +129,8 @@ def atomic_write(path: Path, data: str | bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
-        try:
+        with contextlib.suppress(OSError):
             tmp.unlink()
-        except OSError:
-            pass
         if isinstance(exc, OSError) and exc.errno is not None:  # name the file meant, not the temporary one
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
@@ -461,7 +460,7 @@ def reach_stat(rows: Sequence[Mapping[str, Any]], key: str = "reaching_time_s") 
              if key in r and flag in r and not math.isnan(float(r[key]))]
     if not pairs:
         return math.nan, math.nan, math.nan, 0, 0
-    times, reached = zip(*pairs)
+    times, reached = zip(*pairs, strict=True)
     med, lo, hi = km_median_ci(list(times), list(reached))
     return med, lo, hi, int(sum(reached)), len(pairs)
 
@@ -648,7 +647,7 @@ def markdown_report(
             labels = list(dict.fromkeys(str(r.get("sweep_value") or "nominal") for r in rows
                                         if r.get("scenario_base") == base))
             out.append(f"- `{base}`: {len(labels)} settings: " + "; ".join(f"`{x}`" for x in labels) + ".")
-        out += [""] + verdict_lines(verdicts)
+        out += ["", *verdict_lines(verdicts)]
     out += ["", "## All metrics", "", "Definitions (censored times: Kaplan–Meier median (reached/runs); "
             "others: mean, with [95 % bootstrap CI] when n >= 2):", ""]
     for key in TABLE_METRICS:

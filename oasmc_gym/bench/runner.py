@@ -10,6 +10,7 @@ default SMC surface.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -24,11 +25,11 @@ from typing import Any
 
 import numpy as np
 
+from oasmc_gym._ray import RAY_CONNECT_TIMEOUT, RayConnectError, check_ray_address, ray_tasks
+from oasmc_gym.agents import ALGORITHMS, agent_variant
 from oasmc_gym.bench.metrics import episode_metrics
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound, gain_check
-from oasmc_gym.agents import ALGORITHMS, agent_variant
 from oasmc_gym.control import CONTROLLERS, Controller, LearnedPolicy
-from oasmc_gym._ray import RAY_CONNECT_TIMEOUT, RayConnectError, check_ray_address, ray_tasks
 from oasmc_gym.rollout import rollout
 
 __all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell",
@@ -231,7 +232,7 @@ def run_cell_safe(cell: Cell, keep_trace: bool = False) -> CellResult:
     """:func:`run_cell`, with an exception turned into a failed :class:`CellResult`."""
     try:
         return run_cell(cell, keep_trace)
-    except Exception as exc:  # noqa: BLE001 - reported per cell, the run goes on
+    except Exception as exc:  # reported per cell, the run goes on
         return CellResult(cell.key, None, None, f"{type(exc).__name__}: {exc}")
 
 
@@ -291,10 +292,8 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     """
     procs = list((getattr(pool, "_processes", None) or {}).values())
     for proc in procs:
-        try:
+        with contextlib.suppress(OSError, AttributeError):
             proc.terminate()
-        except (OSError, AttributeError):
-            pass
     for proc in procs:
         try:
             proc.join(timeout=5.0)
@@ -305,10 +304,8 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
             pass
     writer = getattr(getattr(pool, "_result_queue", None), "_writer", None)
     if writer is not None:
-        try:
+        with contextlib.suppress(OSError):
             writer.close()
-        except OSError:
-            pass
     pool.shutdown(wait=False, cancel_futures=True)
 
 
@@ -353,7 +350,7 @@ def run_cells(
         for fut in as_completed(futures):
             try:
                 res = fut.result()
-            except Exception as exc:  # noqa: BLE001 - a worker died (e.g. a crashing PPO run)
+            except Exception as exc:  # a worker died (e.g. a crashing PPO run)
                 res = CellResult(futures[fut].key, None, None, f"{type(exc).__name__}: {exc}")
             yield res
     except BaseException:  # Ctrl-C, SIGTERM, a full disk in the consumer, or the consumer stopped early

@@ -58,7 +58,6 @@ import fnmatch
 import itertools
 import math
 import re
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -66,6 +65,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import tomllib
 
 from oasmc_gym.agents import ALGORITHMS
 from oasmc_gym.bench.metrics import DEFAULT_BANDS, SUCCESS_TOL
@@ -369,10 +369,7 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
             base_kwargs["init_high"] = list(high)
         base = _replace(base, env_kwargs=base_kwargs)
     sweep = raw.get("sweep")
-    if sweep is None:
-        out = [base]
-    else:
-        out = _expand_sweep(source, where, base, sweep)
+    out = [base] if sweep is None else _expand_sweep(source, where, base, sweep)
     for sc in out:
         _check_budget(source, where, sc)
     return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
@@ -450,7 +447,7 @@ def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[S
         for k, vs in grid.items():
             if not isinstance(vs, list) or not vs:
                 raise _fail(source, f"{where}.sweep.grid.{k}", "must be a non-empty list of values")
-        points += [list(zip(grid, combo)) for combo in itertools.product(*grid.values())]
+        points += [list(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())]
     if "settings" in sweep:
         settings = sweep["settings"]
         if (not isinstance(settings, list) or not settings

@@ -7,11 +7,10 @@ import sys
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, SupportsFloat
 
-import numpy as np
-from numpy.typing import ArrayLike, NDArray
-
 import gymnasium as gym
+import numpy as np
 from gymnasium import spaces
+from numpy.typing import ArrayLike, NDArray
 
 from oasmc_gym._core import EnvCore
 
@@ -191,10 +190,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         h = np.asarray(self._obs_high)
         rate = float(np.abs(self._core.Q) @ h @ h) + self._core.R * self._core.max_input**2
         step = rate * self._core.dt
-        if self._fall_penalty is None:
-            penalty = step * self._core.horizon_steps
-        else:
-            penalty = self._fall_penalty
+        penalty = step * self._core.horizon_steps if self._fall_penalty is None else self._fall_penalty
         episode = math.inf if max_episode_steps is None else step * max_episode_steps + penalty
         return step + penalty, episode
 
@@ -287,12 +283,12 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         return self._core.max_input
 
     @property
-    def Q(self) -> NDArray[np.float64]:  # noqa: N802 (the paper's symbol)
+    def Q(self) -> NDArray[np.float64]:  # the paper's symbol
         """State weight of the reward (and of LQR)."""
         return self._core.Q
 
     @property
-    def R(self) -> NDArray[np.float64]:  # noqa: N802
+    def R(self) -> NDArray[np.float64]:
         """Input weight of the reward, as a (1, 1) array."""
         return np.array([[self._core.R]])
 
@@ -358,7 +354,8 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if self.render_mode is None:
             gym.logger.warn(
                 "You are calling render method without specifying any render mode. "
-                f'You can specify the render_mode at initialization, e.g. gym.make("{self.spec.id if self.spec else type(self).__name__}", render_mode="rgb_array")'
+                "You can specify the render_mode at initialization, "
+                f'e.g. gym.make("{self.spec.id if self.spec else type(self).__name__}", render_mode="rgb_array")'
             )
             return None
         frame = self._frame()

@@ -141,9 +141,9 @@ class OasmcCartPoleEnv(OasmcEnv):
         render_mode: str | None = None,
         *,
         g: float = 9.8,
-        M: float = 1.0,  # noqa: N803 (the paper's symbol)
+        M: float = 1.0,  # the paper's symbol
         m: float = 0.1,
-        L: float = 0.5,  # noqa: N803
+        L: float = 0.5,
         model: str = "rigid_rod",
         dt: float = 0.01,
         substeps: int = 10,
@@ -151,8 +151,8 @@ class OasmcCartPoleEnv(OasmcEnv):
         disturbance: DisturbanceArg = _DEFAULT_DISTURBANCE,
         reference: DisturbanceArg = None,
         max_force: float = 50.0,
-        Q: ArrayLike = 1.0,  # noqa: N803
-        R: ArrayLike = 1.0,  # noqa: N803
+        Q: ArrayLike = 1.0,
+        R: ArrayLike = 1.0,
         param_ranges: Mapping[str, tuple[float, float]] | None = None,
         x_threshold: float = 10.0,
         theta_threshold: float = math.pi / 2.0,

@@ -141,8 +141,8 @@ class OasmcPendulumEnv(OasmcEnv):
         disturbance: DisturbanceArg = _DEFAULT_DISTURBANCE,
         reference: DisturbanceArg = None,
         max_torque: float = 20.0,
-        Q: ArrayLike = 3.0,  # noqa: N803
-        R: ArrayLike = 1.0,  # noqa: N803
+        Q: ArrayLike = 3.0,
+        R: ArrayLike = 1.0,
         param_ranges: Mapping[str, tuple[float, float]] | None = None,
         max_speed: float = 50.0,
         init_low: ArrayLike = (-math.pi, -2.0),
