@@ -12,8 +12,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import oasmc_gym
-from oasmc_gym import PAPER_CARTPOLE_STATE, PAPER_PENDULUM_STATE, rollout
+from oasmc_gym import PAPER_PENDULUM_STATE, rollout
 from oasmc_gym.control import CONTROLLERS, LQR, OASMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv
 
@@ -53,9 +52,26 @@ def test_controllers_under_abuse_stay_finite_or_end_cleanly(case, name, mode):
             p = ctrl.params
             assert np.all((tr.k1 >= p["k1_min"]) & (tr.k1 <= p["k1_max"]))
             assert np.all((tr.phi >= p["phi_min"]) & (tr.phi <= p["phi_max"]))
-    assert tr.terminated or tr.truncated or tr.steps == 1000
+    # Ending cleanly: the episode stops exactly when the true state leaves the termination bounds (or the
+    # step diverges), with the fall penalty charged; otherwise it runs to the time limit.
+    assert len(tr.reward) == tr.steps and len(tr.x) == tr.steps + 1
+    inside = np.all(np.abs(tr.x) <= termination_bounds(true), axis=1)
+    assert inside[:-1].all(), f"the state left the bounds at step {int(np.argmin(inside))} and the episode went on"
+    assert not (tr.terminated and tr.truncated)
     if tr.terminated:
+        assert tr.diverged or not inside[-1], "terminated inside the bounds without diverging"
         assert tr.reward[-1] < 0  # the fall penalty was charged, finitely
+    else:
+        assert tr.truncated and tr.steps == 1000 and inside[-1] and not tr.diverged
+
+
+def termination_bounds(env: gym.Env) -> np.ndarray:
+    """|x_i| beyond entry i ends an episode: the observation bounds are twice the termination bounds, except for the
+    pendulum's wrapped angle (never out of bounds)."""
+    bounds = np.asarray(env.observation_space.high, dtype=np.float64) / 2.0
+    if env.spec is not None and env.spec.id == "OasmcPendulum-v0":
+        bounds[0] = np.inf
+    return bounds
 
 
 def test_threads_stepping_their_own_envs_match_serial_runs():
@@ -133,7 +149,8 @@ def test_one_controller_shared_by_two_threads_is_refused_not_raced():
 SCRIPT = """
 import hashlib, gymnasium as gym, numpy as np, oasmc_gym
 from oasmc_gym.control import OASMC
-env = gym.make("OasmcCartPole-v0", disturbance=[{"kind": "ou", "std": 0.3, "tau": 0.4}, {"kind": "sine", "amplitude": 0.2}],
+ou, sine = {"kind": "ou", "std": 0.3, "tau": 0.4}, {"kind": "sine", "amplitude": 0.2}
+env = gym.make("OasmcCartPole-v0", disturbance=[ou, sine],
                param_ranges={"m": (0.08, 0.12)})
 tr = oasmc_gym.rollout(env, OASMC.from_env(env), seed=42)
 print(hashlib.sha256(tr.x.tobytes() + tr.reward.tobytes() + tr.k1.tobytes()).hexdigest())
@@ -150,7 +167,7 @@ def test_same_seed_gives_bit_identical_trajectories_across_processes_and_pickles
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
-        exec(SCRIPT, ns)  # noqa: S102 - the same script in this process
+        exec(SCRIPT, ns)  # the same script in this process
     assert here == again == buf.getvalue().strip()
     env = gym.make("OasmcCartPole-v0", disturbance={"kind": "ou", "std": 0.3, "tau": 0.4})
     env.reset(seed=7)
