@@ -46,7 +46,7 @@ __all__ = [
     "gym_to_paper_order",
 ]
 
-_ENVS = {
+_ENVS: dict[str, tuple[str, str, type[OasmcEnv]]] = {
     "OasmcPendulum-v0": ("pendulum:OasmcPendulumEnv", "OasmcPendulumVectorEnv", OasmcPendulumEnv),
     "OasmcCartPole-v0": ("cartpole:OasmcCartPoleEnv", "OasmcCartPoleVectorEnv", OasmcCartPoleEnv),
 }

@@ -18,13 +18,13 @@ class EnvCore:
 
     def __init__(
         self,
-        plant: Literal["pendulum", "cartpole"],
+        plant: str,  # "pendulum" or "cartpole" (ValueError otherwise)
         *,
         params: Mapping[str, float] | None = None,
         model: Literal["rigid_rod", "point_mass"] = "rigid_rod",
         dt: float = 0.01,
         substeps: int = 10,
-        integrator: Literal["rk4", "euler"] = "rk4",
+        integrator: str = "rk4",  # "rk4" or "euler" (ValueError otherwise)
         disturbance: _Spec | Sequence[_Spec] | None = None,
         reference: _Spec | Sequence[_Spec] | None = None,
         max_input: float = 1.0,
@@ -114,7 +114,7 @@ class ControllerCore:
     def __init__(
         self,
         env: EnvCore,
-        kind: Literal["lqr", "smc", "osmc", "oasmc", "zero"],
+        kind: str,  # "lqr", "smc", "osmc", "oasmc" or "zero" (ValueError otherwise)
         *,
         lam: Sequence[float] | None = None,
         switching: Literal["sign", "sat", "tanh"] | None = None,

@@ -14,8 +14,10 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from typing import TextIO
 
 import gymnasium as gym
+import numpy as np
 
 import oasmc_gym
 from oasmc_gym.control import CONTROLLERS
@@ -68,7 +70,7 @@ def table_rows(env_id: str, controllers: Sequence[str] | None = None, dt: float 
 
 
 def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | None = None,
-         out: object = sys.stdout) -> None:
+         out: TextIO = sys.stdout) -> None:
     """Print a table per scenario: each controller's closed loop, run in Rust, measured as by ``oasmc-bench``."""
     for env_id in env_ids:
         _, horizon, text = SCENARIOS[env_id]
@@ -110,7 +112,10 @@ def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: 
         obs, _, terminated, truncated, _ = env.step(action)
         done = terminated or truncated
         if out and k % every == 0:
-            frames.append(env.render())
+            frame = env.render()
+            if not isinstance(frame, np.ndarray):
+                raise RuntimeError(f"{env_id} rendered {type(frame).__name__}, not an rgb_array frame")
+            frames.append(frame)
         k += 1
     env.close()
     if not out:

@@ -70,8 +70,10 @@ def _matrix(value: ArrayLike, name: str) -> NDArray[np.float64]:
     return np.ascontiguousarray(arr)
 
 
-def _abqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[NDArray[np.float64], ...]:
-    return tuple(_matrix(m, n) for m, n in ((A, "A"), (B, "B"), (Q, "Q"), (R, "R")))
+def _abqr(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    return _matrix(A, "A"), _matrix(B, "B"), _matrix(Q, "Q"), _matrix(R, "R")
 
 
 class RiccatiSolution(NamedTuple):
@@ -299,7 +301,7 @@ class Controller:
 
     def closed_loop_eigenvalues(self) -> NDArray[np.complex128]:
         """Eigenvalues of A − BK of the nominal linearization at the origin."""
-        return np.linalg.eigvals(self._core.closed_loop_matrix())
+        return np.linalg.eigvals(self._core.closed_loop_matrix()).astype(np.complex128)
 
     def __repr__(self) -> str:
         core = getattr(self, "_core", None)

@@ -96,7 +96,8 @@ class OasmcVectorEnv(VectorEnv):
     """
 
     env_cls: ClassVar[type[OasmcEnv]]
-    metadata: ClassVar[dict[str, Any]] = {
+    # Gymnasium declares metadata an instance attribute: a ClassVar here would contradict it (mypy).
+    metadata: dict[str, Any] = {  # noqa: RUF012
         "render_modes": ["rgb_array"],
         "autoreset_mode": AutoresetMode.NEXT_STEP,
     }

@@ -372,7 +372,7 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     shipped = load_policy_file(dest / "ppo-OasmcPendulum-v0.npz")
     same = load_policy_file(dest / f"ppo-OasmcPendulum-v0-seed{best}.npz")
     assert len(shipped.layers) == len(same.layers)
-    for (wa, ba), (wb, bb) in zip(shipped.layers, same.layers):
+    for (wa, ba), (wb, bb) in zip(shipped.layers, same.layers, strict=True):
         np.testing.assert_array_equal(wa, wb)
         np.testing.assert_array_equal(ba, bb)
     assert any("seed7" in s for s in summary["skipped"])

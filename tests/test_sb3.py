@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 # The `rl` extra; the test extra always installs it, so a missing SB3 fails here (never a skip).
 import torch

@@ -266,7 +266,7 @@ def _run(args: argparse.Namespace, suite: Any, run_dir: Path, config: dict[str, 
                     p = _trace_path(run_dir, by_key[res.cell_key])
                     p.parent.mkdir(exist_ok=True)
                     buf = io.BytesIO()
-                    np.savez_compressed(buf, **res.trace)
+                    np.savez_compressed(buf, allow_pickle=False, **res.trace)
                     atomic_write(p, buf.getvalue())
                 log.append(res.cell_key, res.row)
             bar.update(1)

@@ -122,10 +122,10 @@ def atomic_write(path: Path, data: str | bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and an atomic rename
     (on failure, e.g. a full disk, the temporary file is removed and ``path`` is untouched)."""
     tmp = path.with_name(f".{path.name}.tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
+    raw = data if isinstance(data, bytes) else data.encode("utf-8")
     try:
-        with open(tmp, mode, **({} if isinstance(data, bytes) else {"encoding": "utf-8"})) as f:
-            f.write(data)
+        with open(tmp, "wb") as f:
+            f.write(raw)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -642,7 +642,7 @@ def markdown_report(
                 "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
         for sc, res in targeted:
             if res:
-                out += ["", f"### {sc.name}", ""] + target_lines(res)
+                out += ["", f"### {sc.name}", "", *target_lines(res)]
     warnings: dict[str, int] = defaultdict(int)
     for sc in suite.scenarios:
         for w in sc.warnings:

@@ -65,7 +65,6 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import tomllib
 
 from oasmc_gym._compat import tomllib
 from oasmc_gym.agents import ALGORITHMS

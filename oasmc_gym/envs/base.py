@@ -71,7 +71,8 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
     controllers use (``env.unwrapped.linearize(x, u)`` and friends).
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
+    # Gymnasium declares metadata an instance attribute: a ClassVar here would contradict it (mypy).
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array"], "render_fps": 100}  # noqa: RUF012
     #: Frame size of ``render()`` (pixels), as Gymnasium's classic control.
     render_width: ClassVar[int] = 600
     render_height: ClassVar[int] = 400

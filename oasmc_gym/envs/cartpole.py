@@ -6,6 +6,7 @@ import math
 from collections.abc import Mapping
 from typing import ClassVar
 
+import numpy as np
 from numpy.typing import ArrayLike
 
 from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
@@ -22,19 +23,22 @@ _DEFAULT_DISTURBANCE = {"kind": "sine", "amplitude": 0.2, "frequency": 1.0, "pha
 _PAPER_TO_GYM = (2, 3, 0, 1)
 
 
+def _four_numbers(v: ArrayLike) -> list[float]:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (4,):
+        raise ValueError(f"expected 4 numbers, got {a.size} (shape {a.shape})")
+    return [float(x) for x in a]
+
+
 def paper_to_gym_order(v: ArrayLike) -> tuple[float, ...]:
     """Reorder a 4-vector from the paper's printed order [θ, θ̇, x, ẋ] to [x, ẋ, θ, θ̇]."""
-    seq = [float(x) for x in v]  # type: ignore[union-attr]
-    if len(seq) != 4:
-        raise ValueError(f"expected 4 numbers, got {len(seq)}")
+    seq = _four_numbers(v)
     return tuple(seq[i] for i in _PAPER_TO_GYM)
 
 
 def gym_to_paper_order(v: ArrayLike) -> tuple[float, ...]:
     """Reorder a 4-vector from [x, ẋ, θ, θ̇] to the paper's printed order [θ, θ̇, x, ẋ]."""
-    seq = [float(x) for x in v]  # type: ignore[union-attr]
-    if len(seq) != 4:
-        raise ValueError(f"expected 4 numbers, got {len(seq)}")
+    seq = _four_numbers(v)
     return tuple(seq[i] for i in _PAPER_TO_GYM)  # the permutation is its own inverse
 
 
