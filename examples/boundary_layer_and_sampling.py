@@ -69,7 +69,7 @@ def band(tr: oasmc_gym.Trajectory, after: float) -> float:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--horizon", type=float, default=10.0, help="episode length in s (default 10)")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -127,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "boundary_layer_and_sampling.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

@@ -99,7 +99,7 @@ def trace(env: gym.Env, policy: object, seed: int, steps: int) -> tuple[np.ndarr
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--episodes", type=int, default=20, help="seeded episodes per controller (default 20)")
     parser.add_argument("--train-steps", type=int, default=None,
                         help="train a tiny PPO for this many steps instead of loading the shipped policy "
@@ -175,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "lqr_and_ppo_cost.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

@@ -62,7 +62,7 @@ def first_hit(s: np.ndarray, phi: np.ndarray | None = None) -> int | None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--dt", type=float, default=0.001, help="control period in s (default 0.001)")
     parser.add_argument("--horizon", type=float, default=6.0, help="episode length in s (default 6)")
     args = parser.parse_args(argv)
@@ -116,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "phase_portrait.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

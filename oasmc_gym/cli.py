@@ -6,21 +6,27 @@
   benchmark's own code, so its numbers are those of ``oasmc-bench``'s report.
 * ``oasmc-gym demo --env OasmcCartPole-v0 --controller oasmc`` shows the closed
   loop in a window (pygame), or writes it with ``--out demo.gif`` / ``demo.mp4``.
+  Without a display it says so in one line and writes ``figures/demo-<env>-<controller>.gif``.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TextIO
 
 import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
 
 import oasmc_gym
 from oasmc_gym.control import CONTROLLERS
 
-__all__ = ["main", "SCENARIOS", "table_rows"]
+__all__ = ["SCENARIOS", "animate", "demo_frames", "display_available", "main", "table_rows", "write_animation"]
 
 #: The paper's scenarios: (env id, initial state, horizon in s, description).
 SCENARIOS = {
@@ -90,45 +96,114 @@ def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | 
     )
 
 
-def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: int = 30) -> str | None:
-    """Run one controller on the paper's scenario and show it (pygame window) or write ``out`` (.gif or .mp4)."""
+#: Where ``oasmc-gym demo`` writes its animation when no display is available and ``--out`` is not given.
+DEFAULT_DEMO_DIR = "figures"
+
+
+def display_available(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether a pygame window would be shown: False on Linux and the BSDs without ``DISPLAY`` or
+    ``WAYLAND_DISPLAY``, and wherever ``SDL_VIDEODRIVER`` names a driver that shows nothing
+    (``dummy``, ``offscreen``, ``evdev``: SDL would draw into memory and the demo would show nothing)."""
+    env = os.environ if environ is None else environ
+    driver = env.get("SDL_VIDEODRIVER", "").strip().lower()
+    if driver in ("dummy", "offscreen", "evdev"):
+        return False
+    if driver:
+        return True  # the user chose a driver (x11, wayland, kmsdrm, windows, cocoa, ...)
+    if sys.platform.startswith(("win", "darwin", "cygwin")):
+        return True
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY"))
+
+
+def default_demo_path(env_id: str, controller: str) -> Path:
+    """``figures/demo-<env>-<controller>.gif``: the file the demo writes when it cannot open a window."""
+    return Path(DEFAULT_DEMO_DIR) / f"demo-{env_id}-{controller}.gif"
+
+
+def demo_frames(env_id: str, controller: str, seconds: float, fps: int = 30) -> list[NDArray[np.uint8]]:
+    """The frames of one controller's episode on the paper's scenario at 100 Hz, ``fps`` frames per second.
+
+    The episode runs in Rust through :func:`oasmc_gym.rollout` (the engine of the benchmark and
+    the tests); each frame then draws one state of the trajectory with the input and disturbance
+    applied at that instant, as ``env.render()`` does while stepping."""
     state, horizon, _ = SCENARIOS[env_id]
     seconds = horizon if seconds <= 0 else seconds
     dt = 0.01
-    mode = "rgb_array" if out else "human"
-    env = gym.make(env_id, dt=dt, render_mode=mode, max_episode_steps=int(round(seconds / dt)))
-    if mode == "human":
-        env.unwrapped.metadata["render_fps"] = fps
+    env = gym.make(env_id, dt=dt, render_mode="rgb_array", max_episode_steps=max(1, round(seconds / dt)))
     ctrl = CONTROLLERS[controller].from_env(env)
-    obs, _ = env.reset(seed=0, options={"state": list(state)})
+    traj = oasmc_gym.rollout(env, ctrl, state=list(state), seed=0)
     every = max(1, round(1.0 / (dt * fps)))
+    base = env.unwrapped
     frames = []
-    k = 0
-    done = False
-    while not done:
-        action, _ = ctrl.predict(obs)
-        obs, _, terminated, truncated, _ = env.step(action)
-        done = terminated or truncated
-        if out and k % every == 0:
-            frames.append(env.render())
-        k += 1
+    for k in range(0, traj.steps + 1, every):
+        base._core.reset(state=np.asarray(traj.x[k], dtype=np.float64), low=None, high=None)
+        # As after env.step: the input applied and the disturbance at the start of the last step.
+        u, d = (float(traj.u[k - 1]), float(traj.d[k - 1])) if k > 0 else (0.0, float(traj.d[0]))
+        base._last_ud = (u, d, float(traj.t[k]))
+        frames.append(base._frame())
     env.close()
-    if not out:
-        return None
-    if out.endswith(".gif"):
+    return frames
+
+
+def show(frames: Sequence[NDArray[np.uint8]], fps: int = 30, title: str = "oasmc-gym demo") -> None:
+    """Play ``frames`` in a pygame window at ``fps``."""
+    try:
+        import pygame
+    except ImportError as exc:
+        raise SystemExit("the demo window needs pygame: pip install 'oasmc-gym[render]' (or pass --out FILE.gif)") from exc
+    pygame.display.init()
+    try:
+        h, w = frames[0].shape[:2]
+        window = pygame.display.set_mode((w, h))
+        pygame.display.set_caption(title)
+        clock = pygame.time.Clock()
+        for frame in frames:
+            if any(e.type == pygame.QUIT for e in pygame.event.get()):
+                break
+            window.blit(pygame.surfarray.make_surface(np.transpose(frame, (1, 0, 2))), (0, 0))
+            pygame.display.flip()
+            clock.tick(fps)
+    finally:
+        pygame.display.quit()
+
+
+def write_animation(frames: Sequence[NDArray[np.uint8]], out: str | Path, fps: int = 30) -> Path:
+    """Write ``frames`` to ``out`` (.gif with Pillow, .mp4 with moviepy), creating its folder."""
+    path = Path(out)
+    if path.suffix not in (".gif", ".mp4"):
+        raise SystemExit(f"--out must end in .gif or .mp4, got {str(out)!r}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix == ".gif":
         from PIL import Image
 
         images = [Image.fromarray(f) for f in frames]
-        images[0].save(out, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
-    elif out.endswith(".mp4"):
+        images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    else:
         try:
             from moviepy import ImageSequenceClip
         except ImportError as exc:
             raise SystemExit("writing .mp4 needs moviepy: pip install 'oasmc-gym[render]'") from exc
-        ImageSequenceClip(frames, fps=fps).write_videofile(out, logger=None)
-    else:
+        ImageSequenceClip(list(frames), fps=fps).write_videofile(str(path), logger=None)
+    return path
+
+
+def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: int = 30,
+            stream: TextIO | None = None) -> Path | None:
+    """Run one controller on the paper's scenario and show it in a pygame window, or write ``out``
+    (.gif or .mp4). Without ``out`` and without a display (see :func:`display_available`) it says
+    so in one line on ``stream`` (default stderr) and writes :func:`default_demo_path` instead."""
+    if out is None and not display_available():
+        out = str(default_demo_path(env_id, controller))
+        print(f"oasmc-gym demo: no display (DISPLAY and WAYLAND_DISPLAY unset, or SDL_VIDEODRIVER shows nothing): "
+              f"writing the animation to {out} instead of a window (choose the file with --out)",
+              file=sys.stderr if stream is None else stream)
+    if out is not None and Path(out).suffix not in (".gif", ".mp4"):
         raise SystemExit(f"--out must end in .gif or .mp4, got {out!r}")
-    return out
+    frames = demo_frames(env_id, controller, seconds, fps)
+    if out is None:
+        show(frames, fps, f"{env_id}, {controller}")
+        return None
+    return write_animation(frames, out, fps)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -144,7 +219,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     d = sub.add_parser("demo", help="animate one controller on the paper's scenario (window, or --out .gif/.mp4)")
     d.add_argument("--env", choices=list(SCENARIOS), default="OasmcCartPole-v0")
     d.add_argument("--controller", choices=list(CONTROLLERS), default="oasmc")
-    d.add_argument("--out", default=None, help="write an animation (.gif or .mp4) instead of opening a window")
+    d.add_argument("--out", default=None, help="write an animation (.gif or .mp4) instead of opening a window "
+                   f"(without a display: {DEFAULT_DEMO_DIR}/demo-ENV-CONTROLLER.gif)")
     d.add_argument("--seconds", type=float, default=0.0, help="length (default: the scenario's horizon)")
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("table", "demo", "-h", "--help", "--version"):

@@ -127,14 +127,80 @@ def test_bad_render_modes_are_refused():
 
 
 def test_demo_command_writes_a_gif(tmp_path, monkeypatch):
-    """`oasmc-gym demo --out x.gif` writes an animation; without --out it draws in a window."""
-    out = tmp_path / "demo.gif"
+    """`oasmc-gym demo --out x.gif` writes an animation; with a display it plays the same frames in a window."""
+    out = tmp_path / "sub" / "demo.gif"
     assert cli.main(["demo", "--env", "OasmcPendulum-v0", "--controller", "oasmc", "--out", str(out),
                      "--seconds", "1"]) == 0
     data = out.read_bytes()
     assert data[:6] in (b"GIF87a", b"GIF89a") and len(data) > 1000
-    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    shown = []
+    monkeypatch.setattr(cli, "display_available", lambda environ=None: True)
+    monkeypatch.setattr(cli, "show", lambda frames, fps=30, title="": shown.append(len(frames)))
     assert cli.main(["demo", "--env", "OasmcCartPole-v0", "--controller", "lqr", "--seconds", "0.2"]) == 0
+    assert shown == [7]  # 0.2 s at 30 frames per second: the initial state and every 3rd of 20 steps
+    with pytest.raises(SystemExit, match="gif or .mp4"):
+        cli.main(["demo", "--out", str(tmp_path / "demo.png"), "--seconds", "0.1"])
+
+
+def test_demo_window_opens_with_a_video_driver(monkeypatch):
+    """The window path runs through pygame (SDL's dummy driver stands in for a screen here)."""
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    monkeypatch.setattr(cli, "display_available", lambda environ=None: True)
+    assert cli.main(["demo", "--env", "OasmcCartPole-v0", "--controller", "lqr", "--seconds", "0.2"]) == 0
+
+
+@pytest.mark.parametrize("env_id, controller", [("OasmcPendulum-v0", "smc"), ("OasmcCartPole-v0", "oasmc")])
+def test_demo_frames_are_those_of_stepping_the_env(env_id, controller):
+    """The demo draws the Rust rollout's trajectory: frame for frame what env.render() gives while
+    stepping the env from Python with the same controller."""
+    from oasmc_gym.control import CONTROLLERS
+
+    frames = cli.demo_frames(env_id, controller, seconds=0.5, fps=20)
+    env = gym.make(env_id, dt=0.01, render_mode="rgb_array", max_episode_steps=50)
+    ctrl = CONTROLLERS[controller].from_env(env)
+    obs, _ = env.reset(seed=0, options={"state": list(cli.SCENARIOS[env_id][0])})
+    expected = [env.render()]
+    for k in range(1, 51):
+        obs, *_ = env.step(ctrl.predict(obs)[0])
+        if k % 5 == 0:
+            expected.append(env.render())
+    assert len(frames) == len(expected) == 11
+    for k, (a, b) in enumerate(zip(frames, expected)):
+        assert np.array_equal(a, b), f"frame {k} differs"
+
+
+@pytest.mark.parametrize("environ, expected", [
+    ({}, False),
+    ({"DISPLAY": ":0"}, True),
+    ({"WAYLAND_DISPLAY": "wayland-0"}, True),
+    ({"DISPLAY": ":0", "SDL_VIDEODRIVER": "dummy"}, False),
+    ({"SDL_VIDEODRIVER": "offscreen"}, False),
+    ({"SDL_VIDEODRIVER": "kmsdrm"}, True),
+])
+def test_display_available(environ, expected, monkeypatch):
+    monkeypatch.setattr(cli.sys, "platform", "linux")
+    assert cli.display_available(environ) is expected
+
+
+def test_demo_without_a_display_says_so_and_writes_a_file(tmp_path):
+    """No DISPLAY, WAYLAND_DISPLAY or SDL_VIDEODRIVER: one line saying where the animation goes, the file
+    there, exit 0, and no SDL `error:` line (pygame's window is never tried)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
+    proc = subprocess.run(
+        [sys.executable, "-m", "oasmc_gym.cli", "demo", "--env", "OasmcPendulum-v0", "--seconds", "0.5"],
+        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    path = tmp_path / "figures" / "demo-OasmcPendulum-v0-oasmc.gif"
+    assert path.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no display" in lines[0] and "figures/demo-OasmcPendulum-v0-oasmc.gif" in lines[0], lines
+    assert "error" not in (proc.stdout + proc.stderr).lower()
+    assert proc.stdout.strip() == "figures/demo-OasmcPendulum-v0-oasmc.gif"
 
 
 def test_missing_pygame_names_the_extra(monkeypatch):
