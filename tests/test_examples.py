@@ -7,6 +7,8 @@
   one fresh interpreter (later blocks use names from earlier ones, as a reader
   would), in a scratch folder. A ```` ```toml ```` block preceded by
   ``<!-- save as: NAME -->`` is written to ``NAME`` there first.
+* The Python blocks of every other page of the documentation site (``docs/*.md``, the course's
+  index) and of the README run the same way, one fresh interpreter per page.
 * Every ``path: name`` reference of ``docs/theory.md`` and ``docs/extending.md``
   points at a file that exists and mentions the name.
 """
@@ -102,23 +104,42 @@ for line, code in blocks:
 """
 
 
-def test_tutorial_python_blocks_run(tmp_path: Path) -> None:
-    pytest.importorskip("stable_baselines3")
-    blocks = _blocks(TUTORIAL.read_text(encoding="utf-8"))
+def _run_blocks(page: Path, tmp_path: Path) -> int:
+    """Run the Python blocks of ``page`` in order in one interpreter; the number of blocks run."""
+    blocks = _blocks(page.read_text(encoding="utf-8"))
     python = [(line, code) for lang, line, code, _ in blocks if lang == "python"]
-    assert len(python) >= 10, "the tutorial should have its Python blocks"
     for lang, _, code, save in blocks:
         if save is not None:
             (tmp_path / save).write_text(code, encoding="utf-8")
     spec = tmp_path / "blocks.json"
     spec.write_text(json.dumps(python), encoding="utf-8")
     driver = tmp_path / "driver.py"
-    driver.write_text(_DRIVER, encoding="utf-8")
+    driver.write_text(_DRIVER.replace("docs/tutorial.md", str(page.relative_to(ROOT))), encoding="utf-8")
     proc = subprocess.run(
         [sys.executable, str(driver), str(spec)],
-        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600,
+        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600, check=False,
     )
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
+    return len(python)
+
+
+def test_tutorial_python_blocks_run(tmp_path: Path) -> None:
+    pytest.importorskip("stable_baselines3")
+    assert _run_blocks(TUTORIAL, tmp_path) >= 10, "the tutorial should have its Python blocks"
+
+
+#: Every page of the site with Python blocks, besides the tutorial (tested above), and the README.
+PAGES = [p for p in [*sorted((ROOT / "docs").glob("*.md")), ROOT / "notebooks" / "README.md", ROOT / "README.md"]
+         if p != TUTORIAL and "```python" in p.read_text(encoding="utf-8")]
+
+
+def test_site_pages_with_python_are_found() -> None:
+    assert {"index.md", "benchmark.md", "extending.md", "README.md"} <= {p.name for p in PAGES}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
+def test_site_python_blocks_run(page: Path, tmp_path: Path) -> None:
+    assert _run_blocks(page, tmp_path) >= 1
 
 
 _REF = re.compile(r"`((?:src|oasmc_gym|tests)/[\w/.{},]+\.(?:rs|py|toml|pyi)):\s+([^`]+)`")
