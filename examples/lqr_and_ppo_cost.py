@@ -97,6 +97,26 @@ def trace(env: gym.Env, policy: object, seed: int, steps: int) -> tuple[np.ndarr
     return np.asarray(t), np.asarray(u), bool(terminated)
 
 
+def log_ticks(axis: object, lo: float, hi: float, most: int = 6) -> None:
+    """Label a log axis on [lo, hi] with at most ``most`` plain 1-2-5 values and no minor labels.
+
+    Matplotlib labels the minor ticks of a log axis that spans less than a decade or so, and those
+    labels (2×10⁰, 3×10⁰, ...) run into each other on a narrow panel."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+
+    e0, e1 = int(np.floor(np.log10(lo))), int(np.ceil(np.log10(hi)))
+    ticks: list[float] = []
+    for mantissas in ((1, 2, 5), range(1, 10)):  # 1-2-5, or every integer on a range under a decade
+        ticks = [m * 10.0**e for e in range(e0, e1 + 1) for m in mantissas if lo <= m * 10.0**e <= hi]
+        if len(ticks) >= 3:
+            break
+    while len(ticks) > most:
+        ticks = ticks[::2]
+    axis.set_major_locator(FixedLocator(ticks))  # type: ignore[attr-defined]
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))  # type: ignore[attr-defined]
+    axis.set_minor_formatter(NullFormatter())  # type: ignore[attr-defined]
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
@@ -156,6 +176,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     lo = min(lqr_c.min(), ppo_c.min()) / 1.5
     hi = max(lqr_c.max(), ppo_c.max()) * 1.5
     ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="equal cost")
+    log_ticks(ax.xaxis, lo, hi)
+    log_ticks(ax.yaxis, lo, hi)
     ax.set(xlim=(lo, hi), ylim=(lo, hi), xlabel="LQR episode cost", ylabel="PPO episode cost",
            title=f"same states: PPO cheaper in {int((ppo_c < lqr_c).sum())}/{len(seeds)} episodes")
     ax.legend(fontsize=8, loc="lower right")
