@@ -169,3 +169,15 @@ def test_doc_code_references_exist(doc: str) -> None:
             if absent:
                 missing.append(f"{path}: {what} ({', '.join(absent)} not found)")
     assert not missing, "stale references in docs/" + doc + ":\n" + "\n".join(missing)
+
+
+def test_example_without_out_writes_into_figures_and_says_so(tmp_path: Path) -> None:
+    """Without ``--out`` a script writes into ``figures/`` (created, git-ignored) and names the file."""
+    script = ROOT / "examples" / "phase_portrait.py"
+    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=_env(), capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    pngs = sorted((tmp_path / "figures").glob("*.png"))
+    assert pngs and [p.name for p in tmp_path.iterdir()] == ["figures"], "wrote outside figures/"
+    assert all(f"figures/{p.name}" in proc.stdout for p in pngs), proc.stdout
+    assert "/figures" in (ROOT / ".gitignore").read_text(encoding="utf-8").split()
