@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import oasmc_gym
-from oasmc_gym.control import CONTROLLERS
+from oasmc_gym.control import CONTROLLERS, _oasmc_env
 
 __all__ = ["SCENARIOS", "animate", "demo_frames", "display_available", "main", "table_rows", "write_animation"]
 
@@ -133,10 +133,10 @@ def demo_frames(env_id: str, controller: str, seconds: float, fps: int = 30) -> 
     ctrl = CONTROLLERS[controller].from_env(env)
     traj = oasmc_gym.rollout(env, ctrl, state=list(state), seed=0)
     every = max(1, round(1.0 / (dt * fps)))
-    base = env.unwrapped
+    base = _oasmc_env(env)
     frames = []
     for k in range(0, traj.steps + 1, every):
-        base._core.reset(state=np.asarray(traj.x[k], dtype=np.float64), low=None, high=None)
+        base._core.reset(state=[float(v) for v in traj.x[k]], low=None, high=None)
         # As after env.step: the input applied and the disturbance at the start of the last step.
         u, d = (float(traj.u[k - 1]), float(traj.d[k - 1])) if k > 0 else (0.0, float(traj.d[0]))
         base._last_ud = (u, d, float(traj.t[k]))
