@@ -25,7 +25,11 @@ plugins:
   - search
   - mkdocs-jupyter:
       include: ["course/*.py", "course/solutions/*.py"]
-      execute: false
+      # The solutions are executed, so the site shows their figures; the students' versions are
+      # shown as they are handed out (the tests execute both).
+      execute: true
+      execute_ignore: ["course/[0-9][0-9]_*.py", "notebooks/[0-9][0-9]_*.py"]
+      allow_errors: false
       include_source: true
   - mkdocstrings:
       default_handler: python
