@@ -71,7 +71,7 @@ def test_docstring_examples_run(module_name: str) -> None:
             assert result.attempted == len(test.examples)
         for m in _FENCE.finditer(doc):
             try:
-                exec(compile(textwrap.dedent(m.group("code")), f"<docstring of {name}>", "exec"), dict(globs))
+                exec(compile(textwrap.dedent(m.group("code")), f"<docstring of {name}>", "exec"), dict(globs))  # noqa: S102
             except Exception as exc:  # noqa: BLE001  (collected, reported below)
                 failures.append(f"{name}: a python block raised {exc!r}")
     assert not failures, "\n".join(failures)
