@@ -98,7 +98,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     twin.tick_params(axis="y", colors="tab:green")
     lines = ax.get_legend_handles_labels()
     lines2 = twin.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
+    # Below the panel: inside, it would cover the curves.
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper center",
+              bbox_to_anchor=(0.5, -0.24), ncol=2)
 
     # (b), (c) control period sweep, sign vs sat.
     results = {sw: [run(p, args.horizon, switching=sw) for p in PERIODS] for sw in ("sign", "sat")}

@@ -99,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         ax.plot([], [], "x", color="crimson", mew=2, label=f"end of reaching: {reach}")
         ax.plot([], [], "o", color="0.4", label="start")
         ax.set(xlim=(-3.2, 3.2), ylim=(-5.5, 5.5), xlabel="θ (rad)", ylabel="θ̇ (rad/s)", title=name)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8)  # below: inside, it covers data
         ax.grid(alpha=0.3)
 
     ax = axes[2]

@@ -94,6 +94,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     axes[3].set(ylabel="k1", xlabel="t (s)", title="adapted sliding gain (left) and boundary layer (right)")
     twin = axes[3].twinx()
     twin.plot(oasmc.t[:-1], oasmc.phi, color="tab:purple", ls=":", label="OASMC φ")
+    # φ falls by decades: a log axis, with room below its floor (at the axis' bottom it would hide under
+    # the OSMC line) and only the decades labelled (minor labels crowd a short axis).
+    twin.set_yscale("log")
+    twin.set_ylim(float(np.min(oasmc.phi)) / 4, float(np.max(oasmc.phi)) * 1.5)
+    twin.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     twin.set_ylabel("φ", color="tab:purple")
     lines = [*axes[3].get_legend_handles_labels()[0], *twin.get_legend_handles_labels()[0]]
     axes[3].legend(lines, [ln.get_label() for ln in lines], loc="center right", fontsize=8)
