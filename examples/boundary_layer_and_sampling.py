@@ -68,7 +68,7 @@ def band(tr: oasmc_gym.Trajectory, after: float) -> float:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--horizon", type=float, default=10.0, help="episode length in s (default 10)")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -97,7 +97,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     twin.tick_params(axis="y", colors="tab:green")
     lines = ax.get_legend_handles_labels()
     lines2 = twin.get_legend_handles_labels()
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper right")
+    # Below the panel: inside, it would cover the curves.
+    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper center",
+              bbox_to_anchor=(0.5, -0.24), ncol=2)
 
     # (b), (c) control period sweep, sign vs sat.
     results = {sw: [run(p, args.horizon, switching=sw) for p in PERIODS] for sw in ("sign", "sat")}
@@ -126,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "boundary_layer_and_sampling.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

@@ -61,7 +61,7 @@ def first_hit(s: np.ndarray, phi: np.ndarray | None = None) -> int | None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--dt", type=float, default=0.001, help="control period in s (default 0.001)")
     parser.add_argument("--horizon", type=float, default=6.0, help="episode length in s (default 6)")
     args = parser.parse_args(argv)
@@ -98,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         ax.plot([], [], "x", color="crimson", mew=2, label=f"end of reaching: {reach}")
         ax.plot([], [], "o", color="0.4", label="start")
         ax.set(xlim=(-3.2, 3.2), ylim=(-5.5, 5.5), xlabel="θ (rad)", ylabel="θ̇ (rad/s)", title=name)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8)  # below: inside, it covers data
         ax.grid(alpha=0.3)
 
     ax = axes[2]
@@ -115,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "phase_portrait.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

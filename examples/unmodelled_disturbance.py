@@ -55,7 +55,7 @@ DISTURBANCE = [
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     parser.add_argument("--horizon", type=float, default=15.0, help="episode length in s (default 15)")
     args = parser.parse_args(argv)
@@ -93,6 +93,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     axes[3].set(ylabel="k1", xlabel="t (s)", title="adapted sliding gain (left) and boundary layer (right)")
     twin = axes[3].twinx()
     twin.plot(oasmc.t[:-1], oasmc.phi, color="tab:purple", ls=":", label="OASMC φ")
+    # φ falls by decades: a log axis, with room below its floor (at the axis' bottom it would hide under
+    # the OSMC line) and only the decades labelled (minor labels crowd a short axis).
+    twin.set_yscale("log")
+    twin.set_ylim(float(np.min(oasmc.phi)) / 4, float(np.max(oasmc.phi)) * 1.5)
+    twin.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     twin.set_ylabel("φ", color="tab:purple")
     lines = [*axes[3].get_legend_handles_labels()[0], *twin.get_legend_handles_labels()[0]]
     axes[3].legend(lines, [ln.get_label() for ln in lines], loc="center right", fontsize=8)
@@ -103,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "unmodelled_disturbance.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":
