@@ -36,8 +36,10 @@ def snapshot() -> tuple[float, int]:
 
 def report(name: str, before: tuple[float, int], after: tuple[float, int], seconds: float, work: str) -> None:
     print(f"{name}: {work} in {seconds:.1f} s")
-    print(f"  RSS {before[0]:.1f} -> {after[0]:.1f} MiB ({after[0] - before[0]:+.1f}), "
-          f"Python objects {before[1]} -> {after[1]} ({after[1] - before[1]:+d})")
+    print(
+        f"  RSS {before[0]:.1f} -> {after[0]:.1f} MiB ({after[0] - before[0]:+.1f}), "
+        f"Python objects {before[1]} -> {after[1]} ({after[1] - before[1]:+d})"
+    )
 
 
 def main() -> None:

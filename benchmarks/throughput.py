@@ -61,8 +61,9 @@ def per_call(fn: Callable[[], object], seconds: float) -> float:
     return float(np.median([_timed(fn, n) for _ in range(reps)]))
 
 
-def paired(anchor: Callable[[], object], others: list[Callable[[], object]], seconds: float
-           ) -> tuple[float, list[tuple[float, float]]]:
+def paired(
+    anchor: Callable[[], object], others: list[Callable[[], object]], seconds: float
+) -> tuple[float, list[tuple[float, float]]]:
     """Times ``anchor`` and each of ``others`` in alternating batches, so that the
     machine's drift (other tenants, clock changes) hits all of them alike.
 
@@ -122,8 +123,15 @@ def bench_single(seconds: float) -> None:
     for label, kw in (("equal physics", EQUAL_PHYSICS), ("defaults", {})):
         raw = per_call(single_stepper(oasmc_gym.OasmcCartPoleEnv(**kw), a0), seconds)
         made = per_call(single_stepper(gym.make("OasmcCartPole-v0", **kw), a0), seconds)
-        print(row(f"OasmcCartPole raw env.unwrapped.step ({label})", raw * 1e6, "µs", anchor_cp / raw,
-                  "target >= 5x" if label == "equal physics" else ""))
+        print(
+            row(
+                f"OasmcCartPole raw env.unwrapped.step ({label})",
+                raw * 1e6,
+                "µs",
+                anchor_cp / raw,
+                "target >= 5x" if label == "equal physics" else "",
+            )
+        )
         print(row(f"OasmcCartPole via gymnasium.make ({label})", made * 1e6, "µs", anchor_cp_make / made))
     pkw = {"integrator": "euler", "substeps": 1, "dt": 0.05, "disturbance": None}
     for label, kw in (("equal physics", pkw), ("defaults", {})):
@@ -144,9 +152,11 @@ def bench_vector(sizes: list[int], seconds: float) -> None:
         acts_int = np.ones(n, dtype=np.int64)
         acts = np.zeros((n, 1), dtype=np.float32)
         variants = [("1 thread (equal physics)", dict(EQUAL_PHYSICS)), ("1 thread (defaults)", {})]
-        anchor, ours = paired(vector_stepper(CartPoleVectorEnv(num_envs=n), acts_int),
-                              [vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts) for _, kw in variants],
-                              seconds * len(variants))
+        anchor, ours = paired(
+            vector_stepper(CartPoleVectorEnv(num_envs=n), acts_int),
+            [vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts) for _, kw in variants],
+            seconds * len(variants),
+        )
         print(row(f"anchor: Gymnasium CartPoleVectorEnv N={n}", n / anchor / 1e6, "M steps/s"))
         for (label, _), (t, ratio) in zip(variants, ours, strict=True):
             target = ""
@@ -159,8 +169,14 @@ def bench_vector(sizes: list[int], seconds: float) -> None:
             # Timed on its own: idle pool workers spin for a moment, which
             # would disturb whatever ran next in an alternation.
             ours2 = per_call(vector_stepper(OasmcCartPoleVectorEnv(n, num_threads=2, **EQUAL_PHYSICS), acts), seconds)
-            print(row(f"OasmcCartPoleVectorEnv N={n}, 2 threads (equal physics)", n / ours2 / 1e6, "M steps/s",
-                      anchor / ours2))
+            print(
+                row(
+                    f"OasmcCartPoleVectorEnv N={n}, 2 threads (equal physics)",
+                    n / ours2 / 1e6,
+                    "M steps/s",
+                    anchor / ours2,
+                )
+            )
         if envpool is not None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -179,7 +195,15 @@ def bench_controllers(seconds: float) -> None:
             ctrl = cls.from_env(vec.single_env)
             ctrl.predict(obs)
             t = per_call(lambda ctrl=ctrl, obs=obs: ctrl.predict(obs), seconds)
-            print(row(f"{cls.__name__}.predict on ({n}, 4)", t / n * 1e9, "ns", None, "target < 100 ns" if n == 4096 else ""))
+            print(
+                row(
+                    f"{cls.__name__}.predict on ({n}, 4)",
+                    t / n * 1e9,
+                    "ns",
+                    None,
+                    "target < 100 ns" if n == 4096 else "",
+                )
+            )
     env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=1, max_episode_steps=20_000)
     ctrl = OASMC.from_env(env)
     t0 = time.perf_counter()
@@ -232,8 +256,9 @@ def main() -> None:
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     args = parser.parse_args()
     seconds = 0.05 if args.quick else 0.5
-    print(f"oasmc-gym {oasmc_gym.__version__}, gymnasium {gym.__version__}, numpy {np.__version__}, "
-          f"{os.cpu_count()} CPUs")
+    print(
+        f"oasmc-gym {oasmc_gym.__version__}, gymnasium {gym.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs"
+    )
     bench_single(seconds)
     bench_vector([1, 16, 256] if args.quick else [1, 16, 256, 4096], seconds)
     bench_controllers(seconds)

@@ -88,8 +88,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     ax.axhline(chattering_energy(sign.u, dt), color="0.5", lw=1.5, label="sign(s) (the φ → 0 limit)")
     ax.axvline(k1 * dt, color="crimson", ls=":", lw=1.5, label=f"φ = k1·dt = {k1 * dt:g} (OASMC's φ floor)")
     ax.axvline(k1 * dt / 2, color="k", ls=":", lw=1.0, label="φ = k1·dt/2: the layer stops contracting")
-    ax.set(xlabel="boundary layer φ", ylabel="chattering energy ∫u̇²dt (N²m²/s)",
-           title=f"SMC at {1 / dt:g} Hz: thicker layer, smoother input")
+    ax.set(
+        xlabel="boundary layer φ",
+        ylabel="chattering energy ∫u̇²dt (N²m²/s)",
+        title=f"SMC at {1 / dt:g} Hz: thicker layer, smoother input",
+    )
     ax.grid(alpha=0.3, which="both")
     twin = ax.twinx()
     twin.loglog(phis, [band(tr, after) for tr in runs], "--", color="tab:green", label="max |s| after reaching")
@@ -98,8 +101,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     lines = ax.get_legend_handles_labels()
     lines2 = twin.get_legend_handles_labels()
     # Below the panel: inside, it would cover the curves.
-    ax.legend(lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper center",
-              bbox_to_anchor=(0.5, -0.24), ncol=2)
+    ax.legend(
+        lines[0] + lines2[0], lines[1] + lines2[1], fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.24), ncol=2
+    )
 
     # (b), (c) control period sweep, sign vs sat.
     results = {sw: [run(p, args.horizon, switching=sw) for p in PERIODS] for sw in ("sign", "sat")}
@@ -108,16 +112,27 @@ def main(argv: Sequence[str] | None = None) -> None:
     for sw, trs in results.items():
         ce = [chattering_energy(tr.u, p) for tr, p in zip(trs, PERIODS, strict=True)]
         axes[1].loglog(periods, ce, "o-", color=colors[sw], label=sw if sw == "sign" else "sat, φ = 0.5")
-        axes[2].loglog(periods, [band(tr, after) for tr in trs], "o-", color=colors[sw],
-                       label=sw if sw == "sign" else "sat, φ = 0.5")
+        axes[2].loglog(
+            periods,
+            [band(tr, after) for tr in trs],
+            "o-",
+            color=colors[sw],
+            label=sw if sw == "sign" else "sat, φ = 0.5",
+        )
     ce0 = chattering_energy(results["sign"][0].u, PERIODS[0])
     axes[1].loglog(periods, ce0 * (periods / periods[0]) ** -2, "k:", lw=1, label="∝ 1/dt²")
     b0 = band(results["sign"][0], after)
     axes[2].loglog(periods, b0 * periods / periods[0], "k:", lw=1, label="∝ dt")
-    axes[1].set(xlabel="control period dt (s)", ylabel="chattering energy ∫u̇²dt (N²m²/s)",
-                title="sign vs sat from 1 kHz to 50 Hz")
-    axes[2].set(xlabel="control period dt (s)", ylabel=f"max |s| for t ≥ {after:g} s",
-                title="the sliding band: sampling vs boundary layer")
+    axes[1].set(
+        xlabel="control period dt (s)",
+        ylabel="chattering energy ∫u̇²dt (N²m²/s)",
+        title="sign vs sat from 1 kHz to 50 Hz",
+    )
+    axes[2].set(
+        xlabel="control period dt (s)",
+        ylabel=f"max |s| for t ≥ {after:g} s",
+        title="the sliding band: sampling vs boundary layer",
+    )
     for ax in axes[1:]:
         sec = ax.secondary_xaxis("top", functions=(_inverse, _inverse))
         sec.set_xlabel("control rate (Hz)")

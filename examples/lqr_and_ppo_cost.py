@@ -120,9 +120,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--episodes", type=int, default=20, help="seeded episodes per controller (default 20)")
-    parser.add_argument("--train-steps", type=int, default=None,
-                        help="train a tiny PPO for this many steps instead of loading the shipped policy "
-                             "(default: the shipped policy, else 20000)")
+    parser.add_argument(
+        "--train-steps",
+        type=int,
+        default=None,
+        help="train a tiny PPO for this many steps instead of loading the shipped policy "
+        "(default: the shipped policy, else 20000)",
+    )
     parser.add_argument("--policy", default=None, help="a policy file (.npz, oasmc_gym.agents.export) to load instead")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -153,8 +157,14 @@ def main(argv: Sequence[str] | None = None) -> None:
         if f.any():  # what the same episodes would cost without the fall penalty
             ax.plot(x[f], quad[name][f], "o", mfc="none", color=colors[name], ms=5)
         ax.hlines(cost[name].mean(), j - 0.3, j + 0.3, color="k", lw=2)
-        ax.annotate(f"mean {cost[name].mean():.3g}\n{int(f.sum())}/{len(seeds)} fell", (j, cost[name].max()),
-                    xytext=(0, 8), textcoords="offset points", ha="center", fontsize=8)
+        ax.annotate(
+            f"mean {cost[name].mean():.3g}\n{int(f.sum())}/{len(seeds)} fell",
+            (j, cost[name].max()),
+            xytext=(0, 8),
+            textcoords="offset points",
+            ha="center",
+            fontsize=8,
+        )
     ax.plot([], [], "ko", ms=5, label="episode cost (stayed up)")
     ax.plot([], [], "kX", ms=7, label="episode cost (fell: fall penalty included)")
     ax.plot([], [], "o", mfc="none", color="k", ms=5, label="same episode without the penalty")
@@ -177,8 +187,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="equal cost")
     log_ticks(ax.xaxis, lo, hi)
     log_ticks(ax.yaxis, lo, hi)
-    ax.set(xlim=(lo, hi), ylim=(lo, hi), xlabel="LQR episode cost", ylabel="PPO episode cost",
-           title=f"same states: PPO cheaper in {int((ppo_c < lqr_c).sum())}/{len(seeds)} episodes")
+    ax.set(
+        xlim=(lo, hi),
+        ylim=(lo, hi),
+        xlabel="LQR episode cost",
+        ylabel="PPO episode cost",
+        title=f"same states: PPO cheaper in {int((ppo_c < lqr_c).sum())}/{len(seeds)} episodes",
+    )
     ax.legend(fontsize=8, loc="lower right")
     ax.grid(alpha=0.3, which="both")
 
@@ -190,8 +205,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ax.set(xlabel="t (s)", ylabel="u (N)", title=f"input, first 5 s of episode seed {seeds[0]}")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.suptitle("Cart-pole at 100 Hz, d = 0.2 sin t: LQR vs PPO on the env's own cost (Q = I4, R = 1)\n"
-                 f"{ppo_label}")
+    fig.suptitle(f"Cart-pole at 100 Hz, d = 0.2 sin t: LQR vs PPO on the env's own cost (Q = I4, R = 1)\n{ppo_label}")
     fig.tight_layout()
     path = out / "lqr_and_ppo_cost.png"
     fig.savefig(path, dpi=110)

@@ -106,8 +106,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         ax.semilogy(tr.t[:-1], np.abs(tr.s) + 1e-12, color=col, lw=1.0, label=f"|s|, {name.split(' ')[0]}")
     oasmc_tr = traces["OASMC (sat, k1 and φ adapted)"]
     ax.semilogy(oasmc_tr.t[:-1], oasmc_tr.phi, color="tab:orange", ls=":", lw=1.5, label="φ (OASMC boundary layer)")
-    ax.set(xlabel="t (s)", ylabel="|s|", title=f"from the paper's x(0) = [-1, 1], d = 2 sin t, {1 / args.dt:g} Hz",
-           ylim=(1e-6, 10))
+    ax.set(
+        xlabel="t (s)",
+        ylabel="|s|",
+        title=f"from the paper's x(0) = [-1, 1], d = 2 sin t, {1 / args.dt:g} Hz",
+        ylim=(1e-6, 10),
+    )
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, which="both")
     fig.suptitle("Pendulum phase portrait: reaching phase, then sliding along s = θ̇ + λθ = 0 to the origin")

@@ -63,8 +63,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
     dt = 0.001
-    env = gym.make("OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=round(args.horizon / dt),
-                   disturbance=DISTURBANCE)
+    env = gym.make(
+        "OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=round(args.horizon / dt), disturbance=DISTURBANCE
+    )
     controllers = {"LQR": LQR, "OSMC (k1 = 2 fixed)": OSMC, "OASMC (k1, φ adapted)": OASMC}
     colors = dict(zip(controllers, ("tab:green", "tab:red", "tab:blue"), strict=True))
     trajs = {}
@@ -73,8 +74,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         # The same seed gives every controller the same noise realization.
         trajs[name] = oasmc_gym.rollout(env, ctrl, state=oasmc_gym.PAPER_PENDULUM_STATE, seed=args.seed)
 
-    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True,
-                             gridspec_kw={"height_ratios": [1, 1.6, 1.3, 1]})
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True, gridspec_kw={"height_ratios": [1, 1.6, 1.3, 1]})
     any_tr = next(iter(trajs.values()))
     axes[0].plot(any_tr.t[:-1], any_tr.d, color="0.3", lw=0.6)
     axes[0].axhspan(-2, 2, color="tab:orange", alpha=0.2, label="design bound |d| ≤ γ = 2 (k1(0) = 2)")

@@ -39,6 +39,7 @@ print("CARE residual:", np.abs(residual).max())
 #
 # The function below predicts the steady amplitude of every coordinate under d = a sin(ωt).
 
+
 # %%
 def predicted_amplitude(env, a=None, w=None):
     """a·|(jωI − (A − BK))⁻¹ e| per coordinate, from the env's linearization and its LQR gain."""
@@ -56,8 +57,12 @@ def predicted_amplitude(env, a=None, w=None):
 
 traj = oasmc_gym.rollout(pend, LQR.from_env(pend), state=oasmc_gym.PAPER_PENDULUM_STATE)
 late = traj.t[:-1] > 20.0
-print("pendulum predicted", np.round(predicted_amplitude(pend), 4),
-      "simulated", np.round(np.abs(traj.x[:-1][late]).max(axis=0), 4))
+print(
+    "pendulum predicted",
+    np.round(predicted_amplitude(pend), 4),
+    "simulated",
+    np.round(np.abs(traj.x[:-1][late]).max(axis=0), 4),
+)
 
 # %% tags=["figure"]
 amp = predicted_amplitude(pend)

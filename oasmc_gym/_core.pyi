@@ -1,10 +1,21 @@
 """Type stubs of the compiled core ``oasmc_gym._core`` (Rust, PyO3)."""
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, final
 
 import numpy as np
 from numpy.typing import NDArray
+from typing_extensions import Self
+
+__all__ = [
+    "EnvCore",
+    "ControllerCore",
+    "BatchCore",
+    "solve_riccati",
+    "DISTURBANCE_KINDS",
+    "__version__",
+    "STATE_VERSION",
+]
 
 __version__: str
 DISTURBANCE_KINDS: list[str]
@@ -12,12 +23,13 @@ STATE_VERSION: int
 
 _Spec = Mapping[str, Any]
 
+@final
 class EnvCore:
     """The simulation core of one environment. Errors raise ``ValueError`` (bad
     values) or ``TypeError`` (bad types); nothing panics."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         plant: str,  # "pendulum" or "cartpole" (ValueError otherwise)
         *,
         params: Mapping[str, float] | None = None,
@@ -40,7 +52,7 @@ class EnvCore:
         fall_penalty: float | None = None,
         horizon_steps: int = 0,
         seed: int = 0,
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def plant(self) -> Literal["pendulum", "cartpole"]: ...
     @property
@@ -108,11 +120,12 @@ def solve_riccati(
     discrete: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float, int]: ...
 
+@final
 class ControllerCore:
     """The paper's controllers for one plant, one adaptive state per env of a batch."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         env: EnvCore,
         kind: str,  # "lqr", "smc", "osmc", "oasmc" or "zero" (ValueError otherwise)
         *,
@@ -133,7 +146,7 @@ class ControllerCore:
         r: float | None = None,
         gain: Sequence[float] | None = None,
         discrete: bool = False,
-    ) -> None: ...
+    ) -> Self: ...
     @staticmethod
     def learned(
         env: EnvCore,
@@ -177,17 +190,20 @@ class ControllerCore:
     def to_bytes(self) -> bytes: ...
     @staticmethod
     def from_bytes(data: bytes) -> ControllerCore: ...
+    def __copy__(self) -> ControllerCore: ...
+    def __deepcopy__(self, memo: Any) -> ControllerCore: ...
 
+@final
 class BatchCore:
     """N environments of one plant with Gymnasium's vector semantics."""
 
-    def __init__(
-        self,
+    def __new__(
+        cls,
         envs: Sequence[EnvCore],
         autoreset_mode: Literal["NextStep", "SameStep", "Disabled"] = "NextStep",
         max_episode_steps: int | None = None,
         num_threads: int = 1,
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def num_envs(self) -> int: ...
     @property

@@ -37,20 +37,28 @@ def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> Non
     hostport = address.split("://", 1)[1] if "://" in address else address
     host, sep, port = hostport.rstrip("/").rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise RayConnectError(f"--ray {address!r}: not an address of the form HOST:PORT, ray://HOST:PORT, "
-                              "'auto' or 'local'")
+        raise RayConnectError(
+            f"--ray {address!r}: not an address of the form HOST:PORT, ray://HOST:PORT, 'auto' or 'local'"
+        )
     try:
         with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
             pass
     except TimeoutError:
-        raise RayConnectError(f"--ray {address}: no answer within {timeout:g} s (is the Ray head node up, "
-                              "and the port open?)") from None
+        raise RayConnectError(
+            f"--ray {address}: no answer within {timeout:g} s (is the Ray head node up, and the port open?)"
+        ) from None
     except OSError as exc:
         raise RayConnectError(f"--ray {address}: cannot connect: {exc.strerror or exc}") from None
 
 
-def ray_tasks(func: Callable[[J], Any], jobs: Sequence[J], address: str, *,
-              timeout: float = RAY_CONNECT_TIMEOUT, max_retries: int = 3) -> Iterator[tuple[J, Any, str | None]]:
+def ray_tasks(
+    func: Callable[[J], Any],
+    jobs: Sequence[J],
+    address: str,
+    *,
+    timeout: float = RAY_CONNECT_TIMEOUT,
+    max_retries: int = 3,
+) -> Iterator[tuple[J, Any, str | None]]:
     """Run ``func(job)`` as one Ray task (one CPU) per job; yield ``(job, result, error)`` as they finish."""
     check_ray_address(address, timeout)
     try:
@@ -59,8 +67,12 @@ def ray_tasks(func: Callable[[J], Any], jobs: Sequence[J], address: str, *,
         raise RuntimeError("--ray needs Ray: pip install 'oasmc-gym[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(address=None if address == "local" else address, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
+        ray.init(
+            address=None if address == "local" else address,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
     try:
         task = ray.remote(num_cpus=1, max_retries=max_retries)(func)
         pending = {task.remote(job): job for job in jobs}

@@ -52,40 +52,49 @@ def table_rows(env_id: str, controllers: Sequence[str] | None = None, dt: float 
     sc = next(s for s in load_suite("paper").scenarios if s.name == TABLE_SCENARIOS[env_id])
     if dt is not None and dt != sc.dt:
         sc = replace(sc, dt=dt, substeps=max(1, round(dt / 0.001)))
-    entries = list(sc.controllers) if controllers is None else [
-        c for c in sc.controllers if sc.controller_kind(c) in controllers]
+    entries = (
+        list(sc.controllers)
+        if controllers is None
+        else [c for c in sc.controllers if sc.controller_kind(c) in controllers]
+    )
     out = []
     for name in entries:
         row = run_cell(Cell(sc, name, sc.seeds[0])).row
         assert row is not None
         med = reach_stat([row])[0]
-        out.append([
-            name,
-            "fell" if row["falls"] else "ok",
-            fmt(row["ultimate_bound"]),
-            fmt(row["cost"]),
-            fmt(row["control_effort"]),
-            fmt(row["chattering_energy"]),
-            fmt(row["peak_input"]),
-            fmt(med) if math.isfinite(med) else f"> {sc.horizon:g}",
-            f"{row['compute_time_per_step'] * row['steps'] * 1e3:.1f}",
-        ])
+        out.append(
+            [
+                name,
+                "fell" if row["falls"] else "ok",
+                fmt(row["ultimate_bound"]),
+                fmt(row["cost"]),
+                fmt(row["control_effort"]),
+                fmt(row["chattering_energy"]),
+                fmt(row["peak_input"]),
+                fmt(med) if math.isfinite(med) else f"> {sc.horizon:g}",
+                f"{row['compute_time_per_step'] * row['steps'] * 1e3:.1f}",
+            ]
+        )
     return out
 
 
-def demo(env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | None = None,
-         out: object = sys.stdout) -> None:
+def demo(
+    env_ids: Sequence[str], controllers: Sequence[str] | None, dt: float | None = None, out: TextIO = sys.stdout
+) -> None:
     """Print a table per scenario: each controller's closed loop, run in Rust, measured as by ``oasmc-bench``."""
     for env_id in env_ids:
         _, horizon, text = SCENARIOS[env_id]
         step = 1e-3 if dt is None else dt
         where = TABLE_SCENARIOS[env_id] + ("" if dt is None else f" with dt = {dt:g} s")
-        print(f"\n{env_id}: {text}; {horizon:g} s at {1 / step:g} Hz, RK4, no actuator limit "
-              f"(the `paper` suite's {where})", file=out)
+        print(
+            f"\n{env_id}: {text}; {horizon:g} s at {1 / step:g} Hz, RK4, no actuator limit "
+            f"(the `paper` suite's {where})",
+            file=out,
+        )
         rows = [TABLE_HEADER, *table_rows(env_id, controllers, dt)]
         widths = [max(len(r[i]) for r in rows) for i in range(len(TABLE_HEADER))]
         for k, r in enumerate(rows):
-            print("  ".join(c.rjust(w) for c, w in zip(r, widths)), file=out)
+            print("  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)), file=out)
             if k == 0:
                 print("  ".join("-" * w for w in widths), file=out)
     print(
@@ -150,7 +159,9 @@ def show(frames: Sequence[NDArray[np.uint8]], fps: int = 30, title: str = "oasmc
     try:
         import pygame
     except ImportError as exc:
-        raise SystemExit("the demo window needs pygame: pip install 'oasmc-gym[render]' (or pass --out FILE.gif)") from exc
+        raise SystemExit(
+            "the demo window needs pygame: pip install 'oasmc-gym[render]' (or pass --out FILE.gif)"
+        ) from exc
     pygame.display.init()
     try:
         h, w = frames[0].shape[:2]
@@ -187,16 +198,19 @@ def write_animation(frames: Sequence[NDArray[np.uint8]], out: str | Path, fps: i
     return path
 
 
-def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: int = 30,
-            stream: TextIO | None = None) -> Path | None:
+def animate(
+    env_id: str, controller: str, out: str | None, seconds: float, fps: int = 30, stream: TextIO | None = None
+) -> Path | None:
     """Run one controller on the paper's scenario and show it in a pygame window, or write ``out``
     (.gif or .mp4). Without ``out`` and without a display (see :func:`display_available`) it says
     so in one line on ``stream`` (default stderr) and writes :func:`default_demo_path` instead."""
     if out is None and not display_available():
         out = str(default_demo_path(env_id, controller))
-        print(f"oasmc-gym demo: no display (DISPLAY and WAYLAND_DISPLAY unset, or SDL_VIDEODRIVER shows nothing): "
-              f"writing the animation to {out} instead of a window (choose the file with --out)",
-              file=sys.stderr if stream is None else stream)
+        print(
+            f"oasmc-gym demo: no display (DISPLAY and WAYLAND_DISPLAY unset, or SDL_VIDEODRIVER shows nothing): "
+            f"writing the animation to {out} instead of a window (choose the file with --out)",
+            file=sys.stderr if stream is None else stream,
+        )
     if out is not None and Path(out).suffix not in (".gif", ".mp4"):
         raise SystemExit(f"--out must end in .gif or .mp4, got {out!r}")
     frames = demo_frames(env_id, controller, seconds, fps)
@@ -207,16 +221,20 @@ def animate(env_id: str, controller: str, out: str | None, seconds: float, fps: 
             if type(exc).__name__ != "error":
                 raise
             path = default_demo_path(env_id, controller)
-            raise SystemExit(f"oasmc-gym demo: cannot open a window ({exc}); write the animation instead: "
-                             f"oasmc-gym demo --env {env_id} --controller {controller} --out {path}") from exc
+            raise SystemExit(
+                f"oasmc-gym demo: cannot open a window ({exc}); write the animation instead: "
+                f"oasmc-gym demo --env {env_id} --controller {controller} --out {path}"
+            ) from exc
         return None
     return write_animation(frames, out, fps)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="oasmc-gym", description=__doc__.split("\n\n")[0],
-        epilog="Without a command: the table of every controller on the paper's scenarios (see `table`).")
+        prog="oasmc-gym",
+        description=__doc__.split("\n\n")[0],
+        epilog="Without a command: the table of every controller on the paper's scenarios (see `table`).",
+    )
     parser.add_argument("--version", action="version", version=f"%(prog)s {oasmc_gym.__version__}")
     sub = parser.add_subparsers(dest="command")
     t = sub.add_parser("table", help="every controller on the paper's scenarios, one table per plant (the default)")
@@ -226,8 +244,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     d = sub.add_parser("demo", help="animate one controller on the paper's scenario (window, or --out .gif/.mp4)")
     d.add_argument("--env", choices=list(SCENARIOS), default="OasmcCartPole-v0")
     d.add_argument("--controller", choices=list(CONTROLLERS), default="oasmc")
-    d.add_argument("--out", default=None, help="write an animation (.gif or .mp4) instead of opening a window "
-                   f"(without a display: {DEFAULT_DEMO_DIR}/demo-ENV-CONTROLLER.gif)")
+    d.add_argument(
+        "--out",
+        default=None,
+        help="write an animation (.gif or .mp4) instead of opening a window "
+        f"(without a display: {DEFAULT_DEMO_DIR}/demo-ENV-CONTROLLER.gif)",
+    )
     d.add_argument("--seconds", type=float, default=0.0, help="length (default: the scenario's horizon)")
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in ("table", "demo", "-h", "--help", "--version"):

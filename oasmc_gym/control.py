@@ -87,9 +87,7 @@ class RiccatiSolution(NamedTuple):
     iterations: int
 
 
-def solve_care(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False
-) -> Any:
+def solve_care(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False) -> Any:
     """Stabilizing solution P of A'P + PA − PBR⁻¹B'P + Q = 0 (eq. 21).
 
     Matrix sign function of the Hamiltonian refined by Newton–Kleinman, in Rust.
@@ -101,9 +99,7 @@ def solve_care(
     return sol if full else sol.P
 
 
-def solve_dare(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False
-) -> Any:
+def solve_dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, full: bool = False) -> Any:
     """Stabilizing solution P of P = A'PA − A'PB(R + B'PB)⁻¹B'PA + Q (the sampled loop).
 
     Structure-preserving doubling refined by Hewer's Newton steps; ``full`` as for :func:`solve_care`.
@@ -385,8 +381,16 @@ class SMC(Controller):
         equivalent: str | None = None,
         known_disturbance: bool = False,
     ) -> None:
-        Controller.__init__(self, env, lam=lam, k1=k1, phi=phi, switching=switching, equivalent=equivalent,
-                         known_disturbance=known_disturbance)
+        Controller.__init__(
+            self,
+            env,
+            lam=lam,
+            k1=k1,
+            phi=phi,
+            switching=switching,
+            equivalent=equivalent,
+            known_disturbance=known_disturbance,
+        )
 
 
 class OSMC(SMC):
@@ -418,8 +422,20 @@ class OSMC(SMC):
         gain: _Numbers = None,
         discrete: bool = False,
     ) -> None:
-        Controller.__init__(self, env, lam=lam, k1=k1, phi=phi, switching=switching, equivalent=equivalent,
-                         known_disturbance=known_disturbance, Q=Q, R=R, gain=gain, discrete=discrete)
+        Controller.__init__(
+            self,
+            env,
+            lam=lam,
+            k1=k1,
+            phi=phi,
+            switching=switching,
+            equivalent=equivalent,
+            known_disturbance=known_disturbance,
+            Q=Q,
+            R=R,
+            gain=gain,
+            discrete=discrete,
+        )
 
 
 class OASMC(OSMC):
@@ -473,10 +489,28 @@ class OASMC(OSMC):
         gain: _Numbers = None,
         discrete: bool = False,
     ) -> None:
-        Controller.__init__(self, env, mode=mode, psi1=psi1, psi2=psi2, k1=k1, phi=phi, k1_min=k1_min, k1_max=k1_max,
-                         k1_bounds=k1_bounds, phi_min=phi_min, phi_max=phi_max, lam=lam, switching=switching,
-                         equivalent=equivalent, known_disturbance=known_disturbance, Q=Q, R=R, gain=gain,
-                         discrete=discrete)
+        Controller.__init__(
+            self,
+            env,
+            mode=mode,
+            psi1=psi1,
+            psi2=psi2,
+            k1=k1,
+            phi=phi,
+            k1_min=k1_min,
+            k1_max=k1_max,
+            k1_bounds=k1_bounds,
+            phi_min=phi_min,
+            phi_max=phi_max,
+            lam=lam,
+            switching=switching,
+            equivalent=equivalent,
+            known_disturbance=known_disturbance,
+            Q=Q,
+            R=R,
+            gain=gain,
+            discrete=discrete,
+        )
 
 
 class ZeroInput(Controller):
@@ -538,9 +572,7 @@ class LearnedPolicy(Controller):
         plant = self._env.plant
         env_id = _PLANT_ENV_IDS.get(plant, plant)
         if pf.metadata["env_id"] != env_id:
-            raise ValueError(
-                f"policy file {path}: trained for {pf.metadata['env_id']!r}, but the env is {env_id!r}"
-            )
+            raise ValueError(f"policy file {path}: trained for {pf.metadata['env_id']!r}, but the env is {env_id!r}")
         kwargs: dict[str, Any] = {}
         if pf.obs_mean is not None:
             kwargs = {

@@ -30,9 +30,7 @@ try:
     from stable_baselines3.common.vec_env import VecEnv, VecMonitor
     from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "oasmc_gym.sb3 needs stable-baselines3: pip install 'oasmc-gym[rl]'"
-    ) from exc
+    raise ImportError("oasmc_gym.sb3 needs stable-baselines3: pip install 'oasmc-gym[rl]'") from exc
 
 from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, OasmcVectorEnv, check_num_envs
 
@@ -147,7 +145,9 @@ class OasmcSB3VecEnv(VecEnv):
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         raise NotImplementedError("the sub-envs live in Rust; build a new vec env with other keyword arguments")
 
-    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
         raise NotImplementedError(f"env_method({method_name!r}) is not available: the sub-envs live in Rust")
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:

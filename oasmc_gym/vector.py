@@ -140,7 +140,9 @@ class OasmcVectorEnv(VectorEnv):
         ):
             raise ValueError(f"per_env_kwargs must be a list of {num_envs} dicts (one per sub-env)")
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'")
+            raise ValueError(
+                f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'"
+            )
         envs = []
         for i in range(num_envs):
             extra = dict(per_env_kwargs[i]) if per_env_kwargs is not None else {}
@@ -148,9 +150,7 @@ class OasmcVectorEnv(VectorEnv):
         first = envs[0]
         for i, e in enumerate(envs[1:], start=1):
             if e.observation_space != first.observation_space:
-                raise ValueError(
-                    f"per_env_kwargs[{i}] changes the observation bounds; every sub-env must share them"
-                )
+                raise ValueError(f"per_env_kwargs[{i}] changes the observation bounds; every sub-env must share them")
         self._batch = _core.BatchCore(
             [e._core for e in envs],
             autoreset_mode=mode.value,
@@ -208,9 +208,7 @@ class OasmcVectorEnv(VectorEnv):
             if "reset_mask" in options:
                 mask = options["reset_mask"]
                 if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
-                    raise ValueError(
-                        f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)"
-                    )
+                    raise ValueError(f"options['reset_mask'] must be a bool numpy array of shape ({self.num_envs},)")
                 if not mask.any():
                     raise ValueError("options['reset_mask'] must contain at least one True value")
             if options.get("state") is not None:

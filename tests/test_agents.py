@@ -33,10 +33,18 @@ def _write_net(path: Path, env_id: str, *, dims=(16, 16), activation="tanh", out
     rng = np.random.default_rng(seed)
     obs_dim = 2 if env_id == PENDULUM else 4
     sizes = [obs_dim, *dims, 1]
-    layers = [(rng.normal(0, 0.7, (o, i)).astype(np.float32), rng.normal(0, 0.3, o).astype(np.float32))
-              for i, o in itertools.pairwise(sizes)]
-    meta = {"algorithm": "ppo", "env_id": env_id, "activation": activation, "output": output,
-            "normalize_obs": normalize, "training": {"seed": seed}}
+    layers = [
+        (rng.normal(0, 0.7, (o, i)).astype(np.float32), rng.normal(0, 0.3, o).astype(np.float32))
+        for i, o in itertools.pairwise(sizes)
+    ]
+    meta = {
+        "algorithm": "ppo",
+        "env_id": env_id,
+        "activation": activation,
+        "output": output,
+        "normalize_obs": normalize,
+        "training": {"seed": seed},
+    }
     kw = {}
     if normalize:
         meta.update(clip_obs=5.0, epsilon=1e-8)
@@ -47,6 +55,7 @@ def _write_net(path: Path, env_id: str, *, dims=(16, 16), activation="tanh", out
 # --------------------------------------------------------------------------
 # Torch-free import
 # --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_evaluation_path_imports_no_torch():
     """Loading and running a shipped agent, and the benchmark runner, never import torch."""
     code = (
@@ -102,6 +111,7 @@ def _sb3_model(algo: str, env_id: str, seed: int):
     return model, venv
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ENV_IDS)
 @pytest.mark.parametrize("algo", ALGORITHMS)
 def test_actions_equal_sb3_predict(tmp_path, env_id, algo):
@@ -250,16 +260,19 @@ def test_bad_policy_files_are_value_errors_naming_the_file(tmp_path):
         pickled: "not a readable .npz",
         _rewrite(good, tmp_path / "nometa.npz", drop=["metadata"]): "no 'metadata'",
         _rewrite(good, tmp_path / "nobias.npz", drop=["layer1.bias"]): "missing layer1.bias",
-        _rewrite(good, tmp_path / "extra.npz", add={"layer9.weight": np.zeros((1, 1), np.float32)}):
-            "unexpected layer9.weight",
+        _rewrite(
+            good, tmp_path / "extra.npz", add={"layer9.weight": np.zeros((1, 1), np.float32)}
+        ): "unexpected layer9.weight",
         _rewrite(good, tmp_path / "foreign.npz", meta_update={"format": "other"}): "format 'other'",
         _rewrite(good, tmp_path / "v2.npz", meta_update={"version": 2}): "version 2",
         _rewrite(good, tmp_path / "badjson.npz", replace={"metadata": np.array("{not json")}): "not valid JSON",
         _rewrite(good, tmp_path / "act.npz", meta_update={"activation": "gelu"}): "activation 'gelu'",
-        _rewrite(good, tmp_path / "nan.npz", replace={"layer0.weight": np.full((16, 4), np.nan, np.float32)}):
-            "non-finite",
-        _rewrite(good, tmp_path / "chain.npz", replace={"layer1.weight": np.zeros((16, 15), np.float32)}):
-            "layer1.weight takes 15 inputs",
+        _rewrite(
+            good, tmp_path / "nan.npz", replace={"layer0.weight": np.full((16, 4), np.nan, np.float32)}
+        ): "non-finite",
+        _rewrite(
+            good, tmp_path / "chain.npz", replace={"layer1.weight": np.zeros((16, 15), np.float32)}
+        ): "layer1.weight takes 15 inputs",
         _rewrite(good, tmp_path / "var.npz", replace={"obs_var": -np.ones(4)}): "obs_var",
         _rewrite(good, tmp_path / "dims.npz", meta_update={"obs_dim": 3}): "obs_dim",
     }

@@ -46,8 +46,11 @@ def tiny(algo: str, env_id: str, **extra: object) -> dict[str, object]:
 
 # -- hyperparameter files ---------------------------------------------------------
 def _defaults(cls: type) -> dict[str, object]:
-    return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items()
-            if p.default is not inspect.Parameter.empty}
+    return {
+        k: p.default
+        for k, p in inspect.signature(cls.__init__).parameters.items()
+        if p.default is not inspect.Parameter.empty
+    }
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -107,8 +110,9 @@ def test_cartpole_fall_penalty_exceeds_what_lqr_pays_for_staying_up():
         hp = tr.load_hyperparams(algo, "OasmcCartPole-v0")
         box = hp["eval"]["boxes"]["wide"]
         lqr = LQR.from_env(gym.make("OasmcCartPole-v0"))
-        res = ev.evaluate(lqr, "OasmcCartPole-v0", range(40_000, 40_064),
-                          {"init_low": box["low"], "init_high": box["high"]})
+        res = ev.evaluate(
+            lqr, "OasmcCartPole-v0", range(40_000, 40_064), {"init_low": box["low"], "init_high": box["high"]}
+        )
         assert not any(r.terminated for r in res)
         assert max(r.cost for r in res) < hp["env"]["fall_penalty"]
 
@@ -117,8 +121,11 @@ def test_robust_variant_randomizes_masses_and_disturbances():
     hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0", "robust")
     venv = tr.make_training_env(hp, "OasmcCartPole-v0", seed=3)
     try:
-        specs = [venv.venv.venv.vec.per_env_kwargs[i]["disturbance"] for i in range(hp["n_envs"])] \
-            if hasattr(venv.venv.venv.vec, "per_env_kwargs") else None
+        specs = (
+            [venv.venv.venv.vec.per_env_kwargs[i]["disturbance"] for i in range(hp["n_envs"])]
+            if hasattr(venv.venv.venv.vec, "per_env_kwargs")
+            else None
+        )
     finally:
         venv.close()
     per = tr._per_env_kwargs(hp, hp["n_envs"], np.random.default_rng(tr.TRAIN_SEED_BASE + 3000))
@@ -167,6 +174,7 @@ def test_time_limit_truncated_is_set_exactly_on_time_limit_truncations(env_id):
         assert seen["term"] > 0  # random forces from wide starts drop the pole
 
 
+@pytest.mark.slow
 def test_replay_buffer_bootstraps_through_timeouts_only():
     """SAC's replay buffer marks exactly the time-limit transitions as timeouts (no falls on the
     pendulum: every episode end is a timeout)."""
@@ -187,10 +195,20 @@ def test_replay_buffer_bootstraps_through_timeouts_only():
 
 
 # -- training ----------------------------------------------------------------------
-RUN_FILES = {"model.zip", "vecnormalize.pkl", "best_model.zip", "best_vecnormalize.pkl", "learning_curve.csv",
-             "learning_curve.json", "train_info.json", "train.log", "policy.npz"}
+RUN_FILES = {
+    "model.zip",
+    "vecnormalize.pkl",
+    "best_model.zip",
+    "best_vecnormalize.pkl",
+    "learning_curve.csv",
+    "learning_curve.json",
+    "train_info.json",
+    "train.log",
+    "policy.npz",
+}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ALGOS)
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_each_algorithm_trains_briefly_and_exports(algo, env_id, tmp_path):
@@ -215,6 +233,7 @@ def test_each_algorithm_trains_briefly_and_exports(algo, env_id, tmp_path):
     np.testing.assert_allclose(learned.predict(obs)[0], sb3.predict(obs)[0], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_the_recorded_command_reproduces_the_run(tmp_path):
     """train_info.json's command (oasmc-bench train with the recorded seed, budget and overrides)
     gives the same learning curve and the same final policy; another seed does not."""
@@ -237,20 +256,26 @@ def test_the_recorded_command_reproduces_the_run(tmp_path):
     assert [r["mean_cost"] for r in c.learning_curve] != [r["mean_cost"] for r in a.learning_curve]
     pa = tr.load_sb3_policy("td3", "OasmcCartPole-v0", tmp_path / "a" / "model.zip")
     pb = tr.load_sb3_policy("td3", "OasmcCartPole-v0", b_dir / "model.zip")
-    assert ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4]) == ev.evaluate(pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4])
+    assert ev.evaluate(pa, "OasmcCartPole-v0", ev.TEST_SEEDS[:4]) == ev.evaluate(
+        pb, "OasmcCartPole-v0", ev.TEST_SEEDS[:4]
+    )
 
 
+@pytest.mark.slow
 def test_a_run_stopped_by_its_wall_time_guard_is_reproduced_up_to_its_checkpoint(tmp_path):
-    over = tiny("td3", "OasmcPendulum-v0", **{"eval.every": 100, "max_wall_time_s": 1e-9,
-                                              "algo.lr_schedule": "constant"})
+    over = tiny(
+        "td3", "OasmcPendulum-v0", **{"eval.every": 100, "max_wall_time_s": 1e-9, "algo.lr_schedule": "constant"}
+    )
     a = tr.train("td3", "OasmcPendulum-v0", 2, 100_000, tmp_path / "a", overrides=over)
     info = json.loads((tmp_path / "a" / "train_info.json").read_text())
     assert a.stopped_by_wall_time and info["stopped_by_wall_time"] and a.total_timesteps < 100_000
     import shlex
 
     # With a scheduled learning rate the cut run depends on the budget the guard cut: no command.
-    scheduled = {**info, "hyperparams": {**info["hyperparams"], "algo": {**info["hyperparams"]["algo"],
-                                                                          "lr_schedule": "linear"}}}
+    scheduled = {
+        **info,
+        "hyperparams": {**info["hyperparams"], "algo": {**info["hyperparams"]["algo"], "lr_schedule": "linear"}},
+    }
     assert tr.reproduce_command(scheduled) is None
     command = tr.reproduce_command(info)
     assert command is not None
@@ -264,6 +289,7 @@ def test_a_run_stopped_by_its_wall_time_guard_is_reproduced_up_to_its_checkpoint
     np.testing.assert_array_equal(pa.predict(obs)[0], pb.predict(obs)[0])
 
 
+@pytest.mark.slow
 def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
     real = tr.train
 
@@ -276,16 +302,32 @@ def test_a_failed_seed_does_not_lose_the_others(tmp_path, monkeypatch):
     over = tiny("ppo", "OasmcPendulum-v0")
     outcomes = tr.train_seeds("ppo", "OasmcPendulum-v0", [0, 1, 2], tmp_path, total_timesteps=128, overrides=over)
     assert [o.seed for o in outcomes] == [0, 1, 2]
-    assert outcomes[1].error == "RuntimeError: boom in seed 1" and "boom" in (tmp_path / "seed1" / "error.txt").read_text()
+    assert (
+        outcomes[1].error == "RuntimeError: boom in seed 1" and "boom" in (tmp_path / "seed1" / "error.txt").read_text()
+    )
     assert outcomes[0].summary and outcomes[2].summary
     assert (tmp_path / "seed0" / "best_model.zip").is_file() and (tmp_path / "seed2" / "best_model.zip").is_file()
     # The CLI reports it and exits non-zero.
     sets = [x for k, v in over.items() for x in ("--set", f"{k}={tr.toml_value(v)}")]
-    rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--seeds", "0-2", "--timesteps", "128", "--out",
-                   str(tmp_path / "cli"), "--no-progress", *sets])
+    rc = cli.main(
+        [
+            "train",
+            "ppo",
+            "OasmcPendulum-v0",
+            "--seeds",
+            "0-2",
+            "--timesteps",
+            "128",
+            "--out",
+            str(tmp_path / "cli"),
+            "--no-progress",
+            *sets,
+        ]
+    )
     assert rc == 1
 
 
+@pytest.mark.slow
 def test_ray_local_writes_the_same_files_as_a_local_run(tmp_path):
     pytest.importorskip("ray")  # the [ray] extra (installed by the test extra)
     over = tiny("ppo", "OasmcPendulum-v0")
@@ -326,8 +368,9 @@ def test_cli_bad_input_is_a_clear_error(args, message, capsys):
 
 def test_cli_unreachable_ray_address_fails_within_its_timeout(tmp_path, capsys):
     t0 = time.time()
-    rc = cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "127.0.0.1:9", "--ray-timeout", "3",
-                   "--out", str(tmp_path)])
+    rc = cli.main(
+        ["train", "ppo", "OasmcPendulum-v0", "--ray", "127.0.0.1:9", "--ray-timeout", "3", "--out", str(tmp_path)]
+    )
     assert rc == 2 and time.time() - t0 < 30
     assert "--ray 127.0.0.1:9: cannot connect" in capsys.readouterr().err
     assert cli.main(["train", "ppo", "OasmcPendulum-v0", "--ray", "nonsense", "--out", str(tmp_path)]) == 2
@@ -338,24 +381,35 @@ def test_cli_help_names_the_output_folder_and_files(capsys):
     with pytest.raises(SystemExit):
         cli.main(["train", "--help"])
     out = capsys.readouterr().out
-    for word in ("runs/train", "<algo>-<env>-<variant>/seed<k>/", "best_model.zip", "learning_curve.csv",
-                 "train_info.json", "policy.npz", "--ray", "--seeds"):
+    for word in (
+        "runs/train",
+        "<algo>-<env>-<variant>/seed<k>/",
+        "best_model.zip",
+        "learning_curve.csv",
+        "train_info.json",
+        "policy.npz",
+        "--ray",
+        "--seeds",
+    ):
         assert word in out
 
 
 # -- shipping ----------------------------------------------------------------------
+@pytest.mark.slow
 def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     over = tiny("ppo", "OasmcPendulum-v0")
     root = tmp_path / "runs"
-    tr.train_seeds("ppo", "OasmcPendulum-v0", [0, 1], root / "ppo-OasmcPendulum-v0-default",
-                   total_timesteps=128, overrides=over)
+    tr.train_seeds(
+        "ppo", "OasmcPendulum-v0", [0, 1], root / "ppo-OasmcPendulum-v0-default", total_timesteps=128, overrides=over
+    )
     (root / "ppo-OasmcPendulum-v0-default" / "seed7").mkdir()  # an unfinished seed is reported
     from oasmc_gym.agents import ship
 
     dest = tmp_path / "shipped"
     summary = ship.ship(root, dest)
-    infos = [json.loads((root / "ppo-OasmcPendulum-v0-default" / f"seed{s}" / "train_info.json").read_text())
-             for s in (0, 1)]
+    infos = [
+        json.loads((root / "ppo-OasmcPendulum-v0-default" / f"seed{s}" / "train_info.json").read_text()) for s in (0, 1)
+    ]
     best = min(infos, key=lambda i: i["best_validation_cost"])["seed"]
     record = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
     assert record["selected_seed"] == best and record["algorithm"] == "ppo"
@@ -397,8 +451,10 @@ def test_learning_curve_figure_draws_every_shipped_curve(tmp_path):
 
 # -- evaluation without torch -----------------------------------------------------
 def test_evaluate_imports_no_torch():
-    code = ("import sys, oasmc_gym.agents.evaluate as e; "
-            "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules, sorted(sys.modules)")
+    code = (
+        "import sys, oasmc_gym.agents.evaluate as e; "
+        "assert 'torch' not in sys.modules and 'stable_baselines3' not in sys.modules, sorted(sys.modules)"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

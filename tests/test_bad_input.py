@@ -89,7 +89,12 @@ SPECIFIC_CASES = [
     (PENDULUM, {"m": True}, TypeError, ["m"]),
     (PENDULUM, {"max_torque": 0}, ValueError, ["max_torque"]),
     (PENDULUM, {"max_torque": math.nan}, ValueError, ["max_torque"]),
-    (PENDULUM, {"reference": {"kind": "constant", "value": 0.5, "coordinate": 1}}, ValueError, ["reference", "coordinate"]),
+    (
+        PENDULUM,
+        {"reference": {"kind": "constant", "value": 0.5, "coordinate": 1}},
+        ValueError,
+        ["reference", "coordinate"],
+    ),
     (PENDULUM, {"init_low": (1.0, 1.0), "init_high": (0.0, 0.0)}, ValueError, ["init_low"]),
     (CARTPOLE, {"M": 0}, ValueError, ["M"]),
     (CARTPOLE, {"m": 0}, ValueError, ["m"]),
@@ -100,7 +105,12 @@ SPECIFIC_CASES = [
     (CARTPOLE, {"max_force": 0}, ValueError, ["max_force"]),
     (CARTPOLE, {"x_threshold": -1.0}, ValueError, ["x_threshold"]),
     (CARTPOLE, {"theta_threshold": math.nan}, ValueError, ["theta_threshold"]),
-    (CARTPOLE, {"reference": {"kind": "constant", "value": 0.5, "coordinate": 1}}, ValueError, ["reference", "coordinate"]),
+    (
+        CARTPOLE,
+        {"reference": {"kind": "constant", "value": 0.5, "coordinate": 1}},
+        ValueError,
+        ["reference", "coordinate"],
+    ),
     (CARTPOLE, {"reference": {"kind": "ramp"}}, ValueError, ["reference", "ramp"]),
 ]
 

@@ -94,53 +94,100 @@ def test_builtin_suites_load():
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\ndt=-1\n", ["dt", "> 0"]),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\ndt='fast'\n", ["dt", "number"]),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nseeds=[-1]\n", ["seeds"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nstate=[1,2,3]\n", ["state", "2 numbers"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n[scenario.params.smc]\nlam=-1.0\n",
-         ["params.smc", "lam"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\nm=0.0\n",
-         ["env_kwargs", "m = 0"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\ndt=0.1\n",
-         ["env_kwargs.dt"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsweep={key='mass', values=[1]}\n",
-         ["sweep.key", "mass"]),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nstate=[1,2,3]\n",
+            ["state", "2 numbers"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n[scenario.params.smc]\nlam=-1.0\n",
+            ["params.smc", "lam"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\nm=0.0\n",
+            ["env_kwargs", "m = 0"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[scenario.env_kwargs]\ndt=0.1\n",
+            ["env_kwargs.dt"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsweep={key='mass', values=[1]}\n",
+            ["sweep.key", "mass"],
+        ),
         ("[suite]\nnme='x'\n[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["suite.nme"]),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr', 'lqr']\n", ["twice"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[[scenario]]\nname='a'\n"
-         "env='OasmcPendulum-v0'\ncontrollers=['lqr']\n", ["unique"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_rel=-0.1}\n",
-         ["bands.s_rel", ">= 0"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_relative=0.1}\n",
-         ["bands.s_relative", "s_rel, s_abs, x_rel, x_abs"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={x_rel=2.0}\n",
-         ["bands", "< 1"]),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\n[[scenario]]\nname='a'\n"
+            "env='OasmcPendulum-v0'\ncontrollers=['lqr']\n",
+            ["unique"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_rel=-0.1}\n",
+            ["bands.s_rel", ">= 0"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={s_relative=0.1}\n",
+            ["bands.s_relative", "s_rel, s_abs, x_rel, x_abs"],
+        ),
+        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands={x_rel=2.0}\n", ["bands", "< 1"]),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nbands=0.02\n", ["bands", "table"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol='tight'\n",
-         ["success_tol", "number"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol=-1\n",
-         ["success_tol", ">= 0"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={pid='lqr'}\n",
-         ["claims.pid", "lqr, smc, paper, corrected"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={smc='smc'}\n",
-         ["claims.smc", "names no controller"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n"
-         "sweep={key='params.oasmc.psi1', values=[1.0]}\n", ["sweep.key", "names no controller entry"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
-         "sweep={key='params.oasmc.psi1', values=[-1.0]}\n", ["params.oasmc", "psi1"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
-         "sweep={grid={'params.oasmc.psi1'=[]}}\n", ["sweep.grid.params.oasmc.psi1", "non-empty list"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
-         "sweep={settings=[{}]}\n", ["sweep.settings", "non-empty tables"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
-         "sweep={settings=[{'params.oasmc.psi1'=1.0}, {'params.oasmc.psi1'=1.0}]}\n", ["sweep", "repeats"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
-         "sweep={key='dt', values=[0.01], grid={}}\n", ["sweep", "grid = "]),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol='tight'\n",
+            ["success_tol", "number"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nsuccess_tol=-1\n",
+            ["success_tol", ">= 0"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={pid='lqr'}\n",
+            ["claims.pid", "lqr, smc, paper, corrected"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['lqr']\nclaims={smc='smc'}\n",
+            ["claims.smc", "names no controller"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['smc']\n"
+            "sweep={key='params.oasmc.psi1', values=[1.0]}\n",
+            ["sweep.key", "names no controller entry"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+            "sweep={key='params.oasmc.psi1', values=[-1.0]}\n",
+            ["params.oasmc", "psi1"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+            "sweep={grid={'params.oasmc.psi1'=[]}}\n",
+            ["sweep.grid.params.oasmc.psi1", "non-empty list"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\nsweep={settings=[{}]}\n",
+            ["sweep.settings", "non-empty tables"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+            "sweep={settings=[{'params.oasmc.psi1'=1.0}, {'params.oasmc.psi1'=1.0}]}\n",
+            ["sweep", "repeats"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['oasmc']\n"
+            "sweep={key='dt', values=[0.01], grid={}}\n",
+            ["sweep", "grid = "],
+        ),
         ("[[scenario]\nname='a'\n", ["not valid TOML"]),
         ("[suite]\nname='x'\n", ["[[scenario]]"]),
         # Learned agents: a missing policy file, an algorithm with no shipped agent, a foreign parameter.
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['ppo']\n[scenario.params.ppo]\n"
-         "path='/nonexistent/agent.npz'\n", ["params.ppo.path", "/nonexistent/agent.npz", "does not exist"]),
-        ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['sac']\n[scenario.params.sac]\nk1=1\n",
-         ["params.sac.k1", "sac takes only 'path'"]),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['ppo']\n[scenario.params.ppo]\n"
+            "path='/nonexistent/agent.npz'\n",
+            ["params.ppo.path", "/nonexistent/agent.npz", "does not exist"],
+        ),
+        (
+            "[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['sac']\n[scenario.params.sac]\nk1=1\n",
+            ["params.sac.k1", "sac takes only 'path'"],
+        ),
         ("[[scenario]]\nname='a'\nenv='OasmcPendulum-v0'\ncontrollers=['dqn']\n", ["unknown controller 'dqn'", "td3"]),
     ],
 )
@@ -164,7 +211,9 @@ def test_a_missing_shipped_agent_fails_at_load_naming_algorithm_and_env(tmp_path
     empty.mkdir()
     monkeypatch.setattr(oasmc_gym.agents, "_shipped_dir", lambda: empty)
     path = write(tmp_path, "[[scenario]]\nname='a'\nenv='OasmcCartPole-v0'\ncontrollers=['lqr', 'td3:wide']\n")
-    with pytest.raises(ScenarioError, match=r"scenario 'a'\.controllers: td3:wide.*no shipped td3 agent for OasmcCartPole-v0"):
+    with pytest.raises(
+        ScenarioError, match=r"scenario 'a'\.controllers: td3:wide.*no shipped td3 agent for OasmcCartPole-v0"
+    ):
         load_suite(path)
 
 
@@ -174,6 +223,7 @@ def test_unknown_suite_name_lists_the_builtin_ones():
         load_suite("no-such-suite")
 
 
+@pytest.mark.slow
 def test_end_to_end_run_writes_consistent_outputs(tmp_path):
     """A tiny suite runs through the CLI and writes report, CSV, JSON, JSONL and figures that agree with each other."""
     suite = write(tmp_path, TINY)
@@ -226,6 +276,7 @@ sweep = { key = "env_kwargs.obs_noise_std", values = [0.0, 0.01] }
 """
 
 
+@pytest.mark.slow
 def test_measurement_noise_sweep_end_to_end(tmp_path):
     """The noise sweep: each seed keeps its initial state and disturbance at every noise level (common random
     numbers: the zero input, blind to the noise, is identical), noise makes the feedback controllers chatter, and
@@ -238,7 +289,9 @@ def test_measurement_noise_sweep_end_to_end(tmp_path):
     by = {(r["controller"], r["seed"], float(r["sweep_value"])): r for r in rows}
     for seed in (0, 1):
         clean, noisy = by[("zero", seed, 0.0)], by[("zero", seed, 0.01)]
-        assert {k: clean[k] for k in ("cost", "initial_error", "steps")} == {k: noisy[k] for k in ("cost", "initial_error", "steps")}
+        assert {k: clean[k] for k in ("cost", "initial_error", "steps")} == {
+            k: noisy[k] for k in ("cost", "initial_error", "steps")
+        }
         assert by[("lqr", seed, 0.0)]["initial_error"] == by[("lqr", seed, 0.01)]["initial_error"]
         for ctrl in ("lqr", "oasmc"):
             assert by[(ctrl, seed, 0.01)]["chattering_energy"] > 10 * by[(ctrl, seed, 0.0)]["chattering_energy"]
@@ -255,7 +308,13 @@ def test_sweep_series_means_over_seeds_and_sorts():
         {"scenario": "a[k=2]", "sweep_key": "env_kwargs.k", "sweep_value": 2.0, "controller": "lqr", "cost": 4.0},
         {"scenario": "a[k=2]", "sweep_key": "env_kwargs.k", "sweep_value": 2.0, "controller": "lqr", "cost": 6.0},
         {"scenario": "a[k=1]", "sweep_key": "env_kwargs.k", "sweep_value": 1.0, "controller": "lqr", "cost": 1.0},
-        {"scenario": "a[k=1]", "sweep_key": "env_kwargs.k", "sweep_value": 1.0, "controller": "smc", "cost": float("nan")},
+        {
+            "scenario": "a[k=1]",
+            "sweep_key": "env_kwargs.k",
+            "sweep_value": 1.0,
+            "controller": "smc",
+            "cost": float("nan"),
+        },
         {"scenario": "p[dt=0.01]", "sweep_key": "dt", "sweep_value": "0.01", "controller": "smc", "cost": 3.0},
         {"scenario": "plain", "sweep_key": "", "sweep_value": "", "controller": "lqr", "cost": 9.0},
     ]
@@ -342,9 +401,11 @@ def test_list_command(capsys):
     assert "paper" in out and "robustness" in out and "rl-vs-control" in out
 
 
+@pytest.mark.slow
 def test_ray_local_gives_the_same_results_as_local_processes(tmp_path):
     """`--ray local` runs one Ray task per cell on a Ray instance here, with rows identical to a serial run."""
     import ray  # noqa: F401 - the test extra installs it; a missing ray is a failure, not a skip
+
     suite = write(tmp_path, TINY.replace("seeds = [0, 1]", "seeds = [3]"))
     results = []
     for extra, sub in ((["--workers", "1"], "a"), (["--ray", "local"], "b")):
@@ -369,6 +430,7 @@ controllers = ["lqr", "smc", "oasmc"]
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, workers):
     """SIGINT (Ctrl-C) mid-run exits with 130 and leaves complete files for what finished;
@@ -380,8 +442,18 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
 
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
-    cmd = [sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--out", str(out), "--workers", workers,
-           "--no-figures"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "oasmc_gym.bench.cli",
+        "run",
+        str(suite),
+        "--out",
+        str(out),
+        "--workers",
+        workers,
+        "--no-figures",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*/results.jsonl")):
@@ -400,14 +472,21 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
     assert [r["cell"] for r in rows[: len(first)]] == [r["cell"] for r in first]
 
 
+@pytest.mark.slow
 def test_end_to_end_with_a_freshly_trained_ppo(tmp_path):
     """PPO trained for a few thousand steps runs through the benchmark beside the classical controllers:
     its rows are in the CSV/JSON, the report has a PPO row, and the learning-curve figure is drawn."""
     from oasmc_gym.agents.train import train
 
     # A run exports its selected checkpoint as policy.npz (oasmc_gym.agents.export).
-    res = train("ppo", "OasmcPendulum-v0", seed=0, total_timesteps=2048, out_dir=tmp_path / "ppo",
-                overrides={"n_envs": 2, "eval.every": 2048})
+    res = train(
+        "ppo",
+        "OasmcPendulum-v0",
+        seed=0,
+        total_timesteps=2048,
+        out_dir=tmp_path / "ppo",
+        overrides={"n_envs": 2, "eval.every": 2048},
+    )
     agent = res.exported
     text = f"""
 [suite]
@@ -457,7 +536,12 @@ mode = "paper"
 """
     suite = load_suite(write(tmp_path, text))
     assert [s.sweep_point[1] for s in suite.scenarios] == [
-        "psi1=0.1, psi2=1", "psi1=0.1, psi2=10", "psi1=2, psi2=1", "psi1=2, psi2=10", "lam=3"]
+        "psi1=0.1, psi2=1",
+        "psi1=0.1, psi2=10",
+        "psi1=2, psi2=1",
+        "psi1=2, psi2=10",
+        "lam=3",
+    ]
     last = suite.scenarios[1]
     assert last.params["oasmc"] == {"psi1": 0.1, "psi2": 10.0}
     assert last.params["oasmc:paper"] == {"mode": "paper", "psi1": 0.1, "psi2": 10.0}
@@ -501,8 +585,9 @@ def test_paper_suite_runs_the_papers_settings():
         assert env.max_input >= 1e9
     assert by["cartpole-1kHz"].env_kwargs["x_threshold"] >= 1e9
     assert by["cartpole-1kHz"].params["oasmc"]["k1_max"] > 12.05 * 0.2
-    assert not any("oasmc:" in w.split(": ")[1] or w.split(": ")[1] == "oasmc"
-                   for s in paper.scenarios for w in s.warnings)  # every OASMC row can dominate
+    assert not any(
+        "oasmc:" in w.split(": ")[1] or w.split(": ")[1] == "oasmc" for s in paper.scenarios for w in s.warnings
+    )  # every OASMC row can dominate
     for base in ("pendulum-settings", "cartpole-settings"):
         points = [s for s in paper.scenarios if s.base_name == base]
         assert len(points) == 15 and all(s.claims for s in points)
@@ -513,12 +598,32 @@ def test_paper_suite_runs_the_papers_settings():
 
 def _row(controller, setting="nominal", **kw):
     base = {
-        "scenario": f"p[{setting}]", "scenario_base": "p", "controller": controller, "sweep_value": setting,
-        "seed": 0, "horizon": 10.0, "stable": 1.0, "initial_error": 1.0, "tail_error": 0.1, "falls": 0.0,
-        "reaching_time_s": 10.0, "reached_s": 0.0, "chattering_energy": 1.0, "cost": 1.0, "ultimate_bound": 0.1,
-        "phi_initial": float("nan"), "final_phi": float("nan"), "phi_lowest": float("nan"),
-        "phi_tail_spread": float("nan"), "phi_zero_time": float("nan"), "k1_initial": 1.0, "final_k1": 1.0,
-        "k1_lowest": 1.0, "disturbance_bound": 2.0, "gain_limit": float("nan"), "success_tol": 0.2,
+        "scenario": f"p[{setting}]",
+        "scenario_base": "p",
+        "controller": controller,
+        "sweep_value": setting,
+        "seed": 0,
+        "horizon": 10.0,
+        "stable": 1.0,
+        "initial_error": 1.0,
+        "tail_error": 0.1,
+        "falls": 0.0,
+        "reaching_time_s": 10.0,
+        "reached_s": 0.0,
+        "chattering_energy": 1.0,
+        "cost": 1.0,
+        "ultimate_bound": 0.1,
+        "phi_initial": float("nan"),
+        "final_phi": float("nan"),
+        "phi_lowest": float("nan"),
+        "phi_tail_spread": float("nan"),
+        "phi_zero_time": float("nan"),
+        "k1_initial": 1.0,
+        "final_k1": 1.0,
+        "k1_lowest": 1.0,
+        "disturbance_bound": 2.0,
+        "gain_limit": float("nan"),
+        "success_tol": 0.2,
     }
     base.update(kw)
     return base
@@ -540,13 +645,42 @@ def test_verdicts_are_computed_from_the_rows():
     for setting, oasmc_reach in (("a", 1.0), ("b", 3.0), ("c", None)):
         rows += [
             _row("lqr", setting, stable=0.0, tail_error=5.0, cost=50.0, ultimate_bound=5.0),
-            _row("smc", setting, reaching_time_s=2.0, reached_s=1.0, chattering_energy=1e6, cost=20.0,
-                 ultimate_bound=0.01),
-            _row("oasmc", setting, reaching_time_s=oasmc_reach or 10.0, reached_s=float(oasmc_reach is not None),
-                 chattering_energy=10.0, cost=10.0, ultimate_bound=0.005, phi_initial=0.5, final_phi=0.02,
-                 phi_lowest=0.02, phi_tail_spread=0.0, final_k1=2.5, k1_lowest=1.0),
-            _row("oasmc:paper", setting, chattering_energy=2e6, phi_initial=0.5, final_phi=0.0, phi_lowest=0.0,
-                 phi_tail_spread=0.0, phi_zero_time=1.5, final_k1=-3.0, k1_lowest=-3.0),
+            _row(
+                "smc",
+                setting,
+                reaching_time_s=2.0,
+                reached_s=1.0,
+                chattering_energy=1e6,
+                cost=20.0,
+                ultimate_bound=0.01,
+            ),
+            _row(
+                "oasmc",
+                setting,
+                reaching_time_s=oasmc_reach or 10.0,
+                reached_s=float(oasmc_reach is not None),
+                chattering_energy=10.0,
+                cost=10.0,
+                ultimate_bound=0.005,
+                phi_initial=0.5,
+                final_phi=0.02,
+                phi_lowest=0.02,
+                phi_tail_spread=0.0,
+                final_k1=2.5,
+                k1_lowest=1.0,
+            ),
+            _row(
+                "oasmc:paper",
+                setting,
+                chattering_energy=2e6,
+                phi_initial=0.5,
+                final_phi=0.0,
+                phi_lowest=0.0,
+                phi_tail_spread=0.0,
+                phi_zero_time=1.5,
+                final_k1=-3.0,
+                k1_lowest=-3.0,
+            ),
         ]
     verdicts = evaluate_claims(rows, ROLES)
     lqr = _verdict(verdicts, "LQR is unstable under the disturbance")
@@ -580,15 +714,25 @@ def test_borderline_flag_and_summary_marks_the_best():
     from oasmc_gym.bench.report import borderline, summary_table
     from oasmc_gym.bench.scenarios import Scenario
 
-    rows = [_row("lqr", ultimate_bound=0.21, success=0.0),
-            _row("smc", ultimate_bound=0.17, success=1.0, reaching_time_s=2.0, reached_s=1.0),
-            _row("oasmc", ultimate_bound=0.05, success=1.0, cost=0.5), _row("zero", ultimate_bound=0.239)]
+    rows = [
+        _row("lqr", ultimate_bound=0.21, success=0.0),
+        _row("smc", ultimate_bound=0.17, success=1.0, reaching_time_s=2.0, reached_s=1.0),
+        _row("oasmc", ultimate_bound=0.05, success=1.0, cost=0.5),
+        _row("zero", ultimate_bound=0.239),
+    ]
     for r in rows:
         r.update(scenario="p", duration=10.0, control_effort=1.0)
     flagged = {r["controller"] for r in borderline(rows)}
     assert flagged == {"lqr", "smc", "zero"}  # 0.21, 0.17 and 0.239 lie in [0.16, 0.24]; 0.05 does not
-    sc = Scenario(name="p", env="OasmcPendulum-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0,),
-                  controllers=("zero", "lqr", "smc", "oasmc"))
+    sc = Scenario(
+        name="p",
+        env="OasmcPendulum-v0",
+        dt=0.01,
+        substeps=1,
+        horizon=10.0,
+        seeds=(0,),
+        controllers=("zero", "lqr", "smc", "oasmc"),
+    )
     groups = {("p", r["controller"]): [r] for r in rows}
     lines, para = summary_table(sc, groups)
     oasmc = next(line for line in lines if line.startswith("| oasmc |"))
@@ -632,13 +776,23 @@ def test_summary_names_a_fall_with_its_time_and_never_marks_it_best():
     from oasmc_gym.bench.report import summary_table
     from oasmc_gym.bench.scenarios import Scenario
 
-    rows = [_row("lqr", chattering_energy=2000.0), _row("oasmc", chattering_energy=1e4),
-            _row("ppo", chattering_energy=60.0, falls=1.0, stable=0.0, duration=0.22, start_in_training_box=0.0)]
+    rows = [
+        _row("lqr", chattering_energy=2000.0),
+        _row("oasmc", chattering_energy=1e4),
+        _row("ppo", chattering_energy=60.0, falls=1.0, stable=0.0, duration=0.22, start_in_training_box=0.0),
+    ]
     for r in rows:
         r.setdefault("duration", 10.0)
         r.update(scenario="c", control_effort=1.0)
-    sc = Scenario(name="c", env="OasmcCartPole-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0,),
-                  controllers=("lqr", "oasmc", "ppo"))
+    sc = Scenario(
+        name="c",
+        env="OasmcCartPole-v0",
+        dt=0.01,
+        substeps=1,
+        horizon=10.0,
+        seeds=(0,),
+        controllers=("lqr", "oasmc", "ppo"),
+    )
     lines, para = summary_table(sc, {("c", r["controller"]): [r] for r in rows})
     assert "**2000**" in next(x for x in lines if x.startswith("| lqr |"))
     assert "**" not in next(x for x in lines if x.startswith("| ppo |"))

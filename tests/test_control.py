@@ -61,9 +61,7 @@ K1, LAM, GAMMA, DT_FINE = 3.0, 2.0, 1.0, 1e-4
 @pytest.fixture(scope="module")
 def smc_reaching():
     """SMC (sign) on the nominal pendulum, d = sin t (|d| <= γ = 1 < k1 = 3), from x0 = [-1, 1], 2 s at 10 kHz."""
-    env = gym.make(
-        PENDULUM, dt=DT_FINE, substeps=1, max_torque=1e6, disturbance={"kind": "sine", "amplitude": 1.0}
-    )
+    env = gym.make(PENDULUM, dt=DT_FINE, substeps=1, max_torque=1e6, disturbance={"kind": "sine", "amplitude": 1.0})
     ctrl = SMC.from_env(env, k1=K1, lam=LAM)
     assert ctrl.params["switching"] == "sign"
     tr = rollout(env, ctrl, steps=20_000, state=[-1.0, 1.0])
@@ -159,9 +157,7 @@ def test_rust_rollout_equals_python_loop(env_id, disturbance, variant, start):
     if disturbance.endswith("noise"):
         env_kw["obs_noise_std"] = [0.01, 0.05] if env_id == PENDULUM else [0.01, 0.05, 0.005, 0.05]
     seed = 12345
-    state = (
-        None if start.startswith("random") else ([-1.0, 1.0] if env_id == PENDULUM else [0.5, -0.2, 0.3, 0.1])
-    )
+    state = None if start.startswith("random") else ([-1.0, 1.0] if env_id == PENDULUM else [0.5, -0.2, 0.3, 0.1])
     env = gym.make(env_id, **env_kw)
     ctrl = cls.from_env(env, **kw)
     tr = rollout(env, ctrl, steps=300, state=state, seed=seed)
@@ -603,7 +599,9 @@ def _twin_check(ctrl: Controller, twin: Controller, obs) -> None:
 
 
 @pytest.mark.parametrize(
-    "cls,env_id,kw,name", BAD_PARAMS, ids=[f"{c if isinstance(c, str) else c.__name__}-{k}" for c, _, k, _ in BAD_PARAMS]
+    "cls,env_id,kw,name",
+    BAD_PARAMS,
+    ids=[f"{c if isinstance(c, str) else c.__name__}-{k}" for c, _, k, _ in BAD_PARAMS],
 )
 def test_bad_parameter_raises_value_error_naming_it(cls, env_id, kw, name):
     """A bad controller parameter raises ValueError whose message names it; the env and an existing controller stay

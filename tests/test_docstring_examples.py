@@ -71,8 +71,8 @@ def test_docstring_examples_run(module_name: str) -> None:
             assert result.attempted == len(test.examples)
         for m in _FENCE.finditer(doc):
             try:
-                exec(compile(textwrap.dedent(m.group("code")), f"<docstring of {name}>", "exec"), dict(globs))  # noqa: S102
-            except Exception as exc:  # noqa: BLE001  (collected, reported below)
+                exec(compile(textwrap.dedent(m.group("code")), f"<docstring of {name}>", "exec"), dict(globs))
+            except Exception as exc:
                 failures.append(f"{name}: a python block raised {exc!r}")
     assert not failures, "\n".join(failures)
 
@@ -80,7 +80,8 @@ def test_docstring_examples_run(module_name: str) -> None:
 def test_the_docstring_examples_are_found() -> None:
     """The search above sees the known examples (so an empty search cannot pass for a green one)."""
     parser = doctest.DocTestParser()
-    found = {name: (len(parser.get_examples(doc)), len(_FENCE.findall(doc)))
-             for m in MODULES for name, doc in _documented(m)}
+    found = {
+        name: (len(parser.get_examples(doc)), len(_FENCE.findall(doc))) for m in MODULES for name, doc in _documented(m)
+    }
     assert found["oasmc_gym.control"][0] >= 3 and found["oasmc_gym.agents.evaluate"][0] >= 3
     assert found["oasmc_gym.OasmcPendulumEnv"][1] == 1 and found["oasmc_gym.OasmcCartPoleEnv"][1] == 1

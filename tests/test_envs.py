@@ -169,9 +169,7 @@ obs, r, term, trunc, info = env.step(env.action_space.sample())
 assert obs.shape == ({DIM[env_id]},)
 print("OK")
 """
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
-    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("OK")
 
@@ -669,7 +667,9 @@ def test_unactuated_cartpole_conserves_energy_and_momentum(model):
 
     def energy(x):
         _, v, th, w = x
-        return 0.5 * (big_m + m) * v * v + m * l * math.cos(th) * v * w + 0.5 * j * w * w + m * p["g"] * l * math.cos(th)
+        return (
+            0.5 * (big_m + m) * v * v + m * l * math.cos(th) * v * w + 0.5 * j * w * w + m * p["g"] * l * math.cos(th)
+        )
 
     def momentum(x):
         return (big_m + m) * x[1] + m * l * math.cos(x[2]) * x[3]
@@ -1078,7 +1078,9 @@ DIVERGE_CASES = [
 ]
 
 
-@pytest.mark.parametrize(("env_id", "kwargs", "x0"), DIVERGE_CASES, ids=["pend-euler", "pend-rk4", "cart-rk4", "cart-euler"])
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "x0"), DIVERGE_CASES, ids=["pend-euler", "pend-rk4", "cart-rk4", "cart-euler"]
+)
 def test_non_finite_state_ends_episode_flagged(env_id, kwargs, x0, make):
     """A step whose integration overflows terminates with diverged=True, a finite in-space obs and a finite reward."""
     # Premise, checked independently: one step of the documented integrator overflows from x0.
@@ -1087,8 +1089,14 @@ def test_non_finite_state_ends_episode_flagged(env_id, kwargs, x0, make):
         warnings.simplefilter("ignore")
         try:
             x1 = integrate(
-                rhs_for(env_id, params), x0, 0.0, 0.0, kwargs.get("dt", DEFAULT_DT), kwargs.get("substeps", 10),
-                lambda t: 0.0, kwargs.get("integrator", "rk4"),
+                rhs_for(env_id, params),
+                x0,
+                0.0,
+                0.0,
+                kwargs.get("dt", DEFAULT_DT),
+                kwargs.get("substeps", 10),
+                lambda t: 0.0,
+                kwargs.get("integrator", "rk4"),
             )
         except np.linalg.LinAlgError:  # the mass matrix itself became non-finite
             x1 = np.array([np.nan])

@@ -54,11 +54,12 @@ def test_example_has_the_course_layout(script: Path) -> None:
     assert mains, f"{script.name} has no main()"
     args = mains[0].args
     assert [a.arg for a in args.args] == ["argv"] and len(args.defaults) == 1, "main(argv=None) expected"
-    assert any(
-        isinstance(n, ast.If) and "__main__" in ast.unparse(n.test) for n in tree.body
-    ), f"{script.name} has no `if __name__ == '__main__'` guard"
+    assert any(isinstance(n, ast.If) and "__main__" in ast.unparse(n.test) for n in tree.body), (
+        f"{script.name} has no `if __name__ == '__main__'` guard"
+    )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", EXAMPLES, ids=[p.stem for p in EXAMPLES])
 def test_example_writes_a_png(script: Path, tmp_path: Path) -> None:
     if "oasmc_gym.agents.train" in script.read_text(encoding="utf-8"):
@@ -66,7 +67,11 @@ def test_example_writes_a_png(script: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     proc = subprocess.run(
         [sys.executable, str(script), "--out", str(out)],
-        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=300,
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, f"{script.name} failed:\n{proc.stdout}\n{proc.stderr}"
     pngs = sorted(out.glob("*.png"))
@@ -117,20 +122,29 @@ def _run_blocks(page: Path, tmp_path: Path) -> int:
     driver.write_text(_DRIVER.replace("docs/tutorial.md", str(page.relative_to(ROOT))), encoding="utf-8")
     proc = subprocess.run(
         [sys.executable, str(driver), str(spec)],
-        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=600, check=False,
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
     )
     assert proc.returncode == 0, f"{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}"
     return len(python)
 
 
+@pytest.mark.slow
 def test_tutorial_python_blocks_run(tmp_path: Path) -> None:
     pytest.importorskip("stable_baselines3")
     assert _run_blocks(TUTORIAL, tmp_path) >= 10, "the tutorial should have its Python blocks"
 
 
 #: Every page of the site with Python blocks, besides the tutorial (tested above), and the README.
-PAGES = [p for p in [*sorted((ROOT / "docs").glob("*.md")), ROOT / "notebooks" / "README.md", ROOT / "README.md"]
-         if p != TUTORIAL and "```python" in p.read_text(encoding="utf-8")]
+PAGES = [
+    p
+    for p in [*sorted((ROOT / "docs").glob("*.md")), ROOT / "notebooks" / "README.md", ROOT / "README.md"]
+    if p != TUTORIAL and "```python" in p.read_text(encoding="utf-8")
+]
 
 
 def test_site_pages_with_python_are_found() -> None:
@@ -171,11 +185,19 @@ def test_doc_code_references_exist(doc: str) -> None:
     assert not missing, "stale references in docs/" + doc + ":\n" + "\n".join(missing)
 
 
+@pytest.mark.slow
 def test_example_without_out_writes_into_figures_and_says_so(tmp_path: Path) -> None:
     """Without ``--out`` a script writes into ``figures/`` (created, git-ignored) and names the file."""
     script = ROOT / "examples" / "phase_portrait.py"
-    proc = subprocess.run([sys.executable, str(script)], cwd=tmp_path, env=_env(), capture_output=True,
-                          text=True, timeout=300, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(script)],
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     pngs = sorted((tmp_path / "figures").glob("*.png"))
     assert pngs and [p.name for p in tmp_path.iterdir()] == ["figures"], "wrote outside figures/"

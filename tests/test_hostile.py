@@ -24,7 +24,11 @@ from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv
 from oasmc_gym.control import CONTROLLERS
 from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv
 
-SETTINGS = settings(max_examples=int(__import__("os").environ.get("HYPOTHESIS_EXAMPLES", "60")), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=int(__import__("os").environ.get("HYPOTHESIS_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 nasty_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -61,10 +65,28 @@ def check_step_output(env, out) -> None:
 @SETTINGS
 @given(
     cls=st.sampled_from([OasmcPendulumEnv, OasmcCartPoleEnv]),
-    name=st.sampled_from(["g", "m", "dt", "substeps", "max_speed", "Q", "R", "b", "l", "M", "L", "fall_penalty",
-                          "horizon_steps", "integrator", "model"]),
+    name=st.sampled_from(
+        [
+            "g",
+            "m",
+            "dt",
+            "substeps",
+            "max_speed",
+            "Q",
+            "R",
+            "b",
+            "l",
+            "M",
+            "L",
+            "fall_penalty",
+            "horizon_steps",
+            "integrator",
+            "model",
+        ]
+    ),
     value=nasty_values,
 )
+@pytest.mark.slow
 def test_constructor_values_work_or_raise(cls, name, value):
     """Any value for any keyword either builds a working env or raises ValueError/TypeError naming the parameter."""
     if cls is OasmcPendulumEnv and name in ("M", "L", "model"):
@@ -105,12 +127,17 @@ def test_disturbance_specs_work_or_raise(kind, params):
 
 
 @SETTINGS
-@given(cls=st.sampled_from([OasmcPendulumEnv, OasmcCartPoleEnv]), action=st.one_of(
-    nasty_values,
-    st.lists(nasty_floats, min_size=0, max_size=3),
-    st.builds(lambda xs: np.asarray(xs, dtype=np.float32), st.lists(nasty_floats, min_size=0, max_size=3)),
-    st.builds(lambda xs: np.asarray(xs, dtype=np.float64).reshape(-1, 1), st.lists(nasty_floats, min_size=1, max_size=2)),
-))
+@given(
+    cls=st.sampled_from([OasmcPendulumEnv, OasmcCartPoleEnv]),
+    action=st.one_of(
+        nasty_values,
+        st.lists(nasty_floats, min_size=0, max_size=3),
+        st.builds(lambda xs: np.asarray(xs, dtype=np.float32), st.lists(nasty_floats, min_size=0, max_size=3)),
+        st.builds(
+            lambda xs: np.asarray(xs, dtype=np.float64).reshape(-1, 1), st.lists(nasty_floats, min_size=1, max_size=2)
+        ),
+    ),
+)
 def test_actions_work_or_raise_and_leave_the_env_usable(cls, action):
     """Any action either steps (finite obs, no NaN reward) or raises ValueError/TypeError; the env stays usable."""
     env = cls()
@@ -127,8 +154,11 @@ def test_actions_work_or_raise_and_leave_the_env_usable(cls, action):
 @SETTINGS
 @given(
     cls=st.sampled_from([OasmcPendulumEnv, OasmcCartPoleEnv]),
-    options=st.dictionaries(st.sampled_from(["state", "low", "high", "other"]),
-                            st.one_of(nasty_values, st.lists(nasty_floats, min_size=1, max_size=5)), max_size=2),
+    options=st.dictionaries(
+        st.sampled_from(["state", "low", "high", "other"]),
+        st.one_of(nasty_values, st.lists(nasty_floats, min_size=1, max_size=5)),
+        max_size=2,
+    ),
 )
 def test_reset_options_work_or_raise(cls, options):
     """Random reset options either reset to an in-space observation or raise ValueError/TypeError."""
@@ -160,8 +190,24 @@ def test_seeds_work_or_raise(seed):
 @SETTINGS
 @given(
     name=st.sampled_from(list(CONTROLLERS)),
-    key=st.sampled_from(["lam", "k1", "phi", "psi1", "psi2", "k1_min", "k1_max", "phi_min", "phi_max", "gain",
-                         "switching", "mode", "equivalent", "R"]),
+    key=st.sampled_from(
+        [
+            "lam",
+            "k1",
+            "phi",
+            "psi1",
+            "psi2",
+            "k1_min",
+            "k1_max",
+            "phi_min",
+            "phi_max",
+            "gain",
+            "switching",
+            "mode",
+            "equivalent",
+            "R",
+        ]
+    ),
     value=nasty_values,
 )
 def test_controller_parameters_work_or_raise(name, key, value):
@@ -284,10 +330,14 @@ def test_vector_env_sizes_work_or_raise_fast(plant, key, value):
 
 @SETTINGS
 @given(
-    seed=st.one_of(nasty_values, st.integers(min_value=0, max_value=2**70),
-                   st.integers(min_value=0, max_value=2**62).map(np.int64)),
-    actions=st.one_of(nasty_values, st.lists(nasty_floats, min_size=0, max_size=3),
-                      st.builds(lambda xs: np.asarray(xs).reshape(-1, 1), st.lists(nasty_floats, min_size=2, max_size=2))),
+    seed=st.one_of(
+        nasty_values, st.integers(min_value=0, max_value=2**70), st.integers(min_value=0, max_value=2**62).map(np.int64)
+    ),
+    actions=st.one_of(
+        nasty_values,
+        st.lists(nasty_floats, min_size=0, max_size=3),
+        st.builds(lambda xs: np.asarray(xs).reshape(-1, 1), st.lists(nasty_floats, min_size=2, max_size=2)),
+    ),
 )
 def test_vector_env_reset_and_step_work_or_raise(seed, actions):
     """Seeds and actions of a vector env: finite outputs, or a ValueError/TypeError; the batch stays usable."""
@@ -504,6 +554,7 @@ def _fails_fast(code: str) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_huge_batches_are_refused_before_any_allocation():
     out = _fails_fast(
         """
@@ -531,7 +582,9 @@ def test_huge_batches_are_refused_before_any_allocation():
 def test_the_memory_estimate_is_refused_above_half_the_machine(monkeypatch):
     # A 16 MiB machine: half of it holds 1024 sub-envs of 8 KiB.
     monkeypatch.setattr(oasmc_gym.vector, "_physical_memory", lambda: 16 * 2**20)
-    with pytest.raises(ValueError, match=r"num_envs = 1025 is invalid: its sub-envs need about 0.0 GiB, more than half"):
+    with pytest.raises(
+        ValueError, match=r"num_envs = 1025 is invalid: its sub-envs need about 0.0 GiB, more than half"
+    ):
         OasmcCartPoleVectorEnv(1025)
     with pytest.raises(ValueError, match=r"n_envs = 1025 is invalid"):
         oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", n_envs=1025)
@@ -548,7 +601,10 @@ def test_the_memory_estimate_is_refused_above_half_the_machine(monkeypatch):
         (lambda: OasmcCartPoleEnv(fall_penalty=10**400), "fall_penalty"),
         (lambda: CONTROLLERS["oasmc"].from_env(OasmcCartPoleEnv()).reset(-5), "n_envs"),
         (lambda: CONTROLLERS["smc"].from_env(OasmcCartPoleEnv()).diagnostics_of(2**64), "i"),
-        (lambda: oasmc_gym.rollout(OasmcCartPoleEnv(), CONTROLLERS["smc"].from_env(OasmcCartPoleEnv()), steps=2**64), "steps"),
+        (
+            lambda: oasmc_gym.rollout(OasmcCartPoleEnv(), CONTROLLERS["smc"].from_env(OasmcCartPoleEnv()), steps=2**64),
+            "steps",
+        ),
         (lambda: OasmcCartPoleVectorEnv(2).true_params(2**64), "i"),
     ],
 )

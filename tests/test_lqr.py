@@ -77,6 +77,7 @@ def dare_residual(A, B, Q, R, P) -> float:
 # --------------------------------------------------------------------------
 # Solvers vs SciPy
 # --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_solve_care_matches_scipy_on_random_systems():
     """solve_care on 100 seeded random stabilizable systems: residual < 1e-8, P within 1e-6 of SciPy, P = P' ⪰ 0, A −
     BK Hurwitz."""
@@ -102,6 +103,7 @@ def test_solve_care_matches_scipy_on_random_systems():
     assert worst[0] < 1e-8 and worst[1] < 1e-6
 
 
+@pytest.mark.slow
 def test_solve_dare_matches_scipy_on_random_systems():
     """solve_dare on 100 seeded random stabilizable systems: residual < 1e-8, P within 1e-6 of SciPy, A − BK Schur."""
     failures = []
@@ -195,9 +197,7 @@ def test_lqr_from_env_gain_is_the_papers(env_id):
         np.testing.assert_allclose(gain, PAPER_PENDULUM_GAIN, rtol=0, atol=5e-5)
     else:
         assert gain.shape == (4,)
-        np.testing.assert_allclose(
-            gain, oasmc_gym.paper_to_gym_order(PAPER_CARTPOLE_GAIN), rtol=0, atol=5e-5
-        )
+        np.testing.assert_allclose(gain, oasmc_gym.paper_to_gym_order(PAPER_CARTPOLE_GAIN), rtol=0, atol=5e-5)
     A, B = env.unwrapped.linearize()
     ref = np.linalg.solve(env.unwrapped.R, B.T @ sla.solve_continuous_are(A, B, env.unwrapped.Q, env.unwrapped.R))
     np.testing.assert_allclose(gain, ref[0], rtol=1e-8)

@@ -267,8 +267,11 @@ def test_episode_metrics_keys_and_finite_values(fast_runs):
         assert m["success"] == 1.0  # ultimate bounds measured ~3e-3 and ~8e-3, tolerance 0.1
         assert m["falls"] == 0.0
         assert m["ultimate_bound"] == pytest.approx(M.ultimate_bound(traj.x))
-        for key, flag in (("reaching_time_s", "reached_s"), ("reaching_time_x", "reached_x"),
-                          ("settling_time_x", "settled_x")):
+        for key, flag in (
+            ("reaching_time_s", "reached_s"),
+            ("reaching_time_x", "reached_x"),
+            ("settling_time_x", "settled_x"),
+        ):
             assert m[flag] in (0.0, 1.0)
             assert 0.0 <= m[key] <= m["duration"]
             if m[flag] == 0.0:

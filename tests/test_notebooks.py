@@ -35,8 +35,13 @@ def test_the_course_has_its_five_labs() -> None:
 
 
 def test_student_notebooks_are_generated_from_the_solutions() -> None:
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "make_student_notebooks.py"), "--check"],
-                          capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "make_student_notebooks.py"), "--check"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 0, f"regenerate with scripts/make_student_notebooks.py:\n{proc.stdout}{proc.stderr}"
 
 
@@ -58,8 +63,9 @@ def test_notebook_executes_and_draws_its_figures(lab: Path, tmp_path: Path, monk
     monkeypatch.setenv("MPLBACKEND", "module://matplotlib_inline.backend_inline")
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     start = time.perf_counter()
-    client = nbclient.NotebookClient(nb, timeout=BUDGET, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=BUDGET, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()
     elapsed = time.perf_counter() - start
     print(f"{lab.relative_to(ROOT)}: {elapsed:.1f} s")

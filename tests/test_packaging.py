@@ -9,6 +9,8 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
+import pytest
+
 import oasmc_gym
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,8 +35,9 @@ def test_source_tree_without_core_says_how_to_build(tmp_path: Path) -> None:
     """Importing a source tree whose compiled core is missing names the fix, not a bare ModuleNotFoundError."""
     src = Path(oasmc_gym.__file__).parent
     shutil.copytree(src, tmp_path / "oasmc_gym", ignore=shutil.ignore_patterns("*.so", "*.pyd", "__pycache__"))
-    proc = subprocess.run([sys.executable, "-c", "import oasmc_gym"], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", "import oasmc_gym"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode != 0
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("ImportError: oasmc_gym._core")
@@ -48,6 +51,7 @@ def test_license_file_matches_the_declared_license() -> None:
     assert 'license = "MIT"' in (ROOT / "Cargo.toml").read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_both_command_lines_print_the_version() -> None:
     """`oasmc-gym --version` and `oasmc-bench --version` print the package version and exit 0."""
     for module, prog in (("oasmc_gym.cli", "oasmc-gym"), ("oasmc_gym.bench.cli", "oasmc-bench")):

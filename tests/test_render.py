@@ -87,11 +87,14 @@ def test_human_mode_draws_in_a_window(monkeypatch):
     assert env.unwrapped._window is None
 
 
+@pytest.mark.slow
 def test_record_video_writes_a_file(tmp_path):
     """gymnasium.wrappers.RecordVideo records an episode to MP4."""
     env = gym.wrappers.RecordVideo(
-        gym.make("OasmcCartPole-v0", render_mode="rgb_array", max_episode_steps=40), str(tmp_path),
-        episode_trigger=lambda e: True, disable_logger=True,
+        gym.make("OasmcCartPole-v0", render_mode="rgb_array", max_episode_steps=40),
+        str(tmp_path),
+        episode_trigger=lambda e: True,
+        disable_logger=True,
     )
     env.reset(seed=0)
     done = False
@@ -126,11 +129,14 @@ def test_bad_render_modes_are_refused():
         gym.make_vec("OasmcPendulum-v0", num_envs=2, render_mode="human")
 
 
+@pytest.mark.slow
 def test_demo_command_writes_a_gif(tmp_path, monkeypatch):
     """`oasmc-gym demo --out x.gif` writes an animation; with a display it plays the same frames in a window."""
     out = tmp_path / "sub" / "demo.gif"
-    assert cli.main(["demo", "--env", "OasmcPendulum-v0", "--controller", "oasmc", "--out", str(out),
-                     "--seconds", "1"]) == 0
+    assert (
+        cli.main(["demo", "--env", "OasmcPendulum-v0", "--controller", "oasmc", "--out", str(out), "--seconds", "1"])
+        == 0
+    )
     data = out.read_bytes()
     assert data[:6] in (b"GIF87a", b"GIF89a") and len(data) > 1000
     shown = []
@@ -138,7 +144,7 @@ def test_demo_command_writes_a_gif(tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "show", lambda frames, fps=30, title="": shown.append(len(frames)))
     assert cli.main(["demo", "--env", "OasmcCartPole-v0", "--controller", "lqr", "--seconds", "0.2"]) == 0
     assert shown == [7]  # 0.2 s at 30 frames per second: the initial state and every 3rd of 20 steps
-    with pytest.raises(SystemExit, match="gif or .mp4"):
+    with pytest.raises(SystemExit, match=r"gif or \.mp4"):
         cli.main(["demo", "--out", str(tmp_path / "demo.png"), "--seconds", "0.1"])
 
 
@@ -165,23 +171,27 @@ def test_demo_frames_are_those_of_stepping_the_env(env_id, controller):
         if k % 5 == 0:
             expected.append(env.render())
     assert len(frames) == len(expected) == 11
-    for k, (a, b) in enumerate(zip(frames, expected)):
+    for k, (a, b) in enumerate(zip(frames, expected, strict=True)):
         assert np.array_equal(a, b), f"frame {k} differs"
 
 
-@pytest.mark.parametrize("environ, expected", [
-    ({}, False),
-    ({"DISPLAY": ":0"}, True),
-    ({"WAYLAND_DISPLAY": "wayland-0"}, True),
-    ({"DISPLAY": ":0", "SDL_VIDEODRIVER": "dummy"}, False),
-    ({"SDL_VIDEODRIVER": "offscreen"}, False),
-    ({"SDL_VIDEODRIVER": "kmsdrm"}, True),
-])
+@pytest.mark.parametrize(
+    "environ, expected",
+    [
+        ({}, False),
+        ({"DISPLAY": ":0"}, True),
+        ({"WAYLAND_DISPLAY": "wayland-0"}, True),
+        ({"DISPLAY": ":0", "SDL_VIDEODRIVER": "dummy"}, False),
+        ({"SDL_VIDEODRIVER": "offscreen"}, False),
+        ({"SDL_VIDEODRIVER": "kmsdrm"}, True),
+    ],
+)
 def test_display_available(environ, expected, monkeypatch):
     monkeypatch.setattr(cli.sys, "platform", "linux")
     assert cli.display_available(environ) is expected
 
 
+@pytest.mark.slow
 def test_demo_without_a_display_says_so_and_writes_a_file(tmp_path):
     """No DISPLAY, WAYLAND_DISPLAY or SDL_VIDEODRIVER: one line saying where the animation goes, the file
     there, exit 0, and no SDL `error:` line (pygame's window is never tried)."""
@@ -192,7 +202,12 @@ def test_demo_without_a_display_says_so_and_writes_a_file(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER")}
     proc = subprocess.run(
         [sys.executable, "-m", "oasmc_gym.cli", "demo", "--env", "OasmcPendulum-v0", "--seconds", "0.5"],
-        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False,
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     path = tmp_path / "figures" / "demo-OasmcPendulum-v0-oasmc.gif"

@@ -17,7 +17,11 @@ from oasmc_gym.control import CONTROLLERS, LQR, OASMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv
 
 ABUSE = {
-    "disturbance far above the design bound": ("OasmcPendulum-v0", {"disturbance": {"kind": "sine", "amplitude": 60.0}}, {}),
+    "disturbance far above the design bound": (
+        "OasmcPendulum-v0",
+        {"disturbance": {"kind": "sine", "amplitude": 60.0}},
+        {},
+    ),
     "+50% mass mismatch": ("OasmcPendulum-v0", {}, {"m": 1.5}),
     "-50% mass mismatch": ("OasmcPendulum-v0", {}, {"m": 0.5}),
     "cart-pole +50% pole mass": ("OasmcCartPole-v0", {}, {"m": 0.15}),
@@ -32,7 +36,9 @@ CONTROLLER_VARIANTS = [("lqr", None), ("smc", None), ("osmc", None), ("oasmc", "
 
 
 @pytest.mark.parametrize("case", list(ABUSE), ids=list(ABUSE))
-@pytest.mark.parametrize(("name", "mode"), CONTROLLER_VARIANTS, ids=[f"{n}-{m}" if m else n for n, m in CONTROLLER_VARIANTS])
+@pytest.mark.parametrize(
+    ("name", "mode"), CONTROLLER_VARIANTS, ids=[f"{n}-{m}" if m else n for n, m in CONTROLLER_VARIANTS]
+)
 def test_controllers_under_abuse_stay_finite_or_end_cleanly(case, name, mode):
     """Far-out disturbances, ±50% model mismatch, a saturating actuator or a coarse period: the loop stays
     finite (k1, φ inside their bounds in corrected mode) or the episode terminates cleanly, never NaN."""
@@ -77,6 +83,7 @@ def termination_bounds(env: gym.Env) -> np.ndarray:
 def test_threads_stepping_their_own_envs_match_serial_runs():
     """Envs and controllers used from several Python threads at once (rollouts release the interpreter)
     give exactly the serial results: no shared mutable state between instances."""
+
     def run(seed: int) -> bytes:
         env = gym.make("OasmcCartPole-v0", disturbance={"kind": "ou", "std": 0.3, "tau": 0.3})
         tr = rollout(env, OASMC.from_env(env), seed=seed)
@@ -94,6 +101,7 @@ def test_threads_stepping_their_own_envs_match_serial_runs():
 
 def test_vector_env_threads_from_python_threads_do_not_deadlock():
     """Vector envs with worker threads, stepped from two Python threads at once, finish and agree with 1 thread."""
+
     def run(threads: int, seed: int) -> bytes:
         vec = OasmcCartPoleVectorEnv(300, num_threads=threads)
         obs, _ = vec.reset(seed=seed)
@@ -157,6 +165,7 @@ print(hashlib.sha256(tr.x.tobytes() + tr.reward.tobytes() + tr.k1.tobytes()).hex
 """
 
 
+@pytest.mark.slow
 def test_same_seed_gives_bit_identical_trajectories_across_processes_and_pickles():
     """A seeded episode is bit-identical in another process, after pickling the env, and after deepcopy."""
     here = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, check=True).stdout.strip()

@@ -75,8 +75,14 @@ def without_timing(row: dict) -> dict:
 
 
 def scenario(**fields: str) -> str:
-    base = {"name": '"p"', "env": '"OasmcPendulum-v0"', "dt": "0.01", "horizon": "1.0", "seeds": "[0]",
-            "controllers": '["lqr"]'}
+    base = {
+        "name": '"p"',
+        "env": '"OasmcPendulum-v0"',
+        "dt": "0.01",
+        "horizon": "1.0",
+        "seeds": "[0]",
+        "controllers": '["lqr"]',
+    }
     base.update(fields)
     return "[[scenario]]\n" + "".join(f"{k} = {v}\n" for k, v in base.items())
 
@@ -212,8 +218,20 @@ def _corrupt(kind: str, lines: list[bytes]) -> list[bytes]:
     raise AssertionError(kind)
 
 
-CORRUPTIONS = ["number", "foreign object", "list", "key without metrics", "string metric", "bool metric",
-               "null metric", "wrong seed", "non-string error", "invalid utf-8", "truncated middle", "old-style key of another cell"]
+CORRUPTIONS = [
+    "number",
+    "foreign object",
+    "list",
+    "key without metrics",
+    "string metric",
+    "bool metric",
+    "null metric",
+    "wrong seed",
+    "non-string error",
+    "invalid utf-8",
+    "truncated middle",
+    "old-style key of another cell",
+]
 
 
 @pytest.mark.parametrize("kind", CORRUPTIONS)
@@ -297,7 +315,9 @@ def test_failed_cells_are_run_again_on_resume_and_reported_once(finished_run, tm
     log = run / "results.jsonl"
     lines = log.read_bytes().splitlines()
     cell = json.loads(lines[0])["cell"]
-    log.write_bytes(b"\n".join([json.dumps({"cell": cell, "error": "RuntimeError: boom"}).encode(), *lines[1:]]) + b"\n")
+    log.write_bytes(
+        b"\n".join([json.dumps({"cell": cell, "error": "RuntimeError: boom"}).encode(), *lines[1:]]) + b"\n"
+    )
     assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
     assert "Cells that failed" not in (run / "report.md").read_text(encoding="utf-8")
     assert sum("error" not in r for r in lines_of(run)) == 4
@@ -360,9 +380,17 @@ def test_a_second_writer_is_refused_naming_the_holder(finished_run, tmp_path, ca
     once the holder lets go, the resume goes ahead."""
     suite, run = copy_run(finished_run, tmp_path)
     holder = subprocess.Popen(
-        [sys.executable, "-c", ("import time; from pathlib import Path; from oasmc_gym.bench.report import RunLock;"
-                                f"RunLock(Path({str(run)!r})).acquire(); print('held', flush=True); time.sleep(60)")],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            (
+                "import time; from pathlib import Path; from oasmc_gym.bench.report import RunLock;"
+                f"RunLock(Path({str(run)!r})).acquire(); print('held', flush=True); time.sleep(60)"
+            ),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
         capsys.readouterr()
@@ -377,18 +405,49 @@ def test_a_second_writer_is_refused_naming_the_holder(finished_run, tmp_path, ca
     assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
 
 
+@pytest.mark.slow
 def test_two_runs_on_one_folder_never_compute_a_cell_twice(tmp_path):
     """A resume started while the first run is going is refused; the folder ends with one row per cell."""
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
-    first = subprocess.Popen([sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--out", str(out),
-                              "--workers", "1", "--no-figures"], stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "oasmc_gym.bench.cli",
+            "run",
+            str(suite),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-figures",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*/config.json")):
         time.sleep(0.05)
     run = only_run(out)
-    second = subprocess.run([sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--resume", str(run),
-                             "--workers", "1", "--no-figures"], capture_output=True, text=True, timeout=120, check=False)
+    second = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "oasmc_gym.bench.cli",
+            "run",
+            str(suite),
+            "--resume",
+            str(run),
+            "--workers",
+            "1",
+            "--no-figures",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     _, first_err = first.communicate(timeout=600)
     assert first.returncode == 0, first_err
     assert second.returncode == cli.EXIT_USAGE and f"pid {first.pid}" in second.stderr, second.stderr
@@ -433,8 +492,22 @@ def _alive(pid: int) -> bool:
 def _start_with_workers(tmp_path: Path) -> tuple[subprocess.Popen, set[int], Path]:
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), "--out", str(out),
-                             "--workers", "2", "--no-figures"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "oasmc_gym.bench.cli",
+            "run",
+            str(suite),
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--no-figures",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     deadline = time.time() + 90
     while time.time() < deadline and not list(out.glob("*/results.jsonl")):
         time.sleep(0.05)
@@ -443,6 +516,7 @@ def _start_with_workers(tmp_path: Path) -> tuple[subprocess.Popen, set[int], Pat
     return proc, workers, suite
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the worker processes")
 def test_sigkill_of_the_run_takes_its_workers_with_it(tmp_path):
     """After `kill -9` of oasmc-bench every process it started is gone within a few seconds."""
@@ -458,6 +532,7 @@ def test_sigkill_of_the_run_takes_its_workers_with_it(tmp_path):
     assert not left, f"orphaned workers: {left}"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the worker processes")
 def test_sigterm_stops_workers_writes_the_report_and_resume_completes(tmp_path):
     """SIGTERM is handled like Ctrl-C: workers stopped, exit 143, the report of what finished written;
@@ -576,7 +651,9 @@ def tiny_disk(tmp_path):
     """A 32 KiB tmpfs (root only; where mounting is not allowed the test is skipped, see the ENOSPC test above)."""
     mnt = tmp_path / "disk"
     mnt.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=32k", "tmpfs", str(mnt)], capture_output=True, check=False)
+    res = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=32k", "tmpfs", str(mnt)], capture_output=True, check=False
+    )
     if res.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {res.stderr.decode(errors='replace').strip()}")
     yield mnt
@@ -607,7 +684,8 @@ def test_a_real_full_then_read_only_disk(tmp_path, tiny_disk, capsys):
     assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1"]) == cli.EXIT_IO
     err = capsys.readouterr().err
     assert [x for x in err.splitlines() if x.startswith("error:")] == [
-        f"error: cannot write {run / '.lock'}: Read-only file system"], err
+        f"error: cannot write {run / '.lock'}: Read-only file system"
+    ], err
     assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1"]) == cli.EXIT_IO
     err = capsys.readouterr().err
     assert "Read-only file system" in err and str(out) in err and "Traceback" not in err

@@ -46,6 +46,7 @@ def test_ppo_trains_on_dummy_vec_env():
         venv.close()
 
 
+@pytest.mark.slow
 def test_ppo_trains_on_subproc_vec_env():
     """PPO runs with SubprocVecEnv (spawned workers import oasmc_gym through the 'oasmc_gym:' id)."""
     venv = make_vec_env(

@@ -57,7 +57,9 @@ def test_a_newer_version_is_refused_naming_both_versions(kind):
     obj, core, _, decode = objects()[kind]
     data = core.to_bytes()
     newer = data[:6] + bytes([_core.STATE_VERSION + 1]) + data[7:]
-    with pytest.raises(ValueError, match=r"version 2 is not supported \(it was written by a newer oasmc-gym\).* reads version 1"):
+    with pytest.raises(
+        ValueError, match=r"version 2 is not supported \(it was written by a newer oasmc-gym\).* reads version 1"
+    ):
         decode(newer)
     with pytest.raises(ValueError, match="version 0 is not supported"):
         decode(data[:6] + b"\x00" + data[7:])

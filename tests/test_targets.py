@@ -15,15 +15,31 @@ from oasmc_gym.bench.targets import T975, agent_targets, t_interval, target_line
 
 
 def _rows(sc: str, controller: str, costs, falls=()):
-    return [{"scenario": sc, "controller": controller, "cost": float(c), "falls": float(i in falls),
-             "duration": 10.0, "stable": 1.0} for i, c in enumerate(costs)]
+    return [
+        {
+            "scenario": sc,
+            "controller": controller,
+            "cost": float(c),
+            "falls": float(i in falls),
+            "duration": 10.0,
+            "stable": 1.0,
+        }
+        for i, c in enumerate(costs)
+    ]
 
 
 def _scenario(**kw) -> Scenario:
-    base = dict(name="p", env="OasmcPendulum-v0", dt=0.01, substeps=1, horizon=10.0, seeds=(0, 1),
-                controllers=("lqr", "ppo", "ppo:seed0", "ppo:seed1", "ppo:seed2"),
-                seed_groups={"ppo": ("ppo:seed0", "ppo:seed1", "ppo:seed2")},
-                agent_targets={"reference": "lqr", "cost_ratio": 1.2, "max_falls": 0})
+    base = dict(
+        name="p",
+        env="OasmcPendulum-v0",
+        dt=0.01,
+        substeps=1,
+        horizon=10.0,
+        seeds=(0, 1),
+        controllers=("lqr", "ppo", "ppo:seed0", "ppo:seed1", "ppo:seed2"),
+        seed_groups={"ppo": ("ppo:seed0", "ppo:seed1", "ppo:seed2")},
+        agent_targets={"reference": "lqr", "cost_ratio": 1.2, "max_falls": 0},
+    )
     base.update(kw)
     return Scenario(**base)
 
@@ -41,11 +57,13 @@ def test_t_quantiles_match_scipy():
 
 def test_best_of_n_mean_over_seeds_and_the_verdict():
     sc = _scenario()
-    groups = {("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
-              ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),        # shipped (= seed1's file)
-              ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [14.0, 16.0]),
-              ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [12.0, 12.0]),
-              ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [11.0, 12.0])}
+    groups = {
+        ("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
+        ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),  # shipped (= seed1's file)
+        ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [14.0, 16.0]),
+        ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [12.0, 12.0]),
+        ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [11.0, 12.0]),
+    }
     (r,) = agent_targets(sc, groups)
     assert r.reference_cost == 10.0 and r.shipped_cost == 12.0
     assert r.best_entry == "ppo:seed2" and r.best_cost == 11.5 and r.best_ratio == pytest.approx(1.15)
@@ -62,11 +80,13 @@ def test_best_of_n_mean_over_seeds_and_the_verdict():
 
 def test_falls_count_against_the_target_and_break_cost_ties():
     sc = _scenario(agent_targets={"reference": "lqr", "cost_ratio": 2.0, "max_falls": 1})
-    groups = {("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
-              ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),
-              ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [12.0, 12.0], falls=(0, 1)),
-              ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [13.0, 13.0], falls=(0, 1)),
-              ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [12.0, 12.0], falls=(0,))}
+    groups = {
+        ("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
+        ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),
+        ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [12.0, 12.0], falls=(0, 1)),
+        ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [13.0, 13.0], falls=(0, 1)),
+        ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [12.0, 12.0], falls=(0,)),
+    }
     (r,) = agent_targets(sc, groups)
     assert r.best_entry == "ppo:seed2" and r.best_falls == 1 and r.met
     groups[("p", "ppo:seed2")] = _rows("p", "ppo:seed2", [12.5, 12.5], falls=(0, 1))
@@ -76,8 +96,11 @@ def test_falls_count_against_the_target_and_break_cost_ties():
 
 def test_without_training_seeds_the_targets_apply_to_each_learned_entry():
     sc = _scenario(controllers=("lqr", "ppo", "sac"), seed_groups={})
-    groups = {("p", "lqr"): _rows("p", "lqr", [10.0]), ("p", "ppo"): _rows("p", "ppo", [11.0]),
-              ("p", "sac"): _rows("p", "sac", [13.0])}
+    groups = {
+        ("p", "lqr"): _rows("p", "lqr", [10.0]),
+        ("p", "ppo"): _rows("p", "ppo", [11.0]),
+        ("p", "sac"): _rows("p", "sac", [13.0]),
+    }
     res = agent_targets(sc, groups)
     assert [(r.entry, r.met) for r in res] == [("ppo", True), ("sac", False)]
     assert all(math.isnan(r.mean_lo) for r in res)  # one seed: no interval
@@ -112,8 +135,12 @@ def test_training_seeds_expand_to_the_shipped_seed_files(tmp_path: Path):
     for k in seeds:
         assert shipped_agent("ppo", "OasmcPendulum-v0", seed_label(None, k)).is_file()
     p = tmp_path / "s.toml"
-    p.write_text(SUITE.format(extra='training_seeds = ["ppo", "ppo:robust"]\n'
-                              'agent_targets = { reference = "lqr", cost_ratio = 1.02, max_falls = 0 }'))
+    p.write_text(
+        SUITE.format(
+            extra='training_seeds = ["ppo", "ppo:robust"]\n'
+            'agent_targets = { reference = "lqr", cost_ratio = 1.02, max_falls = 0 }'
+        )
+    )
     (sc,) = load_suite(p).scenarios
     assert sc.seed_groups["ppo"] == tuple(f"ppo:seed{k}" for k in seeds)
     assert sc.seed_groups["ppo:robust"] == tuple(f"ppo:robust-seed{k}" for k in robust)
@@ -127,14 +154,20 @@ def test_training_seeds_expand_to_the_shipped_seed_files(tmp_path: Path):
         ('training_seeds = ["lqr"]', ["training_seeds", "'lqr' is not a learned entry"]),
         ('training_seeds = ["sac"]', ["training_seeds", "'sac' is not a learned entry"]),
         ('training_seeds = "ppo"', ["training_seeds", "must be a list"]),
-        ('agent_targets = { reference = "smc", cost_ratio = 1.1, max_falls = 0 }',
-         ["agent_targets.reference", "names no controller"]),
+        (
+            'agent_targets = { reference = "smc", cost_ratio = 1.1, max_falls = 0 }',
+            ["agent_targets.reference", "names no controller"],
+        ),
         ('agent_targets = { reference = "lqr", cost_ratio = 0, max_falls = 0 }', ["agent_targets.cost_ratio", "> 0"]),
-        ('agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = -1 }',
-         ["agent_targets.max_falls", ">= 0"]),
+        (
+            'agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = -1 }',
+            ["agent_targets.max_falls", ">= 0"],
+        ),
         ('agent_targets = { reference = "lqr", cost_ratio = 1.1 }', ["agent_targets.max_falls", "required"]),
-        ('agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = 0, margin = 2 }',
-         ["agent_targets.margin", "unknown"]),
+        (
+            'agent_targets = { reference = "lqr", cost_ratio = 1.1, max_falls = 0, margin = 2 }',
+            ["agent_targets.margin", "unknown"],
+        ),
     ],
 )
 def test_bad_training_seeds_and_targets_name_the_key(tmp_path: Path, extra: str, needles: list[str]):
@@ -148,8 +181,11 @@ def test_bad_training_seeds_and_targets_name_the_key(tmp_path: Path, extra: str,
 
 def test_the_rl_suite_states_the_three_targets():
     suite = load_suite("rl-vs-control")
-    targets = {sc.name: (sc.agent_targets["cost_ratio"], sc.agent_targets["max_falls"], sc.state)
-               for sc in suite.scenarios if sc.agent_targets}
+    targets = {
+        sc.name: (sc.agent_targets["cost_ratio"], sc.agent_targets["max_falls"], sc.state)
+        for sc in suite.scenarios
+        if sc.agent_targets
+    }
     assert targets["pendulum-paper-start"][:2] == (1.02, 0) and targets["pendulum-paper-start"][2] == (-1.0, 1.0)
     assert targets["cartpole-paper-start"][:2] == (1.2, 0)
     assert targets["cartpole-paper-start"][2] == pytest.approx((5.0, 0.0, -math.pi / 3, 0.0))

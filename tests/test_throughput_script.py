@@ -70,6 +70,7 @@ def test_paired_alternates_so_drift_hits_both_alike(monkeypatch: pytest.MonkeyPa
     assert ratio == pytest.approx(2.0)
 
 
+@pytest.mark.slow
 def test_quick_run_prints_every_target_row() -> None:
     out = subprocess.run(
         [sys.executable, str(SCRIPT), "--quick", "--no-ppo"],

@@ -232,18 +232,42 @@ def test_output_dtypes_and_shapes(env_id):
 
 FULL_KWARGS = {
     PENDULUM: dict(
-        g=9.0, l=1.3, m=0.7, b=1.5, dt=0.02, substeps=4, integrator="euler",
+        g=9.0,
+        l=1.3,
+        m=0.7,
+        b=1.5,
+        dt=0.02,
+        substeps=4,
+        integrator="euler",
         disturbance=[{"kind": "sine", "amplitude": 1.0, "frequency": 2.0, "phase": 0.3}, OU],
         reference={"kind": "sine", "amplitude": 0.5, "frequency": 1.0, "phase": 0.0, "offset": 0.1},
-        max_torque=12.0, Q=[2.0, 0.5], R=0.3, max_speed=30.0,
-        init_low=(-1.0, -1.0), init_high=(1.0, 1.0), fall_penalty=5.0,
+        max_torque=12.0,
+        Q=[2.0, 0.5],
+        R=0.3,
+        max_speed=30.0,
+        init_low=(-1.0, -1.0),
+        init_high=(1.0, 1.0),
+        fall_penalty=5.0,
     ),
     CARTPOLE: dict(
-        g=9.5, M=1.2, m=0.15, L=0.6, model="point_mass", dt=0.02, substeps=3, integrator="rk4",
+        g=9.5,
+        M=1.2,
+        m=0.15,
+        L=0.6,
+        model="point_mass",
+        dt=0.02,
+        substeps=3,
+        integrator="rk4",
         disturbance={"kind": "white_noise", "std": 0.2},
         reference={"kind": "constant", "value": 0.5},
-        max_force=30.0, Q=np.diag([1.0, 0.1, 2.0, 0.1]), R=0.5, x_threshold=4.0,
-        theta_threshold=0.8, max_speed=20.0, fall_penalty="auto", horizon_steps=300,
+        max_force=30.0,
+        Q=np.diag([1.0, 0.1, 2.0, 0.1]),
+        R=0.5,
+        x_threshold=4.0,
+        theta_threshold=0.8,
+        max_speed=20.0,
+        fall_penalty="auto",
+        horizon_steps=300,
     ),
 }
 
@@ -277,10 +301,18 @@ EQUIV_CASES = {
     # the pendulum case: make_vec(..., max_episode_steps=50) vs make(..., max_episode_steps=50).
     "pendulum-limit50": (PENDULUM, 50, dict(disturbance=OU, param_ranges=RANGES[PENDULUM])),
     # a strong actuator and a low speed limit make the pendulum terminate too.
-    "pendulum-speed-limit": (PENDULUM, 60, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], horizon_steps=60, **FAST_PENDULUM)),
+    "pendulum-speed-limit": (
+        PENDULUM,
+        60,
+        dict(disturbance=OU, param_ranges=RANGES[PENDULUM], horizon_steps=60, **FAST_PENDULUM),
+    ),
     # measurement noise: its own stream, drawn at every reset (autoresets too) and step.
     "cartpole-noise-limit40": (CARTPOLE, 40, dict(disturbance=OU, obs_noise_std=NOISE[CARTPOLE], horizon_steps=40)),
-    "pendulum-noise-limit50": (PENDULUM, 50, dict(disturbance=OU, param_ranges=RANGES[PENDULUM], obs_noise_std=NOISE[PENDULUM])),
+    "pendulum-noise-limit50": (
+        PENDULUM,
+        50,
+        dict(disturbance=OU, param_ranges=RANGES[PENDULUM], obs_noise_std=NOISE[PENDULUM]),
+    ),
 }
 
 
@@ -301,7 +333,13 @@ def test_bit_identical_to_sync_vector_env(case, mode, n):
     vec = gym.make_vec(env_id, num_envs=n, autoreset_mode=mode, **lim, **kw)
     ref = sync_env(env_id, n, mode, **lim, **kw)
     n_term, n_trunc = run_against(
-        vec, ref, EQUIV_SIZES[n], 123, np.random.default_rng(7), disabled=mode == AutoresetMode.DISABLED, masked_every=97
+        vec,
+        ref,
+        EQUIV_SIZES[n],
+        123,
+        np.random.default_rng(7),
+        disabled=mode == AutoresetMode.DISABLED,
+        masked_every=97,
     )
     if env_id == CARTPOLE or "speed" in case:
         assert n_term >= 10, n_term
@@ -581,7 +619,9 @@ def test_masked_reset_with_seed_seeds_only_masked():
     ref = sync_env(CARTPOLE, n, "Disabled")
     assert_same(vec.reset(seed=1), ref.reset(seed=1))
     mask = np.array([False, True, False, True])
-    assert_same(vec.reset(seed=50, options={"reset_mask": mask.copy()}), ref.reset(seed=50, options={"reset_mask": mask.copy()}))
+    assert_same(
+        vec.reset(seed=50, options={"reset_mask": mask.copy()}), ref.reset(seed=50, options={"reset_mask": mask.copy()})
+    )
     rng = np.random.default_rng(0)
     for k in range(50):
         a = random_actions(rng, n) * 0.1

@@ -70,6 +70,7 @@ plt.show()
 # The disturbance is matched when e = g(x)·γ for some number γ, i.e. when the matrix [g(x), e] has
 # rank 1. The helper below computes that rank at a state.
 
+
 # %%
 def matching_rank(env, x):
     """Rank of [g(x), e]: 1 when the disturbance direction e is in the span of g (matched), else 2."""

@@ -39,6 +39,7 @@ print("CARE residual:", np.abs(residual).max())
 #
 # The function below predicts the steady amplitude of every coordinate under d = a sin(ωt).
 
+
 # %%
 def predicted_amplitude(env, a=None, w=None):
     """a·|(jωI − (A − BK))⁻¹ e| per coordinate, from the env's linearization and its LQR gain."""
@@ -56,8 +57,12 @@ def predicted_amplitude(env, a=None, w=None):
 
 traj = oasmc_gym.rollout(pend, LQR.from_env(pend), state=oasmc_gym.PAPER_PENDULUM_STATE)
 late = traj.t[:-1] > 20.0
-print("pendulum predicted", np.round(predicted_amplitude(pend), 4),
-      "simulated", np.round(np.abs(traj.x[:-1][late]).max(axis=0), 4))
+print(
+    "pendulum predicted",
+    np.round(predicted_amplitude(pend), 4),
+    "simulated",
+    np.round(np.abs(traj.x[:-1][late]).max(axis=0), 4),
+)
 
 # %% tags=["figure"]
 amp = predicted_amplitude(pend)
@@ -98,8 +103,9 @@ assert np.allclose(sim[[0, 2]], pred[[0, 2]], rtol=0.05)
 amps = [1.0, 2.0, 4.0, 8.0]
 pred, sim = [], []
 for a in amps:
-    env = gym.make("OasmcPendulum-v0", dt=0.001, substeps=1, max_episode_steps=30_000,
-                   disturbance={"kind": "sine", "amplitude": a})
+    env = gym.make(
+        "OasmcPendulum-v0", dt=0.001, substeps=1, max_episode_steps=30_000, disturbance={"kind": "sine", "amplitude": a}
+    )
     t = oasmc_gym.rollout(env, LQR.from_env(env), state=oasmc_gym.PAPER_PENDULUM_STATE)
     pred.append(predicted_amplitude(env)[0])
     sim.append(np.abs(t.x[:-1][t.t[:-1] > 20.0, 0]).max())

@@ -66,7 +66,7 @@ ax.plot(gains, measured, "o", label="measured")
 ax.set(xlabel="k1", ylabel="reaching time (s)")
 ax.legend()
 plt.show()
-assert all(m <= b + 0.01 for m, b in zip(measured, bound))
+assert all(m <= b + 0.01 for m, b in zip(measured, bound, strict=True))
 
 # %% [markdown]
 # ## Chattering against the control period
@@ -100,8 +100,9 @@ for switching, kw in (("sign", {}), ("sat", {"phi": 0.1})):
     bands = []
     for dt in periods:
         e = pendulum(dt=dt)
-        tr = oasmc_gym.rollout(e, SMC.from_env(e, k1=5.0, switching=switching, **kw),
-                               state=oasmc_gym.PAPER_PENDULUM_STATE)
+        tr = oasmc_gym.rollout(
+            e, SMC.from_env(e, k1=5.0, switching=switching, **kw), state=oasmc_gym.PAPER_PENDULUM_STATE
+        )
         bands.append(np.abs(tr.s_true[tr.t[:-1] > 8.0]).max())
     ax.loglog(periods, bands, "o-", label=f"{switching}: max|s| over the last 2 s")
 ax.loglog(periods, [(5.0 + 2.0) * dt for dt in periods], "k--", label="(k1 + max|d|)·dt")

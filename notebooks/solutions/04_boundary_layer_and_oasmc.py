@@ -36,7 +36,7 @@ def compare(k1=2.0, phi=0.5, psi1=0.5, psi2=1.0, lam=2.0):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for mode, color in (("paper", "tab:red"), ("corrected", "tab:blue")):
         tr = run(mode, k1=k1, phi=phi, psi1=psi1, psi2=psi2, lam=lam)
-        late = np.abs(tr.x[-len(tr.x) // 4:, 0]).max()
+        late = np.abs(tr.x[-len(tr.x) // 4 :, 0]).max()
         axes[0].plot(tr.t, tr.x[:, 0], color=color, label=f"{mode}: max|θ| over the last 5 s = {late:.3g}")
         axes[1].plot(tr.t[:-1], tr.phi, color=color, label=mode)
         axes[2].plot(tr.t[:-1], tr.k1, color=color, label=mode)

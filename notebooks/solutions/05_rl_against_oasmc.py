@@ -77,8 +77,9 @@ for v in verdicts:
 
 # %% tags=["solution"]
 by = {(v.claim, v.law): v for v in verdicts}
-differ = [c for (c, law), v in by.items() if law == "corrected" and (c, "paper") in by
-          and v.holds > by[(c, "paper")].holds]
+differ = [
+    c for (c, law), v in by.items() if law == "corrected" and (c, "paper") in by and v.holds > by[(c, "paper")].holds
+]
 print("better with the corrected laws:", differ)
 if differ:
     label, ok, why = next(s for s in by[(differ[0], "paper")].settings if not s[1])

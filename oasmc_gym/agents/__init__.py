@@ -87,7 +87,7 @@ def shipped_seeds(algo: str, env_id: str, variant: str | None = None) -> list[in
     prefix = f"{algo}-{env_id}" + (f"-{variant}" if variant else "") + "-seed"
     seeds = []
     for path in shipped_agents():
-        tail = path.stem[len(prefix):] if path.stem.startswith(prefix) else ""
+        tail = path.stem[len(prefix) :] if path.stem.startswith(prefix) else ""
         if tail.isdigit():
             seeds.append(int(tail))
     return sorted(seeds)

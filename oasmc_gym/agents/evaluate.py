@@ -231,11 +231,15 @@ class ValidationSet:
         return cls(dict(table.get("env_kwargs", {})), boxes, states, int(table.get("seed_start", 10_000)))
 
 
-def _box_starts(env_id: str, env_kwargs: Mapping[str, Any], low: Sequence[float], high: Sequence[float],
-                seeds: Sequence[int]) -> np.ndarray:
+def _box_starts(
+    env_id: str, env_kwargs: Mapping[str, Any], low: Sequence[float], high: Sequence[float], seeds: Sequence[int]
+) -> np.ndarray:
     """The initial states that ``reset(seed=s)`` draws from the box ``[low, high]``."""
-    vec = _VECTOR[env_key(env_id)](len(seeds), autoreset_mode=AutoresetMode.SAME_STEP,
-                                    **{**dict(env_kwargs), "init_low": list(low), "init_high": list(high)})
+    vec = _VECTOR[env_key(env_id)](
+        len(seeds),
+        autoreset_mode=AutoresetMode.SAME_STEP,
+        **{**dict(env_kwargs), "init_low": list(low), "init_high": list(high)},
+    )
     try:
         vec.reset(seed=[int(s) for s in seeds])
         return np.asarray(vec.states, dtype=np.float64).copy()
@@ -261,8 +265,9 @@ def validation_episodes(env_id: str, vset: ValidationSet) -> tuple[list[int], np
     return seeds, np.array(states), names
 
 
-def validation_score(policy: Any, env_id: str, vset: ValidationSet,
-                     episodes: tuple[list[int], np.ndarray, list[str]] | None = None) -> dict[str, Any]:
+def validation_score(
+    policy: Any, env_id: str, vset: ValidationSet, episodes: tuple[list[int], np.ndarray, list[str]] | None = None
+) -> dict[str, Any]:
     """The validation row of a policy: ``mean_cost`` over every episode of ``vset``
     (the selection score), ``falls``, ``n_episodes``, and per box / state
     ``<name>_cost`` (mean) and ``<name>_falls``. ``episodes`` is

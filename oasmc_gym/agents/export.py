@@ -95,7 +95,9 @@ def _check_extractor(extractor: Any, what: str) -> None:
     from stable_baselines3.common.torch_layers import FlattenExtractor
 
     if not isinstance(extractor, FlattenExtractor):
-        raise ValueError(f"{what}: feature extractor {type(extractor).__name__} is not supported (only FlattenExtractor)")
+        raise ValueError(
+            f"{what}: feature extractor {type(extractor).__name__} is not supported (only FlattenExtractor)"
+        )
 
 
 def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str]:
@@ -176,11 +178,16 @@ def export_sb3(
     obs_space, act_space = model.observation_space, model.action_space
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
         raise ValueError(f"the observation space must be a flat Box, got {obs_space}")
-    if (not isinstance(act_space, gym.spaces.Box) or act_space.shape != (1,)
-            or not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0))):
+    if (
+        not isinstance(act_space, gym.spaces.Box)
+        or act_space.shape != (1,)
+        or not (np.all(act_space.low == -1.0) and np.all(act_space.high == 1.0))
+    ):
         raise ValueError(f"the action space must be Box(-1, 1, (1,)), got {act_space}")
     if layers[0][0].shape[1] != obs_space.shape[0]:
-        raise ValueError(f"the actor takes {layers[0][0].shape[1]} inputs, the observation space has {obs_space.shape[0]}")
+        raise ValueError(
+            f"the actor takes {layers[0][0].shape[1]} inputs, the observation space has {obs_space.shape[0]}"
+        )
     record = dict(training or {})
     record.setdefault("versions", library_versions())
     meta: dict[str, Any] = {

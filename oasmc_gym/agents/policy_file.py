@@ -103,9 +103,13 @@ def _validate(where: str, layers: list[tuple[Any, Any]], meta: Any, mean: Any, v
         if w.dtype.kind != "f" or b.dtype.kind != "f":
             raise _fail(where, f"layer{i} must hold floating-point numbers, got {w.dtype} and {b.dtype}")
         if w.ndim != 2 or b.shape != (w.shape[0],):
-            raise _fail(where, f"layer{i}.weight must be (out, in) and layer{i}.bias (out,), got {w.shape} and {b.shape}")
+            raise _fail(
+                where, f"layer{i}.weight must be (out, in) and layer{i}.bias (out,), got {w.shape} and {b.shape}"
+            )
         if i > 0 and w.shape[1] != out[-1][0].shape[0]:
-            raise _fail(where, f"layer{i}.weight takes {w.shape[1]} inputs but layer{i - 1} gives {out[-1][0].shape[0]}")
+            raise _fail(
+                where, f"layer{i}.weight takes {w.shape[1]} inputs but layer{i - 1} gives {out[-1][0].shape[0]}"
+            )
         w32, b32 = np.ascontiguousarray(w, dtype=np.float32), np.ascontiguousarray(b, dtype=np.float32)
         if not (np.isfinite(w32).all() and np.isfinite(b32).all()):
             raise _fail(where, f"layer{i} holds non-finite values")
@@ -193,10 +197,14 @@ def load_policy_file(path: str | os.PathLike[str]) -> PolicyFile:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise _fail(where, f"is not a readable .npz archive ({type(exc).__name__}: {exc})") from None
     if "metadata" not in data:
-        hint = (" (a stable-baselines3 model? convert it with oasmc_gym.agents.export.export_sb3)"
-                if p.suffix == ".zip" else "")
-        raise _fail(where, f"has no 'metadata' entry (entries: {', '.join(sorted(data)) or 'none'}): "
-                           f"not a {FORMAT} file{hint}")
+        hint = (
+            " (a stable-baselines3 model? convert it with oasmc_gym.agents.export.export_sb3)"
+            if p.suffix == ".zip"
+            else ""
+        )
+        raise _fail(
+            where, f"has no 'metadata' entry (entries: {', '.join(sorted(data)) or 'none'}): not a {FORMAT} file{hint}"
+        )
     raw = data.pop("metadata")
     if raw.dtype.kind != "U" or raw.ndim != 0:
         raise _fail(where, f"'metadata' must be a JSON string, got an array of {raw.dtype} with shape {raw.shape}")
@@ -208,13 +216,17 @@ def load_policy_file(path: str | os.PathLike[str]) -> PolicyFile:
         raise _fail(where, "'metadata' must be a JSON object")
     n = meta.get("n_layers")
     if meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise _fail(where, f"format {meta.get('format')!r} version {meta.get('version')!r} is not {FORMAT!r} version {VERSION}")
+        raise _fail(
+            where, f"format {meta.get('format')!r} version {meta.get('version')!r} is not {FORMAT!r} version {VERSION}"
+        )
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 64:
         raise _fail(where, f"n_layers must be an integer in [1, 64], got {n!r}")
     expected = set(_layer_keys(n)) | ({"obs_mean", "obs_var"} if meta.get("normalize_obs") is True else set())
     missing, extra = sorted(expected - set(data)), sorted(set(data) - expected)
     if missing or extra:
-        parts = ([f"missing {', '.join(missing)}"] if missing else []) + ([f"unexpected {', '.join(extra)}"] if extra else [])
+        parts = ([f"missing {', '.join(missing)}"] if missing else []) + (
+            [f"unexpected {', '.join(extra)}"] if extra else []
+        )
         raise _fail(where, "; ".join(parts))
     layers = [(data[f"layer{i}.weight"], data[f"layer{i}.bias"]) for i in range(n)]
     pf = _validate(where, layers, meta, data.get("obs_mean"), data.get("obs_var"))

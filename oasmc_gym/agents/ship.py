@@ -151,31 +151,68 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
             seed_model = load_sb3_policy(algo, env_id, d / "best_model.zip")
             seed_venv = make_vec_env(env_id, 1, monitor=False)
             seed_stats = VecNormalize.load(str(d / "best_vecnormalize.pkl"), seed_venv)
-            seed_path = export_sb3(seed_model.model, dest / f"{name}-seed{info['seed']}.npz",
-                                   vecnormalize=seed_stats, env_id=env_id, training=seed_training)
+            seed_path = export_sb3(
+                seed_model.model,
+                dest / f"{name}-seed{info['seed']}.npz",
+                vecnormalize=seed_stats,
+                env_id=env_id,
+                training=seed_training,
+            )
             seed_venv.close()
             _check_export(seed_path, seed_model, env_id)
-            row = {k: info[k] for k in ("seed", "total_timesteps", "requested_timesteps", "wall_time_s",
-                                        "stopped_by_wall_time", "best_timesteps", "best_validation_cost",
-                                        "final_validation_cost")}
+            row = {
+                k: info[k]
+                for k in (
+                    "seed",
+                    "total_timesteps",
+                    "requested_timesteps",
+                    "wall_time_s",
+                    "stopped_by_wall_time",
+                    "best_timesteps",
+                    "best_validation_cost",
+                    "final_validation_cost",
+                )
+            }
             if score:
                 row.update(_test_scores(load_sb3_policy(algo, env_id, d / "best_model.zip"), env_id, vset))
             seeds.append(row)
         if score and env_id not in lqr_cache:
             lqr_cache[env_id] = _test_scores(LQR.from_env(gym.make(env_id)), env_id, vset)
         record = {
-            "algorithm": algo, "env_id": env_id, "variant": variant, "selected_seed": best_info["seed"],
-            "file": path.name, "config": best_info["hyperparams"], "budget": {
-                "total_timesteps": best_info["total_timesteps"], "best_timesteps": best_info["best_timesteps"],
-                "wall_time_s": best_info["wall_time_s"]},
-            "versions": best_info["versions"], "machine": best_info.get("machine"),
-            "command": best_info.get("command"), "reproduce": reproduce_command(best_info),
-            "export_check": check, "seeds": seeds,
+            "algorithm": algo,
+            "env_id": env_id,
+            "variant": variant,
+            "selected_seed": best_info["seed"],
+            "file": path.name,
+            "config": best_info["hyperparams"],
+            "budget": {
+                "total_timesteps": best_info["total_timesteps"],
+                "best_timesteps": best_info["best_timesteps"],
+                "wall_time_s": best_info["wall_time_s"],
+            },
+            "versions": best_info["versions"],
+            "machine": best_info.get("machine"),
+            "command": best_info.get("command"),
+            "reproduce": reproduce_command(best_info),
+            "export_check": check,
+            "seeds": seeds,
             "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
         }
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
-        summary["groups"][name] = {k: record[k] for k in ("algorithm", "env_id", "variant", "selected_seed",
-                                                           "file", "budget", "seeds", "command", "reproduce")}
+        summary["groups"][name] = {
+            k: record[k]
+            for k in (
+                "algorithm",
+                "env_id",
+                "variant",
+                "selected_seed",
+                "file",
+                "budget",
+                "seeds",
+                "command",
+                "reproduce",
+            )
+        }
     summary["lqr"] = lqr_cache
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
@@ -193,10 +230,16 @@ def _fmt(v: Any, key: str = "") -> str:
 
 
 def _markdown(summary: dict[str, Any]) -> str:
-    lines = ["# Training summary", "",
-             "Per seed: steps, wall time, the best and final validation cost (checkpoint selection), and the",
-             (f"selected checkpoint's test costs (seeds {TEST_SEEDS[0]}..{TEST_SEEDS[-1]} from each validation box; "
-              "the exact start states). `*` marks the shipped seed."), ""]
+    lines = [
+        "# Training summary",
+        "",
+        "Per seed: steps, wall time, the best and final validation cost (checkpoint selection), and the",
+        (
+            f"selected checkpoint's test costs (seeds {TEST_SEEDS[0]}..{TEST_SEEDS[-1]} from each validation box; "
+            "the exact start states). `*` marks the shipped seed."
+        ),
+        "",
+    ]
     for name, g in summary["groups"].items():
         lines += [f"## {name}", ""]
         keys = list(g["seeds"][0].keys())

@@ -288,8 +288,13 @@ def make_training_env(hp: Mapping[str, Any], env_id: str, seed: int) -> VecNorma
     train_seed = TRAIN_SEED_BASE + 1000 * int(seed)
     per = _per_env_kwargs(hp, n_envs, np.random.default_rng(train_seed))
     venv: VecEnv = make_vec_env(
-        env_key(env_id), n_envs=n_envs, seed=train_seed, env_kwargs=env_kwargs,
-        per_env_kwargs=per, max_episode_steps=max_steps, monitor=True,
+        env_key(env_id),
+        n_envs=n_envs,
+        seed=train_seed,
+        env_kwargs=env_kwargs,
+        per_env_kwargs=per,
+        max_episode_steps=max_steps,
+        monitor=True,
     )
     vn = dict(hp.get("vecnormalize", {}))
     vn.setdefault("gamma", hp.get("algo", {}).get("gamma", 0.99))
@@ -411,8 +416,15 @@ class _CurveCallback(BaseCallback):
     the lowest validation cost is saved as the best checkpoint. Stops training
     (recording it) once ``max_wall_time_s`` has passed, if set."""
 
-    def __init__(self, env_id: str, out_dir: Path, hp: Mapping[str, Any], t0: float,
-                 log: Callable[[str], None], progress: Any = None) -> None:
+    def __init__(
+        self,
+        env_id: str,
+        out_dir: Path,
+        hp: Mapping[str, Any],
+        t0: float,
+        log: Callable[[str], None],
+        progress: Any = None,
+    ) -> None:
         super().__init__()
         ev = dict(hp.get("eval", {}))
         self.env_id = env_id
@@ -474,8 +486,10 @@ class _CurveCallback(BaseCallback):
             self._venv().save(str(self.out_dir / "best_vecnormalize.pkl"))
         self._write()
         extra = " ".join(f"{k[:-5]}={v:.4g}" for k, v in row.items() if k.endswith("_cost") and k != "mean_cost")
-        self.log(f"t={row['timesteps']:>9d} {row['wall_time_s']:8.1f}s val cost {row['mean_cost']:10.4g} "
-                 f"falls {row['falls']}/{row['n_episodes']} {extra} train_ret {row['train_ep_return_mean']:.4g}")
+        self.log(
+            f"t={row['timesteps']:>9d} {row['wall_time_s']:8.1f}s val cost {row['mean_cost']:10.4g} "
+            f"falls {row['falls']}/{row['n_episodes']} {extra} train_ret {row['train_ep_return_mean']:.4g}"
+        )
 
     def _write(self) -> None:
         keys: list[str] = []
@@ -486,8 +500,9 @@ class _CurveCallback(BaseCallback):
             w.writeheader()
             w.writerows(self.rows)
         with open(self.out_dir / "learning_curve.json", "w") as f:
-            json.dump({"env_id": self.env_id, "validation": _jsonable(self.vset.__dict__), "rows": self.rows}, f,
-                      indent=1)
+            json.dump(
+                {"env_id": self.env_id, "validation": _jsonable(self.vset.__dict__), "rows": self.rows}, f, indent=1
+            )
 
 
 def _jsonable(obj: Any) -> Any:
@@ -600,8 +615,9 @@ def train(
     if progress_bar:
         from tqdm import tqdm  # type: ignore[import-untyped,unused-ignore]
 
-        progress = tqdm(total=int(total_timesteps), desc=f"{algo} {key} seed {seed}", unit="step",
-                        unit_scale=True, file=sys.stderr)
+        progress = tqdm(
+            total=int(total_timesteps), desc=f"{algo} {key} seed {seed}", unit="step", unit_scale=True, file=sys.stderr
+        )
     t0 = time.time()
     venv = make_training_env(hp, key, int(seed))
     try:
@@ -632,7 +648,11 @@ def train(
         "final_validation_cost": curve.rows[-1]["mean_cost"],
         "hyperparams": hp,
         "versions": library_versions(),
-        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "torch_threads": torch.get_num_threads()},
+        "machine": {
+            "cpu_count": os.cpu_count(),
+            "platform": platform.platform(),
+            "torch_threads": torch.get_num_threads(),
+        },
         "overrides": dict(overrides or {}),
         "command": (
             f"oasmc-bench train {algo} {key} --seeds {seed} --timesteps {int(total_timesteps)} --variant {variant}"
@@ -651,10 +671,19 @@ def train(
     log(f"done in {wall:.1f} s: best val cost {curve.best_cost:.4g} at t={curve.best_timesteps}")
     logf.close()
     return TrainResult(
-        algo=algo, env_id=key, variant=variant, seed=int(seed), out_dir=out,
-        total_timesteps=int(model.num_timesteps), wall_time_s=wall, best_timesteps=curve.best_timesteps,
-        best_validation_cost=curve.best_cost, final_validation_cost=float(curve.rows[-1]["mean_cost"]),
-        stopped_by_wall_time=curve.stopped_by_wall_time, exported=exported, learning_curve=curve.rows,
+        algo=algo,
+        env_id=key,
+        variant=variant,
+        seed=int(seed),
+        out_dir=out,
+        total_timesteps=int(model.num_timesteps),
+        wall_time_s=wall,
+        best_timesteps=curve.best_timesteps,
+        best_validation_cost=curve.best_cost,
+        final_validation_cost=float(curve.rows[-1]["mean_cost"]),
+        stopped_by_wall_time=curve.stopped_by_wall_time,
+        exported=exported,
+        learning_curve=curve.rows,
     )
 
 
@@ -722,15 +751,26 @@ def train_seeds(
     key = env_key(env_id)
     variant = _variant(variant)
     root = Path(out_root)
-    jobs = [(algo, key, int(s), total_timesteps, str(root / f"seed{s}"), variant, dict(overrides or {}), verbose)
-            for s in seeds]
+    jobs = [
+        (algo, key, int(s), total_timesteps, str(root / f"seed{s}"), variant, dict(overrides or {}), verbose)
+        for s in seeds
+    ]
     outcomes: list[SeedOutcome] = []
     if ray_address is None:
         for job in jobs:
             oc = SeedOutcome(job[2], Path(job[4]))
             try:
-                oc.summary = train(algo, key, job[2], total_timesteps, job[4], variant=variant,
-                                   overrides=overrides, progress_bar=progress_bar, verbose=verbose).summary()
+                oc.summary = train(
+                    algo,
+                    key,
+                    job[2],
+                    total_timesteps,
+                    job[4],
+                    variant=variant,
+                    overrides=overrides,
+                    progress_bar=progress_bar,
+                    verbose=verbose,
+                ).summary()
             except Exception as exc:  # one failed seed must not lose the others
                 oc.error = f"{type(exc).__name__}: {exc}"
                 Path(job[4]).mkdir(parents=True, exist_ok=True)

@@ -64,7 +64,7 @@ class Verdict:
     def sentence(self) -> str:
         """``supported in 7 of 9 settings; fails when ψ2=10 (...) because ...``."""
         law = f" ({self.law} laws)" if self.law else ""
-        head = f"**{self.plant}{law}: \"{self.claim}\"**: "
+        head = f'**{self.plant}{law}: "{self.claim}"**: '
         if self.total == 1:
             _label, ok, why = self.settings[0]
             return head + f"{'supported' if ok else 'not supported'}: {why}."
@@ -75,8 +75,10 @@ class Verdict:
         if not holds:
             return head + f"not supported in any of {self.total} settings; e.g. {fails[0][0]}: {fails[0][2]}."
         where = "; ".join(s[0] for s in fails[:4]) + (f"; and {len(fails) - 4} more" if len(fails) > 4 else "")
-        return (head + f"supported in {self.holds} of {self.total} settings; fails in [{where}] because, "
-                f"e.g. at {fails[0][0]}, {fails[0][2]} (where it holds, e.g. {holds[0][0]}: {holds[0][2]}).")
+        return (
+            head + f"supported in {self.holds} of {self.total} settings; fails in [{where}] because, "
+            f"e.g. at {fails[0][0]}, {fails[0][2]} (where it holds, e.g. {holds[0][0]}: {holds[0][2]})."
+        )
 
 
 def _f(v: float) -> str:
@@ -131,9 +133,11 @@ Roles = Mapping[str, _Entry]
 def _lqr_unstable(e: Roles) -> tuple[bool, str]:
     r = e["lqr"]
     ok = not r.all("stable")
-    return ok, (f"under LQR ‖x‖ goes from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} "
-                f"over the last quarter ({'grows or falls' if ok else 'bounded: the disturbance leaves a residual'}"
-                f", ultimate bound {_f(r.mean('ultimate_bound'))})")
+    return ok, (
+        f"under LQR ‖x‖ goes from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} "
+        f"over the last quarter ({'grows or falls' if ok else 'bounded: the disturbance leaves a residual'}"
+        f", ultimate bound {_f(r.mean('ultimate_bound'))})"
+    )
 
 
 def _stable(role: str, name: str) -> Callable[[Roles], tuple[bool, str]]:
@@ -141,12 +145,15 @@ def _stable(role: str, name: str) -> Callable[[Roles], tuple[bool, str]]:
         r = e[role]
         ok = r.all("stable")
         falls = int(sum(float(x.get("falls", 0.0)) for x in r.rows))
-        why = (f"{name}: ‖x‖ from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} over the "
-               f"last quarter, {falls} fall(s)" + ("" if ok else " (not below ‖x(0)‖)" if not falls else ""))
+        why = (
+            f"{name}: ‖x‖ from {_f(r.mean('initial_error'))} to at most {_f(r.mean('tail_error'))} over the "
+            f"last quarter, {falls} fall(s)" + ("" if ok else " (not below ‖x(0)‖)" if not falls else "")
+        )
         lowest = min(float(x.get("k1_lowest", math.nan)) for x in r.rows)
         if not ok and role == "oasmc" and lowest < 0:
             why += f"; k1 went negative (lowest {_f(lowest)}), so the switching term pushes s away from 0"
         return ok, why
+
     return check
 
 
@@ -168,12 +175,18 @@ def _outperforms(e: Roles) -> tuple[bool, str]:
     o, lq, sm = e["oasmc"], e["lqr"], e["smc"]
     ub = {k: r.mean("ultimate_bound") for k, r in (("OASMC", o), ("LQR", lq), ("SMC", sm))}
     cost = {k: r.mean("cost") for k, r in (("OASMC", o), ("LQR", lq), ("SMC", sm))}
-    worse = [f"{m} {_f(v['OASMC'])} > {k}'s {_f(v[k])}" for m, v in (("ultimate bound", ub), ("cost", cost))
-             for k in ("LQR", "SMC") if not v["OASMC"] <= v[k]]
+    worse = [
+        f"{m} {_f(v['OASMC'])} > {k}'s {_f(v[k])}"
+        for m, v in (("ultimate bound", ub), ("cost", cost))
+        for k in ("LQR", "SMC")
+        if not v["OASMC"] <= v[k]
+    ]
     stable = o.all("stable")
     ok = stable and not worse
-    nums = (f"ultimate bound {_f(ub['OASMC'])} / {_f(ub['LQR'])} / {_f(ub['SMC'])}, cost {_f(cost['OASMC'])} / "
-            f"{_f(cost['LQR'])} / {_f(cost['SMC'])} (OASMC / LQR / SMC)")
+    nums = (
+        f"ultimate bound {_f(ub['OASMC'])} / {_f(ub['LQR'])} / {_f(ub['SMC'])}, cost {_f(cost['OASMC'])} / "
+        f"{_f(cost['LQR'])} / {_f(cost['SMC'])} (OASMC / LQR / SMC)"
+    )
     if ok:
         return True, nums
     return False, ("OASMC is not stable; " if not stable else "") + ("; ".join(worse) or nums) + f" [{nums}]"
@@ -205,8 +218,10 @@ def _k1_adapts(e: Roles) -> tuple[bool, str]:
     finals = [float(r.get("final_k1", math.nan)) for r in o.rows]
     lowest = min(float(r.get("k1_lowest", math.nan)) for r in o.rows)
     ok = all(f >= bound for f in finals) and lowest >= 0.0
-    why = (f"k1 from {_f(o.mean('k1_initial'))} to {_f(float(np.mean(finals)))} (lowest {_f(lowest)}) against the "
-           f"bound γ_d·max|d| = {_f(bound)}")
+    why = (
+        f"k1 from {_f(o.mean('k1_initial'))} to {_f(float(np.mean(finals)))} (lowest {_f(lowest)}) against the "
+        f"bound γ_d·max|d| = {_f(bound)}"
+    )
     if lowest < 0:
         why += ": k1 went negative"
     cap = o.mean("gain_limit")
@@ -230,9 +245,7 @@ CLAIMS: tuple[tuple[str, bool, tuple[str, ...], Callable[[Roles], tuple[bool, st
 )
 
 
-def evaluate_claims(
-    rows: Iterable[Mapping[str, Any]], claims: Mapping[str, Mapping[str, str]]
-) -> list[Verdict]:
+def evaluate_claims(rows: Iterable[Mapping[str, Any]], claims: Mapping[str, Mapping[str, str]]) -> list[Verdict]:
     """Every claim's verdict, for each scenario (base name) with declared claim roles.
 
     ``claims`` maps a scenario's base name (without its sweep point) to its
@@ -243,7 +256,8 @@ def evaluate_claims(
     no setting at all is left out.
     """
     by: dict[str, dict[str, dict[str, list[Mapping[str, Any]]]]] = defaultdict(
-        lambda: defaultdict(lambda: defaultdict(list)))
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
     order: dict[str, list[str]] = defaultdict(list)
     for r in rows:
         base = str(r.get("scenario_base") or str(r["scenario"]).split("[", 1)[0])
@@ -271,8 +285,16 @@ def evaluate_claims(
                     ok, why = check(entries)
                     results.append((label, bool(ok), why))
                 if results:
-                    out.append(Verdict(plant=base, law=fam, claim=claim, holds=sum(r[1] for r in results),
-                                       total=len(results), settings=tuple(results)))
+                    out.append(
+                        Verdict(
+                            plant=base,
+                            law=fam,
+                            claim=claim,
+                            holds=sum(r[1] for r in results),
+                            total=len(results),
+                            settings=tuple(results),
+                        )
+                    )
     return out
 
 

@@ -95,8 +95,9 @@ def _trace_path(run_dir: Path, cell: Cell) -> Path:
     return run_dir / "traces" / f"{safe}-{tag}.npz"
 
 
-def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, all_cells: list[Cell],
-            figures: bool) -> tuple[Path, list[str], list[dict[str, Any]]]:
+def _finish(
+    run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, all_cells: list[Cell], figures: bool
+) -> tuple[Path, list[str], list[dict[str, Any]]]:
     """Write the tables, figures and report; return the report's path, the missing cells and the failures."""
     by_key = {c.key: c for c in all_cells}
     finished, failed, warnings = log.load(by_key)
@@ -123,8 +124,11 @@ def _finish(run_dir: Path, suite: Any, config: dict[str, Any], log: ResultLog, a
         settings = {sc.base_name for sc in suite.scenarios if sc.claims}
         # The per-training-seed entries feed the targets table, not the figures.
         seed_entries = {(sc.name, e) for sc in suite.scenarios for e in sc.seed_entries}
-        shown = [r for r in rows if str(r.get("scenario_base", "")) not in settings
-                 and (r["scenario"], r["controller"]) not in seed_entries]
+        shown = [
+            r
+            for r in rows
+            if str(r.get("scenario_base", "")) not in settings and (r["scenario"], r["controller"]) not in seed_entries
+        ]
         files, why = make_figures(run_dir / "figures", traces, shown, names)
         ppo_envs = sorted({sc.env for sc in suite.scenarios if any(c.startswith("ppo") for c in sc.controllers)})
         from oasmc_gym.bench.figures import learning_curves
@@ -158,7 +162,8 @@ def _read_config(run_dir: Path, suite: Any) -> dict[str, Any]:
         raise _RunFolderError(
             f"{run_dir} belongs to suite {config['suite'].get('name')!r} (hash {stored[:12]}) but this is suite "
             f"{suite.name!r} from {suite.source} (hash {current[:12]}): resume it with the suite it was started "
-            "with, or start a fresh run")
+            "with, or start a fresh run"
+        )
     return config
 
 
@@ -213,8 +218,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             run_dir = new_run_dir(args.out, suite.name)
             lock = RunLock(run_dir).acquire()
             cfg = suite_config(suite)
-            config = {"suite": cfg, "suite_hash": suite_hash(cfg), "versions": versions(),
-                      "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "argv": sys.argv[1:]}
+            config = {
+                "suite": cfg,
+                "suite_hash": suite_hash(cfg),
+                "versions": versions(),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "argv": sys.argv[1:],
+            }
             atomic_write(run_dir / "config.json", json.dumps(config, indent=1))
         return _run(args, suite, run_dir, config)
     except (RunFolderBusy, _RunFolderError) as exc:
@@ -223,8 +233,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"error: {_io_error(exc)}", file=sys.stderr)
         if run_dir is not None and (run_dir / "config.json").is_file():
-            print(f"every finished cell is kept in {run_dir / 'results.jsonl'}; when the disk is writable, "
-                  f"finish with: oasmc-bench run {args.suite} --resume {run_dir}", file=sys.stderr)
+            print(
+                f"every finished cell is kept in {run_dir / 'results.jsonl'}; when the disk is writable, "
+                f"finish with: oasmc-bench run {args.suite} --resume {run_dir}",
+                file=sys.stderr,
+            )
         return EXIT_IO
     finally:
         if lock is not None:
@@ -254,9 +267,15 @@ def _run(args: argparse.Namespace, suite: Any, run_dir: Path, config: dict[str, 
         previous = signal.signal(signal.SIGTERM, on_term)
     except ValueError:  # not the main thread: SIGTERM keeps its default action
         previous = None
-    results = run_cells(todo, workers=args.workers, ray_address=args.ray, ray_timeout=args.ray_timeout,
-                        keep_trace=lambda c: c.seed == first_seed.get((c.scenario.name, c.controller))
-                        and c.controller not in c.scenario.seed_entries)
+    results = run_cells(
+        todo,
+        workers=args.workers,
+        ray_address=args.ray,
+        ray_timeout=args.ray_timeout,
+        keep_trace=lambda c: (
+            c.seed == first_seed.get((c.scenario.name, c.controller)) and c.controller not in c.scenario.seed_entries
+        ),
+    )
     try:
         for res in results:
             if res.row is None:
@@ -282,13 +301,18 @@ def _run(args: argparse.Namespace, suite: Any, run_dir: Path, config: dict[str, 
     report, missing, errors = _finish(run_dir, suite, config, log, all_cells, not args.no_figures)
     print(f"report: {report}", file=sys.stderr)
     if interrupted is not None:
-        print(f"interrupted: {len(missing)} cell(s) left; finish with: oasmc-bench run {args.suite} "
-              f"--resume {run_dir}", file=sys.stderr)
+        print(
+            f"interrupted: {len(missing)} cell(s) left; finish with: oasmc-bench run {args.suite} --resume {run_dir}",
+            file=sys.stderr,
+        )
         return interrupted
     print(report.read_text(encoding="utf-8") if args.print_report else "", end="")
     if errors:
-        print(f"error: {len(errors)} cell(s) failed (listed in {report}); rerun them with: oasmc-bench run "
-              f"{args.suite} --resume {run_dir}", file=sys.stderr)
+        print(
+            f"error: {len(errors)} cell(s) failed (listed in {report}); rerun them with: oasmc-bench run "
+            f"{args.suite} --resume {run_dir}",
+            file=sys.stderr,
+        )
         return EXIT_CELLS_FAILED
     return EXIT_OK
 
@@ -349,13 +373,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     root = default_run_dir(args.algo, args.env, args.variant, args.out)
-    print(f"training {args.algo} on {args.env} ({args.variant}), seeds {args.seeds} -> {root}/seed<k>/",
-          file=sys.stderr)
+    print(
+        f"training {args.algo} on {args.env} ({args.variant}), seeds {args.seeds} -> {root}/seed<k>/", file=sys.stderr
+    )
     try:
         outcomes = train_seeds(
-            args.algo, args.env, args.seeds, root, total_timesteps=args.timesteps, variant=args.variant,
-            overrides=dict(args.set), ray_address=args.ray, ray_timeout=args.ray_timeout,
-            progress_bar=not args.no_progress and args.ray is None, verbose=args.verbose,
+            args.algo,
+            args.env,
+            args.seeds,
+            root,
+            total_timesteps=args.timesteps,
+            variant=args.variant,
+            overrides=dict(args.set),
+            ray_address=args.ray,
+            ray_timeout=args.ray_timeout,
+            progress_bar=not args.no_progress and args.ray is None,
+            verbose=args.verbose,
         )
     except (ConnectionError, ValueError, KeyError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -364,9 +397,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     for o in outcomes:
         if o.error is None:
             s = o.summary or {}
-            print(f"seed {o.seed}: best validation cost {s['best_validation_cost']:.4g} at {s['best_timesteps']} steps, "
-                  f"final {s['final_validation_cost']:.4g}, {s['total_timesteps']} steps in {s['wall_time_s']:.0f} s "
-                  f"-> {o.out_dir}")
+            print(
+                f"seed {o.seed}: best validation cost {s['best_validation_cost']:.4g} at {s['best_timesteps']} steps, "
+                f"final {s['final_validation_cost']:.4g}, {s['total_timesteps']} steps in {s['wall_time_s']:.0f} s "
+                f"-> {o.out_dir}"
+            )
         else:
             print(f"seed {o.seed}: FAILED: {o.error} (traceback in {o.out_dir / 'error.txt'})")
     if failed:
@@ -377,56 +412,102 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="oasmc-bench", description=__doc__.split("\n\n")[0],
+        prog="oasmc-bench",
+        description=__doc__.split("\n\n")[0],
         epilog="Without a command, `run` is assumed: `oasmc-bench` runs the paper suite. Exit codes of run: "
-               "0 every cell finished; 1 some cells failed (the report lists them); 2 a bad suite, argument or "
-               "run folder; 3 the run folder cannot be written (read-only or full disk; finished cells kept); "
-               "130 Ctrl-C; 143 SIGTERM.")
+        "0 every cell finished; 1 some cells failed (the report lists them); 2 a bad suite, argument or "
+        "run folder; 3 the run folder cannot be written (read-only or full disk; finished cells kept); "
+        "130 Ctrl-C; 143 SIGTERM.",
+    )
     from oasmc_gym import __version__
 
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a suite (the default command)")
-    run.add_argument("suite", nargs="?", default=None,
-                     help="a built-in suite name or a TOML file (default: paper; with --resume: the folder's suite)")
+    run.add_argument(
+        "suite",
+        nargs="?",
+        default=None,
+        help="a built-in suite name or a TOML file (default: paper; with --resume: the folder's suite)",
+    )
     run.add_argument("--out", default="runs", help="parent folder of run folders (default: runs)")
     run.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     run.add_argument("--resume", default=None, help="complete the missing cells of an earlier run folder")
-    run.add_argument("--ray", default=None, metavar="ADDRESS",
-                     help="run one Ray task per cell on the cluster at ADDRESS ('local': a Ray instance here)")
-    run.add_argument("--ray-timeout", type=float, default=RAY_CONNECT_TIMEOUT, metavar="SECONDS",
-                     help=f"give up when the Ray head at ADDRESS does not answer within SECONDS "
-                          f"(default: {RAY_CONNECT_TIMEOUT:g})")
+    run.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run one Ray task per cell on the cluster at ADDRESS ('local': a Ray instance here)",
+    )
+    run.add_argument(
+        "--ray-timeout",
+        type=float,
+        default=RAY_CONNECT_TIMEOUT,
+        metavar="SECONDS",
+        help=f"give up when the Ray head at ADDRESS does not answer within SECONDS (default: {RAY_CONNECT_TIMEOUT:g})",
+    )
     run.add_argument("--no-figures", action="store_true", help="skip the figures")
     run.add_argument("--print-report", action="store_true", help="print report.md when done")
     sub.add_parser("list", help="list the built-in suites")
     tr = sub.add_parser(
-        "train", help="train PPO, SAC or TD3 over seeds (reproduces the shipped agents)",
+        "train",
+        help="train PPO, SAC or TD3 over seeds (reproduces the shipped agents)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Train one algorithm on one env, one run per seed, with the hyperparameters of "
-                    "oasmc_gym/agents/hyperparams/<algo>.toml.",
+        "oasmc_gym/agents/hyperparams/<algo>.toml.",
         epilog="Each seed writes OUT/<algo>-<env>-<variant>/seed<k>/: model.zip and vecnormalize.pkl (final),\n"
-               "best_model.zip and best_vecnormalize.pkl (the checkpoint with the lowest validation cost),\n"
-               "learning_curve.csv/.json, train_info.json (config, budget, wall time, versions), train.log,\n"
-               "and policy.npz (the exported best checkpoint) when the exporter is installed.\n"
-               "A seed that fails writes error.txt there; the others still run (exit status 1).\n"
-               "Needs the [rl] extra (torch, stable-baselines3); --ray needs the [ray] extra.")
+        "best_model.zip and best_vecnormalize.pkl (the checkpoint with the lowest validation cost),\n"
+        "learning_curve.csv/.json, train_info.json (config, budget, wall time, versions), train.log,\n"
+        "and policy.npz (the exported best checkpoint) when the exporter is installed.\n"
+        "A seed that fails writes error.txt there; the others still run (exit status 1).\n"
+        "Needs the [rl] extra (torch, stable-baselines3); --ray needs the [ray] extra.",
+    )
     tr.add_argument("algo", choices=["ppo", "sac", "td3"], help="the algorithm")
     tr.add_argument("env", choices=["OasmcPendulum-v0", "OasmcCartPole-v0"], help="the env id")
-    tr.add_argument("--seeds", type=_seed_list, default=[0], metavar="RANGE",
-                    help="training seeds: N, A-B (inclusive) or a comma-separated list (default: 0)")
-    tr.add_argument("--timesteps", type=_positive_int, default=None, metavar="N",
-                    help="env steps per seed (default: the hyperparameter file's total_timesteps)")
-    tr.add_argument("--out", default="runs/train", metavar="DIR",
-                    help="parent folder of the run folders (default: runs/train)")
-    tr.add_argument("--variant", choices=["default", "robust"], default="default",
-                    help="robust: domain randomization over masses and disturbances (default: default)")
-    tr.add_argument("--ray", default=None, metavar="ADDRESS",
-                    help="one Ray task per seed on the cluster at HOST:PORT, or 'local' (a Ray instance here)")
-    tr.add_argument("--ray-timeout", type=float, default=30.0, metavar="S",
-                    help="seconds to wait for the Ray cluster's address to answer (default: 30)")
-    tr.add_argument("--set", action="append", default=[], type=_override, metavar="KEY=VALUE",
-                    help="override one hyperparameter (dotted key, TOML value), e.g. --set algo.gamma=0.99")
+    tr.add_argument(
+        "--seeds",
+        type=_seed_list,
+        default=[0],
+        metavar="RANGE",
+        help="training seeds: N, A-B (inclusive) or a comma-separated list (default: 0)",
+    )
+    tr.add_argument(
+        "--timesteps",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="env steps per seed (default: the hyperparameter file's total_timesteps)",
+    )
+    tr.add_argument(
+        "--out", default="runs/train", metavar="DIR", help="parent folder of the run folders (default: runs/train)"
+    )
+    tr.add_argument(
+        "--variant",
+        choices=["default", "robust"],
+        default="default",
+        help="robust: domain randomization over masses and disturbances (default: default)",
+    )
+    tr.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="one Ray task per seed on the cluster at HOST:PORT, or 'local' (a Ray instance here)",
+    )
+    tr.add_argument(
+        "--ray-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="seconds to wait for the Ray cluster's address to answer (default: 30)",
+    )
+    tr.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        type=_override,
+        metavar="KEY=VALUE",
+        help="override one hyperparameter (dotted key, TOML value), e.g. --set algo.gamma=0.99",
+    )
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument("--verbose", action="store_true", help="print the learning curve as it is measured")
     argv = list(sys.argv[1:] if argv is None else argv)

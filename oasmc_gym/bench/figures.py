@@ -22,9 +22,19 @@ __all__ = ["make_figures"]
 #: One colour per controller entry, the same in every figure. Variants of a
 #: kind get their own colour (``oasmc:paper`` differs from ``oasmc``); an entry
 #: not listed gets a colour from its name (stable across runs and figures).
-_COLORS = {"zero": "0.55", "lqr": "tab:blue", "smc": "tab:red", "osmc": "tab:orange", "oasmc": "tab:green",
-           "oasmc:paper": "tab:olive", "smc:paper": "tab:pink", "ppo": "tab:purple", "sac": "tab:brown",
-           "td3": "tab:cyan", "ppo:robust": "indigo"}
+_COLORS = {
+    "zero": "0.55",
+    "lqr": "tab:blue",
+    "smc": "tab:red",
+    "osmc": "tab:orange",
+    "oasmc": "tab:green",
+    "oasmc:paper": "tab:olive",
+    "smc:paper": "tab:pink",
+    "ppo": "tab:purple",
+    "sac": "tab:brown",
+    "td3": "tab:cyan",
+    "ppo:robust": "indigo",
+}
 _SPARE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666")
 
 
@@ -108,9 +118,13 @@ def make_figures(
                 t = tr["t"][: len(tr["k1"])]
                 a1.plot(t, tr["k1"], label=ctrl, lw=1, color=_color(ctrl), ls=_style(ctrl))
                 a2.plot(t, tr["phi"], label=ctrl, lw=1, color=_color(ctrl), ls=_style(ctrl))
-            bounds = {float(r["disturbance_bound"]) for r in rows
-                      if r["scenario"] == sc and str(r["controller"]).startswith("oasmc")
-                      and math.isfinite(float(r.get("disturbance_bound", math.nan)))}
+            bounds = {
+                float(r["disturbance_bound"])
+                for r in rows
+                if r["scenario"] == sc
+                and str(r["controller"]).startswith("oasmc")
+                and math.isfinite(float(r.get("disturbance_bound", math.nan)))
+            }
             for b in sorted(bounds)[:1]:
                 a1.axhline(b, color="0.3", lw=0.8, ls=":", label=f"γ_d·max|d| = {b:.3g}")
             k1_all = np.concatenate([tr["k1"][np.isfinite(tr["k1"])] for _, tr in adaptive])
@@ -135,13 +149,23 @@ def make_figures(
     return files, None
 
 
-def _metrics_figure(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], summary: Mapping[Any, Any],
-                    rows: Sequence[Mapping[str, Any]]) -> str:
+def _metrics_figure(
+    plt: Any,
+    out_dir: Path,
+    sc: str,
+    ctrls: Sequence[str],
+    summary: Mapping[Any, Any],
+    rows: Sequence[Mapping[str, Any]],
+) -> str:
     """Cost, chattering, effort (means with 95 % CI) and the reaching time (KM median; runs
     that do not reach drawn at T, hatched, labelled "not reached k/n")."""
     metrics = ("cost", "chattering_energy", "control_effort", "reaching_time_s")
-    titles = {"cost": "cost", "chattering_energy": "chattering ∫u̇²dt", "control_effort": "effort ∫u²dt",
-              "reaching_time_s": "reaching time of s (s)"}
+    titles = {
+        "cost": "cost",
+        "chattering_energy": "chattering ∫u̇²dt",
+        "control_effort": "effort ∫u²dt",
+        "reaching_time_s": "reaching time of s (s)",
+    }
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.4 * len(metrics), 3.4), layout="constrained")
     x = np.arange(len(ctrls))
     for ax, m in zip(axes, metrics, strict=True):
@@ -159,8 +183,9 @@ def _metrics_figure(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], summ
                     ax.text(i, med, f"{k}/{n}", ha="center", va="bottom", fontsize=6)
                 else:
                     ax.bar(i, horizon, color="none", edgecolor=_color(c), hatch="///", lw=1)
-                    ax.text(i, horizon * 0.5, f"not reached\n{n - k}/{n}", ha="center", va="center",
-                            fontsize=6, rotation=90)
+                    ax.text(
+                        i, horizon * 0.5, f"not reached\n{n - k}/{n}", ha="center", va="center", fontsize=6, rotation=90
+                    )
             ax.axhline(horizon, color="0.3", lw=0.6, ls=":")
             ax.set_ylim(0, horizon * 1.08)
         else:
@@ -213,8 +238,11 @@ def _reaching_curve(plt: Any, out_dir: Path, sc: str, ctrls: Sequence[str], rows
     ax.set_xscale("log")
     ax.invert_xaxis()
     ax.set_ylim(0, horizon * 1.1)
-    ax.set(xlabel="band |s| <= f·|s(0)| (f, smaller to the right)", ylabel="reaching time (s), KM median",
-           title=f"{sc}: reaching time against the band")
+    ax.set(
+        xlabel="band |s| <= f·|s(0)| (f, smaller to the right)",
+        ylabel="reaching time (s), KM median",
+        title=f"{sc}: reaching time against the band",
+    )
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     return _save(fig, out_dir / f"{sc}__reaching_curve.png")
 
@@ -231,13 +259,17 @@ _SWEEP_LABELS = {
 }
 
 
-def sweep_series(rows: Sequence[Mapping[str, Any]], metric: str) -> dict[tuple[str, str], dict[str, list[tuple[float, float]]]]:
+def sweep_series(
+    rows: Sequence[Mapping[str, Any]], metric: str
+) -> dict[tuple[str, str], dict[str, list[tuple[float, float]]]]:
     """``{(scenario base, sweep key): {controller: [(value, mean of metric over seeds), ...]}}``, values sorted.
 
     A dt sweep is returned against the control rate 1/dt. Rows whose metric or
     sweep value is not a finite number are left out (a failed or non-numeric point).
     """
-    acc: dict[tuple[str, str], dict[str, dict[float, list[float]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    acc: dict[tuple[str, str], dict[str, dict[float, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
     for r in rows:
         key = r.get("sweep_key")
         if not key:
@@ -269,8 +301,9 @@ def _sweep_figures(plt: Any, out_dir: Path, rows: Sequence[Mapping[str, Any]]) -
             for ctrl, pts in series[m].get((base, key), {}).items():
                 pos = [p for p in pts if p[1] > 0]  # log scale: a zero (the zero input's chattering) is left out
                 if pos:
-                    ax.plot([p[0] for p in pos], [p[1] for p in pos], "o", ls=_style(ctrl), label=ctrl,
-                            color=_color(ctrl))
+                    ax.plot(
+                        [p[0] for p in pos], [p[1] for p in pos], "o", ls=_style(ctrl), label=ctrl, color=_color(ctrl)
+                    )
             xs_all = [p[0] for per in series[m].get((base, key), {}).values() for p in per]
             ax.set_yscale("log")
             if key == "dt" or (xs_all and min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 10):
@@ -278,7 +311,9 @@ def _sweep_figures(plt: Any, out_dir: Path, rows: Sequence[Mapping[str, Any]]) -
             elif xs_all and min(xs_all) == 0 and max(xs_all) > 0:
                 ax.set_xscale("symlog", linthresh=min(x for x in xs_all if x > 0))
                 ax.set_xlim(left=0.0)
-            ax.set(xlabel=_SWEEP_LABELS.get(key, key), ylabel="∫u̇²dt" if m == "chattering_energy" else "cost (−Σ reward)")
+            ax.set(
+                xlabel=_SWEEP_LABELS.get(key, key), ylabel="∫u̇²dt" if m == "chattering_energy" else "cost (−Σ reward)"
+            )
         axes[-1].legend(fontsize=7)
         fig.suptitle(f"{base}: against {_SWEEP_LABELS.get(key, key)} (means over seeds)", fontsize=10)
         name = "chattering_vs_period" if key == "dt" else "sweep__" + key.replace(".", "_")
@@ -313,11 +348,16 @@ def learning_curves(out_dir: Path, env_ids: Sequence[str], shipped_dir: Path | N
             algo = agent.split("-", 1)[0]
             robust = agent.endswith("-robust")
             data = np.genfromtxt(str(path), delimiter=",", names=True)
-            ax.plot(np.atleast_1d(data["timesteps"]), np.atleast_1d(data["mean_cost"]), lw=1.1,
-                    color=_color(algo), ls=styles[int(seed) % len(styles)], alpha=0.6 if robust else 1.0,
-                    label=f"{algo}{' robust' if robust else ''} seed {seed}")
-        ax.set(xlabel="timesteps", ylabel="mean validation cost", yscale="log",
-               title=f"learning curves: {env_id}")
+            ax.plot(
+                np.atleast_1d(data["timesteps"]),
+                np.atleast_1d(data["mean_cost"]),
+                lw=1.1,
+                color=_color(algo),
+                ls=styles[int(seed) % len(styles)],
+                alpha=0.6 if robust else 1.0,
+                label=f"{algo}{' robust' if robust else ''} seed {seed}",
+            )
+        ax.set(xlabel="timesteps", ylabel="mean validation cost", yscale="log", title=f"learning curves: {env_id}")
         ax.legend(fontsize=6, ncol=2)
         out_dir.mkdir(parents=True, exist_ok=True)
         files.append(_save(fig, out_dir / f"learning_curves__{env_id}.png"))

@@ -266,7 +266,7 @@ def ultimate_bound(e: ArrayLike, fraction: float = 0.25) -> float:
     if f > 1.0:
         raise ValueError(f"fraction must be in (0, 1], got {fraction!r}")
     norms = _row_norm(ee)
-    tail = norms[-max(1, math.ceil(f * norms.shape[0])):]
+    tail = norms[-max(1, math.ceil(f * norms.shape[0])) :]
     if not np.all(np.isfinite(tail)):
         return math.inf if not np.any(np.isnan(tail)) else math.nan
     return float(tail.max())
@@ -627,8 +627,7 @@ def episode_metrics(
     e = x - ref
     s0 = math.nan if s is None else float(np.linalg.norm(np.atleast_1d(s[0])))
     es = band_of(s0, b["s_rel"], b["s_abs"]) if eps_s is None else _nonnegative(eps_s, "eps_s")
-    ex = (band_of(float(np.linalg.norm(e[0])), b["x_rel"], b["x_abs"]) if eps_x is None
-          else _nonnegative(eps_x, "eps_x"))
+    ex = band_of(float(np.linalg.norm(e[0])), b["x_rel"], b["x_abs"]) if eps_x is None else _nonnegative(eps_x, "eps_x")
     fc = HF_CUTOFF_FRACTION / (2.0 * h) if cutoff_hz is None else _nonnegative(cutoff_hz, "cutoff_hz")
     tol = _nonnegative(success_tol, "success_tol")
     final_error = float(np.linalg.norm(e[-1]))
@@ -697,9 +696,7 @@ def _bands(bands: Mapping[str, float] | None) -> dict[str, float]:
 # -- across episodes ---------------------------------------------------------
 
 
-def mean_ci(
-    values: ArrayLike, level: float = 0.95, n_boot: int = 2000, seed: int = 0
-) -> tuple[float, float, float]:
+def mean_ci(values: ArrayLike, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float, float]:
     """Mean and bootstrap percentile confidence interval: ``(mean, lo, hi)``.
 
     ``nan`` values are *ignored* (dropped before everything, so n counts only

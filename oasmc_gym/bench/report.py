@@ -78,8 +78,12 @@ TABLE_METRICS = (
 )
 
 #: Censored times and their "reached" flags: summarized by the Kaplan–Meier median, never by a mean.
-CENSORED = {"reaching_time_s": "reached_s", "reaching_time_x": "reached_x", "settling_time_x": "settled_x",
-            **dict(curve_keys(f) for f in REACH_CURVE_FRACTIONS)}
+CENSORED = {
+    "reaching_time_s": "reached_s",
+    "reaching_time_x": "reached_x",
+    "settling_time_x": "settled_x",
+    **dict(curve_keys(f) for f in REACH_CURVE_FRACTIONS),
+}
 
 #: The summary table's columns: (metric, header, lower is better).
 SUMMARY_COLUMNS = (
@@ -166,13 +170,16 @@ class RunLock:
         except BlockingIOError:
             holder = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip() or "an unknown process"
             os.close(fd)
-            raise RunFolderBusy(f"{self.path.parent} is in use by {holder}; wait for it to finish "
-                                "(or stop it) before resuming") from None
+            raise RunFolderBusy(
+                f"{self.path.parent} is in use by {holder}; wait for it to finish (or stop it) before resuming"
+            ) from None
         except BaseException:
             os.close(fd)
             raise
-        info = (f"pid {os.getpid()} on host {platform.node() or '?'} since "
-                f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n").encode()
+        info = (
+            f"pid {os.getpid()} on host {platform.node() or '?'} since "
+            f"{time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}\n"
+        ).encode()
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, info, 0)
@@ -208,8 +215,9 @@ def suite_hash(suite_cfg: Mapping[str, Any]) -> str:
     every scenario after sweep expansion, every parameter and seed; not the file's path."""
     import hashlib
 
-    text = json.dumps(_canonical(json.loads(json.dumps(_jsonable(suite_cfg)))), sort_keys=True,
-                      ensure_ascii=True, allow_nan=True)
+    text = json.dumps(
+        _canonical(json.loads(json.dumps(_jsonable(suite_cfg)))), sort_keys=True, ensure_ascii=True, allow_nan=True
+    )
     return hashlib.sha256(text.encode("ascii")).hexdigest()
 
 
@@ -338,8 +346,11 @@ class ResultLog:
             except UnicodeDecodeError as exc:
                 why = f"not UTF-8 (byte {exc.start})"
             except json.JSONDecodeError as exc:
-                why = ("cut short (the run was killed while writing it)" if i == len(lines) and last_cut
-                       else f"not JSON ({exc.msg})")
+                why = (
+                    "cut short (the run was killed while writing it)"
+                    if i == len(lines) and last_cut
+                    else f"not JSON ({exc.msg})"
+                )
             if why is None and "error" not in row and row["cell"] in finished:
                 why = "a second row of a finished cell"
             if why is not None:
@@ -356,18 +367,30 @@ class ResultLog:
         if converted and not bad:
             atomic_write(self.path, b"".join(k + b"\n" for k in keep))
         if converted:
-            warnings.append(f"{self.path}: {converted} row(s) keyed 'scenario|controller|seed' rewritten with "
-                            "JSON cell keys")
+            warnings.append(
+                f"{self.path}: {converted} row(s) keyed 'scenario|controller|seed' rewritten with JSON cell keys"
+            )
         if bad:
             with open(self.quarantine_path, "a", encoding="utf-8") as f:
                 for i, raw, why in bad:
-                    f.write(json.dumps({"line": i, "reason": why, "text": raw.decode("utf-8", "backslashreplace"),
-                                        "moved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}) + "\n")
+                    f.write(
+                        json.dumps(
+                            {
+                                "line": i,
+                                "reason": why,
+                                "text": raw.decode("utf-8", "backslashreplace"),
+                                "moved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                            }
+                        )
+                        + "\n"
+                    )
                 f.flush()
                 os.fsync(f.fileno())
             atomic_write(self.path, b"".join(k + b"\n" for k in keep))
-            warnings += [f"{self.path}: line {i}: {why}; moved to {self.quarantine_path.name}" + _AFTER.get(why, _RERUN)
-                         for i, _, why in bad]
+            warnings += [
+                f"{self.path}: line {i}: {why}; moved to {self.quarantine_path.name}" + _AFTER.get(why, _RERUN)
+                for i, _, why in bad
+            ]
         return finished, failed, warnings
 
 
@@ -457,8 +480,9 @@ def _cell(stat: tuple[float, float, float], n: int) -> str:
 def reach_stat(rows: Sequence[Mapping[str, Any]], key: str = "reaching_time_s") -> tuple[float, float, float, int, int]:
     """``(KM median, lo, hi, reached k, runs n)`` of a censored time over rows (lo, hi nan when n < 5)."""
     flag = CENSORED[key]
-    pairs = [(float(r[key]), float(r[flag]) >= 1.0) for r in rows
-             if key in r and flag in r and not math.isnan(float(r[key]))]
+    pairs = [
+        (float(r[key]), float(r[flag]) >= 1.0) for r in rows if key in r and flag in r and not math.isnan(float(r[key]))
+    ]
     if not pairs:
         return math.nan, math.nan, math.nan, 0, 0
     times, reached = zip(*pairs, strict=True)
@@ -531,8 +555,11 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     for m, _ in SUMMARY_COLUMNS:
         # A controller that fell ran a shorter episode (its integrals are not comparable), and one that
         # does not stabilize has not done the job: neither is marked best, except for falls.
-        cand = [(vals[c][m], c) for c in ctrls if c != "zero" and math.isfinite(vals[c][m])
-                and (m == "falls" or (vals[c]["falls"] == 0 and stable[c]))]
+        cand = [
+            (vals[c][m], c)
+            for c in ctrls
+            if c != "zero" and math.isfinite(vals[c][m]) and (m == "falls" or (vals[c]["falls"] == 0 and stable[c]))
+        ]
         if not cand:
             best[m] = []
             continue
@@ -540,8 +567,10 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         best[m] = [c for v, c in cand if v <= lo * (1 + 1e-9) + 1e-300]
         if m == "falls" and all(v == lo for v, _ in cand):
             best[m] = []  # nobody is best when nobody differs
-    lines = ["| controller | " + " | ".join(h for _, h in SUMMARY_COLUMNS) + " |",
-             "|---|" + "---|" * len(SUMMARY_COLUMNS)]
+    lines = [
+        "| controller | " + " | ".join(h for _, h in SUMMARY_COLUMNS) + " |",
+        "|---|" + "---|" * len(SUMMARY_COLUMNS),
+    ]
     for c in ctrls:
         cells = [f"**{texts[c][m]}**" if c in best[m] else texts[c][m] for m, _ in SUMMARY_COLUMNS]
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
@@ -552,8 +581,7 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
             words.append(f"{h.split(' (')[0]}: {', '.join(best[m])}")
     para = ""
     if words:
-        para = ("Best (among the stable controllers that did not fall, zero input excluded): "
-                + "; ".join(words) + ".")
+        para = "Best (among the stable controllers that did not fall, zero input excluded): " + "; ".join(words) + "."
     fails = []
     for c in ctrls:
         rs = groups[(sc.name, c)]
@@ -561,14 +589,19 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         if fell:
             when = ", ".join(f"{float(r['duration']):.3g} s" for r in fell[:5]) + (" ..." if len(fell) > 5 else "")
             outside = sum(float(r.get("start_in_training_box", 1.0)) == 0.0 for r in fell)
-            why = (f"; its start lies outside the initial-state box it was trained on in {outside} of them"
-                   if outside else "")
+            why = (
+                f"; its start lies outside the initial-state box it was trained on in {outside} of them"
+                if outside
+                else ""
+            )
             fails.append(f"{c} falls in {len(fell)}/{len(rs)} episode(s) (at {when}{why})")
         unstable = [r for r in rs if float(r.get("stable", 1.0)) < 1.0 and float(r.get("falls", 0.0)) < 1.0]
         if unstable and c != "zero":
-            fails.append(f"{c} is not stable in {len(unstable)}/{len(rs)} (max ‖x‖ over the last quarter "
-                         f"{_fmt(max(float(r['tail_error']) for r in unstable))} against ‖x(0)‖ "
-                         f"{_fmt(float(unstable[0]['initial_error']))})")
+            fails.append(
+                f"{c} is not stable in {len(unstable)}/{len(rs)} (max ‖x‖ over the last quarter "
+                f"{_fmt(max(float(r['tail_error']) for r in unstable))} against ‖x(0)‖ "
+                f"{_fmt(float(unstable[0]['initial_error']))})"
+            )
         k = reach_stat(rs)[3]
         if sc.controller_kind(c) in SLIDING_KINDS and k < len(rs) and not fell:
             eps = [float(r["eps_s"]) for r in rs if math.isfinite(float(r.get("eps_s", math.nan)))]
@@ -580,10 +613,12 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         border = [r for r in borderline(rs) if float(r.get("falls", 0.0)) < 1.0]
         if border:
             ok = sum(float(r.get("success", 0.0)) >= 1.0 for r in border)
-            what = ("success" if ok == len(border) else "failure" if ok == 0 else "success or failure")
-            fails.append(f"{c}'s {what} is borderline in {len(border)}/{len(rs)} (ultimate bound "
-                         f"{_fmt(float(border[0]['ultimate_bound']))} within ±{BORDERLINE:.0%} of the tolerance "
-                         f"{_fmt(float(border[0]['success_tol']))})")
+            what = "success" if ok == len(border) else "failure" if ok == 0 else "success or failure"
+            fails.append(
+                f"{c}'s {what} is borderline in {len(border)}/{len(rs)} (ultimate bound "
+                f"{_fmt(float(border[0]['ultimate_bound']))} within ±{BORDERLINE:.0%} of the tolerance "
+                f"{_fmt(float(border[0]['success_tol']))})"
+            )
     if fails:
         para += " Failures: " + "; ".join(fails) + "."
     return lines, para.strip()
@@ -593,9 +628,11 @@ def _band_text(sc: Scenario, rows: Sequence[Mapping[str, Any]]) -> str:
     b = sc.bands
     eps = sorted({round(float(r["eps_s"]), 12) for r in rows if "eps_s" in r and math.isfinite(float(r["eps_s"]))})
     used = f" (here |s| <= {_fmt(eps[0])})" if len(eps) == 1 else ""
-    return (f"bands: |s| <= max({b['s_rel']:.3g}·|s(0)|, {b['s_abs']:g}){used}, ‖x‖ <= max({b['x_rel']:.3g}·‖x(0)‖, "
-            f"{b['x_abs']:g}), held for at least {min_dwell(sc.horizon):g} s; success: no fall and ultimate bound "
-            f"<= {sc.success_tol:g}")
+    return (
+        f"bands: |s| <= max({b['s_rel']:.3g}·|s(0)|, {b['s_abs']:g}){used}, ‖x‖ <= max({b['x_rel']:.3g}·‖x(0)‖, "
+        f"{b['x_abs']:g}), held for at least {min_dwell(sc.horizon):g} s; success: no fall and ultimate bound "
+        f"<= {sc.success_tol:g}"
+    )
 
 
 def markdown_report(
@@ -609,60 +646,90 @@ def markdown_report(
     summary = summarize(rows)
     groups = _groups(rows)
     out = [f"# oasmc-bench: {suite.name}", "", suite.description, ""]
-    out.append(f"Source: `{suite.source}`. Versions: " +
-               ", ".join(f"{k} {v}" for k, v in config.get("versions", {}).items() if k != "platform") + ".")
+    out.append(
+        f"Source: `{suite.source}`. Versions: "
+        + ", ".join(f"{k} {v}" for k, v in config.get("versions", {}).items() if k != "platform")
+        + "."
+    )
     if missing:
         out += ["", f"**Incomplete run**: {len(missing)} cell(s) did not finish (see `results.jsonl`)."]
     claims = {sc.base_name: dict(sc.claims) for sc in suite.scenarios if sc.claims}
-    out += ["", "## Summary", "",
-            "Reaching time: Kaplan–Meier median of the censored reaching time of s (a run that does not stay in "
-            "its band to the end, for the minimum dwell, or falls, is censored at the horizon T; \"> T\": fewer "
-            "than half reach), with a 95 % bootstrap interval when n >= 5, and (reached/runs). Other columns: "
-            "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column "
-            "among the controllers that are stable in every run and never fall (a fall shortens the episode), "
-            "the zero-input baseline excluded."]
+    out += [
+        "",
+        "## Summary",
+        "",
+        "Reaching time: Kaplan–Meier median of the censored reaching time of s (a run that does not stay in "
+        'its band to the end, for the minimum dwell, or falls, is censored at the horizon T; "> T": fewer '
+        "than half reach), with a 95 % bootstrap interval when n >= 5, and (reached/runs). Other columns: "
+        "mean over seeds, with a 95 % bootstrap interval when n >= 2. **Bold**: the best value of the column "
+        "among the controllers that are stable in every run and never fall (a fall shortens the episode), "
+        "the zero-input baseline excluded.",
+    ]
     for sc in suite.scenarios:
         if sc.base_name in claims or not any((sc.name, c) in groups for c in sc.controllers):
             continue
         lines, para = summary_table(sc, groups)
         n = len(sc.seeds)
-        out += ["", f"### {sc.name}", "",
-                f"`{sc.env}`, dt = {sc.dt:g} s, T = {sc.horizon:g} s, {n} seed(s); "
-                + _band_text(sc, [r for c in sc.controllers for r in groups.get((sc.name, c), [])]) + ".", ""]
+        out += [
+            "",
+            f"### {sc.name}",
+            "",
+            f"`{sc.env}`, dt = {sc.dt:g} s, T = {sc.horizon:g} s, {n} seed(s); "
+            + _band_text(sc, [r for c in sc.controllers for r in groups.get((sc.name, c), [])])
+            + ".",
+            "",
+        ]
         out += lines
         if para:
             out += ["", para]
     targeted = [(sc, agent_targets(sc, groups)) for sc in suite.scenarios if sc.agent_targets]
     if any(res for _, res in targeted):
-        out += ["", "## Learned agents against their targets", "",
-                "Per agent: the shipped agent (the training seed with the lowest validation cost, chosen before "
-                "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
-                "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
-                "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "
-                "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
+        out += [
+            "",
+            "## Learned agents against their targets",
+            "",
+            "Per agent: the shipped agent (the training seed with the lowest validation cost, chosen before "
+            "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
+            "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
+            "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "
+            "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`.",
+        ]
         for sc, res in targeted:
             if res:
                 out += ["", f"### {sc.name}", "", *target_lines(res)]
     warnings: dict[str, int] = defaultdict(int)
     for sc in suite.scenarios:
         for w in sc.warnings:
-            warnings[sc.base_name + w[len(sc.name):]] += 1
+            warnings[sc.base_name + w[len(sc.name) :]] += 1
     if warnings:
-        out += ["", "### Warnings", ""] + [f"- {w}" + (f" (in {k} settings)" if k > 1 else "") + "."
-                                          for w, k in warnings.items()]
+        out += ["", "### Warnings", ""] + [
+            f"- {w}" + (f" (in {k} settings)" if k > 1 else "") + "." for w, k in warnings.items()
+        ]
     verdicts = evaluate_claims(rows, claims)
     if verdicts:
-        out += ["", "## The paper's claims against our measurements", "",
-                "Each claim is checked in every setting of the parameters the paper does not print (the sweep of "
-                "the scenarios below), under the paper's laws as printed and under the corrected laws; "
-                "a verdict counts the settings it holds in. Definitions: `oasmc_gym/bench/claims.py`.", ""]
+        out += [
+            "",
+            "## The paper's claims against our measurements",
+            "",
+            "Each claim is checked in every setting of the parameters the paper does not print (the sweep of "
+            "the scenarios below), under the paper's laws as printed and under the corrected laws; "
+            "a verdict counts the settings it holds in. Definitions: `oasmc_gym/bench/claims.py`.",
+            "",
+        ]
         for base in claims:
-            labels = list(dict.fromkeys(str(r.get("sweep_value") or "nominal") for r in rows
-                                        if r.get("scenario_base") == base))
+            labels = list(
+                dict.fromkeys(str(r.get("sweep_value") or "nominal") for r in rows if r.get("scenario_base") == base)
+            )
             out.append(f"- `{base}`: {len(labels)} settings: " + "; ".join(f"`{x}`" for x in labels) + ".")
         out += ["", *verdict_lines(verdicts)]
-    out += ["", "## All metrics", "", "Definitions (censored times: Kaplan–Meier median (reached/runs); "
-            "others: mean, with [95 % bootstrap CI] when n >= 2):", ""]
+    out += [
+        "",
+        "## All metrics",
+        "",
+        "Definitions (censored times: Kaplan–Meier median (reached/runs); "
+        "others: mean, with [95 % bootstrap CI] when n >= 2):",
+        "",
+    ]
     for key in TABLE_METRICS:
         unit, formula = METRIC_INFO.get(key, EXTRA_INFO.get(key, ("", "")))
         out.append(f"- `{key}` ({unit}): {formula}")
@@ -673,13 +740,16 @@ def markdown_report(
         out += ["", f"### {sc.name}", ""]
         if sc.description:
             out += [sc.description, ""]
-        out.append(f"`{sc.env}`, dt = {sc.dt:g} s, {sc.substeps} substep(s), {sc.horizon:g} s, "
-                   f"{len(sc.seeds)} seed(s)"
-                   + (f", {sc.sweep_point[0]} = {sc.sweep_point[1]}" if sc.sweep_point else "")
-                   + (f", true plant {dict(sc.true_kwargs)}" if sc.true_kwargs else "") + "; "
-                   + _band_text(sc, [r for c in ctrls for r in groups[(sc.name, c)]]) + ".")
-        out += ["", "| controller | " + " | ".join(TABLE_METRICS) + " |",
-                "|---|" + "---|" * len(TABLE_METRICS)]
+        out.append(
+            f"`{sc.env}`, dt = {sc.dt:g} s, {sc.substeps} substep(s), {sc.horizon:g} s, "
+            f"{len(sc.seeds)} seed(s)"
+            + (f", {sc.sweep_point[0]} = {sc.sweep_point[1]}" if sc.sweep_point else "")
+            + (f", true plant {dict(sc.true_kwargs)}" if sc.true_kwargs else "")
+            + "; "
+            + _band_text(sc, [r for c in ctrls for r in groups[(sc.name, c)]])
+            + "."
+        )
+        out += ["", "| controller | " + " | ".join(TABLE_METRICS) + " |", "|---|" + "---|" * len(TABLE_METRICS)]
         for c in ctrls:
             s = summary[(sc.name, c)]
             n = int(s["n"][0])

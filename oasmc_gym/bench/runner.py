@@ -32,8 +32,17 @@ from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, disturbance_bound
 from oasmc_gym.control import CONTROLLERS, Controller, LearnedPolicy
 from oasmc_gym.rollout import rollout
 
-__all__ = ["Cell", "CellResult", "RayConnectError", "cell_key", "cells_of", "check_ray_address", "run_cell",
-           "run_cell_safe", "run_cells"]
+__all__ = [
+    "Cell",
+    "CellResult",
+    "RayConnectError",
+    "cell_key",
+    "cells_of",
+    "check_ray_address",
+    "run_cell",
+    "run_cell_safe",
+    "run_cells",
+]
 
 #: Trajectory arrays kept for figures (per cell, first seed only).
 TRACE_KEYS = ("t", "x", "u", "s", "k1", "phi", "d")
@@ -121,7 +130,7 @@ def _stability(x: np.ndarray, terminated: bool) -> dict[str, float]:
     terminate and the largest ‖x‖ over its last quarter is below ‖x(0)‖ (the
     state came back and stays back, residual oscillation allowed)."""
     norms = np.linalg.norm(x, axis=1)
-    tail = float(norms[-max(1, len(norms) // 4):].max())
+    tail = float(norms[-max(1, len(norms) // 4) :].max())
     initial = float(norms[0])
     ok = (not terminated) and np.isfinite(tail) and tail < max(initial, 1e-12)
     return {"initial_error": initial, "tail_error": tail, "stable": float(ok)}
@@ -135,17 +144,37 @@ def _adaptation(traj: dict[str, Any]) -> dict[str, float]:
     k1 = np.asarray(traj["k1"], dtype=float)
     phi = np.asarray(traj["phi"], dtype=float)
     nan = float("nan")
-    out = dict.fromkeys(("k1_initial", "final_k1", "k1_lowest", "k1_highest", "phi_initial", "final_phi",
-                         "phi_lowest", "phi_zero_time", "phi_tail_spread"), nan)
+    out = dict.fromkeys(
+        (
+            "k1_initial",
+            "final_k1",
+            "k1_lowest",
+            "k1_highest",
+            "phi_initial",
+            "final_phi",
+            "phi_lowest",
+            "phi_zero_time",
+            "phi_tail_spread",
+        ),
+        nan,
+    )
     if k1.size and np.isfinite(k1).any():
-        out.update(k1_initial=float(k1[0]), final_k1=float(k1[-1]), k1_lowest=float(np.nanmin(k1)),
-                   k1_highest=float(np.nanmax(k1)))
+        out.update(
+            k1_initial=float(k1[0]),
+            final_k1=float(k1[-1]),
+            k1_lowest=float(np.nanmin(k1)),
+            k1_highest=float(np.nanmax(k1)),
+        )
     if phi.size and np.isfinite(phi).any():
-        tail = phi[-max(1, phi.size // 4):]
+        tail = phi[-max(1, phi.size // 4) :]
         zero = np.flatnonzero(phi <= 0.0)
-        out.update(phi_initial=float(phi[0]), final_phi=float(phi[-1]), phi_lowest=float(np.nanmin(phi)),
-                   phi_zero_time=float(t[zero[0]] - t[0]) if zero.size else nan,
-                   phi_tail_spread=float(np.nanmax(tail) - np.nanmin(tail)))
+        out.update(
+            phi_initial=float(phi[0]),
+            final_phi=float(phi[-1]),
+            phi_lowest=float(np.nanmin(phi)),
+            phi_zero_time=float(t[zero[0]] - t[0]) if zero.size else nan,
+            phi_tail_spread=float(np.nanmax(tail) - np.nanmin(tail)),
+        )
     return out
 
 
@@ -166,8 +195,7 @@ def _default_box(sc: Scenario) -> tuple[np.ndarray, np.ndarray]:
 
     cls = type(sc.make_env().unwrapped)
     params = inspect.signature(cls.__init__).parameters
-    return (np.asarray(params["init_low"].default, dtype=float),
-            np.asarray(params["init_high"].default, dtype=float))
+    return (np.asarray(params["init_low"].default, dtype=float), np.asarray(params["init_high"].default, dtype=float))
 
 
 def _training_box(sc: Scenario, policy: Controller) -> tuple[np.ndarray, np.ndarray]:
@@ -202,8 +230,15 @@ def run_cell(cell: Cell, keep_trace: bool = False) -> CellResult:
     traj, wall, ctrl, env = _episode(cell)
     u_max = env.unwrapped.max_input
     steps = int(traj["steps"])
-    metrics = episode_metrics(traj, dt=sc.dt, u_max=u_max, horizon=sc.horizon, bands=sc.bands,
-                              success_tol=sc.success_tol, compute_time_per_step=wall / max(steps, 1))
+    metrics = episode_metrics(
+        traj,
+        dt=sc.dt,
+        u_max=u_max,
+        horizon=sc.horizon,
+        bands=sc.bands,
+        success_tol=sc.success_tol,
+        compute_time_per_step=wall / max(steps, 1),
+    )
     row: dict[str, Any] = {
         "scenario": sc.name,
         "scenario_base": sc.base_name,
@@ -309,11 +344,11 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _run_cells_ray(cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str,
-                   timeout: float = RAY_CONNECT_TIMEOUT) -> Iterator[CellResult]:
+def _run_cells_ray(
+    cells: list[Cell], keep_trace: Callable[[Cell], bool], address: str, timeout: float = RAY_CONNECT_TIMEOUT
+) -> Iterator[CellResult]:
     """One Ray task per cell (:func:`oasmc_gym._ray.ray_tasks`)."""
-    for (cell, _), res, err in ray_tasks(_run_indexed, [(c, keep_trace(c)) for c in cells], address,
-                                         timeout=timeout):
+    for (cell, _), res, err in ray_tasks(_run_indexed, [(c, keep_trace(c)) for c in cells], address, timeout=timeout):
         yield res if err is None else CellResult(cell.key, None, None, err)
 
 

@@ -172,8 +172,14 @@ class Scenario:
             kwargs.update(copy.deepcopy(dict(self.true_kwargs)))
         if self.disturbance_phase == "random" and seed is not None:
             kwargs["disturbance"] = _random_phases(kwargs.get("disturbance", _default_disturbance(self.env)), seed)
-        return gym.make(self.env, dt=self.dt, substeps=self.substeps, max_episode_steps=self.steps,
-                        horizon_steps=self.steps, **kwargs)
+        return gym.make(
+            self.env,
+            dt=self.dt,
+            substeps=self.substeps,
+            max_episode_steps=self.steps,
+            horizon_steps=self.steps,
+            **kwargs,
+        )
 
 
 @dataclass(frozen=True)
@@ -238,14 +244,21 @@ def _number(source: str, where: str, v: Any, *, positive: bool = False) -> float
 def _check_name(source: str, where: str, name: Any, what: str) -> None:
     """Names end up in cell keys, file names and Markdown tables: refuse anything that could break them."""
     if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or name != name.strip():
-        raise _fail(source, where, f"{what} {name!r} is not allowed: use 1 to 100 letters, digits and _ - . + ~ @ "
-                    "(spaces and = , * ( ) inside), no '|', '/', '\\', ':', brackets or control characters")
+        raise _fail(
+            source,
+            where,
+            f"{what} {name!r} is not allowed: use 1 to 100 letters, digits and _ - . + ~ @ "
+            "(spaces and = , * ( ) inside), no '|', '/', '\\', ':', brackets or control characters",
+        )
 
 
 def _check_seeds(source: str, where: str, seeds: Any) -> tuple[int, ...]:
     """A non-empty list of distinct integers in [0, MAX_SEED] (a repeated seed would repeat a cell)."""
-    if (not isinstance(seeds, list) or not seeds
-            or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED for s in seeds)):
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED for s in seeds)
+    ):
         raise _fail(source, where, f"must be a non-empty list of integers in [0, 2**63 - 1], got {seeds!r}")
     dup = sorted({s for s in seeds if seeds.count(s) > 1})
     if dup:
@@ -257,11 +270,19 @@ def _check_budget(source: str, where: str, sc: Scenario) -> None:
     """Episode length within bounds (after any sweep): ``horizon / dt`` control steps, ``× substeps`` physics steps."""
     ratio = sc.horizon / sc.dt
     if not ratio <= MAX_STEPS:
-        raise _fail(source, f"{where}.horizon", f"horizon / dt = {sc.horizon:g} / {sc.dt:g} = {ratio:.3g} control "
-                    f"steps; allowed: at most {MAX_STEPS:,} (shorten the horizon or raise dt)")
+        raise _fail(
+            source,
+            f"{where}.horizon",
+            f"horizon / dt = {sc.horizon:g} / {sc.dt:g} = {ratio:.3g} control "
+            f"steps; allowed: at most {MAX_STEPS:,} (shorten the horizon or raise dt)",
+        )
     if sc.steps * sc.substeps > MAX_PHYSICS_STEPS:
-        raise _fail(source, f"{where}.substeps", f"{sc.steps:,} control steps × {sc.substeps} substeps exceeds "
-                    f"{MAX_PHYSICS_STEPS:,} physics steps per episode")
+        raise _fail(
+            source,
+            f"{where}.substeps",
+            f"{sc.steps:,} control steps × {sc.substeps} substeps exceeds "
+            f"{MAX_PHYSICS_STEPS:,} physics steps per episode",
+        )
 
 
 def _numbers(source: str, where: str, v: Any) -> tuple[float, ...]:
@@ -302,8 +323,11 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
         raise _fail(source, f"{where}.controllers", f"must be a non-empty list of strings from {allowed}")
     for c in ctrls:
         if c.split(":", 1)[0] not in allowed:
-            raise _fail(source, f"{where}.controllers", f"unknown controller {c!r}; allowed: {', '.join(allowed)}"
-                        " (optionally with a ':variant' label)")
+            raise _fail(
+                source,
+                f"{where}.controllers",
+                f"unknown controller {c!r}; allowed: {', '.join(allowed)} (optionally with a ':variant' label)",
+            )
     for c in ctrls:
         if ":" in c:
             _check_name(source, f"{where}.controllers", c.split(":", 1)[1], f"the variant label of {c!r}")
@@ -370,11 +394,27 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     targets = _agent_targets(source, where, ctrls, raw.get("agent_targets", {}))
     ctrls = [*ctrls, *(e for entries in seed_groups.values() for e in entries if e not in ctrls)]
     base = Scenario(
-        name=name, env=env, dt=dt, substeps=substeps, horizon=horizon, seeds=tuple(seeds),
-        seed_groups=seed_groups, agent_targets=targets, controllers=tuple(ctrls), env_kwargs=dict(env_kwargs), params={k: dict(v) for k, v in params.items()},
-        state=state, low=low, high=high, description=str(raw.get("description", "")),
-        disturbance_phase=phase, true_kwargs=dict(true_kwargs), source=source,
-        bands=bands, success_tol=tol, claims=dict(claims),
+        name=name,
+        env=env,
+        dt=dt,
+        substeps=substeps,
+        horizon=horizon,
+        seeds=tuple(seeds),
+        seed_groups=seed_groups,
+        agent_targets=targets,
+        controllers=tuple(ctrls),
+        env_kwargs=dict(env_kwargs),
+        params={k: dict(v) for k, v in params.items()},
+        state=state,
+        low=low,
+        high=high,
+        description=str(raw.get("description", "")),
+        disturbance_phase=phase,
+        true_kwargs=dict(true_kwargs),
+        source=source,
+        bands=bands,
+        success_tol=tol,
+        claims=dict(claims),
     )
     if low is not None or high is not None:
         base_kwargs = dict(base.env_kwargs)
@@ -390,8 +430,9 @@ def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scena
     return [_replace(sc, warnings=_check_env(source, where, sc)) for sc in out]
 
 
-def _seed_groups(source: str, where: str, env: str, ctrls: list[str], params: Mapping[str, Any],
-                 raw: Any) -> dict[str, tuple[str, ...]]:
+def _seed_groups(
+    source: str, where: str, env: str, ctrls: list[str], params: Mapping[str, Any], raw: Any
+) -> dict[str, tuple[str, ...]]:
     """``training_seeds``: every listed learned entry -> the entries of its shipped training seeds."""
     from oasmc_gym.agents import agent_variant, seed_label, shipped_seeds
 
@@ -402,38 +443,55 @@ def _seed_groups(source: str, where: str, env: str, ctrls: list[str], params: Ma
     for entry in raw:
         kind, _, label = entry.partition(":")
         if entry not in ctrls or kind not in LEARNED_KINDS:
-            raise _fail(source, key, f"{entry!r} is not a learned entry of this scenario "
-                        f"({', '.join(c for c in ctrls if c.split(':', 1)[0] in LEARNED_KINDS) or 'none'})")
+            raise _fail(
+                source,
+                key,
+                f"{entry!r} is not a learned entry of this scenario "
+                f"({', '.join(c for c in ctrls if c.split(':', 1)[0] in LEARNED_KINDS) or 'none'})",
+            )
         if "path" in params.get(entry, {}):
-            raise _fail(source, key, f"{entry!r} runs its own policy file (params.{entry}.path): "
-                        "it has no shipped training seeds")
+            raise _fail(
+                source,
+                key,
+                f"{entry!r} runs its own policy file (params.{entry}.path): it has no shipped training seeds",
+            )
         variant = agent_variant(kind, env, label or None)
         if label and variant is None:
             raise _fail(source, key, f"{entry!r}: no shipped variant {label!r} of {kind} for {env}")
         seeds = shipped_seeds(kind, env, variant)
         if not seeds:
-            raise _fail(source, key, f"{entry!r}: no training seeds ship for {kind} on {env}"
-                        + (f" (variant {variant!r})" if variant else "")
-                        + f"; expected files {kind}-{env}{'-' + variant if variant else ''}-seed<k>.npz")
+            raise _fail(
+                source,
+                key,
+                f"{entry!r}: no training seeds ship for {kind} on {env}"
+                + (f" (variant {variant!r})" if variant else "")
+                + f"; expected files {kind}-{env}{'-' + variant if variant else ''}-seed<k>.npz",
+            )
         out[entry] = tuple(f"{kind}:{seed_label(variant, k)}" for k in seeds)
     return out
 
 
 #: Keys of ``agent_targets``.
-TARGET_KEYS = {"reference": "a controller entry of the scenario", "cost_ratio": "number > 0",
-               "max_falls": "integer >= 0 (falls over the scenario's seeds)"}
+TARGET_KEYS = {
+    "reference": "a controller entry of the scenario",
+    "cost_ratio": "number > 0",
+    "max_falls": "integer >= 0 (falls over the scenario's seeds)",
+}
 
 
 def _agent_targets(source: str, where: str, ctrls: list[str], raw: Any) -> dict[str, Any]:
     key = f"{where}.agent_targets"
     if not isinstance(raw, Mapping):
-        raise _fail(source, key, "must be a table {reference = \"lqr\", cost_ratio = 1.2, max_falls = 0}")
+        raise _fail(source, key, 'must be a table {reference = "lqr", cost_ratio = 1.2, max_falls = 0}')
     if not raw:
         return {}
     bad = sorted(set(raw) - set(TARGET_KEYS)) or sorted(set(TARGET_KEYS) - set(raw))
     if bad:
-        raise _fail(source, f"{key}.{bad[0]}", "unknown or missing key; required: "
-                    + ", ".join(f"{k} ({v})" for k, v in TARGET_KEYS.items()))
+        raise _fail(
+            source,
+            f"{key}.{bad[0]}",
+            "unknown or missing key; required: " + ", ".join(f"{k} ({v})" for k, v in TARGET_KEYS.items()),
+        )
     if raw["reference"] not in ctrls:
         raise _fail(source, f"{key}.reference", f"names no controller of this scenario ({', '.join(ctrls)})")
     ratio = _number(source, f"{key}.cost_ratio", raw["cost_ratio"], positive=True)
@@ -449,8 +507,7 @@ def _replace(sc: Scenario, **changes: Any) -> Scenario:
     return replace(sc, **changes)
 
 
-_SWEEP_KEYS = ("dt, horizon, substeps, env_kwargs.<name>, true_kwargs.<name>, disturbance.<field>, "
-               "params.<entry>.<name>")
+_SWEEP_KEYS = "dt, horizon, substeps, env_kwargs.<name>, true_kwargs.<name>, disturbance.<field>, params.<entry>.<name>"
 
 
 def _apply(source: str, where: str, sc: Scenario, key: Any, v: Any) -> Scenario:
@@ -459,8 +516,9 @@ def _apply(source: str, where: str, sc: Scenario, key: Any, v: Any) -> Scenario:
         return _replace(sc, **{key: _number(source, f"{where}.sweep.values", v, positive=True)})
     if key == "substeps":
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= MAX_PHYSICS_STEPS:
-            raise _fail(source, f"{where}.sweep.values",
-                        f"substeps must be integers in [1, {MAX_PHYSICS_STEPS:,}], got {v!r}")
+            raise _fail(
+                source, f"{where}.sweep.values", f"substeps must be integers in [1, {MAX_PHYSICS_STEPS:,}], got {v!r}"
+            )
         return _replace(sc, substeps=v)
     if isinstance(key, str) and key.startswith("env_kwargs."):
         kw = dict(sc.env_kwargs)
@@ -480,11 +538,14 @@ def _apply(source: str, where: str, sc: Scenario, key: Any, v: Any) -> Scenario:
         kw["disturbance"] = terms
         return _replace(sc, env_kwargs=kw)
     if isinstance(key, str) and key.startswith("params.") and key.count(".") >= 2:
-        pattern, name = key[len("params."):].rsplit(".", 1)
+        pattern, name = key[len("params.") :].rsplit(".", 1)
         entries = [c for c in sc.controllers if fnmatch.fnmatchcase(c, pattern)]
         if not entries or not name:
-            raise _fail(source, f"{where}.sweep.key",
-                        f"{key!r} names no controller entry of this scenario ({', '.join(sc.controllers)})")
+            raise _fail(
+                source,
+                f"{where}.sweep.key",
+                f"{key!r} names no controller entry of this scenario ({', '.join(sc.controllers)})",
+            )
         params = {k: dict(p) for k, p in sc.params.items()}
         for c in entries:
             params.setdefault(c, {})[name] = v
@@ -497,10 +558,13 @@ def _fmt_value(v: Any) -> str:
 
 
 def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[Scenario]:
-    forms = ("{key = \"...\", values = [...]}, {grid = {\"<key>\" = [...], ...}} "
-             "or {settings = [{\"<key>\" = ...}, ...]}")
-    if not isinstance(sweep, Mapping) or set(sweep) not in ({"key", "values"}, {"grid"}, {"settings"},
-                                                            {"grid", "settings"}):
+    forms = '{key = "...", values = [...]}, {grid = {"<key>" = [...], ...}} or {settings = [{"<key>" = ...}, ...]}'
+    if not isinstance(sweep, Mapping) or set(sweep) not in (
+        {"key", "values"},
+        {"grid"},
+        {"settings"},
+        {"grid", "settings"},
+    ):
         raise _fail(source, f"{where}.sweep", f"must be a table {forms} (grid and settings may be combined)")
     points: list[list[tuple[str, Any]]] = []
     if "key" in sweep:
@@ -518,8 +582,7 @@ def _expand_sweep(source: str, where: str, base: Scenario, sweep: Any) -> list[S
         points += [list(zip(grid, combo, strict=True)) for combo in itertools.product(*grid.values())]
     if "settings" in sweep:
         settings = sweep["settings"]
-        if (not isinstance(settings, list) or not settings
-                or not all(isinstance(s, Mapping) and s for s in settings)):
+        if not isinstance(settings, list) or not settings or not all(isinstance(s, Mapping) and s for s in settings):
             raise _fail(source, f"{where}.sweep.settings", "must be a non-empty list of non-empty tables")
         points += [list(s.items()) for s in settings]
     out = []
@@ -587,9 +650,11 @@ def gain_check(ctrl: Any, dist_bound: float | None) -> tuple[float, float, str |
     warning = None
     if gain <= bound:
         gd = float(core.disturbance_gain)
-        warning = (f"{what} = {gain:g} is not above the disturbance bound γ_d·max|d| = {gd:.4g}"
-                   f" × {dist_bound:g} = {bound:.3g}: the sliding gain cannot dominate the disturbance, "
-                   "so reaching s = 0 is not guaranteed")
+        warning = (
+            f"{what} = {gain:g} is not above the disturbance bound γ_d·max|d| = {gd:.4g}"
+            f" × {dist_bound:g} = {bound:.3g}: the sliding gain cannot dominate the disturbance, "
+            "so reaching s = 0 is not guaranteed"
+        )
     return bound, gain, warning
 
 
@@ -654,8 +719,10 @@ def load_suite(path: str | Path) -> Suite:
     try:
         data = tomllib.loads(p.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{source}: not UTF-8 text: byte {exc.start} is {exc.object[exc.start:exc.start + 1]!r} "
-                            f"({exc.reason}); save the file as UTF-8") from None
+        raise ScenarioError(
+            f"{source}: not UTF-8 text: byte {exc.start} is {exc.object[exc.start : exc.start + 1]!r} "
+            f"({exc.reason}); save the file as UTF-8"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     except OSError as exc:
@@ -681,8 +748,9 @@ def load_suite(path: str | Path) -> Suite:
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise _fail(source, "scenario.name", f"names must be unique, repeated: {sorted(dup)}")
-    return Suite(name=suite_name, description=str(suite.get("description", "")),
-                 scenarios=tuple(scenarios), source=source)
+    return Suite(
+        name=suite_name, description=str(suite.get("description", "")), scenarios=tuple(scenarios), source=source
+    )
 
 
 def builtin_suites() -> dict[str, Path]:

@@ -33,10 +33,38 @@ from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario
 __all__ = ["T975", "AgentTarget", "agent_targets", "t_interval", "target_lines"]
 
 #: Two-sided 95 % quantiles of Student's t distribution, t_{0.975}(df), df = 1 ... 30.
-T975 = (12.706205, 4.302653, 3.182446, 2.776445, 2.570582, 2.446912, 2.364624, 2.306004, 2.262157,
-        2.228139, 2.200985, 2.178813, 2.160369, 2.144787, 2.131450, 2.119905, 2.109816, 2.100922,
-        2.093024, 2.085963, 2.079614, 2.073873, 2.068658, 2.063899, 2.059539, 2.055529, 2.051831,
-        2.048407, 2.045230, 2.042272)
+T975 = (
+    12.706205,
+    4.302653,
+    3.182446,
+    2.776445,
+    2.570582,
+    2.446912,
+    2.364624,
+    2.306004,
+    2.262157,
+    2.228139,
+    2.200985,
+    2.178813,
+    2.160369,
+    2.144787,
+    2.131450,
+    2.119905,
+    2.109816,
+    2.100922,
+    2.093024,
+    2.085963,
+    2.079614,
+    2.073873,
+    2.068658,
+    2.063899,
+    2.059539,
+    2.055529,
+    2.051831,
+    2.048407,
+    2.045230,
+    2.042272,
+)
 
 
 def t_interval(values: Sequence[float]) -> tuple[float, float, float]:
@@ -91,8 +119,10 @@ class AgentTarget:
         """``""`` when met, else by how much the best-of-n seed misses each part of the target."""
         parts = []
         if self.best_ratio > self.cost_ratio:
-            parts.append(f"cost {_ratio(self.best_ratio)} against <= {self.cost_ratio:g}× "
-                         f"({100 * (self.best_ratio / self.cost_ratio - 1):.1f} % over)")
+            parts.append(
+                f"cost {_ratio(self.best_ratio)} against <= {self.cost_ratio:g}× "
+                f"({100 * (self.best_ratio / self.cost_ratio - 1):.1f} % over)"
+            )
         if self.best_falls > self.max_falls:
             parts.append(f"{self.best_falls} falls against <= {self.max_falls}")
         return "; ".join(parts)
@@ -110,25 +140,42 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     if not tgt or not groups.get((sc.name, tgt["reference"])):
         return []
     ref_cost, ref_falls = _mean_cost(groups[(sc.name, tgt["reference"])])
-    entries = list(sc.seed_groups) or [c for c in sc.controllers
-                                        if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries]
+    entries = list(sc.seed_groups) or [
+        c for c in sc.controllers if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries
+    ]
     out = []
     for entry in entries:
         rows = groups.get((sc.name, entry))
         if not rows:
             continue
         shipped_cost, shipped_falls = _mean_cost(rows)
-        seeds = tuple((e, *_mean_cost(groups[(sc.name, e)])) for e in sc.seed_groups.get(entry, ())
-                      if groups.get((sc.name, e)))
+        seeds = tuple(
+            (e, *_mean_cost(groups[(sc.name, e)])) for e in sc.seed_groups.get(entry, ()) if groups.get((sc.name, e))
+        )
         pool = seeds or ((entry, shipped_cost, shipped_falls),)
         best = min(pool, key=lambda s: (s[1], s[2]))
         mean, lo, hi = t_interval([s[1] for s in pool])
-        out.append(AgentTarget(
-            scenario=sc.name, entry=entry, reference=tgt["reference"], reference_cost=ref_cost,
-            reference_falls=ref_falls, cost_ratio=float(tgt["cost_ratio"]), max_falls=int(tgt["max_falls"]),
-            episodes=len(rows), shipped_cost=shipped_cost, shipped_falls=shipped_falls, seeds=seeds,
-            best_entry=best[0], best_cost=best[1], best_falls=best[2], mean_cost=mean, mean_lo=lo, mean_hi=hi,
-        ))
+        out.append(
+            AgentTarget(
+                scenario=sc.name,
+                entry=entry,
+                reference=tgt["reference"],
+                reference_cost=ref_cost,
+                reference_falls=ref_falls,
+                cost_ratio=float(tgt["cost_ratio"]),
+                max_falls=int(tgt["max_falls"]),
+                episodes=len(rows),
+                shipped_cost=shipped_cost,
+                shipped_falls=shipped_falls,
+                seeds=seeds,
+                best_entry=best[0],
+                best_cost=best[1],
+                best_falls=best[2],
+                mean_cost=mean,
+                mean_lo=lo,
+                mean_hi=hi,
+            )
+        )
     return out
 
 
@@ -147,12 +194,15 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
         return []
     r0 = results[0]
     falls = "no fall" if r0.max_falls == 0 else f"at most {r0.max_falls} fall(s)"
-    lines = [f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}, "
-             f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
-             f"episode{'s' if r0.episodes != 1 else ''}, for the best training seed.", "",
-             "| agent | shipped (by validation): cost, falls | best-of-n: seed, cost, falls "
-             "| mean over n seeds ± 95 % t half-width | target |",
-             "|---|---|---|---|---|"]
+    lines = [
+        f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}, "
+        f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
+        f"episode{'s' if r0.episodes != 1 else ''}, for the best training seed.",
+        "",
+        "| agent | shipped (by validation): cost, falls | best-of-n: seed, cost, falls "
+        "| mean over n seeds ± 95 % t half-width | target |",
+        "|---|---|---|---|---|",
+    ]
     for r in results:
         n = len(r.seeds) or 1
         mean = _x(r.mean_cost, r.reference_cost)
@@ -161,7 +211,9 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
             mean += f" ± {_x(r.mean_hi - r.mean_cost, r.reference_cost)}"
         best_seed = r.best_entry.split(":", 1)[1] if ":" in r.best_entry else r.best_entry
         verdict = "**met**" if r.met else "missed: " + r.shortfall()
-        lines.append(f"| {r.entry} | {_x(r.shipped_cost, r.reference_cost)}, {r.shipped_falls} "
-                     f"| {best_seed} of {n}: {_x(r.best_cost, r.reference_cost)}, {r.best_falls} "
-                     f"| {mean} (n = {n}) | {verdict} |")
+        lines.append(
+            f"| {r.entry} | {_x(r.shipped_cost, r.reference_cost)}, {r.shipped_falls} "
+            f"| {best_seed} of {n}: {_x(r.best_cost, r.reference_cost)}, {r.best_falls} "
+            f"| {mean} (n = {n}) | {verdict} |"
+        )
     return lines

@@ -141,9 +141,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         if model is not None and not isinstance(model, str):
             raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
         if param_ranges is not None and not isinstance(param_ranges, Mapping):
-            raise TypeError(
-                f"param_ranges must be a dict {{name: (low, high)}}, got {type(param_ranges).__name__}"
-            )
+            raise TypeError(f"param_ranges must be a dict {{name: (low, high)}}, got {type(param_ranges).__name__}")
         kwargs: dict[str, Any] = {}
         if model is not None:
             kwargs["model"] = model
@@ -246,9 +244,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
                 self.render()
         return obs, info
 
-    def step(
-        self, action: ArrayLike
-    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+    def step(self, action: ArrayLike) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Apply ``action`` (in [-1, 1], clipped; scaled by the actuator limit) for one control period."""
         obs, reward, terminated, info = self._core.step(action)
         if self.render_mode is not None:
@@ -342,9 +338,7 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
         u, d, t = self._last_ud
         bound = self._core.disturbance_bound()
         d_scale = bound if bound is not None and bound > 0 else 1.0
-        return self._core.render(
-            self.render_width, self.render_height, u, d, d_scale, t, **self._render_kwargs()
-        )
+        return self._core.render(self.render_width, self.render_height, u, d, d_scale, t, **self._render_kwargs())
 
     def _render_kwargs(self) -> dict[str, float]:
         return {}

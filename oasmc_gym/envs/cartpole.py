@@ -171,7 +171,12 @@ class OasmcCartPoleEnv(OasmcEnv):
             raise TypeError(f"model must be 'rigid_rod' or 'point_mass', got {type(model).__name__}")
         speed = positive_limit("max_speed", max_speed)
         self._x_threshold = positive_limit("x_threshold", x_threshold)
-        lim = [positive_limit("x_threshold", x_threshold), speed, positive_limit("theta_threshold", theta_threshold), speed]
+        lim = [
+            positive_limit("x_threshold", x_threshold),
+            speed,
+            positive_limit("theta_threshold", theta_threshold),
+            speed,
+        ]
         super().__init__(
             params={"g": g, "M": M, "m": m, "L": L},
             model=model,

@@ -183,4 +183,3 @@ class OasmcPendulumEnv(OasmcEnv):
 
     def __repr__(self) -> str:
         return f"<OasmcPendulumEnv params={self.nominal_params} dt={self.dt}>"
-
