@@ -14,6 +14,7 @@ import subprocess
 import sys
 import warnings
 
+import gymnasium
 import numpy as np
 import pytest
 from conftest import (
@@ -1128,3 +1129,19 @@ def test_huge_max_speed_keeps_observations_finite():
 def test_version_is_exposed():
     """oasmc_gym.__version__ is the package version string."""
     assert isinstance(oasmc_gym.__version__, str) and oasmc_gym.__version__.count(".") >= 1
+
+
+@pytest.mark.parametrize("env_id", ["OasmcPendulum-v0", "OasmcCartPole-v0"])
+def test_array_actions_are_read_without_numpy_deprecation_warnings(env_id):
+    """A shape-(1,) action is read as an array, never through ``float(array)`` (a DeprecationWarning
+    on every step with numpy 1.25-2.3, an error after); a parameter given as an array is a TypeError."""
+    env = gymnasium.make(env_id)
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for a in (np.array([0.5], dtype=np.float32), np.array([0.5]), np.float32(0.5), 0.5, [0.5]):
+            env.step(a)
+    with pytest.raises(TypeError, match=r"dt must be a real number"):
+        gymnasium.make(env_id, dt=np.array([0.01]))
+    with pytest.raises(TypeError, match=r"amplitude must be a real number, got an array of shape \[1\]"):
+        gymnasium.make(env_id, disturbance={"kind": "sine", "amplitude": np.array([0.2]), "frequency": 1.0})

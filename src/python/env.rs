@@ -84,6 +84,16 @@ pub(crate) fn extract_number(v: &Bound<'_, PyAny>, label: &str) -> PyResult<f64>
             type_name(v)
         )));
     }
+    // An array with dimensions is not a number, whatever numpy's `float()` says of one element
+    // (deprecated in numpy 1.25-2.3, an error after).
+    if let Ok(arr) = v.cast::<PyUntypedArray>() {
+        if arr.ndim() > 0 {
+            return Err(PyTypeError::new_err(format!(
+                "{label} must be a real number, got an array of shape {:?}",
+                arr.shape()
+            )));
+        }
+    }
     v.extract::<f64>()
         .map_err(|_| PyTypeError::new_err(format!("{label} must be a real number, got {}", type_name(v))))
 }
@@ -244,8 +254,11 @@ fn step_tuple<'py, P: Plant<N>, const N: usize>(
 /// The action as one number: a float, int, numpy scalar, or an array / list
 /// with exactly one element.
 fn extract_action(action: &Bound<'_, PyAny>) -> PyResult<f64> {
-    if let Ok(v) = action.extract::<f64>() {
-        if !action.is_instance_of::<PyUntypedArray>() && !action.is_instance_of::<pyo3::types::PyBool>() {
+    // Arrays first: `float(array)` of a one-element array is deprecated in numpy 1.25-2.3 (a
+    // DeprecationWarning per step) and an error in later releases.
+    let is_array = action.is_instance_of::<PyUntypedArray>();
+    if !is_array && !action.is_instance_of::<pyo3::types::PyBool>() {
+        if let Ok(v) = action.extract::<f64>() {
             return Ok(v);
         }
     }
