@@ -406,7 +406,17 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     from oasmc_gym.agents import ship
 
     dest = tmp_path / "shipped"
+    dest.mkdir()
+    # A group shipped earlier that this root does not hold keeps its record (and LQR its rows).
+    seeds = [{"seed": 1, "best_validation_cost": 5.0}]
+    other = {"algorithm": "td3", "env_id": "OasmcCartPole-v0", "variant": "default", "selected_seed": 1, "seeds": seeds}
+    earlier = {"test_seeds": [], "groups": {"td3-OasmcCartPole-v0": other}, "lqr": {"OasmcCartPole-v0": {"x": 1}}}
+    (dest / "training_summary.json").write_text(json.dumps(earlier))
     summary = ship.ship(root, dest)
+    assert summary["groups"]["td3-OasmcCartPole-v0"] == other
+    assert set(summary["groups"]) == {"ppo-OasmcPendulum-v0", "td3-OasmcCartPole-v0"}
+    assert set(summary["lqr"]) == {"OasmcCartPole-v0", "OasmcPendulum-v0"}
+    assert json.loads((dest / "training_summary.json").read_text())["groups"]["td3-OasmcCartPole-v0"] == other
     infos = [
         json.loads((root / "ppo-OasmcPendulum-v0-default" / f"seed{s}" / "train_info.json").read_text()) for s in (0, 1)
     ]

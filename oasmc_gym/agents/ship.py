@@ -23,7 +23,9 @@ cost, wall time, steps, and the test costs. ``DEST`` defaults to the package's
 ``oasmc_gym/agents/shipped/``.
 
 A group with no finished seed is reported and skipped; the exit status is
-1 if any group was skipped, so nothing is silently missing.
+1 if any group was skipped, so nothing is silently missing. Groups already in
+``DEST/training_summary.json`` that ``RUNS_ROOT`` does not hold keep their rows,
+so one retrained group can be shipped on its own.
 """
 
 from __future__ import annotations
@@ -214,9 +216,26 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
             )
         }
     summary["lqr"] = lqr_cache
+    summary = _merge_previous(dest / "training_summary.json", summary)
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
     return summary
+
+
+def _merge_previous(path: Path, summary: dict[str, Any]) -> dict[str, Any]:
+    """``summary`` with the groups (and LQR rows) of an earlier summary at ``path`` that this
+    run did not ship: shipping one retrained group keeps the record of the others."""
+    if not path.exists():
+        return summary
+    try:
+        old = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read the existing training summary ({exc}); move it away") from exc
+    groups = {k: v for k, v in old.get("groups", {}).items() if k not in summary["groups"]}
+    merged = dict(summary)
+    merged["groups"] = dict(sorted({**groups, **summary["groups"]}.items()))
+    merged["lqr"] = {**old.get("lqr", {}), **summary["lqr"]}
+    return merged
 
 
 def _fmt(v: Any, key: str = "") -> str:
