@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::lqr;
 use super::mlp::Mlp;
-use super::smc::{sat, Equivalent, SlidingPlant, Switching};
+use super::smc::{sat, Equivalent, SlidingPlant, SurfaceTerms, Switching};
 use crate::disturbance::Disturbance;
 use crate::episode::{wrap_angle, Env};
 use crate::error::{finite, non_negative, positive, Error, Result};
@@ -558,11 +558,8 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// The sliding variable at `(t, x)` (the common surface every controller,
     /// LQR and learned policies included, is measured on).
     pub fn surface(&self, t: f64, x: &SVector<f64, N>) -> f64 {
-        let (xr, xr_dot) = reference::evaluate(&self.reference, t);
-        let e = self.error(x, &xr);
-        self.plant
-            .terms(&self.params.lam, self.params.equivalent, x, &e, &xr_dot)
-            .s
+        let (xr, _) = reference::evaluate(&self.reference, t);
+        self.plant.surface(&self.params.lam, &self.error(x, &xr))
     }
 
     #[inline]
@@ -589,10 +586,20 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         let p = &self.params;
         let (xr, xr_dot) = reference::evaluate(&self.reference, t);
         let e = self.error(x, &xr);
-        let terms = self.plant.terms(&p.lam, p.equivalent, x, &e, &xr_dot);
-        let s = terms.s;
         let u_lqr = if p.kind.has_lqr() { -self.gain.dot(&e) } else { 0.0 };
         let (k1, phi) = (st.k1, st.phi);
+        // LQR reports s but needs no α, β: the model (and its trigonometry) is evaluated only
+        // for the sliding laws.
+        let terms = if p.kind.has_smc() {
+            self.plant.terms(&p.lam, p.equivalent, x, &e, &xr_dot)
+        } else {
+            SurfaceTerms {
+                s: self.plant.surface(&p.lam, &e),
+                alpha: 0.0,
+                beta: 1.0,
+            }
+        };
+        let s = terms.s;
         let (u_eq, u_sw) = if p.kind.has_smc() {
             let mut alpha = terms.alpha;
             if p.known_disturbance {
@@ -657,18 +664,28 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
                 let u = self.learned_step(st, t, &x, ai);
-                *o = self.action(self.finite_law(u, &format!("observation[{i}]"), t, &x)?);
+                *o = self.action(self.checked_row(u, i, t, &x)?);
             }
         } else {
             for (i, ((st, row), o)) in next.iter_mut().zip(rows).zip(out.iter_mut()).enumerate() {
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
                 let u = self.control_step(st, &x);
-                *o = self.action(self.finite_law(u, &format!("observation[{i}]"), t, &x)?);
+                *o = self.action(self.checked_row(u, i, t, &x)?);
             }
         }
         states[..n].clone_from_slice(&next);
         Ok(())
+    }
+
+    /// [`Controller::finite_law`] for row `i` of a batch, its message built only on a refusal.
+    #[inline]
+    fn checked_row(&self, u: f64, i: usize, t: f64, x: &SVector<f64, N>) -> Result<f64> {
+        if u.is_finite() {
+            Ok(u)
+        } else {
+            self.finite_law(u, &format!("observation[{i}]"), t, x)
+        }
     }
 
     /// The law on the controller's own clock `t = steps·dt` (what `predict` uses).

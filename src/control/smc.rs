@@ -176,6 +176,9 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
         e: &SVector<f64, N>,
         xd_dot: &SVector<f64, N>,
     ) -> SurfaceTerms;
+    /// The sliding variable alone, `terms(..).s` to the bit: linear in `e`, no model evaluation
+    /// (what a law that reports `s` but uses no equivalent control, LQR, needs).
+    fn surface(&self, lam: &[f64], e: &SVector<f64, N>) -> f64;
     /// The factor the paper's cart-pole adaptation laws (eqs. 49–50) carry
     /// (`c = a2 − a1 a4/a3`); 1 for the pendulum (eqs. 38, 41).
     fn paper_adaptation_factor(&self) -> f64 {
@@ -215,6 +218,10 @@ impl SlidingPlant<2> for Pendulum {
     /// Eqs. (30)–(33): `s = e2 + λ e1`,
     /// `ṡ = f2(x) + g2 u + d − ẍ_{1d} + λ e2`.
     #[inline]
+    fn surface(&self, lam: &[f64], e: &SVector<f64, 2>) -> f64 {
+        e[1] + lam[0] * e[0]
+    }
+
     fn terms(
         &self,
         lam: &[f64],
@@ -227,7 +234,7 @@ impl SlidingPlant<2> for Pendulum {
         let f = self.drift(x);
         let g = self.input_gain(x);
         SurfaceTerms {
-            s: e[1] + l * e[0],
+            s: self.surface(lam, e),
             alpha: f[1] - xd_dot[1] + l * e[1],
             beta: g[1],
         }
@@ -315,6 +322,14 @@ impl SlidingPlant<4> for CartPole {
             beta = floor.copysign(beta0);
         }
         SurfaceTerms { s, alpha, beta }
+    }
+
+    fn surface(&self, lam: &[f64], e: &SVector<f64, 4>) -> f64 {
+        let (a1, a2, a3, a4) = self.upright_coefficients();
+        let r = a4 / a3;
+        let c = a2 - a1 * r;
+        // As in `terms`: z = (e_x − r e_θ, ė_x − r ė_θ, c e_θ, c ė_θ).
+        lam[0] * (e[0] - r * e[2]) + lam[1] * (e[1] - r * e[3]) + lam[2] * (c * e[2]) + c * e[3]
     }
 
     fn paper_adaptation_factor(&self) -> f64 {
@@ -417,6 +432,32 @@ mod tests {
             SVector::from([-0.2, 0.0, 0.3, -2.0]),
         ] {
             check_sdot(&cp, &lam, Equivalent::Nonlinear, x, 3.0);
+        }
+    }
+
+    #[test]
+    fn surface_alone_is_the_terms_s_to_the_bit() {
+        let mut k = 0x9E37_79B9_7F4A_7C15_u64;
+        let mut next = || {
+            k ^= k << 13;
+            k ^= k >> 7;
+            k ^= k << 17;
+            (k >> 11) as f64 / (1u64 << 53) as f64 * 20.0 - 10.0
+        };
+        let (cp, pd) = (CartPole::default(), Pendulum::default());
+        for _ in 0..1000 {
+            let x4 = SVector::<f64, 4>::from_fn(|_, _| next());
+            let e4 = SVector::<f64, 4>::from_fn(|_, _| next());
+            let lam = [next().abs(), next().abs(), next().abs()];
+            for eqv in [Equivalent::Nonlinear, Equivalent::Linear] {
+                let s = cp.terms(&lam, eqv, &x4, &e4, &SVector::zeros()).s;
+                assert_eq!(cp.surface(&lam, &e4).to_bits(), s.to_bits());
+            }
+            let (x2, e2) = (SVector::from([next(), next()]), SVector::from([next(), next()]));
+            let s = pd
+                .terms(&[lam[0]], Equivalent::Nonlinear, &x2, &e2, &SVector::zeros())
+                .s;
+            assert_eq!(pd.surface(&[lam[0]], &e2).to_bits(), s.to_bits());
         }
     }
 
