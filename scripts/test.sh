@@ -21,8 +21,10 @@ cargo clippy --all-targets -- -D warnings
 cargo clippy --all-targets --features python -- -D warnings
 cargo test
 
-# The documentation site: a broken link, anchor or API reference fails the build (about 15 s).
-NO_MKDOCS_2_WARNING=1 python3 -m mkdocs build --strict --quiet --site-dir "$(mktemp -d)"
+# The documentation site: a broken link, anchor or API reference fails the build (about 20 s).
+# Built from docs/: the course pages execute the labs, and a kernel started in the repository
+# root would import the source folder oasmc_gym/ (no compiled core) instead of the installed package.
+(cd docs && NO_MKDOCS_2_WARNING=1 python3 -m mkdocs build -f ../mkdocs.yml --strict --quiet --site-dir "$(mktemp -d)")
 
 # Run from tests/ so that the installed package (with its compiled core) is
 # imported, not the source folder.
