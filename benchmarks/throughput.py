@@ -1,26 +1,51 @@
 """Throughput of oasmc-gym against Gymnasium's classic control (and EnvPool where installed).
 
-Every number is a ratio against an anchor measured in the same process, on the same
-machine, a moment apart (the vector envs and the anchor in alternating batches, the
-ratio being the median over those rounds): single-env steps against Gymnasium's ``CartPoleEnv.step`` /
-``PendulumEnv.step``, vector steps against ``CartPoleVectorEnv``, PPO against the same
-PPO on SB3's ``DummyVecEnv`` over ``Pendulum-v1``. "Equal physics" runs our cart-pole
-with explicit Euler, one substep and Gymnasium's step (0.02 s), as Gymnasium does;
-"defaults" uses ours (RK4, 10 substeps, 0.01 s).
+Method (every row that has an anchor):
+
+* **Interleaved.** Ours and its anchor run in alternating batches (A B A B ...,
+  about 20 ms each) in the same process, so the machine's drift (other tenants,
+  clock changes) hits both alike. A row prints the median over rounds of the
+  ratio anchor time / our time and its range (min-max), for CPU time
+  (``time.process_time``) and for wall time (``time.perf_counter``).
+* **Same actions.** Both sides replay one pre-generated random action sequence
+  (a fixed seed): bit ``b`` is Gymnasium's discrete action ``b`` (∓10 N) and our
+  continuous action ``2b - 1`` at ``max_force = 10`` (the same ∓10 N); the
+  pendulums get one sequence of torques in [-1, 1] (ours normalized, ×2 N·m for
+  Gymnasium's). The mean episode length of each side is printed next to it.
+* **Equal physics is Gymnasium's CartPole-v1.** ``EQUAL_PHYSICS`` configures our
+  cart-pole as Gymnasium's: rigid rod of length L = 1.0 (Gymnasium's ``length``
+  0.5 is the half length), masses 1.0 / 0.1, g = 9.8, 10 N, explicit Euler,
+  dt 0.02, one substep, no disturbance (no friction in either), the same
+  termination (|x| > 2.4, |θ| > 12°), start distribution (U(±0.05)) and time
+  limit (500). Before anything is timed, the script asserts that the two
+  trajectories agree (max |Δstate| <= 1e-9 over 50 steps from the same states,
+  single and vector env) and prints the deviation of the old L = 0.5 setting
+  as the control that the check can fail. What still differs: the reward (ours
+  is the LQR stage cost, Gymnasium's +1 per step), the observation bounds and
+  our ``info`` dict; our sin/cos is a polynomial (equal to libm within a few
+  ulp). The pendulum has no equal-physics row: Gymnasium's Pendulum is
+  semi-implicit Euler with a speed clip, ours explicit Euler or RK4.
 
 Run: ``python benchmarks/throughput.py`` (``--quick`` for a short smoke run,
-``--no-ppo`` to skip the PPO part). Targets (issue: vector envs and throughput):
-single raw step >= 5x Gymnasium's; vector env >= 10x at N = 16 and >= 2x at N = 4096
-(one thread); controllers < 100 ns per sub-env per step in batch.
+``--no-ppo`` to skip PPO). Targets (issue: vector envs and throughput): vector env
+>= 2x ``CartPoleVectorEnv`` at N = 16 ... 65536 at equal physics and one thread;
+building N = 65536 < 0.2 s, reset < 50 ms, <= 500 bytes per sub-env; single raw
+step >= 5x Gymnasium's; controllers < 100 ns per sub-env per step in batch.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
+import json
+import math
 import os
+import subprocess
+import sys
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
@@ -31,14 +56,52 @@ import oasmc_gym
 from oasmc_gym.control import LQR, OASMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv
 
-EQUAL_PHYSICS = {"integrator": "euler", "substeps": 1, "dt": 0.02, "max_force": 10.0, "disturbance": None}
+#: Our cart-pole configured as Gymnasium's CartPole-v1 (see the module docstring).
+EQUAL_PHYSICS: dict[str, object] = {
+    "g": 9.8,
+    "M": 1.0,
+    "m": 0.1,
+    "L": 1.0,
+    "model": "rigid_rod",
+    "integrator": "euler",
+    "substeps": 1,
+    "dt": 0.02,
+    "max_force": 10.0,
+    "disturbance": None,
+    "x_threshold": 2.4,
+    "theta_threshold": 12 * 2 * math.pi / 360,
+    "max_speed": 1e6,  # Gymnasium has no speed limit
+    "init_low": (-0.05,) * 4,
+    "init_high": (0.05,) * 4,
+}
+CARTPOLE_V1_STEPS = 500
+#: Tolerance of the trajectory match. Both sides compute the same formulas in
+#: float64, so they differ by rounding (a few 1e-15 over 50 steps, and our
+#: polynomial sin/cos within a few ulp); any model difference is orders larger
+#: (L = 0.5 instead of 1.0 deviates by ~1e-1 within 50 steps).
+MATCH_TOL = 1e-9
+MATCH_STEPS = 50
+BATCH_SECONDS = 0.02
+
+
+# -- timing -------------------------------------------------------------------
+@dataclass
+class Ratio:
+    """One interleaved comparison: seconds per call (medians) and anchor/ours ratios."""
+
+    anchor_cpu: float
+    anchor_wall: float
+    cpu: float
+    wall: float
+    cpu_ratio: tuple[float, float, float]  # median, min, max over rounds
+    wall_ratio: tuple[float, float, float]
 
 
 def _batch_size(fn: Callable[[], object]) -> int:
-    """Calls of ``fn`` that take about 20 ms (after one warm-up call)."""
+    """Calls of ``fn`` that take about BATCH_SECONDS of wall time (after one warm-up call)."""
     fn()
     n, t = 1, 0.0
-    while t < 0.02:
+    while t < BATCH_SECONDS:
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
@@ -47,161 +110,450 @@ def _batch_size(fn: Callable[[], object]) -> int:
     return max(1, n // 2)
 
 
-def _timed(fn: Callable[[], object], n: int) -> float:
-    t0 = time.perf_counter()
+def _timed(fn: Callable[[], object], n: int) -> tuple[float, float]:
+    """(CPU, wall) seconds per call over ``n`` calls."""
+    c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(n):
         fn()
-    return (time.perf_counter() - t0) / n
+    return (time.process_time() - c0) / n, (time.perf_counter() - w0) / n
 
 
-def per_call(fn: Callable[[], object], seconds: float) -> float:
-    """Median seconds per call of ``fn`` over repeated timed batches (at least ``seconds`` in all)."""
-    n = _batch_size(fn)
-    reps = max(3, int(seconds / 0.02))
-    return float(np.median([_timed(fn, n) for _ in range(reps)]))
+def _stats(r: np.ndarray) -> tuple[float, float, float]:
+    return float(np.median(r)), float(np.min(r)), float(np.max(r))
 
 
-def paired(
-    anchor: Callable[[], object], others: list[Callable[[], object]], seconds: float
-) -> tuple[float, list[tuple[float, float]]]:
-    """Times ``anchor`` and each of ``others`` in alternating batches, so that the
-    machine's drift (other tenants, clock changes) hits all of them alike.
+def interleaved(
+    anchor: Callable[[], object], others: list[Callable[[], object]], seconds: float, pause: float = 0.0
+) -> list[Ratio]:
+    """Times ``anchor`` and each of ``others`` in alternating batches (A B C A B C ...).
 
-    Returns the anchor's median seconds per call and, for each other function,
-    its median seconds per call and the median over rounds of the ratio
-    anchor time / its time (the figure a ratio row prints).
+    Returns, for each other function, the medians of both sides' seconds per
+    call and the median, min and max over rounds of anchor time / its time, in
+    CPU and in wall time. ``pause`` seconds of sleep (untimed) separate batches
+    (for thread pools whose idle workers spin for a moment).
     """
     fns = [anchor, *others]
     sizes = [_batch_size(f) for f in fns]
-    rounds = max(5, int(seconds / 0.02))
-    times: list[list[float]] = [[] for _ in fns]
+    rounds = max(5, int(seconds / BATCH_SECONDS))
+    cpu: list[list[float]] = [[] for _ in fns]
+    wall: list[list[float]] = [[] for _ in fns]
     for _ in range(rounds):
         for k, f in enumerate(fns):
-            times[k].append(_timed(f, sizes[k]))
-    base = np.asarray(times[0])
-    out = [(float(np.median(t)), float(np.median(base / np.asarray(t)))) for t in times[1:]]
-    return float(np.median(base)), out
+            if pause:
+                time.sleep(pause)
+            c, w = _timed(f, sizes[k])
+            cpu[k].append(c)
+            wall[k].append(w)
+    ac, aw = np.asarray(cpu[0]), np.asarray(wall[0])
+    out = []
+    for c_list, w_list in zip(cpu[1:], wall[1:], strict=True):
+        c, w = np.asarray(c_list), np.asarray(w_list)
+        # A CPU batch can read 0 on a coarse process clock: those rounds give no ratio.
+        ok = c > 0
+        cr = ac[ok] / c[ok] if ok.any() else np.asarray([math.nan])
+        out.append(
+            Ratio(
+                float(np.median(ac)),
+                float(np.median(aw)),
+                float(np.median(c)),
+                float(np.median(w)),
+                _stats(cr),
+                _stats(aw / w),
+            )
+        )
+    return out
 
 
-def single_stepper(env: gym.Env, action: object) -> Callable[[], object]:
+def absolute(fn: Callable[[], object], seconds: float) -> tuple[float, float, float]:
+    """Median, min and max wall seconds per call over repeated batches (no anchor)."""
+    n = _batch_size(fn)
+    reps = max(5, int(seconds / BATCH_SECONDS))
+    return _stats(np.asarray([_timed(fn, n)[1] for _ in range(reps)]))
+
+
+# -- action sequences and steppers -----------------------------------------------
+def action_bits(steps: int, n: int, seed: int = 0) -> np.ndarray:
+    """The shared random sequence: ``steps`` rows of ``n`` bits."""
+    return np.random.default_rng(seed).integers(0, 2, size=(steps, n))
+
+
+def _rows(n: int) -> int:
+    """Rows of the cyclic action sequence for N sub-envs (at most ~8 M entries)."""
+    return int(max(16, min(1024, 2**23 // n)))
+
+
+class Episodes:
+    """Counts steps and finished episodes of one side (mean episode length)."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.done = 0
+
+    def mean(self) -> float:
+        return self.steps / max(1, self.done)
+
+
+def single_stepper(env: gym.Env, actions: list[object], ep: Episodes) -> Callable[[], object]:
     env.reset(seed=0)
+    k = [0]
+    size = len(actions)
 
     def step() -> object:
-        out = env.step(action)
+        i = k[0]
+        k[0] = i + 1 if i + 1 < size else 0
+        out = env.step(actions[i])
+        ep.steps += 1
         if out[2] or out[3]:
+            ep.done += 1
             env.reset()
         return out
 
     return step
 
 
-def vector_stepper(env: gym.vector.VectorEnv, actions: np.ndarray) -> Callable[[], object]:
+def vector_stepper(env: gym.vector.VectorEnv, actions: list[np.ndarray], ep: Episodes) -> Callable[[], object]:
     env.reset(seed=0)
-    return lambda: env.step(actions)
+    k = [0]
+    size = len(actions)
+
+    def step() -> object:
+        i = k[0]
+        k[0] = i + 1 if i + 1 < size else 0
+        out = env.step(actions[i])
+        ep.steps += env.num_envs
+        ep.done += int(np.count_nonzero(out[2] | out[3]))
+        return out
+
+    return step
 
 
-def row(name: str, value: float, unit: str, ratio: float | None = None, target: str = "") -> str:
-    r = "" if ratio is None else f"{ratio:8.1f}x"
-    return f"  {name:<58} {value:12.3f} {unit:<9} {r:>9}  {target}"
+# -- printing -----------------------------------------------------------------
+def _rng(r: tuple[float, float, float]) -> str:
+    return f"{r[0]:6.2f}x [{r[1]:.2f}-{r[2]:.2f}]"
+
+
+def ratio_row(name: str, ours: str, anchor: str, r: Ratio, target: str = "") -> str:
+    return f"  {name:<50} {ours:>14} {anchor:>14}  cpu {_rng(r.cpu_ratio):<20} wall {_rng(r.wall_ratio):<20} {target}"
+
+
+def plain_row(name: str, value: str, note: str = "") -> str:
+    return f"  {name:<50} {value:>14}  {note}"
 
 
 def section(title: str) -> None:
     print(f"\n{title}")
 
 
-def bench_single(seconds: float) -> None:
-    section("Single env, one step (µs per step; ratio = anchor time / our time)")
-    a0 = np.zeros(1, dtype=np.float32)
-    anchor_cp = per_call(single_stepper(CartPoleEnv(), 1), seconds)
-    anchor_cp_make = per_call(single_stepper(gym.make("CartPole-v1"), 1), seconds)
-    anchor_pe = per_call(single_stepper(PendulumEnv(), a0), seconds)
-    anchor_pe_make = per_call(single_stepper(gym.make("Pendulum-v1"), a0), seconds)
-    print(row("anchor: Gymnasium CartPoleEnv.step", anchor_cp * 1e6, "µs"))
-    print(row("anchor: Gymnasium gymnasium.make('CartPole-v1').step", anchor_cp_make * 1e6, "µs"))
-    print(row("anchor: Gymnasium PendulumEnv.step", anchor_pe * 1e6, "µs"))
-    print(row("anchor: Gymnasium gymnasium.make('Pendulum-v1').step", anchor_pe_make * 1e6, "µs"))
-    for label, kw in (("equal physics", EQUAL_PHYSICS), ("defaults", {})):
-        raw = per_call(single_stepper(oasmc_gym.OasmcCartPoleEnv(**kw), a0), seconds)
-        made = per_call(single_stepper(gym.make("OasmcCartPole-v0", **kw), a0), seconds)
-        print(
-            row(
-                f"OasmcCartPole raw env.unwrapped.step ({label})",
-                raw * 1e6,
-                "µs",
-                anchor_cp / raw,
-                "target >= 5x" if label == "equal physics" else "",
-            )
+def ratio_header() -> None:
+    print(f"  {'':<50} {'ours':>14} {'anchor':>14}  ratio anchor/ours: median [min-max] over rounds")
+
+
+# -- equal physics check ---------------------------------------------------------
+def _balancing_actions(s0: np.ndarray, steps: int) -> list[int]:
+    """A bang-bang sequence (from Gymnasium's trajectory) that keeps the pole up for ``steps``."""
+    env = CartPoleEnv()
+    env.reset(seed=0)
+    env.state = s0.copy()
+    acts = []
+    for _ in range(steps):
+        a = int(env.state[2] + 0.5 * env.state[3] > 0)
+        acts.append(a)
+        env.step(a)
+    return acts
+
+
+def _single_deviation(kw: dict[str, object], s0: np.ndarray, acts: list[int]) -> tuple[float, bool]:
+    a = CartPoleEnv()
+    a.reset(seed=0)
+    a.state = s0.copy()
+    b = oasmc_gym.OasmcCartPoleEnv(**kw)  # type: ignore[arg-type]
+    b.reset(seed=0, options={"state": s0})
+    dev, same_end = 0.0, True
+    for act in acts:
+        _, _, ta, _, _ = a.step(act)
+        _, _, tb, _, _ = b.step(np.array([2.0 * act - 1.0], dtype=np.float32))
+        dev = max(dev, float(np.max(np.abs(np.asarray(a.state) - np.asarray(b.state)))))
+        same_end &= bool(ta) == bool(tb)
+        if ta or tb:
+            break
+    return dev, same_end
+
+
+def check_equal_physics() -> None:
+    """Asserts that EQUAL_PHYSICS reproduces Gymnasium's CartPole (single and vector env)."""
+    section(f"Equal physics: our cart-pole against Gymnasium's CartPole-v1 over {MATCH_STEPS} steps, same states")
+    rng = np.random.default_rng(1)
+    starts = rng.uniform(-0.05, 0.05, size=(8, 4))
+    worst, worst_old = 0.0, 0.0
+    for s0 in starts:
+        acts = _balancing_actions(s0, MATCH_STEPS)
+        dev, same_end = _single_deviation(EQUAL_PHYSICS, s0, acts)
+        assert same_end, "termination differs from Gymnasium's CartPole"
+        worst = max(worst, dev)
+        worst_old = max(worst_old, _single_deviation({**EQUAL_PHYSICS, "L": 0.5}, s0, acts)[0])
+    # Random actions (the timed sequence) until the pole falls: the same step ends both.
+    bits = action_bits(MATCH_STEPS, 1)[:, 0]
+    for s0 in starts:
+        dev, same_end = _single_deviation(EQUAL_PHYSICS, s0, [int(b) for b in bits])
+        assert same_end, "termination under random actions differs from Gymnasium's CartPole"
+        worst = max(worst, dev)
+    assert worst <= MATCH_TOL, f"single env deviates from Gymnasium's CartPole by {worst:.3g} > {MATCH_TOL}"
+    # Vector envs: sub-env i starts from starts[i] and replays its own balancing sequence.
+    n = len(starts)
+    acts = np.array([_balancing_actions(s0, MATCH_STEPS) for s0 in starts]).T  # (steps, n)
+    av = CartPoleVectorEnv(num_envs=n)
+    av.reset(seed=0)
+    av.state = starts.T.copy()
+    ov = OasmcCartPoleVectorEnv(n, max_episode_steps=CARTPOLE_V1_STEPS, **EQUAL_PHYSICS)
+    ov.reset(seed=0, options={"state": starts})
+    vworst = 0.0
+    for row in acts:
+        oa, _, ta, _, _ = av.step(row.astype(np.int64))
+        ob, _, tb, _, _ = ov.step((2.0 * row - 1.0).astype(np.float32)[:, None])
+        assert np.array_equal(ta, tb), "vector termination differs"
+        vworst = max(vworst, float(np.max(np.abs(oa.astype(np.float64) - ob.astype(np.float64)))))
+    # The vector observations are float32 (both sides): compare at float32 resolution.
+    assert vworst <= 1e-6, f"vector env deviates from CartPoleVectorEnv by {vworst:.3g}"
+    print(
+        plain_row(
+            "trajectory match asserted (single env, float64 state)",
+            f"{worst:.2e}",
+            f"max |Δstate| <= {MATCH_TOL:g}; with L = 0.5 (Gymnasium's half length) it is {worst_old:.2e}",
         )
-        print(row(f"OasmcCartPole via gymnasium.make ({label})", made * 1e6, "µs", anchor_cp_make / made))
-    pkw = {"integrator": "euler", "substeps": 1, "dt": 0.05, "disturbance": None}
-    for label, kw in (("equal physics", pkw), ("defaults", {})):
-        raw = per_call(single_stepper(oasmc_gym.OasmcPendulumEnv(**kw), a0), seconds)
-        made = per_call(single_stepper(gym.make("OasmcPendulum-v0", **kw), a0), seconds)
-        print(row(f"OasmcPendulum raw env.unwrapped.step ({label})", raw * 1e6, "µs", anchor_pe / raw))
-        print(row(f"OasmcPendulum via gymnasium.make ({label})", made * 1e6, "µs", anchor_pe_make / made))
+    )
+    print(
+        plain_row(
+            "trajectory match asserted (vector env, float32 obs)",
+            f"{vworst:.2e}",
+            f"max |Δobs| <= 1e-06 over {n} sub-envs, same terminations",
+        )
+    )
 
 
-def bench_vector(sizes: list[int], seconds: float) -> None:
-    section("Vector env, steps of all sub-envs (sub-env steps per second; ratio = ours / anchor)")
+# -- single envs ------------------------------------------------------------------
+def bench_single(seconds: float) -> None:
+    section("Single env, one step (µs per step, wall; ratio = anchor time / our time, same action sequence)")
+    ratio_header()
+    bits = [int(b) for b in action_bits(4096, 1)[:, 0]]
+    ours_acts: list[object] = [np.array([2.0 * b - 1.0], dtype=np.float32) for b in bits]
+    gym_acts: list[object] = list(bits)
+    cases = [
+        ("raw env.unwrapped.step (equal physics)", CartPoleEnv(), oasmc_gym.OasmcCartPoleEnv(**EQUAL_PHYSICS)),  # type: ignore[arg-type]
+        (
+            "via gymnasium.make (equal physics)",
+            gym.make("CartPole-v1"),
+            gym.make("OasmcCartPole-v0", max_episode_steps=CARTPOLE_V1_STEPS, **EQUAL_PHYSICS),
+        ),
+    ]
+    for label, anchor_env, our_env in cases:
+        ea, eo = Episodes(), Episodes()
+        [r] = interleaved(single_stepper(anchor_env, gym_acts, ea), [single_stepper(our_env, ours_acts, eo)], seconds)
+        target = "target >= 5x" if label.startswith("raw") else ""
+        print(ratio_row(f"CartPole {label}", f"{r.wall * 1e6:.3f} µs", f"{r.anchor_wall * 1e6:.3f} µs", r, target))
+        print(plain_row("  mean episode length, ours / anchor", f"{eo.mean():.1f} / {ea.mean():.1f}", "steps"))
+    # Defaults: RK4, 10 substeps, the paper's disturbance (not Gymnasium's physics).
+    ea, eo = Episodes(), Episodes()
+    [r] = interleaved(
+        single_stepper(CartPoleEnv(), gym_acts, ea),
+        [single_stepper(oasmc_gym.OasmcCartPoleEnv(), ours_acts, eo)],
+        seconds,
+    )
+    print(
+        ratio_row(
+            "CartPole raw step, our defaults (RK4 x 10)", f"{r.wall * 1e6:.3f} µs", f"{r.anchor_wall * 1e6:.3f} µs", r
+        )
+    )
+    torques = np.random.default_rng(0).uniform(-1.0, 1.0, size=4096)
+    p_ours: list[object] = [np.array([t], dtype=np.float32) for t in torques]
+    p_gym: list[object] = [np.array([2.0 * t], dtype=np.float32) for t in torques]
+    for label, kw in (
+        ("Euler, dt 0.05", {"integrator": "euler", "substeps": 1, "dt": 0.05, "disturbance": None}),
+        ("defaults", {}),
+    ):
+        [r] = interleaved(
+            single_stepper(PendulumEnv(), p_gym, Episodes()),
+            [single_stepper(oasmc_gym.OasmcPendulumEnv(**kw), p_ours, Episodes())],  # type: ignore[arg-type]
+            seconds,
+        )
+        print(ratio_row(f"Pendulum raw step ({label})", f"{r.wall * 1e6:.3f} µs", f"{r.anchor_wall * 1e6:.3f} µs", r))
+
+
+# -- vector envs: scaling -------------------------------------------------------------
+_CHILD = r"""
+import gc, json, resource, sys, time
+import numpy as np
+import gymnasium as gym
+import oasmc_gym
+side, n, kw = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+def rss():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize()
+gc.collect()
+r0, p0 = rss(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+t0 = time.perf_counter()
+if side == "ours":
+    env = gym.make_vec("OasmcCartPole-v0", num_envs=n, vectorization_mode="vector_entry_point", **kw)
+else:
+    env = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+build = time.perf_counter() - t0
+gc.collect()
+r1 = rss()
+t0 = time.perf_counter()
+env.reset(seed=0)
+reset1 = time.perf_counter() - t0
+t0 = time.perf_counter()
+env.reset(seed=1)
+reset2 = time.perf_counter() - t0
+r2 = rss()
+p1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"build": build, "reset": reset2, "reset_first": reset1, "rss": r1 - r0, "rss_reset": r2 - r0,
+                  "peak": p1 - r0 if p1 > p0 else -1}))
+"""
+
+
+def construction(n: int, rounds: int) -> dict[str, dict[str, float]]:
+    """Build and reset times and RSS deltas of both sides in fresh processes, alternating A B."""
+    kw = {**EQUAL_PHYSICS, "max_episode_steps": CARTPOLE_V1_STEPS}
+    runs: dict[str, list[dict[str, float]]] = {"anchor": [], "ours": []}
+    for _ in range(rounds):
+        for side in ("anchor", "ours"):
+            out = subprocess.run(
+                [sys.executable, "-c", _CHILD, side, str(n), json.dumps(kw)],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            runs[side].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    return {side: {k: float(np.median([r[k] for r in rs])) for k in rs[0]} for side, rs in runs.items()}
+
+
+def bench_vector(sizes: list[int], seconds: float, rounds: int) -> None:
+    section(
+        "Vector env, equal physics, one thread: gym.make_vec('OasmcCartPole-v0', vectorization_mode="
+        "'vector_entry_point') against CartPoleVectorEnv"
+    )
+    print(
+        "  step: ns per sub-env step (wall); ratio anchor/ours, median [min-max] over rounds. build, reset and RSS:\n"
+        "  medians of fresh processes (alternating sides); RSS = resident-set delta around construction (after\n"
+        "  gc, includes the allocator's retained pages), peak = ru_maxrss after construction and reset minus\n"
+        "  RSS before (- where the process's peak was set before construction, by the imports)."
+    )
+    head = (
+        f"  {'N':>6} {'step ours':>10} {'anchor':>8}  {'cpu ratio':<20} {'wall ratio':<20} "
+        f"{'build ours':>10} {'anchor':>8} {'reset ours':>10} {'anchor':>8} {'B/env ours':>10} {'anchor':>7} "
+        f"{'peak B/env':>10}"
+    )
+    print(head)
+    for n in sizes:
+        rows = _rows(n)
+        bits = action_bits(rows, n)
+        gym_acts = [b.astype(np.int64) for b in bits]
+        ours_acts = [(2.0 * b - 1.0).astype(np.float32)[:, None] for b in bits]
+        ea, eo = Episodes(), Episodes()
+        anchor = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
+        ours = gym.make_vec(
+            "OasmcCartPole-v0",
+            num_envs=n,
+            vectorization_mode="vector_entry_point",
+            max_episode_steps=CARTPOLE_V1_STEPS,
+            **EQUAL_PHYSICS,
+        )
+        # make_vec returns the bare vector envs (no wrappers) on both sides.
+        assert isinstance(anchor, CartPoleVectorEnv) and isinstance(ours, OasmcCartPoleVectorEnv)
+        [r] = interleaved(vector_stepper(anchor, gym_acts, ea), [vector_stepper(ours, ours_acts, eo)], seconds)
+        del anchor, ours
+        gc.collect()
+        c = construction(n, rounds)
+        co, ca = c["ours"], c["anchor"]
+        peak = f"{co['peak'] / n:.0f}" if co["peak"] >= 0 else "-"
+        print(
+            f"  {n:>6} {r.wall / n * 1e9:>8.1f}ns {r.anchor_wall / n * 1e9:>6.1f}ns  {_rng(r.cpu_ratio):<20} "
+            f"{_rng(r.wall_ratio):<20} {co['build'] * 1e3:>8.2f}ms {ca['build'] * 1e3:>6.2f}ms "
+            f"{co['reset'] * 1e3:>8.3f}ms {ca['reset'] * 1e3:>6.3f}ms {co['rss'] / n:>10.0f} {ca['rss'] / n:>7.0f} "
+            f"{peak:>10}"
+        )
+        print(
+            f"  {'':>6} mean episode length ours / anchor: {eo.mean():.1f} / {ea.mean():.1f} steps; "
+            f"first reset ours / anchor {co['reset_first'] * 1e3:.3f} / {ca['reset_first'] * 1e3:.3f} ms"
+        )
+    print("  targets: ratio >= 2x at N >= 16; N = 65536: build < 200 ms, reset < 50 ms, <= 500 B per sub-env")
+
+
+def bench_vector_variants(sizes: list[int], seconds: float) -> None:
+    section("Vector env variants (M sub-env steps per second, wall; ratio = CartPoleVectorEnv time / ours)")
+    ratio_header()
     try:
         import envpool  # type: ignore[import-not-found]
     except ImportError:
         envpool = None
         print("  (EnvPool is not installed: pip install envpool to include it)")
     for n in sizes:
-        acts_int = np.ones(n, dtype=np.int64)
-        acts = np.zeros((n, 1), dtype=np.float32)
-        variants = [("1 thread (equal physics)", dict(EQUAL_PHYSICS)), ("1 thread (defaults)", {})]
-        anchor, ours = paired(
-            vector_stepper(CartPoleVectorEnv(num_envs=n), acts_int),
-            [vector_stepper(OasmcCartPoleVectorEnv(n, **kw), acts) for _, kw in variants],
-            seconds * len(variants),
+        bits = action_bits(_rows(n), n)
+        gym_acts = [b.astype(np.int64) for b in bits]
+        ours_acts = [(2.0 * b - 1.0).astype(np.float32)[:, None] for b in bits]
+        anchor = CartPoleVectorEnv(num_envs=n)
+        [r] = interleaved(
+            vector_stepper(anchor, gym_acts, Episodes()),
+            [vector_stepper(OasmcCartPoleVectorEnv(n), ours_acts, Episodes())],
+            seconds,
         )
-        print(row(f"anchor: Gymnasium CartPoleVectorEnv N={n}", n / anchor / 1e6, "M steps/s"))
-        for (label, _), (t, ratio) in zip(variants, ours, strict=True):
-            target = ""
-            if label == "1 thread (equal physics)" and n == 16:
-                target = "target >= 10x"
-            elif label == "1 thread (equal physics)" and n == 4096:
-                target = "target >= 2x"
-            print(row(f"OasmcCartPoleVectorEnv N={n}, {label}", n / t / 1e6, "M steps/s", ratio, target))
-        if os.cpu_count() and os.cpu_count() > 1:
-            # Timed on its own: idle pool workers spin for a moment, which
-            # would disturb whatever ran next in an alternation.
-            ours2 = per_call(vector_stepper(OasmcCartPoleVectorEnv(n, num_threads=2, **EQUAL_PHYSICS), acts), seconds)
+        print(
+            ratio_row(
+                f"N={n}, our defaults (RK4 x 10, disturbance)",
+                f"{n / r.wall / 1e6:.2f} M/s",
+                f"{n / r.anchor_wall / 1e6:.2f} M/s",
+                r,
+            )
+        )
+        if (os.cpu_count() or 1) > 1:
+            two = OasmcCartPoleVectorEnv(n, num_threads=2, max_episode_steps=CARTPOLE_V1_STEPS, **EQUAL_PHYSICS)
+            [r] = interleaved(
+                vector_stepper(anchor, gym_acts, Episodes()),
+                [vector_stepper(two, ours_acts, Episodes())],
+                seconds,
+                pause=0.005,
+            )
             print(
-                row(
-                    f"OasmcCartPoleVectorEnv N={n}, 2 threads (equal physics)",
-                    n / ours2 / 1e6,
-                    "M steps/s",
-                    anchor / ours2,
+                ratio_row(
+                    f"N={n}, 2 threads (equal physics; cpu = both threads)",
+                    f"{n / r.wall / 1e6:.2f} M/s",
+                    f"{n / r.anchor_wall / 1e6:.2f} M/s",
+                    r,
                 )
             )
         if envpool is not None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 ep = envpool.make("CartPole-v1", env_type="gymnasium", num_envs=n)
-            ep.reset()
-            ep_t = per_call(lambda ep=ep, a=acts_int: ep.step(a.astype(np.int32)), seconds)
-            print(row(f"EnvPool CartPole-v1 N={n} (its default threads)", n / ep_t / 1e6, "M steps/s", anchor / ep_t))
+            ep_acts = [a.astype(np.int32) for a in gym_acts]
+            [r] = interleaved(
+                vector_stepper(anchor, gym_acts, Episodes()), [vector_stepper(ep, ep_acts, Episodes())], seconds
+            )
+            print(
+                ratio_row(
+                    f"EnvPool CartPole-v1 N={n} (its default threads)",
+                    f"{n / r.wall / 1e6:.2f} M/s",
+                    f"{n / r.anchor_wall / 1e6:.2f} M/s",
+                    r,
+                )
+            )
 
 
+# -- controllers -------------------------------------------------------------------
 def bench_controllers(seconds: float) -> None:
-    section("Controllers in batch (ns per sub-env per step)")
+    section("Controllers in batch (ns per sub-env per step, wall: median [min-max]; no anchor)")
     for n in (16, 4096):
         vec = OasmcCartPoleVectorEnv(n)
         obs, _ = vec.reset(seed=0)
         for cls in (LQR, OASMC):
             ctrl = cls.from_env(vec.single_env)
             ctrl.predict(obs)
-            t = per_call(lambda ctrl=ctrl, obs=obs: ctrl.predict(obs), seconds)
+            med, lo, hi = absolute(lambda ctrl=ctrl, obs=obs: ctrl.predict(obs), seconds)
             print(
-                row(
+                plain_row(
                     f"{cls.__name__}.predict on ({n}, 4)",
-                    t / n * 1e9,
-                    "ns",
-                    None,
-                    "target < 100 ns" if n == 4096 else "",
+                    f"{med / n * 1e9:.1f} ns",
+                    f"[{lo / n * 1e9:.1f}-{hi / n * 1e9:.1f}]  " + ("target < 100 ns" if n == 4096 else ""),
                 )
             )
     env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=1, max_episode_steps=20_000)
@@ -209,12 +561,17 @@ def bench_controllers(seconds: float) -> None:
     t0 = time.perf_counter()
     tr = oasmc_gym.rollout(env, ctrl, state=oasmc_gym.PAPER_CARTPOLE_STATE)
     dt = time.perf_counter() - t0
-    print(row(f"oasmc_gym.rollout: OASMC, 20 s at 1 kHz ({tr.steps} steps)", dt * 1e3, "ms"))
+    print(plain_row(f"oasmc_gym.rollout: OASMC, 20 s at 1 kHz ({tr.steps} steps)", f"{dt * 1e3:.1f} ms", "one run"))
 
 
-def bench_ppo(timesteps: int) -> None:
-    section(f"PPO training ({timesteps} timesteps, 8 envs; ratio = ours / anchor)")
+# -- PPO -------------------------------------------------------------------------
+def bench_ppo(timesteps: int, pairs: int, quick: bool) -> None:
+    section(
+        f"PPO training, SB3 defaults{' (n_steps 64, 1 epoch: quick)' if quick else ''}, {timesteps} timesteps, "
+        f"8 envs, torch 1 thread; {pairs} alternating pair(s) (anchor, ours)"
+    )
     try:
+        import torch
         from stable_baselines3 import PPO
         from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
     except ImportError:
@@ -222,7 +579,10 @@ def bench_ppo(timesteps: int) -> None:
         return
     import oasmc_gym.sb3
 
-    def train(venv: object) -> tuple[float, float]:
+    torch.set_num_threads(1)
+    extra = {"n_steps": 64, "batch_size": 64, "n_epochs": 1} if quick else {}
+
+    def train(venv: object) -> tuple[float, float, float]:
         env_time = [0.0]
         inner = venv
         while hasattr(inner, "venv"):
@@ -235,35 +595,63 @@ def bench_ppo(timesteps: int) -> None:
             env_time[0] += time.perf_counter() - t0
             return out
 
-        inner.step_wait = timed  # type: ignore[method-assign]
-        model = PPO("MlpPolicy", venv, n_steps=256, batch_size=256, n_epochs=2, seed=0, device="cpu", verbose=0)
-        t0 = time.perf_counter()
+        inner.step_wait = timed  # type: ignore[attr-defined]
+        model = PPO("MlpPolicy", venv, seed=0, device="cpu", verbose=0, **extra)
+        c0, w0 = time.process_time(), time.perf_counter()
         model.learn(timesteps)
-        wall = time.perf_counter() - t0
-        return timesteps / wall, env_time[0] / wall
+        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+        return cpu, wall, env_time[0] / wall
 
-    anchor_sps, anchor_share = train(sb3_make_vec_env("Pendulum-v1", n_envs=8, seed=0))
-    ours_sps, ours_share = train(oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0))
-    print(row("anchor: PPO on SB3 DummyVecEnv(Pendulum-v1)", anchor_sps, "steps/s"))
-    print(row("  share of wall time in the env", anchor_share * 100, "%"))
-    print(row("PPO on oasmc_gym.sb3.make_vec_env('OasmcPendulum-v0')", ours_sps, "steps/s", ours_sps / anchor_sps))
-    print(row("  share of wall time in the env", ours_share * 100, "%"))
+    res: dict[str, list[tuple[float, float, float]]] = {"anchor": [], "ours": []}
+    for _ in range(pairs):
+        res["anchor"].append(train(sb3_make_vec_env("Pendulum-v1", n_envs=8, seed=0)))
+        res["ours"].append(train(oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0)))
+    a, o = np.asarray(res["anchor"]), np.asarray(res["ours"])
+    r = Ratio(
+        float(np.median(a[:, 0])),
+        float(np.median(a[:, 1])),
+        float(np.median(o[:, 0])),
+        float(np.median(o[:, 1])),
+        _stats(a[:, 0] / o[:, 0]),
+        _stats(a[:, 1] / o[:, 1]),
+    )
+    ratio_header()
+    print(
+        ratio_row(
+            "PPO: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)",
+            f"{timesteps / r.wall:.0f} st/s",
+            f"{timesteps / r.anchor_wall:.0f} st/s",
+            r,
+        )
+    )
+    print(
+        plain_row(
+            "  env share of wall time, ours / anchor",
+            f"{np.median(o[:, 2]) * 100:.1f} / {np.median(a[:, 2]) * 100:.1f} %",
+            "(step_wait time / learn time, medians)",
+        )
+    )
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="short timings (smoke test)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
     args = parser.parse_args()
-    seconds = 0.05 if args.quick else 0.5
+    seconds = 0.1 if args.quick else 1.0
     print(
-        f"oasmc-gym {oasmc_gym.__version__}, gymnasium {gym.__version__}, numpy {np.__version__}, {os.cpu_count()} CPUs"
+        f"oasmc-gym {oasmc_gym.__version__}, gymnasium {gym.__version__}, numpy {np.__version__}, "
+        f"Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average {os.getloadavg()}"
     )
+    check_equal_physics()
     bench_single(seconds)
-    bench_vector([1, 16, 256] if args.quick else [1, 16, 256, 4096], seconds)
-    bench_controllers(seconds)
+    sizes = [1, 16, 256, 4096] if args.quick else [1, 16, 256, 4096, 16384, 65536]
+    bench_vector(sizes, seconds, rounds=1 if args.quick else 3)
+    bench_vector_variants([16, 4096] if args.quick else [16, 4096, 65536], seconds / 2)
+    bench_controllers(seconds / 2)
     if not args.no_ppo:
-        bench_ppo(2048 if args.quick else 16384)
+        bench_ppo(512 if args.quick else 16384, pairs=1 if args.quick else 3, quick=args.quick)
+    print(f"\nload average at the end {os.getloadavg()}")
 
 
 if __name__ == "__main__":
