@@ -388,8 +388,11 @@ side, n, kw = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
 def rss():
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize()
+def hwm():  # peak RSS of this process image (ru_maxrss would carry the parent's peak across exec)
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
 gc.collect()
-r0, p0 = rss(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+r0, p0 = rss(), hwm()
 t0 = time.perf_counter()
 if side == "ours":
     env = gym.make_vec("OasmcCartPole-v0", num_envs=n, vectorization_mode="vector_entry_point", **kw)
@@ -405,7 +408,7 @@ t0 = time.perf_counter()
 env.reset(seed=1)
 reset2 = time.perf_counter() - t0
 r2 = rss()
-p1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+p1 = hwm()
 print(json.dumps({"build": build, "reset": reset2, "reset_first": reset1, "rss": r1 - r0, "rss_reset": r2 - r0,
                   "peak": p1 - r0 if p1 > p0 else -1}))
 """
@@ -427,6 +430,16 @@ def construction(n: int, rounds: int) -> dict[str, dict[str, float]]:
     return {side: {k: float(np.median([r[k] for r in rs])) for k in rs[0]} for side, rs in runs.items()}
 
 
+_SCALING_WIDTHS = (6, 10, 10, 22, 22, 11, 9, 11, 9, 10, 8, 10)
+
+
+def _scaling_line(cells: tuple[str, ...]) -> str:
+    out = []
+    for k, (cell, w) in enumerate(zip(cells, _SCALING_WIDTHS, strict=True)):
+        out.append(f"{cell:<{w}}" if k in (3, 4) else f"{cell:>{w}}")
+    return "  " + " ".join(out)
+
+
 def bench_vector(sizes: list[int], seconds: float, rounds: int) -> None:
     section(
         "Vector env, equal physics, one thread: gym.make_vec('OasmcCartPole-v0', vectorization_mode="
@@ -435,15 +448,12 @@ def bench_vector(sizes: list[int], seconds: float, rounds: int) -> None:
     print(
         "  step: ns per sub-env step (wall); ratio anchor/ours, median [min-max] over rounds. build, reset and RSS:\n"
         "  medians of fresh processes (alternating sides); RSS = resident-set delta around construction (after\n"
-        "  gc, includes the allocator's retained pages), peak = ru_maxrss after construction and reset minus\n"
-        "  RSS before (- where the process's peak was set before construction, by the imports)."
+        "  gc, includes the allocator's retained pages; small N shows page granularity), peak = VmHWM after\n"
+        "  construction and reset minus RSS before (- where the peak was set before construction, by the imports)."
     )
-    head = (
-        f"  {'N':>6} {'step ours':>10} {'anchor':>8}  {'cpu ratio':<20} {'wall ratio':<20} "
-        f"{'build ours':>10} {'anchor':>8} {'reset ours':>10} {'anchor':>8} {'B/env ours':>10} {'anchor':>7} "
-        f"{'peak B/env':>10}"
-    )
-    print(head)
+    cols = ("N", "step ours", "anchor", "cpu ratio", "wall ratio", "build ours", "anchor", "reset ours", "anchor")
+    cols += ("B/env ours", "anchor", "peak ours")
+    print(_scaling_line(cols))
     for n in sizes:
         rows = _rows(n)
         bits = action_bits(rows, n)
@@ -467,10 +477,22 @@ def bench_vector(sizes: list[int], seconds: float, rounds: int) -> None:
         co, ca = c["ours"], c["anchor"]
         peak = f"{co['peak'] / n:.0f}" if co["peak"] >= 0 else "-"
         print(
-            f"  {n:>6} {r.wall / n * 1e9:>8.1f}ns {r.anchor_wall / n * 1e9:>6.1f}ns  {_rng(r.cpu_ratio):<20} "
-            f"{_rng(r.wall_ratio):<20} {co['build'] * 1e3:>8.2f}ms {ca['build'] * 1e3:>6.2f}ms "
-            f"{co['reset'] * 1e3:>8.3f}ms {ca['reset'] * 1e3:>6.3f}ms {co['rss'] / n:>10.0f} {ca['rss'] / n:>7.0f} "
-            f"{peak:>10}"
+            _scaling_line(
+                (
+                    str(n),
+                    f"{r.wall / n * 1e9:.1f}ns",
+                    f"{r.anchor_wall / n * 1e9:.1f}ns",
+                    _rng(r.cpu_ratio),
+                    _rng(r.wall_ratio),
+                    f"{co['build'] * 1e3:.2f}ms",
+                    f"{ca['build'] * 1e3:.2f}ms",
+                    f"{co['reset'] * 1e3:.3f}ms",
+                    f"{ca['reset'] * 1e3:.3f}ms",
+                    f"{co['rss'] / n:.0f}",
+                    f"{ca['rss'] / n:.0f}",
+                    peak,
+                )
+            )
         )
         print(
             f"  {'':>6} mean episode length ours / anchor: {eo.mean():.1f} / {ea.mean():.1f} steps; "
