@@ -385,12 +385,19 @@ import numpy as np
 import gymnasium as gym
 import oasmc_gym
 side, n, kw = sys.argv[1], int(sys.argv[2]), json.loads(sys.argv[3])
+# Memory from Linux's /proc (nan elsewhere: the table then prints nan and -).
 def rss():
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * resource.getpagesize()
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * resource.getpagesize()
+    except OSError:
+        return float("nan")
 def hwm():  # peak RSS of this process image (ru_maxrss would carry the parent's peak across exec)
-    with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
+    try:
+        with open("/proc/self/status") as f:
+            return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmHWM:"))
+    except OSError:
+        return float("nan")
 gc.collect()
 r0, p0 = rss(), hwm()
 t0 = time.perf_counter()
