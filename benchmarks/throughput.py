@@ -53,7 +53,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv, CartPoleVectorE
 from gymnasium.envs.classic_control.pendulum import PendulumEnv
 
 import oasmc_gym
-from oasmc_gym.control import LQR, OASMC
+from oasmc_gym.control import LQR, OASMC, OSMC, SMC
 from oasmc_gym.vector import OasmcCartPoleVectorEnv
 
 #: Our cart-pole configured as Gymnasium's CartPole-v1 (see the module docstring).
@@ -570,21 +570,40 @@ def bench_vector_variants(sizes: list[int], seconds: float) -> None:
 
 # -- controllers -------------------------------------------------------------------
 def bench_controllers(seconds: float) -> None:
-    section("Controllers in batch (ns per sub-env per step, wall: median [min-max]; no anchor)")
+    section("Controllers in batch (ns per sub-env per step, wall: median [min-max])")
     for n in (16, 4096):
         vec = OasmcCartPoleVectorEnv(n)
         obs, _ = vec.reset(seed=0)
-        for cls in (LQR, OASMC):
+        for cls in (LQR, SMC, OSMC, OASMC):
             ctrl = cls.from_env(vec.single_env)
             ctrl.predict(obs)
             med, lo, hi = absolute(lambda ctrl=ctrl, obs=obs: ctrl.predict(obs), seconds)
+            target = "" if n != 4096 else ("target: as fast as numpy (next row)" if cls is LQR else "target <= 30 ns")
             print(
                 plain_row(
                     f"{cls.__name__}.predict on ({n}, 4)",
                     f"{med / n * 1e9:.1f} ns",
-                    f"[{lo / n * 1e9:.1f}-{hi / n * 1e9:.1f}]  " + ("target < 100 ns" if n == 4096 else ""),
+                    f"[{lo / n * 1e9:.1f}-{hi / n * 1e9:.1f}]  {target}",
                 )
             )
+    # LQR against what a user would write in numpy: the same law, u = -K x, normalized and clipped.
+    n = 4096
+    vec = OasmcCartPoleVectorEnv(n)
+    obs, _ = vec.reset(seed=0)
+    lqr = LQR.from_env(vec.single_env)
+    gain = -np.asarray(lqr.gain, dtype=np.float32)[:, None] / np.float32(vec.single_env.unwrapped.max_input)
+    ours, theirs = lqr.predict(obs)[0], np.clip(obs @ gain, -1.0, 1.0)
+    assert np.allclose(ours, theirs, atol=1e-5), "LQR.predict is not obs @ -K.T / max_input, clipped"
+    (r,) = interleaved(lambda: np.clip(obs @ gain, -1.0, 1.0), [lambda: lqr.predict(obs)], seconds)
+    print(
+        ratio_row(
+            f"LQR.predict vs numpy clip(obs @ -K.T / u_max), N={n}",
+            f"{r.wall / n * 1e9:.1f} ns",
+            f"{r.anchor_wall / n * 1e9:.1f} ns",
+            r,
+            "target >= 1x",
+        )
+    )
     env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=1, max_episode_steps=20_000)
     ctrl = OASMC.from_env(env)
     t0 = time.perf_counter()
