@@ -1742,7 +1742,7 @@ fn check_riccati(
     b: &DMatrix<f64>,
     q: &DMatrix<f64>,
     r: &DMatrix<f64>,
-    res: &Result<lqr::RiccatiSolution, lqr::LqrError>,
+    res: &Result<lqr::RiccatiSolution, oasmc::error::Error>,
 ) -> R {
     let name = if discrete { "solve_dare" } else { "solve_care" };
     let sol = match res {

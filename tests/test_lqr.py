@@ -34,8 +34,8 @@ B_PEND = np.array([[0.0], [1.0]])
 # Random systems
 # --------------------------------------------------------------------------
 def random_system(rng: np.random.Generator):
-    """A random (A, B, Q, R): n in 1..6, m in 1..3; (A, B) controllable a.s., Q ⪰ 0, R ≻ 0."""
-    n = int(rng.integers(1, 7))
+    """A random (A, B, Q, R): n in 1..8, m in 1..3; (A, B) controllable a.s., Q ⪰ 0, R ≻ 0."""
+    n = int(rng.integers(1, 9))
     m = int(rng.integers(1, 4))
     A = rng.standard_normal((n, n))
     B = rng.standard_normal((n, m))
@@ -97,7 +97,7 @@ def test_solve_care_matches_scipy_on_random_systems():
         ):
             failures.append((i, A.shape[0], B.shape[1], res, err))
     assert not failures, f"{len(failures)} bad CARE solutions (i, n, m, residual, error): {failures[:5]}"
-    # Measured: residual ~4e-14, error vs SciPy ~7e-11 at worst.
+    # Measured (n up to 8): residual ~2e-14, error vs SciPy ~5e-11 at worst.
     assert worst[0] < 1e-8 and worst[1] < 1e-6
 
 

@@ -1,668 +1,220 @@
 //! Linear-quadratic regulator design: continuous and discrete algebraic Riccati equations.
 //!
-//! # Equations
+//! The CARE (the OASMC paper's eq. 21) `A'P + PA − P B R⁻¹ B' P + Q = 0` with `K = R⁻¹ B' P`
+//! (eq. 20) and the DARE `P = A'PA − A'PB (R + B'PB)⁻¹ B'PA + Q` with `K = (R + B'PB)⁻¹ B'PA`,
+//! for `u = −K x` and the stabilizing `P = P' ⪰ 0` (`A − BK` Hurwitz / Schur stable).
 //!
-//! * Continuous time (the OASMC paper's eq. 21, the CARE):
-//!   `A'P + PA − P B R⁻¹ B' P + Q = 0`, with the state feedback `u = −K x`,
-//!   `K = R⁻¹ B' P` (the paper's eq. 20). The *stabilizing* solution `P = P' ⪰ 0` is the
-//!   one for which `A − BK` is Hurwitz (all eigenvalues in the open left half plane).
-//! * Discrete time (the DARE):
-//!   `P = A'PA − A'PB (R + B'PB)⁻¹ B'PA + Q`, with `u[k] = −K x[k]`,
-//!   `K = (R + B'PB)⁻¹ B'PA`. The stabilizing solution makes `A − BK` Schur stable
-//!   (all eigenvalues strictly inside the unit circle).
-//!
-//! Requirements on the data: `A` is `n × n` with `n ≥ 1`, `B` is `n × m` with `m ≥ 1`,
-//! `Q` is `n × n` symmetric positive semidefinite, `R` is `m × m` symmetric positive
-//! definite, all entries finite. A stabilizing solution then exists exactly when `(A, B)` is
-//! stabilizable and the Hamiltonian matrix (continuous) / symplectic pencil (discrete) has
-//! no eigenvalues on the imaginary axis / unit circle (e.g. guaranteed when `(Q, A)` is
-//! detectable). Detectability itself is *not* required: e.g. `Q = 0` with an unstable `A`
-//! is fine as long as `A` has no eigenvalues on the stability boundary.
-//!
-//! # Methods
-//!
-//! * **CARE**: matrix sign function of the Hamiltonian
-//!   `H = [[A, −BR⁻¹B'], [−Q, −A']]` by the Newton iteration
-//!   `Z ← (Z/c + c Z⁻¹)/2` with Byers' determinant scaling `c = |det Z|^{1/2n}`
-//!   (switched off near convergence), re-imposing the Hamiltonian structure (`JZ`
-//!   symmetric) after every step. `P` is the least-squares (QR) solution of
-//!   `(sign(H) + I) [I; P] = 0`. Before the sign iteration `Q` and `BR⁻¹B'` are scaled to
-//!   equal norm (`P` scales accordingly).
-//! * **DARE**: structure-preserving doubling algorithm (SDA, Chu–Fan–Lin) on
-//!   `P = A'P(I + GP)⁻¹A + Q`, `G = BR⁻¹B'`; if SDA does not produce a stabilizing
-//!   solution (it needs detectability of `(Q, A)`), the matrix sign function of the
-//!   Cayley transform `(L + M)⁻¹(L − M)` of the symplectic pencil
-//!   `L − λM = [[A, 0], [−Q, I]] − λ [[I, G], [0, A']]` (a Hamiltonian matrix whose stable
-//!   invariant subspace is the stable deflating subspace of the pencil) is used instead.
-//! * Both are then refined by Newton's method on the Riccati residual in
-//!   defect-correction form (Newton–Kleinman for the CARE: `A_k'Δ + ΔA_k = −F(P_k)`;
-//!   Hewer for the DARE: `A_k'ΔA_k − Δ = −F(P_k)`, with `A_k = A − BK_k`) until the
-//!   relative residual stops decreasing.
-//! * The Lyapunov / Stein equations of the Newton steps are solved directly through their
-//!   Kronecker (vectorised, `n² × n²`) form with an LU factorisation for `n ≤ 16`
-//!   (O(n⁶) work, about 6 Mflop at `n = 16`); for larger `n` by the scaled sign-function
-//!   iteration (Roberts) for Lyapunov and the squared Smith iteration for Stein equations
-//!   (O(n³) per iteration).
-//! * The result is accepted only if the closed loop is verified Hurwitz / Schur stable
-//!   (eigenvalues of the balanced closed-loop matrix, with a margin of `100 ε ‖A − BK‖_F`)
-//!   and the relative residual is at most `1e-8`. On failure a PBH test
-//!   (`rank [A − λI, B] < n` for an eigenvalue `λ` of `A` that is not strictly stable)
-//!   decides between [`LqrError::NotStabilizable`] and [`LqrError::NoStabilizingSolution`].
-//!
-//! # Limits
-//!
-//! Dense algorithms only (all matrices are `DMatrix<f64>`); meant for the small systems of
-//! the OASMC plants (n ≲ 50; costs grow as O(n³) per iteration, memory as O(n²)). Problems
-//! whose Hamiltonian / symplectic eigenvalues are extremely close to the stability boundary
-//! (closed-loop eigenvalues within ~1e-8 relative of it) converge slowly or not at all and
-//! are reported as errors rather than answered inaccurately. Nothing in this module panics
-//! for any input: every decomposition that can fail is checked and turned into an error.
-//!
-//! The reported `residual` is the relative Frobenius residual
-//! `‖F(P)‖_F / (‖A'P‖_F + ‖PA‖_F + ‖PBR⁻¹B'P‖_F + ‖Q‖_F)` for the CARE and
-//! `‖F(P)‖_F / (‖A'PA‖_F + ‖P‖_F + ‖A'PB(R + B'PB)⁻¹B'PA‖_F + ‖Q‖_F)` for the DARE,
-//! where `F(P)` is the left-hand side minus the right-hand side of the equation
-//! (0 if the denominator is 0).
+//! One method for both: `[I; P]` spans the stable invariant subspace of a Hamiltonian matrix,
+//! from its sign function (scaled Newton iteration, structure kept): for the CARE
+//! `[[A, −G], [−Q, −A']]`, `G = B R⁻¹ B'`, for the DARE the Cayley transform `(L + M)⁻¹(L − M)`
+//! of the pencil `[[A, 0], [−Q, I]] − λ [[I, G], [0, A']]`; Newton's method (Kleinman / Hewer)
+//! refines `P`. A result has a verified stable `A − BK` and a relative residual
+//! `‖F(P)‖_F / Σ ‖terms of F‖_F ≤ 1e-8`; else a PBH test tells "not stabilizable" from "no
+//! stabilizing solution". Never panics.
 
-use nalgebra::{Cholesky, Complex, DMatrix, DVector, Dyn, Schur, SymmetricEigen, SVD};
+#![allow(clippy::toplevel_ref_arg)] // inside nalgebra's `stack!`
 
-/// Relative tolerance for the symmetry of `Q` and `R`: `‖X − X'‖_F ≤ 1e-10 ‖X‖_F`.
-const SYMMETRY_TOL: f64 = 1e-10;
-/// `Q` is accepted as positive semidefinite if `λ_min(Q) ≥ −1e-10 ‖Q‖₂`.
-const PSD_TOL: f64 = 1e-10;
-/// Largest relative residual of an accepted solution.
-const ACCEPT_RESIDUAL: f64 = 1e-8;
-/// Newton refinement stops once the relative residual is below this.
-const NEWTON_TARGET: f64 = 4.0 * f64::EPSILON;
-/// Maximum number of Newton refinement steps.
-const MAX_NEWTON: usize = 50;
-/// Maximum number of matrix sign iterations.
-const MAX_SIGN_ITER: usize = 100;
-/// Maximum number of SDA doubling steps.
-const MAX_SDA_ITER: usize = 100;
-/// Largest state dimension for which Lyapunov / Stein equations are solved in Kronecker form.
-const KRON_MAX_N: usize = 16;
-/// Margin (relative to `‖A − BK‖_F`) by which closed-loop eigenvalues must be stable.
-const STABILITY_MARGIN: f64 = 100.0 * f64::EPSILON;
-/// Relative tolerance of the PBH test used to diagnose an unstabilizable pair.
-const PBH_TOL: f64 = 1e-7;
+use nalgebra::{stack, Cholesky, Complex, DMatrix, DVector, Schur, SymmetricEigen, SVD};
 
-/// Solution of an algebraic Riccati equation together with the optimal gain.
+use crate::error::Error;
+
+/// The dense matrices of this module.
+pub type Matrix = DMatrix<f64>;
+
+const SYMMETRY_TOL: f64 = 1e-10; // ‖X − X'‖_F ≤ SYMMETRY_TOL ‖X‖_F for X = Q, R
+const PSD_TOL: f64 = 1e-10; // Q ⪰ 0 if λ_min(Q) ≥ −PSD_TOL ‖Q‖₂
+const ACCEPT_RESIDUAL: f64 = 1e-8; // largest relative residual of a solution
+const MAX_ITER: usize = 100; // most sign-function iterations and Newton steps
+const PBH_TOL: f64 = 1e-7; // σ_min([A − λI, B]) ≤ PBH_TOL ‖[A, B]‖_F: λ is uncontrollable
+
+/// The stabilizing `p` (`n × n`), the gain `k` (`m × n`, `u = −K x`), the relative `residual`
+/// (module docs) and the `iterations` (sign function plus Newton steps).
 #[derive(Debug, Clone)]
 pub struct RiccatiSolution {
-    /// The stabilizing solution `P` (symmetric positive semidefinite, `n × n`).
-    pub p: DMatrix<f64>,
-    /// The optimal state-feedback gain (`m × n`) for `u = −K x`: `K = R⁻¹B'P` (continuous,
-    /// eq. 20) or `K = (R + B'PB)⁻¹B'PA` (discrete).
-    pub k: DMatrix<f64>,
-    /// Relative Frobenius residual of the Riccati equation at `P` (see the module docs).
+    pub p: Matrix,
+    pub k: Matrix,
     pub residual: f64,
-    /// Total iterations: sign-function / doubling iterations plus Newton refinement steps.
     pub iterations: usize,
 }
 
-/// Why an LQR / Riccati problem could not be solved.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum LqrError {
-    /// A matrix has the wrong shape (this includes empty matrices).
-    #[error("matrix {matrix} has shape {rows}x{cols}, expected {expected}")]
-    Shape {
-        /// Which matrix: "A", "B", "Q" or "R".
-        matrix: &'static str,
-        /// The expected shape, e.g. "2x2" or "n x n with n >= 1".
-        expected: String,
-        /// Rows of the given matrix.
-        rows: usize,
-        /// Columns of the given matrix.
-        cols: usize,
-    },
-    /// A matrix contains NaN or an infinity (or, for the matrix named "B R^-1 B'", the
-    /// finite data overflow when forming it).
-    #[error("matrix {matrix} has a non-finite entry at ({row}, {col})")]
-    NonFinite {
-        /// Which matrix: "A", "B", "Q" or "R".
-        matrix: &'static str,
-        /// Row of the first non-finite entry.
-        row: usize,
-        /// Column of the first non-finite entry.
-        col: usize,
-    },
-    /// `R` is not symmetric positive definite.
-    #[error("R is not symmetric positive definite: {detail}")]
-    RNotPositiveDefinite {
-        /// What exactly is wrong.
-        detail: String,
-    },
-    /// `Q` is not symmetric positive semidefinite.
-    #[error("Q is not symmetric positive semidefinite: {detail}")]
-    QNotPositiveSemidefinite {
-        /// What exactly is wrong.
-        detail: String,
-    },
-    /// `(A, B)` is not stabilizable: an eigenvalue of `A` that is not strictly stable is
-    /// uncontrollable (PBH test).
-    #[error(
-        "the pair (A, B) is not stabilizable ({time} time): the eigenvalue {re} {sign} {im_abs}i \
-         of A is not strictly stable and is uncontrollable (PBH test: smallest singular value \
-         of [A - lambda I, B] is {sigma:e} relative to its norm)",
-        sign = if *im < 0.0 { "-" } else { "+" },
-        im_abs = im.abs()
-    )]
-    NotStabilizable {
-        /// "continuous" or "discrete".
-        time: &'static str,
-        /// Real part of the offending eigenvalue of `A`.
-        re: f64,
-        /// Imaginary part of the offending eigenvalue of `A`.
-        im: f64,
-        /// Relative smallest singular value of `[A − λI, B]`.
-        sigma: f64,
-    },
-    /// No stabilizing solution was found although no uncontrollable unstable mode was
-    /// detected (typically Hamiltonian / symplectic eigenvalues on the stability boundary,
-    /// e.g. an undamped mode of `A` unobservable from `Q`).
-    #[error("no stabilizing solution of the {equation}: {reason}")]
-    NoStabilizingSolution {
-        /// "CARE" or "DARE".
-        equation: &'static str,
-        /// What failed.
-        reason: String,
-    },
-    /// A stabilizing candidate was found but its residual is too large.
-    #[error(
-        "{method} did not converge: relative residual {residual:e} after {iterations} \
-         iterations (tolerance {tolerance:e})"
-    )]
-    NotConverged {
-        /// The method that failed.
-        method: &'static str,
-        /// Iterations performed.
-        iterations: usize,
-        /// The relative residual reached.
-        residual: f64,
-        /// The relative residual required.
-        tolerance: f64,
-    },
-}
-
-/// Continuous or discrete time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Time {
     Continuous,
     Discrete,
 }
 
-impl Time {
-    fn name(self) -> &'static str {
-        match self {
-            Time::Continuous => "continuous",
-            Time::Discrete => "discrete",
-        }
-    }
-
-    fn equation(self) -> &'static str {
-        match self {
-            Time::Continuous => "CARE",
-            Time::Discrete => "DARE",
-        }
-    }
-}
-
-/// Validated problem data.
-struct Problem {
-    a: DMatrix<f64>,
-    b: DMatrix<f64>,
-    /// Symmetrised `Q`.
-    q: DMatrix<f64>,
-    /// Symmetrised `R`.
-    r: DMatrix<f64>,
-    /// Lower Cholesky factor of `R`.
-    r_chol_l: DMatrix<f64>,
-    /// `G = B R⁻¹ B'` (symmetric positive semidefinite).
-    g: DMatrix<f64>,
-    n: usize,
-}
-
-/// A candidate solution with its residual.
-#[derive(Clone)]
-struct Eval {
-    p: DMatrix<f64>,
-    k: DMatrix<f64>,
-    /// Residual matrix `F(P)`.
-    f: DMatrix<f64>,
-    /// Relative residual.
-    rel: f64,
-}
-
-/// Solves the continuous algebraic Riccati equation (the OASMC paper's eq. 21)
-/// `A'P + PA − P B R⁻¹ B' P + Q = 0` for its stabilizing solution and returns `P`, the
-/// gain `K = R⁻¹ B' P` (eq. 20, control law `u = −Kx`, `A − BK` Hurwitz), the relative
-/// residual and the iteration count.
-///
-/// Method: scaled Hamiltonian matrix sign function followed by Newton–Kleinman refinement
-/// (see the module documentation for details and limits).
+/// The stabilizing solution of the CARE, `K = R⁻¹ B' P` (`A − BK` Hurwitz).
 ///
 /// # Errors
 ///
-/// [`LqrError::Shape`] / [`LqrError::NonFinite`] for bad input, [`LqrError::RNotPositiveDefinite`],
-/// [`LqrError::QNotPositiveSemidefinite`], [`LqrError::NotStabilizable`] if `(A, B)` has an
-/// uncontrollable mode with `Re λ ≥ 0`, [`LqrError::NoStabilizingSolution`] if no
-/// stabilizing solution exists or was found, [`LqrError::NotConverged`] if the residual
-/// could not be made small.
-pub fn solve_care(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<RiccatiSolution, LqrError> {
-    guarded("CARE", || solve_care_inner(a, b, q, r))
+/// [`Error::Shape`] or [`Error::InvalidParameter`] (naming the matrix or entry) for bad data,
+/// [`Error::Design`] (saying why) when there is no stabilizing solution.
+pub fn solve_care(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix) -> Result<RiccatiSolution, Error> {
+    solve(Time::Continuous, a, b, q, r)
 }
 
-/// Runs a solver, turning a panic inside nalgebra's decompositions (they
-/// panic, e.g., on a NaN singular value when finite but extreme data overflow
-/// inside an iteration) into [`LqrError::NotConverged`]: nothing panics out of
-/// this module.
-fn guarded(
-    method: &'static str,
-    f: impl FnOnce() -> Result<RiccatiSolution, LqrError>,
-) -> Result<RiccatiSolution, LqrError> {
-    // (The panic hook still prints the message; swapping the process-wide hook
-    // here would race with other threads solving at the same time.)
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or(Err(LqrError::NotConverged {
-        method,
-        iterations: 0,
-        residual: f64::NAN,
-        tolerance: ACCEPT_RESIDUAL,
-    }))
-}
-
-fn solve_care_inner(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<RiccatiSolution, LqrError> {
-    let prob = Problem::new(a, b, q, r)?;
-    let (alpha, gs, qs) = prob.balance_q_g();
-    let h = hamiltonian(&prob.a, &gs, &qs);
-    let (p0, sign_iters) = match hamiltonian_sign(h, "Hamiltonian eigenvalues on the imaginary axis") {
-        Ok((s, iters, converged)) => match stable_subspace_graph(&s) {
-            Some(p) => (p * alpha, iters),
-            None => {
-                return Err(prob.diagnose(
-                    Time::Continuous,
-                    format!(
-                        "the stable invariant subspace of the Hamiltonian matrix is not of \
-                         the form [I; P] (sign iteration {}converged after {iters} iterations)",
-                        if converged { "" } else { "not " }
-                    ),
-                ))
-            }
-        },
-        Err((reason, _)) => return Err(prob.diagnose(Time::Continuous, reason)),
-    };
-    let (best, steps) = match prob.care_eval(&p0) {
-        Some(e0) => prob.newton(Time::Continuous, e0),
-        None => {
-            return Err(prob.diagnose(
-                Time::Continuous,
-                "the sign-function estimate of P is not finite".to_string(),
-            ))
-        }
-    };
-    prob.finish(
-        Time::Continuous,
-        best,
-        sign_iters + steps,
-        "CARE (matrix sign function + Newton-Kleinman)",
-    )
-}
-
-/// Solves the discrete algebraic Riccati equation
-/// `P = A'PA − A'PB (R + B'PB)⁻¹ B'PA + Q` for its stabilizing solution and returns `P`,
-/// the gain `K = (R + B'PB)⁻¹ B'PA` (control law `u[k] = −K x[k]`, `A − BK` Schur stable),
-/// the relative residual and the iteration count.
-///
-/// Method: structure-preserving doubling (SDA), falling back to the sign function of the
-/// Cayley-transformed symplectic pencil, followed by Newton (Hewer) refinement (see the
-/// module documentation for details and limits).
-///
-/// # Errors
-///
-/// As for [`solve_care`], with stability meaning `|λ| < 1`.
-pub fn solve_dare(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<RiccatiSolution, LqrError> {
-    guarded("DARE", || solve_dare_inner(a, b, q, r))
-}
-
-fn solve_dare_inner(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<RiccatiSolution, LqrError> {
-    let prob = Problem::new(a, b, q, r)?;
-    let (alpha, gs, qs) = prob.balance_q_g();
-    let mut iterations = 0usize;
-    let mut reasons: Vec<String> = Vec::new();
-    let mut stable_but_inaccurate: Option<Eval> = None;
-
-    // Attempt 1: SDA.
-    match sda(&prob.a, &gs, &qs) {
-        Ok((h, iters)) => {
-            iterations += iters;
-            match prob.dare_eval(&(h * alpha)) {
-                Some(e0) => {
-                    let (best, steps) = prob.newton(Time::Discrete, e0);
-                    iterations += steps;
-                    match prob.check(Time::Discrete, &best) {
-                        Ok(()) => return Ok(prob.solution(best, iterations)),
-                        Err(Check::Inaccurate) => stable_but_inaccurate = Some(best),
-                        Err(Check::Unstable(reason)) => reasons.push(format!("SDA: {reason}")),
-                    }
-                }
-                None => reasons.push("SDA: the estimate of P is not usable".to_string()),
-            }
-        }
-        Err((reason, iters)) => {
-            iterations += iters;
-            reasons.push(format!("SDA: {reason}"));
-        }
-    }
-
-    // Attempt 2: sign function of the Cayley-transformed symplectic pencil.
-    match cayley_hamiltonian(&prob.a, &gs, &qs) {
-        Some(hc) => match hamiltonian_sign(hc, "symplectic pencil eigenvalues on the unit circle") {
-            Ok((s, iters, _)) => {
-                iterations += iters;
-                match stable_subspace_graph(&s).and_then(|p| prob.dare_eval(&(p * alpha))) {
-                    Some(e0) => {
-                        let (best, steps) = prob.newton(Time::Discrete, e0);
-                        iterations += steps;
-                        match prob.check(Time::Discrete, &best) {
-                            Ok(()) => return Ok(prob.solution(best, iterations)),
-                            Err(Check::Inaccurate) => {
-                                let better = match &stable_but_inaccurate {
-                                    Some(prev) => best.rel < prev.rel,
-                                    None => true,
-                                };
-                                if better {
-                                    stable_but_inaccurate = Some(best);
-                                }
-                            }
-                            Err(Check::Unstable(reason)) => {
-                                reasons.push(format!("Cayley sign function: {reason}"))
-                            }
-                        }
-                    }
-                    None => reasons.push(
-                        "Cayley sign function: the stable deflating subspace is not of the \
-                         form [I; P]"
-                            .to_string(),
-                    ),
-                }
-            }
-            Err((reason, iters)) => {
-                iterations += iters;
-                reasons.push(format!("Cayley sign function: {reason}"));
-            }
-        },
-        None => reasons.push(
-            "the symplectic pencil has the eigenvalue -1 (on the unit circle) or is singular".to_string(),
-        ),
-    }
-
-    if let Some(best) = stable_but_inaccurate {
-        return Err(LqrError::NotConverged {
-            method: "DARE (SDA / Cayley sign function + Newton-Hewer)",
-            iterations,
-            residual: best.rel,
-            tolerance: ACCEPT_RESIDUAL,
-        });
-    }
-    Err(prob.diagnose(Time::Discrete, reasons.join("; ")))
-}
-
-/// Continuous-time LQR gain `K = R⁻¹ B' P` (eq. 20) with `P` the stabilizing solution of the
-/// CARE (eq. 21); the control law is `u = −K x`. See [`solve_care`].
+/// The stabilizing solution of the DARE, `K = (R + B'PB)⁻¹ B'PA` (`A − BK` Schur stable).
 ///
 /// # Errors
 ///
 /// As for [`solve_care`].
-pub fn lqr_gain(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<DMatrix<f64>, LqrError> {
+pub fn solve_dare(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix) -> Result<RiccatiSolution, Error> {
+    solve(Time::Discrete, a, b, q, r)
+}
+
+/// The continuous-time LQR gain `K` of [`solve_care`] (`u = −K x`), or its error.
+pub fn lqr_gain(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix) -> Result<Matrix, Error> {
     solve_care(a, b, q, r).map(|s| s.k)
 }
 
-/// Discrete-time LQR gain `K = (R + B'PB)⁻¹ B'PA` with `P` the stabilizing solution of the
-/// DARE; the control law is `u[k] = −K x[k]`. See [`solve_dare`].
-///
-/// # Errors
-///
-/// As for [`solve_dare`].
-pub fn dlqr_gain(
-    a: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-    r: &DMatrix<f64>,
-) -> Result<DMatrix<f64>, LqrError> {
+/// The discrete-time LQR gain `K` of [`solve_dare`] (`u[k] = −K x[k]`), or its error.
+pub fn dlqr_gain(a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix) -> Result<Matrix, Error> {
     solve_dare(a, b, q, r).map(|s| s.k)
 }
 
-/// Outcome of the final verification.
-enum Check {
-    /// Closed loop is stable but the residual is too large.
-    Inaccurate,
-    /// Closed loop is not (verifiably) stable.
-    Unstable(String),
+/// Validation, sign function, Newton, verification. A panic in nalgebra (on a NaN from extreme
+/// data) becomes "did not converge" (the hook still prints it: swapping it would race threads).
+fn solve(time: Time, a: &Matrix, b: &Matrix, q: &Matrix, r: &Matrix) -> Result<RiccatiSolution, Error> {
+    let what = format!("the {}", ["DARE", "CARE"][(time == Time::Continuous) as usize]);
+    let not_converged = |it, res: f64| Error::Design {
+        what: what.clone(),
+        why: format!("did not converge: relative residual {res:e} (at most 1e-8) after {it} iterations"),
+    };
+    let run = || {
+        let prob = Problem::new(time, a, b, q, r)?;
+        // Q → Q/α and G → αG have equal norms; then P = α P_scaled.
+        let alpha = Some((prob.q.norm() / prob.g.norm()).sqrt()).filter(|s| s.is_finite() && *s > 0.0);
+        let alpha = alpha.unwrap_or(1.0);
+        let (g, q) = (&prob.g * alpha, &prob.q / alpha);
+        let id = Matrix::identity(a.nrows(), a.nrows());
+        let h = match time {
+            Time::Continuous => Some(stack![a, -g; -q, -a.transpose()]),
+            Time::Discrete => stack![a + &id, &g; -&q, a.transpose() + &id]
+                .lu()
+                .solve(&stack![a - &id, -&g; -&q, &id - a.transpose()]),
+        };
+        let no_sign = || prob.diagnose("the matrix sign iteration broke down");
+        let sign = h.filter(all_finite).and_then(hamiltonian_sign);
+        let (sign, sign_iters) = sign.ok_or_else(no_sign)?;
+        let start = stable_subspace_graph(&sign).and_then(|p| prob.eval(&(p * alpha)));
+        let start = start.ok_or_else(|| prob.diagnose("the stable invariant subspace is not [I; P]"))?;
+        let (Eval { p, k, rel, .. }, steps) = prob.newton(start);
+        prob.verify_stable(&k)?;
+        let iterations = sign_iters + steps;
+        let sol = RiccatiSolution {
+            p,
+            k,
+            residual: rel,
+            iterations,
+        };
+        (rel <= ACCEPT_RESIDUAL)
+            .then_some(sol)
+            .ok_or_else(|| not_converged(iterations, rel))
+    };
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)).unwrap_or(Err(not_converged(0, f64::NAN)))
 }
 
-impl Problem {
-    fn new(a: &DMatrix<f64>, b: &DMatrix<f64>, q: &DMatrix<f64>, r: &DMatrix<f64>) -> Result<Self, LqrError> {
-        let n = a.nrows();
-        if n == 0 || a.ncols() != n {
-            return Err(shape_error("A", "n x n with n >= 1".to_string(), a));
-        }
-        if b.nrows() != n || b.ncols() == 0 {
-            return Err(shape_error("B", format!("{n} x m with m >= 1"), b));
-        }
-        let m = b.ncols();
-        if q.nrows() != n || q.ncols() != n {
-            return Err(shape_error("Q", format!("{n}x{n}"), q));
-        }
-        if r.nrows() != m || r.ncols() != m {
-            return Err(shape_error("R", format!("{m}x{m}"), r));
-        }
-        for (name, mat) in [("A", a), ("B", b), ("Q", q), ("R", r)] {
-            check_finite(name, mat)?;
-        }
+/// Validated data: symmetrised `Q` and `R`, `G = B R⁻¹ B'`.
+struct Problem<'a> {
+    time: Time,
+    a: &'a Matrix,
+    b: &'a Matrix,
+    q: Matrix,
+    r: Matrix,
+    g: Matrix,
+}
 
-        // R: symmetric positive definite.
-        let asym_r = relative_asymmetry(r);
-        if asym_r > SYMMETRY_TOL {
-            return Err(LqrError::RNotPositiveDefinite {
-                detail: format!(
-                    "not symmetric (relative asymmetry ||R - R'||_F / ||R||_F = {asym_r:e} > \
-                     {SYMMETRY_TOL:e})"
-                ),
-            });
-        }
-        let r_sym = symmetrize(r);
-        let r_eig = symmetric_extreme_eigenvalues(&r_sym);
-        let r_chol = match (Cholesky::new(r_sym.clone()), r_eig) {
-            (Some(c), Some((r_min, r_max))) if r_min > r_pd_threshold(r_max, m) => c,
-            (Some(c), None) => c,
-            (_, Some((r_min, r_max))) if r_min <= r_pd_threshold(r_max, m) => {
-                let thr = r_pd_threshold(r_max, m);
-                return Err(LqrError::RNotPositiveDefinite {
-                    detail: format!(
-                        "smallest eigenvalue {r_min:e} is not above the threshold {thr:e} \
-                         (10 m eps times the largest eigenvalue {r_max:e})"
-                    ),
+/// A candidate: `P`, `K`, the residual matrix `F(P)` and the relative residual.
+#[derive(Clone)]
+struct Eval {
+    p: Matrix,
+    k: Matrix,
+    f: Matrix,
+    rel: f64,
+}
+
+impl<'a> Problem<'a> {
+    fn new(time: Time, a: &'a Matrix, b: &'a Matrix, q: &Matrix, r: &Matrix) -> Result<Self, Error> {
+        let (n, m) = (a.nrows(), b.ncols());
+        for (name, x, want, ok) in [
+            ("A", a, "n x n with n >= 1".to_string(), n > 0 && a.ncols() == n),
+            ("B", b, format!("{n} x m with m >= 1"), b.nrows() == n && m > 0),
+            ("Q", q, format!("{n}x{n}"), q.shape() == (n, n)),
+            ("R", r, format!("{m}x{m}"), r.shape() == (m, m)),
+        ] {
+            let got = format!("{}x{}", x.nrows(), x.ncols());
+            if !ok {
+                return Err(Error::Shape {
+                    name: format!("matrix {name}"),
+                    expected: want,
+                    got,
                 });
             }
-            _ => {
-                return Err(LqrError::RNotPositiveDefinite {
-                    detail: "its Cholesky factorisation failed".to_string(),
-                })
-            }
+        }
+        [("A", a), ("B", b), ("Q", q), ("R", r)]
+            .into_iter()
+            .try_for_each(|(name, x)| check_finite(name, x))?;
+        let r_err = |d: String| Error::param("R", rows(r), format!("must be positive definite: {d}"));
+        let q_err = |d| Error::param("Q", rows(q), format!("must be positive semidefinite: {d}"));
+        let (r, r_min, r_max) = symmetric_eigen_range(r).map_err(r_err)?;
+        let thr = 10.0 * m as f64 * f64::EPSILON * r_max.abs();
+        if r_min <= thr {
+            return Err(r_err(format!(
+                "smallest eigenvalue {r_min:e} <= 10 m eps λ_max = {thr:e}"
+            )));
+        }
+        let (q, q_min, q_max) = symmetric_eigen_range(q).map_err(q_err)?;
+        let tol = PSD_TOL * q_max.abs().max(q_min.abs());
+        if q_min < -tol {
+            return Err(q_err(format!(
+                "smallest eigenvalue {q_min:e} < -1e-10 ||Q||_2 = -{tol:e}"
+            )));
+        }
+        let chol = Cholesky::new(r.clone()).ok_or_else(|| r_err("Cholesky failed".into()))?;
+        let z = chol.l().solve_lower_triangular(&b.transpose());
+        let z = z.ok_or_else(|| r_err("singular".into()))?;
+        let g = z.transpose() * z; // G = B R⁻¹ B' = Z'Z with Z = L⁻¹ B'
+        Ok(Problem { time, a, b, q, r, g })
+    }
+
+    /// Residual and gain at `p` (`None` if not finite or `R + B'PB` is not positive definite).
+    fn eval(&self, p: &Matrix) -> Option<Eval> {
+        let p = Some(sym(p)).filter(|p| p.shape() == self.a.shape() && all_finite(p))?;
+        let (at, bt) = (self.a.transpose(), self.b.transpose());
+        let d = self.time == Time::Discrete;
+        // K = S⁻¹ Y with S = R, Y = B'P (CARE) or S = R + B'PB, Y = B'PA (DARE); then Y'S⁻¹Y.
+        let (s, y) = if d {
+            (&self.r + &bt * &p * self.b, &bt * &p * self.a)
+        } else {
+            (self.r.clone(), &bt * &p)
         };
-        let r_chol_l = r_chol.l();
-
-        // Q: symmetric positive semidefinite.
-        let asym_q = relative_asymmetry(q);
-        if asym_q > SYMMETRY_TOL {
-            return Err(LqrError::QNotPositiveSemidefinite {
-                detail: format!(
-                    "not symmetric (relative asymmetry ||Q - Q'||_F / ||Q||_F = {asym_q:e} > \
-                     {SYMMETRY_TOL:e})"
-                ),
-            });
-        }
-        let q_sym = symmetrize(q);
-        match symmetric_extreme_eigenvalues(&q_sym) {
-            Some((q_min, q_max)) => {
-                let tol = PSD_TOL * q_max.abs().max(q_min.abs());
-                if q_min < -tol {
-                    return Err(LqrError::QNotPositiveSemidefinite {
-                        detail: format!(
-                            "smallest eigenvalue {q_min:e} is below -{tol:e} (-{PSD_TOL:e} \
-                             times ||Q||_2)"
-                        ),
-                    });
-                }
-            }
-            None => {
-                // Fallback test: Q + tol I must be positive definite.
-                let tol = PSD_TOL * q_sym.norm();
-                let shifted = &q_sym + DMatrix::identity(n, n) * tol.max(f64::MIN_POSITIVE);
-                if Cholesky::new(shifted).is_none() {
-                    return Err(LqrError::QNotPositiveSemidefinite {
-                        detail: format!(
-                            "Q + {tol:e} I is not positive definite (tolerance {PSD_TOL:e} \
-                             times ||Q||_F)"
-                        ),
-                    });
-                }
-            }
-        }
-
-        // G = B R⁻¹ B' = Z'Z with Z = L⁻¹ B'.
-        let z = r_chol_l.solve_lower_triangular(&b.transpose()).ok_or_else(|| {
-            LqrError::RNotPositiveDefinite {
-                detail: "its Cholesky factor is singular".to_string(),
-            }
-        })?;
-        let g = z.transpose() * &z;
-        check_finite("B R^-1 B'", &g)?;
-
-        Ok(Problem {
-            a: a.clone(),
-            b: b.clone(),
-            q: q_sym,
-            r: r_sym,
-            r_chol_l,
-            g,
-            n,
-        })
+        let l = Cholesky::new(sym(&s))?.l();
+        let z = l.solve_lower_triangular(&y)?;
+        let k = l.transpose().solve_upper_triangular(&z)?;
+        let (quad, q) = (-(z.transpose() * &z), self.q.clone());
+        let terms = match d {
+            false => [&at * &p, &p * self.a, quad, q],
+            true => [sym(&(&at * &p * self.a)), -&p, quad, q],
+        };
+        let f = &terms[0] + &terms[1] + &terms[2] + &terms[3];
+        let denom: f64 = terms.iter().map(|t| t.norm()).sum();
+        let rel = if denom > 0.0 { f.norm() / denom } else { f.norm() };
+        (rel.is_finite() && all_finite(&k)).then_some(Eval { p, k, f, rel })
     }
 
-    /// Scaling `Q → Q/α`, `G → αG` so that both have equal norm (`P = α P_scaled`).
-    fn balance_q_g(&self) -> (f64, DMatrix<f64>, DMatrix<f64>) {
-        let nq = self.q.norm();
-        let ng = self.g.norm();
-        let mut alpha = 1.0;
-        if nq > 0.0 && ng > 0.0 {
-            let cand = (nq / ng).sqrt();
-            if cand.is_finite() && cand > 0.0 {
-                alpha = cand;
-            }
-        }
-        (alpha, &self.g * alpha, &self.q / alpha)
-    }
-
-    /// CARE residual and gain at `p`.
-    fn care_eval(&self, p: &DMatrix<f64>) -> Option<Eval> {
-        if p.nrows() != self.n || p.ncols() != self.n || !all_finite(p) {
-            return None;
-        }
-        let p = symmetrize(p);
-        let btp = self.b.transpose() * &p;
-        let y = self.r_chol_l.solve_lower_triangular(&btp)?;
-        let k = self.r_chol_l.transpose().solve_upper_triangular(&y)?;
-        let pgp = y.transpose() * &y;
-        let atp = self.a.transpose() * &p;
-        let f = &atp + atp.transpose() - &pgp + &self.q;
-        let denom = 2.0 * atp.norm() + pgp.norm() + self.q.norm();
-        let fnorm = f.norm();
-        let rel = if denom > 0.0 { fnorm / denom } else { fnorm };
-        if !rel.is_finite() || !all_finite(&k) {
-            return None;
-        }
-        Some(Eval { p, k, f, rel })
-    }
-
-    /// DARE residual and gain at `p`.
-    fn dare_eval(&self, p: &DMatrix<f64>) -> Option<Eval> {
-        if p.nrows() != self.n || p.ncols() != self.n || !all_finite(p) {
-            return None;
-        }
-        let p = symmetrize(p);
-        let pa = &p * &self.a;
-        let btpa = self.b.transpose() * &pa;
-        let s = symmetrize(&(&self.r + self.b.transpose() * &p * &self.b));
-        let l = Cholesky::new(s)?.l();
-        let y = l.solve_lower_triangular(&btpa)?;
-        let k = l.transpose().solve_upper_triangular(&y)?;
-        let term = y.transpose() * &y;
-        let atpa = symmetrize(&(self.a.transpose() * &pa));
-        let f = &atpa - &p - &term + &self.q;
-        let denom = atpa.norm() + p.norm() + term.norm() + self.q.norm();
-        let fnorm = f.norm();
-        let rel = if denom > 0.0 { fnorm / denom } else { fnorm };
-        if !rel.is_finite() || !all_finite(&k) {
-            return None;
-        }
-        Some(Eval { p, k, f, rel })
-    }
-
-    fn eval(&self, time: Time, p: &DMatrix<f64>) -> Option<Eval> {
-        match time {
-            Time::Continuous => self.care_eval(p),
-            Time::Discrete => self.dare_eval(p),
-        }
-    }
-
-    /// Newton refinement in defect-correction form; returns the best iterate and the number
-    /// of steps taken.
-    fn newton(&self, time: Time, start: Eval) -> (Eval, usize) {
-        let mut cur = start;
-        let mut best = cur.clone();
-        let mut steps = 0;
-        while steps < MAX_NEWTON && cur.rel > NEWTON_TARGET {
-            let acl = &self.a - &self.b * &cur.k;
-            let delta = match time {
-                Time::Continuous => solve_lyapunov(&acl, &cur.f),
-                Time::Discrete => solve_stein(&acl, &cur.f),
-            };
-            let Some(delta) = delta else { break };
-            let Some(next) = self.eval(time, &(&cur.p + delta)) else {
-                break;
-            };
+    /// Newton steps `A_k'Δ + ΔA_k = −F(P_k)` (CARE) or `A_k'ΔA_k − Δ = −F(P_k)` (DARE),
+    /// `A_k = A − BK_k`, until the residual stops falling: the best iterate and the step count.
+    fn newton(&self, start: Eval) -> (Eval, usize) {
+        let (mut cur, mut best, mut steps) = (start.clone(), start, 0);
+        while steps < MAX_ITER && cur.rel > 4.0 * f64::EPSILON {
+            let acl = self.a - self.b * &cur.k;
+            let next = lyapunov_stein(self.time, &acl, &cur.f).and_then(|d| self.eval(&(&cur.p + d)));
+            let Some(next) = next else { break };
             steps += 1;
-            let progress = next.rel < 0.5 * cur.rel;
             if next.rel < best.rel {
                 best = next.clone();
             }
-            if !progress && cur.rel < 1e-6 {
+            if next.rel >= 0.5 * cur.rel && cur.rel < 1e-6 {
                 break;
             }
             cur = next;
@@ -670,572 +222,170 @@ impl Problem {
         (best, steps)
     }
 
-    /// Verifies closed-loop stability and the residual.
-    fn check(&self, time: Time, e: &Eval) -> Result<(), Check> {
-        let acl = &self.a - &self.b * &e.k;
-        let scale = acl.norm();
-        let Some(eigs) = eigenvalues(&acl) else {
-            return Err(Check::Unstable(
-                "the eigenvalues of the closed loop A - BK could not be computed".to_string(),
-            ));
+    /// `Ok` if `A − BK` is Hurwitz / Schur stable with a margin of `100 ε max(‖A − BK‖_F, 1)`.
+    fn verify_stable(&self, k: &Matrix) -> Result<(), Error> {
+        let acl = self.a - self.b * k;
+        let margin = 100.0 * f64::EPSILON * acl.norm();
+        let reason = match (eigenvalues(&acl), self.time) {
+            (None, _) => "the eigenvalues of the closed loop A - BK could not be computed".to_string(),
+            (Some(e), Time::Continuous) => match e.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max) {
+                max_re if max_re < -margin => return Ok(()),
+                max_re => format!("the closed loop A - BK is not Hurwitz (largest real part {max_re:e})"),
+            },
+            (Some(e), Time::Discrete) => match e.iter().map(|z| z.norm()).fold(0.0, f64::max) {
+                rho if rho < 1.0 - margin.max(100.0 * f64::EPSILON) => return Ok(()),
+                rho => format!("the closed loop A - BK is not Schur stable (spectral radius {rho})"),
+            },
         };
-        match time {
-            Time::Continuous => {
-                let max_re = eigs.iter().map(|z| z.re).fold(f64::NEG_INFINITY, f64::max);
-                let hurwitz = max_re < -STABILITY_MARGIN * scale;
-                if !hurwitz {
-                    return Err(Check::Unstable(format!(
-                        "the closed loop A - BK is not Hurwitz (largest real part of its \
-                         eigenvalues {max_re:e})"
-                    )));
-                }
-            }
-            Time::Discrete => {
-                let rho = eigs.iter().map(|z| z.norm()).fold(0.0, f64::max);
-                let schur = rho < 1.0 - STABILITY_MARGIN * scale.max(1.0);
-                if !schur {
-                    return Err(Check::Unstable(format!(
-                        "the closed loop A - BK is not Schur stable (spectral radius {rho})"
-                    )));
-                }
-            }
-        }
-        if e.rel > ACCEPT_RESIDUAL {
-            return Err(Check::Inaccurate);
-        }
-        Ok(())
+        Err(self.diagnose(&reason))
     }
 
-    fn finish(
-        &self,
-        time: Time,
-        best: Eval,
-        iterations: usize,
-        method: &'static str,
-    ) -> Result<RiccatiSolution, LqrError> {
-        match self.check(time, &best) {
-            Ok(()) => Ok(self.solution(best, iterations)),
-            Err(Check::Inaccurate) => Err(LqrError::NotConverged {
-                method,
-                iterations,
-                residual: best.rel,
-                tolerance: ACCEPT_RESIDUAL,
-            }),
-            Err(Check::Unstable(reason)) => Err(self.diagnose(time, reason)),
-        }
-    }
-
-    fn solution(&self, e: Eval, iterations: usize) -> RiccatiSolution {
-        RiccatiSolution {
-            p: e.p,
-            k: e.k,
-            residual: e.rel,
-            iterations,
-        }
-    }
-
-    /// Chooses between "not stabilizable" (PBH) and "no stabilizing solution".
-    fn diagnose(&self, time: Time, reason: String) -> LqrError {
-        match unstabilizable_mode(&self.a, &self.b, time) {
-            Some((re, im, sigma)) => LqrError::NotStabilizable {
-                time: time.name(),
-                re,
-                im,
-                sigma,
-            },
-            None => LqrError::NoStabilizingSolution {
-                equation: time.equation(),
-                reason,
-            },
-        }
+    /// "Not stabilizable" if the PBH test finds an uncontrollable unstable mode, else
+    /// "no stabilizing solution" for `reason`.
+    fn diagnose(&self, reason: &str) -> Error {
+        let c = self.time == Time::Continuous;
+        let why = match unstabilizable_mode(self.a, self.b, self.time) {
+            Some((re, im, sigma)) => format!(
+                "the pair (A, B) is not stabilizable ({} time): the eigenvalue {re} {} {}i of A is not \
+                 strictly stable and is uncontrollable (PBH test: relative smallest singular value of \
+                 [A - lambda I, B] {sigma:e})",
+                ["discrete", "continuous"][c as usize],
+                if im < 0.0 { "-" } else { "+" },
+                im.abs()
+            ),
+            None => format!("no stabilizing solution: {reason}"),
+        };
+        let what = format!("the {}", ["DARE", "CARE"][c as usize]);
+        Error::Design { what, why }
     }
 }
 
-fn shape_error(matrix: &'static str, expected: String, m: &DMatrix<f64>) -> LqrError {
-    LqrError::Shape {
-        matrix,
-        expected,
-        rows: m.nrows(),
-        cols: m.ncols(),
-    }
+/// An error naming the first non-finite entry `name[row, col]`.
+fn check_finite(name: &str, m: &Matrix) -> Result<(), Error> {
+    let Some(i) = m.iter().position(|v| !v.is_finite()) else {
+        return Ok(());
+    };
+    let entry = format!("{name}[{}, {}]", i % m.nrows(), i / m.nrows());
+    Err(Error::param(entry, m[i], "must be finite"))
 }
 
-fn check_finite(matrix: &'static str, m: &DMatrix<f64>) -> Result<(), LqrError> {
-    for col in 0..m.ncols() {
-        for row in 0..m.nrows() {
-            if !m[(row, col)].is_finite() {
-                return Err(LqrError::NonFinite { matrix, row, col });
-            }
-        }
-    }
-    Ok(())
+/// `m` row by row, e.g. `[[1.0, 0.0], [0.0, 1.0]]`.
+fn rows(m: &Matrix) -> String {
+    let v: Vec<Vec<f64>> = m.row_iter().map(|r| r.iter().copied().collect()).collect();
+    format!("{v:?}")
 }
 
-fn r_pd_threshold(r_max: f64, m: usize) -> f64 {
-    10.0 * m as f64 * f64::EPSILON * r_max.abs()
-}
-
-fn all_finite(m: &DMatrix<f64>) -> bool {
+fn all_finite(m: &Matrix) -> bool {
     m.iter().all(|v| v.is_finite())
 }
 
-fn symmetrize(m: &DMatrix<f64>) -> DMatrix<f64> {
+fn sym(m: &Matrix) -> Matrix {
     (m + m.transpose()) * 0.5
 }
 
-fn relative_asymmetry(m: &DMatrix<f64>) -> f64 {
-    let norm = m.norm();
-    if norm == 0.0 {
-        0.0
-    } else {
-        (m - m.transpose()).norm() / norm
+/// The symmetric part of `Q` or `R` and its smallest and largest eigenvalue; an error detail if
+/// the relative asymmetry exceeds [`SYMMETRY_TOL`] or the eigenvalues cannot be computed.
+fn symmetric_eigen_range(m: &Matrix) -> Result<(Matrix, f64, f64), String> {
+    let asym = (m - m.transpose()).norm() / m.norm().max(f64::MIN_POSITIVE);
+    if asym > SYMMETRY_TOL {
+        return Err(format!("not symmetric (relative asymmetry {asym:e})"));
     }
+    let s = sym(m);
+    let eig = SymmetricEigen::try_new(s.clone(), f64::EPSILON, 1000 + 100 * m.nrows());
+    let v = eig.map_or(DVector::from_element(1, f64::NAN), |e| e.eigenvalues);
+    let (min, max) = (v.min(), v.max());
+    let ok = min.is_finite() && max.is_finite();
+    ok.then_some((s, min, max))
+        .ok_or_else(|| "its eigenvalues could not be computed".to_string())
 }
 
-/// Smallest and largest eigenvalue of a symmetric matrix.
-fn symmetric_extreme_eigenvalues(m: &DMatrix<f64>) -> Option<(f64, f64)> {
-    let n = m.nrows();
-    let eig = SymmetricEigen::try_new(m.clone(), f64::EPSILON, 1000 + 100 * n)?;
-    let vals = eig.eigenvalues;
-    let min = vals.iter().copied().fold(f64::INFINITY, f64::min);
-    let max = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if min.is_finite() && max.is_finite() {
-        Some((min, max))
-    } else {
-        None
-    }
+/// The nearest Hamiltonian matrix: `−J sym(J Z)`, `J = [[0, I], [−I, 0]]`.
+fn make_hamiltonian(z: &Matrix) -> Matrix {
+    let n = z.nrows() / 2;
+    let j_times = |x: &Matrix| -> Matrix { stack![x.rows(n, n); -x.rows(0, n)] };
+    -j_times(&sym(&j_times(z)))
 }
 
-/// Hamiltonian matrix `[[A, −G], [−Q, −A']]`.
-fn hamiltonian(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> DMatrix<f64> {
-    let n = a.nrows();
-    let mut h = DMatrix::zeros(2 * n, 2 * n);
-    h.view_mut((0, 0), (n, n)).copy_from(a);
-    h.view_mut((0, n), (n, n)).copy_from(&(-g));
-    h.view_mut((n, 0), (n, n)).copy_from(&(-q));
-    h.view_mut((n, n), (n, n)).copy_from(&(-a.transpose()));
-    h
-}
-
-/// Cayley transform `(L + M)⁻¹ (L − M)` of the symplectic pencil
-/// `L − λM = [[A, 0], [−Q, I]] − λ [[I, G], [0, A']]`; a Hamiltonian matrix whose stable
-/// invariant subspace is the deflating subspace of the pencil for `|λ| < 1`.
-fn cayley_hamiltonian(a: &DMatrix<f64>, g: &DMatrix<f64>, q: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let n = a.nrows();
-    let id = DMatrix::<f64>::identity(n, n);
-    let mut e = DMatrix::zeros(2 * n, 2 * n);
-    e.view_mut((0, 0), (n, n)).copy_from(&(a + &id));
-    e.view_mut((0, n), (n, n)).copy_from(g);
-    e.view_mut((n, 0), (n, n)).copy_from(&(-q));
-    e.view_mut((n, n), (n, n)).copy_from(&(a.transpose() + &id));
-    let mut f = DMatrix::zeros(2 * n, 2 * n);
-    f.view_mut((0, 0), (n, n)).copy_from(&(a - &id));
-    f.view_mut((0, n), (n, n)).copy_from(&(-g));
-    f.view_mut((n, 0), (n, n)).copy_from(&(-q));
-    f.view_mut((n, n), (n, n)).copy_from(&(&id - a.transpose()));
-    let h = e.lu().solve(&f)?;
-    if all_finite(&h) {
-        Some(h)
-    } else {
-        None
-    }
-}
-
-/// `J X` with `J = [[0, I], [−I, 0]]`.
-fn j_times(x: &DMatrix<f64>, n: usize) -> DMatrix<f64> {
-    let mut out = DMatrix::zeros(2 * n, x.ncols());
-    out.rows_mut(0, n).copy_from(&x.rows(n, n));
-    out.rows_mut(n, n).copy_from(&(-x.rows(0, n)));
-    out
-}
-
-/// Projects onto the Hamiltonian matrices: `Z ← −J sym(J Z)`.
-fn make_hamiltonian(z: &DMatrix<f64>, n: usize) -> DMatrix<f64> {
-    -j_times(&symmetrize(&j_times(z, n)), n)
-}
-
-/// Natural log of `|det|` from an LU factorisation; `None` if singular.
-fn log_abs_det(lu: &nalgebra::LU<f64, Dyn, Dyn>) -> Option<f64> {
-    let u = lu.u();
-    let mut s = 0.0;
-    for i in 0..u.nrows() {
-        let d = u[(i, i)].abs();
-        if d == 0.0 || !d.is_finite() {
-            return None;
-        }
-        s += d.ln();
-    }
-    Some(s)
-}
-
-/// Scaled Newton iteration for the sign of a Hamiltonian matrix (`cause` names the
-/// likely reason of a breakdown for the error message). Returns the sign matrix,
-/// the iteration count and whether the iteration converged; on breakdown the reason and the
-/// iteration count.
-fn hamiltonian_sign(h: DMatrix<f64>, cause: &str) -> Result<(DMatrix<f64>, usize, bool), (String, usize)> {
-    let dim = h.nrows();
-    let n = dim / 2;
-    let mut z = make_hamiltonian(&h, n);
-    let mut scaling = true;
-    let mut prev_change = f64::INFINITY;
-    for it in 1..=MAX_SIGN_ITER {
+/// Sign of a Hamiltonian matrix by `Z ← (Z/c + c Z⁻¹)/2` (determinant scaling `c` while steps
+/// are large) and the iteration count; `None` on a singular iterate (imaginary eigenvalues).
+fn hamiltonian_sign(h: Matrix) -> Option<(Matrix, usize)> {
+    let mut z = make_hamiltonian(&h);
+    let (mut scaling, mut prev_change) = (true, f64::INFINITY);
+    for it in 1..=MAX_ITER {
         let lu = z.clone().lu();
-        let singular = || {
-            (
-                format!(
-                    "the matrix sign iteration broke down at step {it}: singular iterate \
-                     ({cause})"
-                ),
-                it,
-            )
-        };
-        let logdet = log_abs_det(&lu).ok_or_else(singular)?;
-        let zinv = lu.try_inverse().ok_or_else(singular)?;
-        let mut c = 1.0;
-        if scaling {
-            let cand = (logdet / dim as f64).exp();
-            if cand.is_finite() && cand > 0.0 {
-                c = cand;
-            }
-        }
-        let znew = make_hamiltonian(&((&z / c + zinv * c) * 0.5), n);
-        if !all_finite(&znew) {
-            return Err(singular());
-        }
-        let norm = znew.norm();
-        let change = (&znew - &z).norm() / norm.max(f64::MIN_POSITIVE);
+        let c = (lu.u().diagonal().iter().map(|d| d.abs().ln()).sum::<f64>() / z.nrows() as f64).exp();
+        let c = Some(c)
+            .filter(|c| scaling && c.is_finite() && *c > 0.0)
+            .unwrap_or(1.0);
+        let znew = Some(make_hamiltonian(&((&z / c + lu.try_inverse()? * c) * 0.5))).filter(all_finite)?;
+        let change = (&znew - &z).norm() / znew.norm().max(f64::MIN_POSITIVE);
         z = znew;
-        if change < 1e-2 {
-            scaling = false;
-        }
+        scaling &= change >= 1e-2;
         if change <= 1e-13 || (change < 1e-6 && !scaling && change >= prev_change) {
-            return Ok((z, it, true));
+            return Some((z, it));
         }
         prev_change = change;
     }
-    Ok((z, MAX_SIGN_ITER, false))
+    Some((z, MAX_ITER))
 }
 
-/// Solves `(S + I) [I; P] = 0` for `P` in the least-squares sense (QR), where `S` is the
-/// sign of a `2n × 2n` matrix whose stable invariant subspace is `span [I; P]`.
-fn stable_subspace_graph(s: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+/// `P` from `(S + I) [I; P] = 0` by least squares (QR), `S` the sign of a `2n × 2n` matrix
+/// whose stable invariant subspace is `span [I; P]`.
+fn stable_subspace_graph(s: &Matrix) -> Option<Matrix> {
     let n = s.nrows() / 2;
-    let mut m = s.clone();
-    for i in 0..2 * n {
-        m[(i, i)] += 1.0;
-    }
-    let lhs = m.columns(n, n).into_owned();
-    let rhs = -m.columns(0, n).into_owned();
-    let qr = lhs.qr();
-    let qtb = qr.q().transpose() * rhs;
-    let p = qr.r().solve_upper_triangular(&qtb)?;
-    if all_finite(&p) {
-        Some(symmetrize(&p))
-    } else {
-        None
-    }
+    let m = s + Matrix::identity(2 * n, 2 * n);
+    let qr = m.columns(n, n).into_owned().qr();
+    let rhs = qr.q().transpose() * -m.columns(0, n);
+    let p = qr.r().solve_upper_triangular(&rhs)?;
+    all_finite(&p).then(|| sym(&p))
 }
 
-/// Structure-preserving doubling algorithm for `X = A'X(I + GX)⁻¹A + H`.
-fn sda(
-    a: &DMatrix<f64>,
-    g: &DMatrix<f64>,
-    q: &DMatrix<f64>,
-) -> Result<(DMatrix<f64>, usize), (String, usize)> {
+/// Solves `A'X + XA + C = 0` (continuous) or `A'XA − X + C = 0` (discrete) for symmetric `C`
+/// in the `n² × n²` Kronecker form, `vec(A'XB) = (B' ⊗ A') vec(X)` (fine for small `n`).
+fn lyapunov_stein(time: Time, a: &Matrix, c: &Matrix) -> Option<Matrix> {
     let n = a.nrows();
-    let id = DMatrix::<f64>::identity(n, n);
-    let mut ak = a.clone();
-    let mut gk = g.clone();
-    let mut hk = q.clone();
-    for it in 1..=MAX_SDA_ITER {
-        let w = &id + &gk * &hk;
-        let lu = w.lu();
-        let (Some(wa), Some(wg)) = (lu.solve(&ak), lu.solve(&gk)) else {
-            return Err((format!("I + G_k H_k became singular at step {it}"), it));
-        };
-        let a_next = &ak * &wa;
-        let g_next = symmetrize(&(&gk + &ak * wg * ak.transpose()));
-        let h_next = symmetrize(&(&hk + ak.transpose() * &hk * &wa));
-        if !(all_finite(&a_next) && all_finite(&g_next) && all_finite(&h_next)) {
-            return Err((format!("the doubling iteration diverged at step {it}"), it));
-        }
-        let change = (&h_next - &hk).norm();
-        let norm = h_next.norm();
-        ak = a_next;
-        gk = g_next;
-        hk = h_next;
-        if change <= 1e-14 * norm {
-            return Ok((hk, it));
-        }
-    }
-    Ok((hk, MAX_SDA_ITER))
-}
-
-/// Solves the Lyapunov equation `A'X + XA + C = 0` (symmetric `C`).
-fn solve_lyapunov(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    if a.nrows() <= KRON_MAX_N {
-        lyapunov_kron(a, c)
-    } else {
-        lyapunov_sign(a, c)
-    }
-}
-
-/// Solves the Stein equation `A'XA − X + C = 0` (symmetric `C`).
-fn solve_stein(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    if a.nrows() <= KRON_MAX_N {
-        stein_kron(a, c)
-    } else {
-        stein_smith(a, c)
-    }
-}
-
-/// Solves the `n² × n²` linear system `K vec(X) = −vec(C)` and returns the symmetrised `X`.
-fn kron_solve(k: DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let n = c.nrows();
+    let (at, id) = (a.transpose(), Matrix::identity(n, n));
+    let k = match time {
+        Time::Continuous => id.kronecker(&at) + at.kronecker(&id),
+        Time::Discrete => at.kronecker(&at) - Matrix::identity(n * n, n * n),
+    };
     let rhs = DVector::from_iterator(n * n, c.iter().map(|v| -v));
     let x = k.lu().solve(&rhs)?;
-    let x = DMatrix::from_column_slice(n, n, x.as_slice());
-    if all_finite(&x) {
-        Some(symmetrize(&x))
-    } else {
-        None
-    }
+    Some(sym(&Matrix::from_column_slice(n, n, x.as_slice()))).filter(all_finite)
 }
 
-/// Lyapunov equation in Kronecker form: `(I ⊗ A' + A' ⊗ I) vec(X) = −vec(C)`.
-fn lyapunov_kron(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+/// Eigenvalues of a real square matrix (real Schur form); `None` if not computable.
+fn eigenvalues(m: &Matrix) -> Option<Vec<Complex<f64>>> {
+    let m = Some(m.clone()).filter(all_finite)?;
+    let schur = Schur::try_new(m.clone(), f64::EPSILON, 1000 + 100 * m.nrows())?;
+    let e: Vec<_> = schur.complex_eigenvalues().iter().copied().collect();
+    let finite = e.iter().all(|z| z.re.is_finite() && z.im.is_finite());
+    finite.then_some(e)
+}
+
+/// PBH test: `(Re λ, Im λ, σ_min([A − λI, B]) / ‖[A, B]‖_F)` for an eigenvalue `λ` of `A` that
+/// is not strictly stable and uncontrollable. Run on `(A, B)/max|entry|` (scale invariant; no
+/// overflow in the SVD), eigenvalues from `A / max|A|` (no underflow of `A` against a big `B`).
+fn unstabilizable_mode(a: &Matrix, b: &Matrix, time: Time) -> Option<(f64, f64, f64)> {
     let n = a.nrows();
-    let mut k = DMatrix::zeros(n * n, n * n);
-    for j in 0..n {
-        for i in 0..n {
-            let row = i + j * n;
-            for l in 0..n {
-                // (A'X)_{ij} = Σ_l A_{li} X_{lj};  (XA)_{ij} = Σ_l X_{il} A_{lj}.
-                k[(row, l + j * n)] += a[(l, i)];
-                k[(row, i + l * n)] += a[(l, j)];
-            }
-        }
-    }
-    kron_solve(k, c)
-}
-
-/// Stein equation in Kronecker form: `(A' ⊗ A' − I) vec(X) = −vec(C)`.
-fn stein_kron(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let n = a.nrows();
-    let mut k = DMatrix::zeros(n * n, n * n);
-    for j in 0..n {
-        for i in 0..n {
-            let row = i + j * n;
-            // (A'XA)_{ij} = Σ_{k,l} A_{ki} X_{kl} A_{lj}.
-            for l in 0..n {
-                let alj = a[(l, j)];
-                for kk in 0..n {
-                    k[(row, kk + l * n)] += a[(kk, i)] * alj;
-                }
-            }
-            k[(row, row)] -= 1.0;
-        }
-    }
-    kron_solve(k, c)
-}
-
-/// Lyapunov equation by the scaled sign-function iteration (Roberts); needs `A` Hurwitz.
-fn lyapunov_sign(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let n = a.nrows();
-    let mut ak = a.clone();
-    let mut ck = symmetrize(c);
-    let mut scaling = true;
-    let mut prev_change = f64::INFINITY;
-    for _ in 0..MAX_SIGN_ITER {
-        let lu = ak.clone().lu();
-        let logdet = log_abs_det(&lu)?;
-        let inv = lu.try_inverse()?;
-        let mut s = 1.0;
-        if scaling {
-            let cand = (logdet / n as f64).exp();
-            if cand.is_finite() && cand > 0.0 {
-                s = cand;
-            }
-        }
-        let c_next = symmetrize(&((&ck / s + inv.transpose() * &ck * &inv * s) * 0.5));
-        let a_next = (&ak / s + inv * s) * 0.5;
-        if !(all_finite(&a_next) && all_finite(&c_next)) {
-            return None;
-        }
-        let change = (&a_next - &ak).norm() / a_next.norm().max(f64::MIN_POSITIVE);
-        ak = a_next;
-        ck = c_next;
-        if change < 1e-2 {
-            scaling = false;
-        }
-        if change <= 1e-14 || (change < 1e-6 && !scaling && change >= prev_change) {
-            break;
-        }
-        prev_change = change;
-    }
-    // Converged to −I only if A was Hurwitz.
-    let id = DMatrix::<f64>::identity(n, n);
-    if (&ak + id).norm() > 1e-6 * (n as f64).sqrt() {
-        return None;
-    }
-    Some(ck * 0.5)
-}
-
-/// Stein equation by the squared Smith iteration; needs `A` Schur stable.
-fn stein_smith(a: &DMatrix<f64>, c: &DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let mut ak = a.clone();
-    let mut x = symmetrize(c);
-    for _ in 0..64 {
-        let inc = symmetrize(&(ak.transpose() * &x * &ak));
-        x += &inc;
-        ak = &ak * &ak;
-        if !(all_finite(&x) && all_finite(&ak)) {
-            return None;
-        }
-        if inc.norm() <= f64::EPSILON * x.norm() && ak.norm() < 1.0 {
-            return Some(x);
-        }
-    }
-    None
-}
-
-/// Diagonal similarity balancing (Parlett–Reinsch, powers of 2, exact in floating point);
-/// improves the accuracy of the computed eigenvalues of badly scaled matrices.
-fn balance(m: &DMatrix<f64>) -> DMatrix<f64> {
-    let n = m.nrows();
-    let mut b = m.clone();
-    for _sweep in 0..100 {
-        let mut converged = true;
-        for i in 0..n {
-            let mut c = 0.0;
-            let mut r = 0.0;
-            for j in 0..n {
-                if j != i {
-                    c += b[(j, i)].abs();
-                    r += b[(i, j)].abs();
-                }
-            }
-            if c == 0.0 || r == 0.0 || !c.is_finite() || !r.is_finite() {
-                continue;
-            }
-            let s = c + r;
-            let mut f = 1.0;
-            let mut guard = 0;
-            while c < r / 2.0 && guard < 64 {
-                f *= 2.0;
-                c *= 4.0;
-                guard += 1;
-            }
-            while c >= r * 2.0 && guard < 128 {
-                f /= 2.0;
-                c /= 4.0;
-                guard += 1;
-            }
-            // Scaled sums: column i multiplied by f, row i divided by f.
-            let new_sum = c / f + r / f;
-            if new_sum < 0.95 * s && f != 1.0 {
-                converged = false;
-                for j in 0..n {
-                    b[(i, j)] /= f;
-                }
-                for j in 0..n {
-                    b[(j, i)] *= f;
-                }
-            }
-        }
-        if converged {
-            break;
-        }
-    }
-    b
-}
-
-/// Eigenvalues of a real square matrix (balanced real Schur form); `None` if the QR
-/// algorithm does not converge.
-fn eigenvalues(m: &DMatrix<f64>) -> Option<Vec<Complex<f64>>> {
-    if !all_finite(m) {
-        return None;
-    }
-    let n = m.nrows();
-    let mut bal = balance(m);
-    if !all_finite(&bal) {
-        bal = m.clone();
-    }
-    let max_iter = 1000 + 100 * n;
-    if let Some(s) = Schur::try_new(bal.clone(), f64::EPSILON, max_iter) {
-        let e: Vec<Complex<f64>> = s.complex_eigenvalues().iter().copied().collect();
-        if e.iter().all(|z| z.re.is_finite() && z.im.is_finite()) {
-            return Some(e);
-        }
-    }
-    // Retry with a shift, which changes the QR shifts (the QR algorithm used here has no
-    // exceptional shifts).
-    let shift = 0.5 * bal.norm() / (n as f64).sqrt();
-    let mut shifted = bal;
-    for i in 0..n {
-        shifted[(i, i)] += shift;
-    }
-    let s = Schur::try_new(shifted, f64::EPSILON, max_iter)?;
-    let e: Vec<Complex<f64>> = s
-        .complex_eigenvalues()
-        .iter()
-        .map(|z| Complex::new(z.re - shift, z.im))
-        .collect();
-    if e.iter().all(|z| z.re.is_finite() && z.im.is_finite()) {
-        Some(e)
-    } else {
-        None
-    }
-}
-
-/// PBH test: an eigenvalue `λ` of `A` that is not strictly stable with
-/// `σ_min([A − λI, B]) ≤ PBH_TOL ‖[A, B]‖_F`. Returns `(Re λ, Im λ, relative σ_min)`.
-fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option<(f64, f64, f64)> {
-    let n = a.nrows();
-    let m = b.ncols();
-    // The PBH rank test is scale invariant: run it on (A, B)/s, s the largest
-    // |entry|, so that finite but extreme data (entries near f64::MAX) cannot
-    // overflow inside the eigenvalue and singular value iterations (nalgebra's
-    // SVD panics on the NaN such an overflow makes). Eigenvalues scale by s.
-    // The eigenvalues come from A / max|A| (so that a B much larger than A
-    // cannot push A's entries into underflow), the PBH matrices from the pair
-    // scaled by one common s.
     let unit = |v: f64| if v > 0.0 && v.is_finite() { v } else { 1.0 };
-    let sa = unit(a.amax());
-    let s = unit(a.amax().max(b.amax()));
-    let eigs: Vec<Complex<f64>> = eigenvalues(&(a / sa))?.into_iter().map(|z| z * sa).collect();
+    let (sa, s) = (unit(a.amax()), unit(a.amax().max(b.amax())));
+    let eigs = eigenvalues(&(a / sa))?.into_iter().map(|z| z * sa);
     let (a, b) = (a / s, b / s);
-    let a_norm = a.norm();
-    let scale = (a_norm * a_norm + b.norm_squared()).sqrt();
+    let scale = (a.norm_squared() + b.norm_squared()).sqrt();
     let mut worst: Option<(f64, f64, f64)> = None;
-    for lam in eigs {
-        if !(lam.re.is_finite() && lam.im.is_finite()) {
-            continue; // |λ| beyond f64::MAX: no PBH matrix to test
-        }
-        let not_stable = match time {
-            Time::Continuous => lam.re >= -1e-8 * a_norm * s,
-            Time::Discrete => lam.norm() >= 1.0 - 1e-8,
+    for lam in eigs.filter(|l| l.re.is_finite() && l.im.is_finite()) {
+        let stable = match time {
+            Time::Continuous => lam.re < -1e-8 * a.norm() * s,
+            Time::Discrete => lam.norm() < 1.0 - 1e-8,
         };
         let lam = lam / s;
-        if !not_stable {
-            continue;
-        }
-        let mut pbh = DMatrix::<Complex<f64>>::zeros(n, n + m);
-        for j in 0..n {
-            for i in 0..n {
-                pbh[(i, j)] = Complex::new(a[(i, j)], 0.0);
-            }
-            pbh[(j, j)] -= lam;
-        }
-        for j in 0..m {
-            for i in 0..n {
-                pbh[(i, n + j)] = Complex::new(b[(i, j)], 0.0);
-            }
-        }
-        let Some(svd) = SVD::try_new(pbh, false, false, f64::EPSILON, 1000 + 100 * n) else {
+        let a_lam = a.map(Complex::from) - DMatrix::identity(n, n) * lam;
+        let pbh = stack![a_lam, b.map(Complex::from)];
+        let svd = (!stable).then(|| SVD::try_new(pbh, false, false, f64::EPSILON, 1000 + 100 * n));
+        let Some(sigma_min) = svd.flatten().map(|svd| svd.singular_values.min()) else {
             continue;
         };
-        let sigma_min = svd.singular_values.iter().copied().fold(f64::INFINITY, f64::min);
         let rel = if scale > 0.0 { sigma_min / scale } else { 0.0 };
         if rel <= PBH_TOL && worst.is_none_or(|w| rel < w.2) {
             worst = Some((lam.re * s, lam.im * s, rel));
@@ -1243,10 +393,19 @@ fn unstabilizable_mode(a: &DMatrix<f64>, b: &DMatrix<f64>, time: Time) -> Option
     }
     worst
 }
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Whether `e` is an [`Error::InvalidParameter`] for `name`.
+    fn invalid(e: &Error, name: &str) -> bool {
+        matches!(e, Error::InvalidParameter { name: n, .. } if n == name)
+    }
+
+    /// Whether `e` says that `(A, B)` is not stabilizable.
+    fn not_stabilizable(e: &Error) -> bool {
+        matches!(e, Error::Design { why, .. } if why.starts_with("the pair (A, B) is not stabilizable"))
+    }
 
     /// xorshift64* pseudo-random numbers (deterministic, no dependency).
     struct Rng(u64);
@@ -1691,9 +850,9 @@ mod tests {
     }
 
     #[test]
-    fn larger_systems_use_iterative_lyapunov_and_stein() {
+    fn larger_systems_are_solved() {
         let mut rng = Rng::new(5);
-        for n in [KRON_MAX_N + 1, 24] {
+        for n in [17, 24] {
             let a = rng.matrix(n, n) * (1.0 / (n as f64).sqrt());
             let b = rng.matrix(n, 2);
             let q = random_psd(&mut rng, n, n);
@@ -1706,28 +865,19 @@ mod tests {
     }
 
     #[test]
-    fn lyapunov_and_stein_solvers_agree() {
+    fn lyapunov_and_stein_solvers_are_accurate() {
         let mut rng = Rng::new(11);
         for n in 1..=6 {
             let c = random_psd(&mut rng, n, n);
             let a = rng.matrix(n, n) - DMatrix::identity(n, n) * 4.0;
-            let x1 = lyapunov_kron(&a, &c).expect("kron");
-            let x2 = lyapunov_sign(&a, &c).expect("sign");
-            let res = a.transpose() * &x1 + &x1 * &a + &c;
+            let x = lyapunov_stein(Time::Continuous, &a, &c).expect("Lyapunov");
+            let res = a.transpose() * &x + &x * &a + &c;
             assert!(res.norm() < 1e-12 * c.norm(), "{res}");
-            assert!((&x1 - &x2).norm() < 1e-10 * x1.norm());
             let a = rng.matrix(n, n) * (0.3 / (n as f64).sqrt());
-            let y1 = stein_kron(&a, &c).expect("kron");
-            let y2 = stein_smith(&a, &c).expect("smith");
-            let res = a.transpose() * &y1 * &a - &y1 + &c;
+            let y = lyapunov_stein(Time::Discrete, &a, &c).expect("Stein");
+            let res = a.transpose() * &y * &a - &y + &c;
             assert!(res.norm() < 1e-12 * c.norm(), "{res}");
-            assert!((&y1 - &y2).norm() < 1e-10 * y1.norm());
         }
-        // Not Hurwitz / not Schur: the iterative solvers refuse.
-        let a = DMatrix::identity(2, 2);
-        let c = DMatrix::identity(2, 2);
-        assert!(lyapunov_sign(&a, &c).is_none());
-        assert!(stein_smith(&(a * 2.0), &c).is_none());
     }
 
     #[test]
@@ -1742,28 +892,25 @@ mod tests {
                 Time::Discrete => solve_dare(&a, &b, &q, &r),
             }
             .expect_err("unstabilizable");
-            match &err {
-                LqrError::NotStabilizable { re, im, .. } => {
-                    assert!((re - 2.0).abs() < 1e-12 && *im == 0.0, "{err}")
-                }
-                other => panic!("{time:?}: unexpected {other:?}"),
-            }
-            assert!(err.to_string().contains("not stabilizable"), "{err}");
+            assert!(not_stabilizable(&err), "{time:?}: unexpected {err:?}");
+            let (re, im, _) = unstabilizable_mode(&a, &b, time).expect("PBH finds the mode");
+            assert!((re - 2.0).abs() < 1e-12 && im == 0.0, "{err}");
+            assert!(err.to_string().contains("the eigenvalue 2 + 0i of A"), "{err}");
         }
         // Uncontrollable mode exactly on the boundary.
         let a = mat(&[&[0.0, 0.0], &[0.0, -1.0]]);
         let b = mat(&[&[0.0], &[1.0]]);
         let err = solve_care(&a, &b, &q, &r).expect_err("marginal uncontrollable");
-        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        assert!(not_stabilizable(&err), "{err:?}");
         let a = mat(&[&[1.0, 0.0], &[0.0, 0.5]]);
         let err = solve_dare(&a, &b, &q, &r).expect_err("marginal uncontrollable");
-        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        assert!(not_stabilizable(&err), "{err:?}");
         // B = 0 with an unstable A.
         let a = mat(&[&[0.5]]);
         let b0 = mat(&[&[0.0]]);
         let q1 = mat(&[&[1.0]]);
         let err = solve_care(&a, &b0, &q1, &r).expect_err("B = 0");
-        assert!(matches!(err, LqrError::NotStabilizable { .. }), "{err:?}");
+        assert!(not_stabilizable(&err), "{err:?}");
         // B = 0 with a stable A is fine: P solves the Lyapunov equation, K = 0.
         let a = mat(&[&[-0.5]]);
         let sol = solve_care(&a, &b0, &q1, &r).expect("stable A, B = 0");
@@ -1779,7 +926,7 @@ mod tests {
         let a = mat(&[&[0.0, 1.0], &[-1.0, 0.0]]);
         let err = solve_care(&a, &b, &q, &r).expect_err("no stabilizing CARE solution");
         assert!(
-            matches!(err, LqrError::NoStabilizingSolution { equation: "CARE", .. }),
+            matches!(&err, Error::Design { what, why } if what == "the CARE" && why.starts_with("no stabilizing solution")),
             "{err:?}"
         );
         // Rotation, Q = 0: symplectic eigenvalues on the unit circle.
@@ -1787,7 +934,7 @@ mod tests {
         let a = mat(&[&[c, -s], &[s, c]]);
         let err = solve_dare(&a, &b, &q, &r).expect_err("no stabilizing DARE solution");
         assert!(
-            matches!(err, LqrError::NoStabilizingSolution { equation: "DARE", .. }),
+            matches!(&err, Error::Design { what, why } if what == "the DARE" && why.starts_with("no stabilizing solution")),
             "{err:?}"
         );
     }
@@ -1799,16 +946,16 @@ mod tests {
         let q = DMatrix::identity(2, 2);
         for r in [mat(&[&[-1.0]]), mat(&[&[0.0]]), mat(&[&[1e-300 * 0.0]])] {
             let err = solve_care(&a, &b, &q, &r).expect_err("R not PD");
-            assert!(matches!(err, LqrError::RNotPositiveDefinite { .. }), "{err:?}");
+            assert!(invalid(&err, "R"), "{err:?}");
             let err = solve_dare(&a, &b, &q, &r).expect_err("R not PD");
-            assert!(matches!(err, LqrError::RNotPositiveDefinite { .. }), "{err:?}");
+            assert!(invalid(&err, "R"), "{err:?}");
         }
         let b2 = DMatrix::identity(2, 2);
         let r_indef = mat(&[&[1.0, 2.0], &[2.0, 1.0]]);
         let err = solve_care(&a, &b2, &q, &r_indef).expect_err("R indefinite");
         assert!(err
             .to_string()
-            .starts_with("R is not symmetric positive definite"));
+            .starts_with("R = [[1.0, 2.0], [2.0, 1.0]] is invalid: must be positive definite"));
         let r_asym = mat(&[&[1.0, 0.5], &[0.0, 1.0]]);
         let err = solve_care(&a, &b2, &q, &r_asym).expect_err("R asymmetric");
         assert!(err.to_string().contains("not symmetric"), "{err}");
@@ -1816,21 +963,12 @@ mod tests {
         let r = mat(&[&[1.0]]);
         let q_indef = mat(&[&[1.0, 0.0], &[0.0, -1e-3]]);
         let err = solve_care(&a, &b, &q_indef, &r).expect_err("Q indefinite");
-        assert!(
-            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
-            "{err:?}"
-        );
+        assert!(invalid(&err, "Q"), "{err:?}");
         let err = solve_dare(&a, &b, &q_indef, &r).expect_err("Q indefinite");
-        assert!(
-            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
-            "{err:?}"
-        );
+        assert!(invalid(&err, "Q"), "{err:?}");
         let q_asym = mat(&[&[1.0, 1.0], &[0.0, 1.0]]);
         let err = solve_care(&a, &b, &q_asym, &r).expect_err("Q asymmetric");
-        assert!(
-            matches!(err, LqrError::QNotPositiveSemidefinite { .. }),
-            "{err:?}"
-        );
+        assert!(invalid(&err, "Q"), "{err:?}");
         // Rounding-level indefiniteness and asymmetry are tolerated.
         let q_round = mat(&[&[1.0, 1e-17], &[0.0, -1e-14]]);
         solve_care(&a, &b, &q_round, &r).expect("Q PSD up to rounding");
@@ -1846,30 +984,17 @@ mod tests {
         let r = mat(&[&[1.0]]);
         let mut a_nan = a.clone();
         a_nan[(1, 0)] = f64::NAN;
-        assert_eq!(
-            solve_care(&a_nan, &b, &q, &r).unwrap_err(),
-            LqrError::NonFinite {
-                matrix: "A",
-                row: 1,
-                col: 0
-            }
-        );
+        assert!(invalid(&solve_care(&a_nan, &b, &q, &r).unwrap_err(), "A[1, 0]"));
         let mut b_inf = b.clone();
         b_inf[(0, 0)] = f64::INFINITY;
-        assert!(matches!(
-            solve_dare(&a, &b_inf, &q, &r),
-            Err(LqrError::NonFinite { matrix: "B", .. })
-        ));
+        assert!(invalid(&solve_dare(&a, &b_inf, &q, &r).unwrap_err(), "B[0, 0]"));
         let mut q_nan = q.clone();
         q_nan[(0, 1)] = f64::NAN;
-        assert!(matches!(
-            solve_care(&a, &b, &q_nan, &r),
-            Err(LqrError::NonFinite { matrix: "Q", .. })
-        ));
+        assert!(invalid(&solve_care(&a, &b, &q_nan, &r).unwrap_err(), "Q[0, 1]"));
         let r_nan = mat(&[&[f64::NAN]]);
         let err = solve_dare(&a, &b, &q, &r_nan).unwrap_err();
-        assert!(matches!(err, LqrError::NonFinite { matrix: "R", .. }));
-        assert!(err.to_string().contains("matrix R"), "{err}");
+        assert!(invalid(&err, "R[0, 0]"));
+        assert_eq!(err.to_string(), "R[0, 0] = NaN is invalid: must be finite");
         // Huge (finite) data overflow internally: an error, not a panic.
         let big = mat(&[&[1e300, 1e300], &[-1e300, 1e300]]);
         assert!(solve_care(&big, &b, &q, &r).is_err());
@@ -1883,8 +1008,8 @@ mod tests {
         let q = DMatrix::identity(2, 2);
         let r = mat(&[&[1.0]]);
         let e = DMatrix::<f64>::zeros(0, 0);
-        let shape = |res: Result<RiccatiSolution, LqrError>, name: &str| match res {
-            Err(LqrError::Shape { matrix, .. }) => assert_eq!(matrix, name),
+        let shape = |res: Result<RiccatiSolution, Error>, name: &str| match res {
+            Err(Error::Shape { name: got, .. }) => assert_eq!(got, format!("matrix {name}")),
             other => panic!("expected shape error for {name}, got {other:?}"),
         };
         shape(solve_care(&e, &b, &q, &r), "A");
@@ -1896,11 +1021,14 @@ mod tests {
         shape(solve_care(&a, &b, &q, &DMatrix::identity(2, 2)), "R");
         shape(solve_dare(&a, &b, &q, &e), "R");
         let err = solve_care(&a, &b, &q, &DMatrix::identity(2, 2)).unwrap_err();
-        assert_eq!(err.to_string(), "matrix R has shape 2x2, expected 1x1");
+        assert_eq!(
+            err.to_string(),
+            "matrix R has the wrong shape: expected 1x1, got 2x2"
+        );
         let err = solve_care(&e, &b, &q, &r).unwrap_err();
         assert_eq!(
             err.to_string(),
-            "matrix A has shape 0x0, expected n x n with n >= 1"
+            "matrix A has the wrong shape: expected n x n with n >= 1, got 0x0"
         );
         assert!(lqr_gain(&a, &b, &q, &e).is_err());
         assert!(dlqr_gain(&a, &b, &q, &e).is_err());

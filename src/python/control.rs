@@ -44,10 +44,6 @@ pub struct PyControllerCore {
     states: Vec<ControllerState>,
 }
 
-fn lqr_err(e: lqr::LqrError) -> PyErr {
-    PyValueError::new_err(e.to_string())
-}
-
 fn to_dmatrix(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
     let v = a.as_array();
     let (r, c) = (v.nrows(), v.ncols());
@@ -73,15 +69,13 @@ pub fn solve_riccati<'py>(
     discrete: bool,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, f64, usize)> {
     let (a, b, q, r) = (to_dmatrix(&a), to_dmatrix(&b), to_dmatrix(&q), to_dmatrix(&r));
-    let sol = py
-        .detach(|| {
-            if discrete {
-                lqr::solve_dare(&a, &b, &q, &r)
-            } else {
-                lqr::solve_care(&a, &b, &q, &r)
-            }
-        })
-        .map_err(lqr_err)?;
+    let sol = py.detach(|| {
+        if discrete {
+            lqr::solve_dare(&a, &b, &q, &r)
+        } else {
+            lqr::solve_care(&a, &b, &q, &r)
+        }
+    })?;
     Ok((
         dmatrix_to_py(py, &sol.p),
         dmatrix_to_py(py, &sol.k),
