@@ -35,13 +35,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402
-from oasmc_gym.control import OASMC, SMC  # noqa: E402
+import oasmc_gym
+from oasmc_gym.control import OASMC, SMC
 
 #: Initial states (θ, θ̇); the paper's x(0) = [-1, 1] first.
 STARTS = [(-1.0, 1.0), (-2.5, 0.0), (2.5, 0.0), (0.0, -4.0), (0.0, 4.0), (1.5, 3.0), (-1.5, -3.0)]
@@ -62,14 +61,14 @@ def first_hit(s: np.ndarray, phi: np.ndarray | None = None) -> int | None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--dt", type=float, default=0.001, help="control period in s (default 0.001)")
     parser.add_argument("--horizon", type=float, default=6.0, help="episode length in s (default 6)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    steps = int(round(args.horizon / args.dt))
+    steps = round(args.horizon / args.dt)
     env = gym.make("OasmcPendulum-v0", dt=args.dt, substeps=1, max_episode_steps=steps)
     controllers = {"SMC (sign, k1 = 2)": SMC.from_env(env), "OASMC (sat, k1 and φ adapted)": OASMC.from_env(env)}
     lam = controllers["SMC (sign, k1 = 2)"].params["lam"][0]
@@ -81,11 +80,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     dth, dom = om, -(p["g"] / p["l"]) * np.sin(th) - p["b"] / (p["m"] * p["l"] ** 2) * om
     colors = plt.cm.viridis(np.linspace(0.0, 0.9, len(STARTS)))
     traces = {}
-    for ax, (name, ctrl) in zip(axes[:2], controllers.items()):
+    for ax, (name, ctrl) in zip(axes[:2], controllers.items(), strict=True):
         ax.streamplot(th, om, dth, dom, color="0.85", density=0.9, linewidth=0.6, arrowsize=0.7)
         line = np.linspace(-3.2, 3.2, 2)
         ax.plot(line, -lam * line, "k--", lw=1.5, label=f"s = 0: θ̇ = -{lam:g}θ")
-        for x0, col in zip(STARTS, colors):
+        for x0, col in zip(STARTS, colors, strict=True):
             tr = oasmc_gym.rollout(env, ctrl, state=x0)
             x = tr.x
             ax.plot(x[:, 0], x[:, 1], color=col, lw=1.4)
@@ -99,11 +98,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         ax.plot([], [], "x", color="crimson", mew=2, label=f"end of reaching: {reach}")
         ax.plot([], [], "o", color="0.4", label="start")
         ax.set(xlim=(-3.2, 3.2), ylim=(-5.5, 5.5), xlabel="θ (rad)", ylabel="θ̇ (rad/s)", title=name)
-        ax.legend(loc="upper right", fontsize=8)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), fontsize=8)  # below: inside, it covers data
         ax.grid(alpha=0.3)
 
     ax = axes[2]
-    for (name, tr), col in zip(traces.items(), ("tab:blue", "tab:orange")):
+    for (name, tr), col in zip(traces.items(), ("tab:blue", "tab:orange"), strict=True):
         ax.semilogy(tr.t[:-1], np.abs(tr.s) + 1e-12, color=col, lw=1.0, label=f"|s|, {name.split(' ')[0]}")
     oasmc_tr = traces["OASMC (sat, k1 and φ adapted)"]
     ax.semilogy(oasmc_tr.t[:-1], oasmc_tr.phi, color="tab:orange", ls=":", lw=1.5, label="φ (OASMC boundary layer)")
@@ -116,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "phase_portrait.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

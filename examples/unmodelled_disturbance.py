@@ -39,13 +39,12 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import gymnasium as gym
+import matplotlib.pyplot as plt
+import numpy as np
 
-import gymnasium as gym  # noqa: E402
-
-import oasmc_gym  # noqa: E402
-from oasmc_gym.control import LQR, OASMC, OSMC  # noqa: E402
+import oasmc_gym
+from oasmc_gym.control import LQR, OASMC, OSMC
 
 #: A step far above the design bound γ = 2, plus OU noise (random, seeded).
 DISTURBANCE = [
@@ -56,7 +55,7 @@ DISTURBANCE = [
 
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", default=".", help="folder for the PNG (default: .)")
+    parser.add_argument("--out", default="figures", help="folder for the PNG (default: figures/, created)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     parser.add_argument("--horizon", type=float, default=15.0, help="episode length in s (default 15)")
     args = parser.parse_args(argv)
@@ -64,10 +63,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
     dt = 0.001
-    env = gym.make("OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=int(round(args.horizon / dt)),
+    env = gym.make("OasmcPendulum-v0", dt=dt, substeps=1, max_episode_steps=round(args.horizon / dt),
                    disturbance=DISTURBANCE)
     controllers = {"LQR": LQR, "OSMC (k1 = 2 fixed)": OSMC, "OASMC (k1, φ adapted)": OASMC}
-    colors = dict(zip(controllers, ("tab:green", "tab:red", "tab:blue")))
+    colors = dict(zip(controllers, ("tab:green", "tab:red", "tab:blue"), strict=True))
     trajs = {}
     for name, cls in controllers.items():
         ctrl = cls.from_env(env)  # designed for the nominal model; knows nothing of d
@@ -94,6 +93,11 @@ def main(argv: Sequence[str] | None = None) -> None:
     axes[3].set(ylabel="k1", xlabel="t (s)", title="adapted sliding gain (left) and boundary layer (right)")
     twin = axes[3].twinx()
     twin.plot(oasmc.t[:-1], oasmc.phi, color="tab:purple", ls=":", label="OASMC φ")
+    # φ falls by decades: a log axis, with room below its floor (at the axis' bottom it would hide under
+    # the OSMC line) and only the decades labelled (minor labels crowd a short axis).
+    twin.set_yscale("log")
+    twin.set_ylim(float(np.min(oasmc.phi)) / 4, float(np.max(oasmc.phi)) * 1.5)
+    twin.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     twin.set_ylabel("φ", color="tab:purple")
     lines = [*axes[3].get_legend_handles_labels()[0], *twin.get_legend_handles_labels()[0]]
     axes[3].legend(lines, [ln.get_label() for ln in lines], loc="center right", fontsize=8)
@@ -104,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     path = out / "unmodelled_disturbance.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)
-    print(path)
+    print(f"wrote {path} (folder: --out, default figures/)")
 
 
 if __name__ == "__main__":

@@ -125,8 +125,8 @@ def test_robust_variant_randomizes_masses_and_disturbances():
     assert per is not None
     amps = [p["disturbance"]["amplitude"] for p in per]
     freqs = [p["disturbance"]["frequency"] for p in per]
-    assert len(set(amps)) == len(amps) and 0.0 <= min(amps) and max(amps) <= 1.0
-    assert 0.3 <= min(freqs) and max(freqs) <= 5.0
+    assert len(set(amps)) == len(amps) and min(amps) >= 0.0 and max(amps) <= 1.0
+    assert min(freqs) >= 0.3 and max(freqs) <= 5.0
     assert specs is None or [s["amplitude"] for s in specs] == amps
     env = gym.make("OasmcCartPole-v0", **tr._env_kwargs(hp["env"]))
     masses = set()
@@ -363,6 +363,18 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     assert (dest / "ppo-OasmcPendulum-v0.npz").is_file()
     for s in (0, 1):
         assert (dest / f"ppo-OasmcPendulum-v0_seed{s}_learning_curve.csv").is_file()
+    # Every seed ships its selected checkpoint; the selected seed's file equals the shipped agent's.
+    from oasmc_gym.agents.policy_file import load_policy_file
+
+    for s in (0, 1):
+        meta = load_policy_file(dest / f"ppo-OasmcPendulum-v0-seed{s}.npz")
+        assert meta.metadata["training"]["seed"] == s
+    shipped = load_policy_file(dest / "ppo-OasmcPendulum-v0.npz")
+    same = load_policy_file(dest / f"ppo-OasmcPendulum-v0-seed{best}.npz")
+    assert len(shipped.layers) == len(same.layers)
+    for (wa, ba), (wb, bb) in zip(shipped.layers, same.layers, strict=True):
+        np.testing.assert_array_equal(wa, wb)
+        np.testing.assert_array_equal(ba, bb)
     assert any("seed7" in s for s in summary["skipped"])
     md = (dest / "training_summary.md").read_text()
     assert "## ppo-OasmcPendulum-v0" in md and f"| {best}* |" in md

@@ -10,7 +10,6 @@ from pathlib import Path
 import pytest
 
 import oasmc_gym
-
 from oasmc_gym.bench import cli
 from oasmc_gym.bench.report import ResultLog
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
@@ -291,10 +290,15 @@ def test_resume_completes_only_missing_cells(tmp_path):
     assert len(rows) == len(lines)
     assert [json.loads(x)["cell"] for x in kept] == [r["cell"] for r in rows[:5]]
     assert sorted(r["cell"] for r in rows[5:]) == sorted(json.loads(x)["cell"] for x in dropped)
+    # Without a suite, --resume uses the folder's own (not the default paper suite).
+    log.write_text("\n".join(kept) + "\n", encoding="utf-8")
+    assert cli.main(["run", "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    assert len(ResultLog(log).read()) == len(lines)
 
 
 def test_a_failing_cell_does_not_lose_the_others(tmp_path, monkeypatch):
-    """A controller that fails while its cells run (here PPO's, made to raise) is reported; every other cell finishes."""
+    """A controller that fails while its cells run (here PPO's, made to raise) is reported; every other cell
+    finishes."""
     from oasmc_gym.bench import runner
 
     build = runner._controller

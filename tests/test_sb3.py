@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 # The `rl` extra; the test extra always installs it, so a missing SB3 fails here (never a skip).
-import torch  # noqa: E402
-from stable_baselines3 import PPO  # noqa: E402
-from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
-from stable_baselines3.common.evaluation import evaluate_policy  # noqa: E402
-from stable_baselines3.common.vec_env import SubprocVecEnv  # noqa: E402
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import SubprocVecEnv
 
 torch.set_num_threads(1)
 
@@ -33,7 +33,7 @@ def test_ppo_trains_on_dummy_vec_env():
         params_before = [p.detach().clone() for p in model.policy.parameters()]
         model.learn(total_timesteps=512)
         assert model.num_timesteps == 512
-        changed = any(not torch.equal(a, b) for a, b in zip(params_before, model.policy.parameters()))
+        changed = any(not torch.equal(a, b) for a, b in zip(params_before, model.policy.parameters(), strict=True))
         assert changed, "PPO did not update the policy"
         obs = venv.reset()
         assert obs.shape == (4, 2) and obs.dtype == np.float32
@@ -81,3 +81,26 @@ def test_evaluate_policy_on_cartpole():
         assert math.isfinite(mean) and math.isfinite(std) and mean < 0
     finally:
         venv.close()
+
+
+def test_native_vec_env_shares_one_empty_info_and_refuses_writes_into_it():
+    """Sub-envs with nothing to report share one empty info dict (no dict per sub-env per step); finished
+    sub-envs get their own; a write into the shared dict is refused at the next step, naming the keys."""
+    import oasmc_gym.sb3
+
+    venv = oasmc_gym.sb3.make_vec_env("OasmcCartPole-v0", n_envs=16, seed=0, max_episode_steps=5, monitor=False)
+    venv.reset()
+    actions = np.zeros((16, 1))
+    for step in range(1, 6):
+        _, _, dones, infos = venv.step(actions)
+        if step < 5:
+            assert not dones.any() and len({id(i) for i in infos}) == 1 and infos[0] == {}
+    assert dones.all() and len({id(i) for i in infos}) == 16
+    assert all(i["TimeLimit.truncated"] and i["terminal_observation"].shape == (4,) for i in infos)
+    _, _, _, infos = venv.step(actions)
+    infos[3]["mine"] = 1  # a consumer writing into a shared entry
+    with pytest.raises(RuntimeError, match=r"written into \(keys \['mine'\]\).*copy an entry"):
+        venv.step(actions)
+    _, _, _, infos = venv.step(actions)  # the next step works again, with a clean shared dict
+    assert infos[0] == {}
+    venv.close()

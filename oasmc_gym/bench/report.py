@@ -9,6 +9,7 @@ atomic rename, so no reader ever sees half a file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -36,6 +37,7 @@ from oasmc_gym.bench.metrics import (
     min_dwell,
 )
 from oasmc_gym.bench.scenarios import Scenario, Suite
+from oasmc_gym.bench.targets import agent_targets, target_lines
 
 __all__ = [
     "new_run_dir",
@@ -120,18 +122,16 @@ def atomic_write(path: Path, data: str | bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and an atomic rename
     (on failure, e.g. a full disk, the temporary file is removed and ``path`` is untouched)."""
     tmp = path.with_name(f".{path.name}.tmp")
-    mode = "wb" if isinstance(data, bytes) else "w"
+    raw = data if isinstance(data, bytes) else data.encode("utf-8")
     try:
-        with open(tmp, mode, **({} if isinstance(data, bytes) else {"encoding": "utf-8"})) as f:
-            f.write(data)
+        with open(tmp, "wb") as f:
+            f.write(raw)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
-        try:
+        with contextlib.suppress(OSError):
             tmp.unlink()
-        except OSError:
-            pass
         if isinstance(exc, OSError) and exc.errno is not None:  # name the file meant, not the temporary one
             raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
@@ -461,7 +461,7 @@ def reach_stat(rows: Sequence[Mapping[str, Any]], key: str = "reaching_time_s") 
              if key in r and flag in r and not math.isnan(float(r[key]))]
     if not pairs:
         return math.nan, math.nan, math.nan, 0, 0
-    times, reached = zip(*pairs)
+    times, reached = zip(*pairs, strict=True)
     med, lo, hi = km_median_ci(list(times), list(reached))
     return med, lo, hi, int(sum(reached)), len(pairs)
 
@@ -504,7 +504,8 @@ def summary_table(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     their own row. The zero-input baseline is shown but never marked best (doing
     nothing always has the least effort and chattering).
     """
-    ctrls = [c for c in sc.controllers if (sc.name, c) in groups]
+    # The per-training-seed entries are summarized by the targets section and listed in "All metrics".
+    ctrls = [c for c in sc.controllers if (sc.name, c) in groups and c not in sc.seed_entries]
     vals: dict[str, dict[str, float]] = {}
     texts: dict[str, dict[str, str]] = {}
     for c in ctrls:
@@ -631,6 +632,17 @@ def markdown_report(
         out += lines
         if para:
             out += ["", para]
+    targeted = [(sc, agent_targets(sc, groups)) for sc in suite.scenarios if sc.agent_targets]
+    if any(res for _, res in targeted):
+        out += ["", "## Learned agents against their targets", "",
+                "Per agent: the shipped agent (the training seed with the lowest validation cost, chosen before "
+                "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
+                "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
+                "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "
+                "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`."]
+        for sc, res in targeted:
+            if res:
+                out += ["", f"### {sc.name}", "", *target_lines(res)]
     warnings: dict[str, int] = defaultdict(int)
     for sc in suite.scenarios:
         for w in sc.warnings:
@@ -648,7 +660,7 @@ def markdown_report(
             labels = list(dict.fromkeys(str(r.get("sweep_value") or "nominal") for r in rows
                                         if r.get("scenario_base") == base))
             out.append(f"- `{base}`: {len(labels)} settings: " + "; ".join(f"`{x}`" for x in labels) + ".")
-        out += [""] + verdict_lines(verdicts)
+        out += ["", *verdict_lines(verdicts)]
     out += ["", "## All metrics", "", "Definitions (censored times: Kaplan–Meier median (reached/runs); "
             "others: mean, with [95 % bootstrap CI] when n >= 2):", ""]
     for key in TABLE_METRICS:
