@@ -1824,7 +1824,20 @@ pub fn run_controller<P: FuzzPlant<N>, const N: usize>(c: &CtrlCase) -> R {
                 }
                 budget -= cost;
                 let x0 = env.state();
-                let tr = oasmc::rollout::rollout(&mut env, &ctrl, &mut st, steps);
+                let tr = match oasmc::rollout::rollout(&mut env, &ctrl, &mut st, steps) {
+                    Ok(tr) => tr,
+                    Err(e) => {
+                        // A law that is not finite is refused at its step, never sent as 0.
+                        let m = e.to_string();
+                        check!(
+                            m.contains("the observation at rollout step")
+                                && m.contains("non-finite control law"),
+                            "rollout",
+                            "rollout error does not name the step and the law: {m}"
+                        );
+                        continue;
+                    }
+                };
                 let k = tr.steps();
                 check!(
                     tr.t.len() == k + 1

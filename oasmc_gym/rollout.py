@@ -81,7 +81,10 @@ def rollout(
     steps have passed (``None``: the env's time limit, see :func:`time_limit`;
     at most ``MAX_ROLLOUT_STEPS`` = 10⁷). A controller law or surface that is
     not finite at a (finite, accepted) state raises a ValueError naming the
-    state, at the start state before anything runs.
+    state, at the start state before anything runs; a law that is not finite
+    at a later step raises a ValueError naming the step (``the observation at
+    rollout step k``), the observation and u, where a ``predict`` loop raises
+    (the env is left after step k − 1: it is never stepped with action 0).
     The trajectory equals stepping ``env`` from Python with
     ``controller.predict``, to the last bit. Wrappers are reset but not
     stepped (the core is driven directly).

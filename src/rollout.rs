@@ -2,12 +2,14 @@
 //! in Rust. Each step does exactly what a Python loop over `env.step(
 //! controller.predict(obs))` does: the controller sees the `f32` observation,
 //! its command becomes the `f32` normalized action, and the env applies it, so
-//! the two give the same trajectory to the last bit.
+//! the two give the same trajectory to the last bit. A law that is not finite
+//! is an error at its step, as it is for `predict` and for the env's `step`.
 
 use nalgebra::SVector;
 
 use crate::control::{Controller, ControllerState, Diagnostics, SlidingPlant};
 use crate::episode::Env;
+use crate::error::Result;
 
 /// One closed-loop episode.
 #[derive(Debug, Clone, PartialEq)]
@@ -47,12 +49,20 @@ impl<const N: usize> Trajectory<N> {
 
 /// Runs `ctrl` on `env` from its current state for at most `max_steps`
 /// steps, stopping early when the episode terminates.
+///
+/// # Errors
+///
+/// A law that is not finite at step `k` ([`Controller::finite_law`]: an
+/// [`crate::Error::InvalidParameter`] naming `the observation at rollout step k`,
+/// the observed state, the time and the value of `u`). The env is then left
+/// after step `k − 1`, not stepped with the bad command (as [`Env::step`]
+/// refuses a non-finite action), and `st` has taken step `k`.
 pub fn rollout<P: SlidingPlant<N>, const N: usize>(
     env: &mut Env<P, N>,
     ctrl: &Controller<P, N>,
     st: &mut ControllerState,
     max_steps: usize,
-) -> Trajectory<N> {
+) -> Result<Trajectory<N>> {
     let cap = max_steps.min(10_000_000);
     let mut tr = Trajectory {
         t: Vec::with_capacity(cap + 1),
@@ -68,11 +78,12 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
     };
     tr.t.push(env.time());
     tr.x.push(env.state());
-    for _ in 0..max_steps {
+    for k in 0..max_steps {
         tr.s_true.push(ctrl.surface(env.time(), &env.state()));
         let obs = env.observation();
         let x = SVector::<f64, N>::from_fn(|i, _| f64::from(obs[i]));
         let u = ctrl.control_step(st, &x);
+        let u = ctrl.finite_law(u, &format!("the observation at rollout step {k}"), env.time(), &x)?;
         let a = ctrl.action(u);
         let out = env.step_input(f64::from(a) * env.config().max_input);
         tr.action.push(a);
@@ -88,5 +99,82 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
             break;
         }
     }
-    tr
+    Ok(tr)
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::SMatrix;
+
+    use super::*;
+    use crate::control::{ControllerKind, ControllerParams};
+    use crate::episode::{EnvConfig, FallPenalty};
+    use crate::integrate::Integrator;
+    use crate::plant::Pendulum;
+
+    fn pendulum_env() -> Env<Pendulum, 2> {
+        let cfg = EnvConfig {
+            nominal: Pendulum::default(),
+            dt: 0.01,
+            substeps: 10,
+            integrator: Integrator::Rk4,
+            disturbance: vec![],
+            reference: vec![],
+            max_input: 20.0,
+            q: SMatrix::<f64, 2, 2>::identity(),
+            r: 1.0,
+            param_ranges: vec![],
+            init_low: SVector::zeros(),
+            init_high: SVector::zeros(),
+            limits: SVector::from([f64::INFINITY; 2]),
+            obs_high: SVector::from([std::f64::consts::PI, 1e6]),
+            wrap_angle: Some(0),
+            obs_noise_std: SVector::zeros(),
+            fall_penalty: FallPenalty::Constant(0.0),
+            horizon_steps: 0,
+        };
+        Env::new(cfg, 0).unwrap()
+    }
+
+    /// An LQR gain K = [−1e308, 0]: u = 1e308·θ is finite (and saturates)
+    /// until |θ| passes 1.8, then +inf.
+    fn overflowing_lqr(env: &Env<Pendulum, 2>) -> Controller<Pendulum, 2> {
+        let params = ControllerParams {
+            gain: Some(vec![-1e308, 0.0]),
+            ..ControllerParams::default()
+        };
+        Controller::new(ControllerKind::Lqr, &params, env).unwrap()
+    }
+
+    #[test]
+    fn a_non_finite_law_is_an_error_at_its_step() {
+        let mut env = pendulum_env();
+        let ctrl = overflowing_lqr(&env);
+        env.reset(Some(SVector::from([0.1, 0.0])), None).unwrap();
+        let mut st = ctrl.initial_state();
+        let err = rollout(&mut env, &ctrl, &mut st, 500).unwrap_err().to_string();
+        // The same run stepped by hand: the first step whose law is not finite.
+        let mut env2 = pendulum_env();
+        env2.reset(Some(SVector::from([0.1, 0.0])), None).unwrap();
+        let mut st2 = ctrl.initial_state();
+        let mut k = 0;
+        loop {
+            let obs = env2.observation();
+            let x = SVector::<f64, 2>::from_fn(|i, _| f64::from(obs[i]));
+            let u = ctrl.control_step(&mut st2, &x);
+            if !u.is_finite() {
+                break;
+            }
+            let out = env2.step(f64::from(ctrl.action(u))).unwrap();
+            assert!(!out.terminated && k < 500, "the law must overflow first");
+            k += 1;
+        }
+        assert!(k > 0, "the start state must be fine");
+        let want = format!("the observation at rollout step {k} = ");
+        assert!(err.starts_with(&want), "{err}");
+        assert!(err.contains("non-finite control law (u = inf)"), "{err}");
+        // The env was not stepped with the bad command: it is where the hand-run one is.
+        assert_eq!(env.steps(), k as u64);
+        assert_eq!(env.state(), env2.state());
+    }
 }

@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import math
 import pickle
+import re
 import warnings
 
 import gymnasium as gym
@@ -603,7 +604,9 @@ def _twin_check(ctrl: Controller, twin: Controller, obs) -> None:
 
 
 @pytest.mark.parametrize(
-    "cls,env_id,kw,name", BAD_PARAMS, ids=[f"{c if isinstance(c, str) else c.__name__}-{k}" for c, _, k, _ in BAD_PARAMS]
+    "cls,env_id,kw,name",
+    BAD_PARAMS,
+    ids=[f"{c if isinstance(c, str) else c.__name__}-{k}" for c, _, k, _ in BAD_PARAMS],
 )
 def test_bad_parameter_raises_value_error_naming_it(cls, env_id, kw, name):
     """A bad controller parameter raises ValueError whose message names it; the env and an existing controller stay
@@ -728,6 +731,36 @@ def test_rollout_refuses_an_env_with_another_control_period():
     # A mismatched plant (robustness studies) with the same dt and limit is allowed.
     tr = rollout(gym.make("OasmcPendulum-v0", m=1.3, dt=0.01), ctrl, steps=10)
     assert tr.steps == 10
+
+
+def test_rollout_refuses_a_law_that_is_not_finite_at_its_step():
+    """A law that overflows mid-episode (K = [−1e308, 0]: u = 1e308·θ is +inf once θ > 1.8) is a ValueError
+    naming the step, the observation and u, at the step where a Python predict/step loop raises, never action 0;
+    the env is left where that loop leaves it (not stepped with the bad command, as env.step refuses NaN)."""
+    env = gym.make(PENDULUM)
+    ctrl = LQR.from_env(env, gain=[-1e308, 0.0])
+    pattern = r"the observation at rollout step (\d+) = \[.*\] at t = .* non-finite control law \(u = inf\)"
+    with pytest.raises(ValueError, match=pattern) as info:
+        rollout(env, ctrl, steps=500, state=[0.1, 0.0])
+    k = int(re.search(pattern, str(info.value)).group(1))
+    env2 = gym.make(PENDULUM)
+    obs, _ = env2.reset(options={"state": [0.1, 0.0]})
+    ctrl2 = LQR.from_env(env2, gain=[-1e308, 0.0])
+    ctrl2.reset(1)
+    step = 0
+    while True:
+        try:
+            action, _ = ctrl2.predict(obs)
+        except ValueError as exc:
+            assert "non-finite control law (u = inf)" in str(exc), str(exc)
+            break
+        obs, _, terminated, _, _ = env2.step(action)
+        assert not terminated and step < 500
+        step += 1
+    assert step == k > 0
+    assert np.array_equal(env.unwrapped.state, env2.unwrapped.state)
+    with pytest.raises(ValueError, match="action"):
+        env2.step(np.array([np.nan], dtype=np.float32))
 
 
 def test_episode_start_must_match_the_batch():

@@ -557,13 +557,13 @@ impl PyControllerCore {
         match (inner, &mut env.inner) {
             (AnyCtrl::Pendulum(c), AnyEnv::Pendulum(e)) => {
                 let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
                 self.states = vec![st];
                 trajectory_dict(py, tr)
             }
             (AnyCtrl::CartPole(c), AnyEnv::CartPole(e)) => {
                 let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
                 self.states = vec![st];
                 trajectory_dict(py, tr)
             }
