@@ -33,7 +33,7 @@ use oasmc::control::{
 use oasmc::disturbance::DisturbanceSpec;
 use oasmc::episode::{Env, EnvConfig, FallPenalty, StepOutcome};
 use oasmc::integrate::Integrator;
-use oasmc::plant::{CartPole, CartPoleModel, Pendulum};
+use oasmc::plant::{CartPole, CartPoleModel, LanePlant, Pendulum};
 use oasmc::reference::ReferenceSpec;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
@@ -683,7 +683,9 @@ pub fn baseline_cases() -> Vec<Case> {
 // Plants.
 
 /// What the harness needs of a plant.
-pub trait FuzzPlant<const N: usize>: SlidingPlant<N> + Serialize + DeserializeOwned + fmt::Debug {
+pub trait FuzzPlant<const N: usize>:
+    SlidingPlant<N> + LanePlant<N> + Serialize + DeserializeOwned + fmt::Debug
+{
     /// A valid configuration (the core's own tests use these).
     fn baseline() -> EnvConfig<Self, N>;
     /// Sets field `i` (0..4) directly.
@@ -1491,7 +1493,7 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
     );
     let limit = c.max_episode_steps.map(u64::from);
     let n = envs.len();
-    let mut b = match BatchEnv::new(envs, mode, limit) {
+    let mut b = match BatchEnv::new(envs, mode, limit).map(BatchEnv::with_lanes) {
         Ok(b) => {
             check!(
                 n >= 1 && limit != Some(0),
@@ -2156,6 +2158,8 @@ fn run_decoded_batch<P: FuzzPlant<N>, const N: usize>(bytes: &[u8]) -> R {
     if b.check().is_err() {
         return Ok(());
     }
+    b.share_configs();
+    b.enable_lanes();
     let _ = b.set_threads(b.threads().clamp(1, 2));
     let n = b.len();
     // Keep the run short (a decoded config is not validated: any substeps).

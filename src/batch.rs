@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::episode::{Env, LaneStep, StepOutcome};
 use crate::error::{Error, Result};
 use crate::integrate::LANES;
-use crate::plant::Plant;
+use crate::plant::{LanePlant, Plant};
 
 /// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -412,10 +412,24 @@ pub struct BatchEnv<P, const N: usize> {
     /// Scratch of [`Env::step_lanes`], one per part stepped in parallel.
     #[serde(skip)]
     lanes: Vec<LaneStep<N>>,
+    /// The SIMD step of a [`LanePlant`] ([`BatchEnv::with_lanes`]); `None`:
+    /// sub-env by sub-env. Not stored: decoding gives `None`.
+    #[serde(skip, default = "no_lanes")]
+    step_lanes: Option<StepLanes<P, N>>,
+}
+
+/// [`Env::step_lanes`] of one plant type.
+type StepLanes<P, const N: usize> = fn(&[Env<P, N>], &[f64], &mut LaneStep<N>);
+
+/// What decoding gives a batch (no `P: Default` bound, unlike `Default`).
+fn no_lanes<P, const N: usize>() -> Option<StepLanes<P, N>> {
+    None
 }
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
-    /// A batch of `envs` (at least one), all of the same plant type.
+    /// A batch of `envs` (at least one), all of the same plant type, stepped
+    /// sub-env by sub-env: any [`Plant`]. For a [`LanePlant`],
+    /// [`BatchEnv::with_lanes`] steps it faster, to the same bits.
     pub fn new(
         mut envs: Vec<Env<P, N>>,
         mode: AutoresetMode,
@@ -439,7 +453,13 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             threads: 1,
             out: StepBuffers::default(),
             lanes: Vec::new(),
+            step_lanes: None,
         })
+    }
+
+    /// Whether runs of sub-envs step in SIMD lanes ([`BatchEnv::with_lanes`]).
+    pub fn uses_lanes(&self) -> bool {
+        self.step_lanes.is_some()
     }
 
     /// Shares equal configurations between neighbouring sub-envs again (what
@@ -682,7 +702,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             None => self.out.own_rows(),
         };
         let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
-        let lanes = &mut self.lanes;
+        let (lanes, step_lanes) = (&mut self.lanes, self.step_lanes);
         let (finals, x_ref_nonzero) = match &self.pool {
             Some(pool) if n >= 2 => {
                 let chunk = n.div_ceil(self.threads * 4).max(64);
@@ -702,7 +722,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                         .zip(actions.par_chunks(chunk))
                         .zip(parts.into_par_iter().zip(lanes.par_iter_mut()))
                         .map(|((((e, d), el), a), (mut o, ls))| {
-                            step_range(e, d, el, a, &mut o, ls, mode, limit);
+                            step_range(e, d, el, a, &mut o, (step_lanes, ls), mode, limit);
                             (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
@@ -724,7 +744,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                     elapsed,
                     actions,
                     &mut rows,
-                    &mut lanes[0],
+                    (step_lanes, &mut lanes[0]),
                     mode,
                     limit,
                 );
@@ -734,6 +754,21 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         self.out.finals = finals;
         self.out.x_ref_nonzero = x_ref_nonzero;
         Ok(())
+    }
+}
+
+impl<P: LanePlant<N>, const N: usize> BatchEnv<P, N> {
+    /// Steps runs of up to [`LANES`] neighbouring sub-envs that share a
+    /// configuration together in SIMD lanes ([`Env::step_lanes`]): every
+    /// sub-env ends bit-identical to a step of its own, as without lanes.
+    pub fn with_lanes(mut self) -> Self {
+        self.enable_lanes();
+        self
+    }
+
+    /// [`BatchEnv::with_lanes`] in place (a decoded batch has no lanes).
+    pub fn enable_lanes(&mut self) {
+        self.step_lanes = Some(Env::<P, N>::step_lanes);
     }
 }
 
@@ -752,7 +787,8 @@ fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
 
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
-/// step together in SIMD lanes ([`Env::step_lanes`], with the scratch `ls`).
+/// step together in SIMD lanes (`step_lanes`, [`Env::step_lanes`], with the
+/// scratch `ls`), if it is given; all others step env by env.
 #[allow(clippy::too_many_arguments)]
 fn step_range<P: Plant<N>, const N: usize>(
     envs: &mut [Env<P, N>],
@@ -760,7 +796,7 @@ fn step_range<P: Plant<N>, const N: usize>(
     elapsed: &mut [u64],
     actions: &[f64],
     rows: &mut Rows<'_, N>,
-    ls: &mut LaneStep<N>,
+    (step_lanes, ls): (Option<StepLanes<P, N>>, &mut LaneStep<N>),
     mode: AutoresetMode,
     limit: Option<u64>,
 ) {
@@ -774,9 +810,10 @@ fn step_range<P: Plant<N>, const N: usize>(
                 .iter()
                 .take_while(|e| e.shares_config_with(head))
                 .count();
-        if end - start < MIN_LANES {
-            // Too short a run for the lanes (whose loops span all LANES):
-            // the scalar step, the same results.
+        let step_lanes = step_lanes.filter(|_| end - start >= MIN_LANES);
+        let Some(step_lanes) = step_lanes else {
+            // No lanes, or too short a run for them (their loops span all
+            // LANES): the scalar step, the same results.
             for j in start..end {
                 let env = &mut envs[j];
                 if mode == AutoresetMode::NextStep && done[j] {
@@ -788,13 +825,13 @@ fn step_range<P: Plant<N>, const N: usize>(
             }
             start = end;
             continue;
-        }
+        };
         let (envs, done, elapsed) = (
             &mut envs[start..end],
             &mut done[start..end],
             &mut elapsed[start..end],
         );
-        Env::step_lanes(envs, &actions[start..end], ls);
+        step_lanes(envs, &actions[start..end], ls);
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
         put(
@@ -972,7 +1009,9 @@ mod tests {
 
     /// Runs `steps` batch steps with pseudo-random actions; returns every sub-step.
     fn run(mode: AutoresetMode, threads: usize, steps: usize) -> Vec<Vec<SubStep<4>>> {
-        let mut b = BatchEnv::new((0..N_ENVS as u64).map(env).collect(), mode, Some(50)).unwrap();
+        let mut b = BatchEnv::new((0..N_ENVS as u64).map(env).collect(), mode, Some(50))
+            .unwrap()
+            .with_lanes();
         b.set_threads(threads).unwrap();
         b.reset(None, None).unwrap();
         let mut all = Vec::new();
@@ -1047,7 +1086,9 @@ mod tests {
 
     #[test]
     fn disabled_mode_refuses_to_step_a_finished_env() {
-        let mut b = BatchEnv::new(vec![env(0)], AutoresetMode::Disabled, Some(3)).unwrap();
+        let mut b = BatchEnv::new(vec![env(0)], AutoresetMode::Disabled, Some(3))
+            .unwrap()
+            .with_lanes();
         b.reset(None, None).unwrap();
         for _ in 0..3 {
             b.step(&[0.0]).unwrap();
@@ -1060,7 +1101,9 @@ mod tests {
 
     #[test]
     fn x_ref_flag_follows_replaced_envs_and_decoded_noise_is_checked() {
-        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None).unwrap();
+        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None)
+            .unwrap()
+            .with_lanes();
         let x0 = [
             SVector::from([0.01, 0.02, 0.03, 0.04]),
             SVector::from([-0.01, 0.02, -0.03, 0.04]),
@@ -1164,13 +1207,31 @@ mod tests {
     }
 
     /// Every row of `steps` batch steps of `make(seed)` sub-envs equals the
-    /// single env's, to the bit (floats compared by their bits).
-    fn assert_batch_matches_single<P: Plant<N>, const N: usize>(
+    /// single env's, to the bit (floats compared by their bits), with and
+    /// without lanes.
+    fn assert_batch_matches_single<P: LanePlant<N>, const N: usize>(
         make: impl Fn(u64) -> Env<P, N>,
         n: usize,
         steps: usize,
         limit: u64,
         what: &str,
+    ) {
+        let lanes: Option<Prepare<P, N>> = Some(BatchEnv::with_lanes);
+        assert_runs_match_single(make, n, steps, limit, what, &[(1, lanes), (2, lanes), (1, None)]);
+    }
+
+    /// What a test does to a new batch (e.g. `BatchEnv::with_lanes`).
+    type Prepare<P, const N: usize> = fn(BatchEnv<P, N>) -> BatchEnv<P, N>;
+
+    /// [`assert_batch_matches_single`] for any plant, with `runs` of
+    /// (threads, what to do to the batch first: `with_lanes` or nothing).
+    fn assert_runs_match_single<P: Plant<N>, const N: usize>(
+        make: impl Fn(u64) -> Env<P, N>,
+        n: usize,
+        steps: usize,
+        limit: u64,
+        what: &str,
+        runs: &[(usize, Option<Prepare<P, N>>)],
     ) {
         let bits = |s: &SubStep<N>| {
             let f = s.final_step.map(|f| {
@@ -1197,8 +1258,13 @@ mod tests {
             AutoresetMode::SameStep,
             AutoresetMode::Disabled,
         ] {
-            for threads in [1, 2] {
-                let mut b = BatchEnv::new((0..n as u64).map(&make).collect(), mode, Some(limit)).unwrap();
+            for &(threads, prepare) in runs {
+                let b = BatchEnv::new((0..n as u64).map(&make).collect(), mode, Some(limit)).unwrap();
+                let mut b = match prepare {
+                    Some(f) => f(b),
+                    None => b,
+                };
+                let lanes = b.uses_lanes();
                 b.set_threads(threads).unwrap();
                 b.reset(None, None).unwrap();
                 let actions: Vec<Vec<f64>> = (0..steps)
@@ -1218,12 +1284,46 @@ mod tests {
                         assert_eq!(
                             bits(&row[i]),
                             bits(w),
-                            "{what}: {mode:?}, {threads} threads, sub-env {i}, step {k}"
+                            "{what}: {mode:?}, {threads} threads, lanes {lanes}, sub-env {i}, step {k}"
                         );
                     }
                 }
             }
         }
+    }
+
+    /// The guide's plant (docs/extending.md), which is no [`LanePlant`], in
+    /// batches: sub-env by sub-env, bit-identical to single envs.
+    #[cfg(extending_examples)]
+    #[test]
+    fn a_plant_without_lanes_runs_in_batches() {
+        use crate::plant::oscillator::Oscillator;
+        let cfg = EnvConfig {
+            nominal: Oscillator::default(),
+            dt: 0.01,
+            substeps: 10,
+            integrator: Integrator::Rk4,
+            disturbance: vec![DisturbanceSpec::Sine {
+                amplitude: 0.5,
+                frequency: 1.0,
+                phase: 0.0,
+            }],
+            reference: vec![],
+            max_input: 20.0,
+            q: SMatrix::<f64, 2, 2>::identity(),
+            r: 1.0,
+            param_ranges: vec![],
+            init_low: SVector::from([-1.0, -1.0]),
+            init_high: SVector::from([1.0, 1.0]),
+            limits: SVector::from([1.5, 50.0]),
+            obs_high: SVector::from([3.0, 100.0]),
+            wrap_angle: None,
+            obs_noise_std: SVector::zeros(),
+            fall_penalty: FallPenalty::Constant(0.0),
+            horizon_steps: 0,
+        };
+        let make = |seed| Env::new(cfg.clone(), seed).unwrap();
+        assert_runs_match_single(make, 70, 60, 40, "oscillator", &[(1, None), (2, None)]);
     }
 
     fn cartpole_cfg() -> EnvConfig<CartPole, 4> {
@@ -1401,7 +1501,9 @@ mod tests {
             let envs = (0..N_ENVS as u64)
                 .map(|s| Env::new(cfg.clone(), s).unwrap())
                 .collect();
-            let mut b = BatchEnv::new(envs, AutoresetMode::SameStep, Some(30)).unwrap();
+            let mut b = BatchEnv::new(envs, AutoresetMode::SameStep, Some(30))
+                .unwrap()
+                .with_lanes();
             b.reset(None, None).unwrap();
             b
         };
@@ -1503,7 +1605,9 @@ mod tests {
 
     #[test]
     fn decoded_batches_share_configs_again_and_equal_ones_only_bitwise() {
-        let mut b = BatchEnv::new((0..100).map(env).collect(), AutoresetMode::NextStep, Some(50)).unwrap();
+        let mut b = BatchEnv::new((0..100).map(env).collect(), AutoresetMode::NextStep, Some(50))
+            .unwrap()
+            .with_lanes();
         assert!(b.envs().iter().all(|e| e.shares_config_with(&b.envs()[0])));
         b.reset(None, None).unwrap();
         let bytes = postcard::to_stdvec(&b).unwrap();
@@ -1512,6 +1616,8 @@ mod tests {
         assert!(!d.envs()[1].shares_config_with(&d.envs()[0]), "decoding unshares");
         d.share_configs();
         assert!(d.envs().iter().all(|e| e.shares_config_with(&d.envs()[0])));
+        // The lanes against the scalar path (decoding gives no lanes).
+        assert!(b.uses_lanes() && !d.uses_lanes());
         let acts = vec![0.3; 100];
         for _ in 0..20 {
             assert_eq!(
@@ -1530,7 +1636,8 @@ mod tests {
             AutoresetMode::NextStep,
             None,
         )
-        .unwrap();
+        .unwrap()
+        .with_lanes();
         assert!(!b.envs()[1].shares_config_with(&b.envs()[0]));
         b.check().unwrap();
     }
@@ -1546,7 +1653,9 @@ mod tests {
         };
         for cfg in [cartpole_cfg(), plain] {
             let envs = (0..20).map(|s| Env::new(cfg.clone(), s).unwrap()).collect();
-            let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, None).unwrap();
+            let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, None)
+                .unwrap()
+                .with_lanes();
             b.reset(None, None).unwrap();
             b.elapsed.iter_mut().for_each(|e| *e = u64::MAX);
             b.step(&[0.0; 20]).unwrap();
@@ -1557,7 +1666,9 @@ mod tests {
     #[test]
     fn bad_inputs() {
         assert!(BatchEnv::<CartPole, 4>::new(vec![], AutoresetMode::NextStep, None).is_err());
-        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None).unwrap();
+        let mut b = BatchEnv::new(vec![env(0), env(1)], AutoresetMode::NextStep, None)
+            .unwrap()
+            .with_lanes();
         assert!(b.step(&[0.0]).is_err());
         assert!(b.step(&[0.0, f64::NAN]).is_err());
         assert!(b.set_threads(0).is_err());

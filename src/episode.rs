@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::disturbance::{eval_lanes, Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
 use crate::integrate::{lane, lanes_dispatch, Integrator, Lane, LANES};
-use crate::plant::{Plant, PLANT_CONSTS, PLANT_PARAMS};
+use crate::plant::{LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::reference::{self, ReferenceSpec};
 
 /// The largest entry of `Q` and `R`: with every error clipped to the
@@ -712,7 +712,10 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             d: pre.d0,
         }
     }
+}
 
+/// The batch's SIMD path (a [`LanePlant`]'s; other plants step env by env).
+impl<P: LanePlant<N>, const N: usize> Env<P, N> {
     /// [`Env::step`] of up to [`LANES`] envs that share one configuration
     /// ([`Env::shares_config_with`]), with finite `actions`, into `ls`.
     ///
@@ -859,7 +862,9 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             ls.t[i] = ls.k1[i] * dt;
         }
     }
+}
 
+impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// Stores lane `i`'s new state and time (a plain lane of [`Env::step_lanes`]).
     #[inline]
     pub(crate) fn commit_lane(&mut self, ls: &LaneStep<N>, i: usize) {
@@ -998,8 +1003,9 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
                 return Err(Error::State(format!("{name}: word position beyond 2^67")));
             }
         }
+        // (bit for bit: postcard writes an f64's bits)
         if self.cfg.param_ranges.is_empty()
-            && self.plant.lane_params().map(f64::to_bits) != self.cfg.nominal.lane_params().map(f64::to_bits)
+            && postcard::to_stdvec(&self.plant).ok() != postcard::to_stdvec(&self.cfg.nominal).ok()
         {
             return Err(Error::State(
                 "the true plant differs from the nominal one without param_ranges".into(),

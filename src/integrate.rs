@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::disturbance::{eval_lanes, DisturbanceSpec};
 use crate::error::{Error, Result};
-use crate::plant::{Plant, PLANT_CONSTS};
+use crate::plant::{LanePlant, Plant, PLANT_CONSTS};
 use crate::trig;
 
 /// Sub-envs per chunk of a batch step ([`Integrator::advance_lanes`]).
@@ -54,13 +54,13 @@ static NO_AVX2: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::n
 macro_rules! lanes_dispatch {
     (($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:expr) => {{
         #[inline(never)]
-        fn base<P: Plant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+        fn base<P: $crate::plant::LanePlant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
             $body
         }
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         #[inline(never)]
-        unsafe fn avx2<P: Plant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+        unsafe fn avx2<P: $crate::plant::LanePlant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
             $body
         }
         #[cfg(target_arch = "x86_64")]
@@ -140,9 +140,9 @@ impl Integrator {
         h: f64,
         d: &impl Fn(f64) -> f64,
     ) -> SVector<f64, N> {
-        let k = plant.lane_consts();
         let x = &x.data.0[0];
-        let f = |x: &[f64; N], d: f64| P::deriv_from(&k, x, u, d, trig::sin_cos);
+        let deriv = plant.derivative();
+        let f = |x: &[f64; N], d: f64| deriv(x, u, d);
         SVector::from(match self {
             Integrator::Euler => axpy_n(x, &f(x, d(t)), h),
             Integrator::Rk4 => {
@@ -180,7 +180,7 @@ impl Integrator {
     }
 
     /// [`Integrator::advance`] of the first `len` lanes at once, in place:
-    /// lane `i` has the plant constants `k[·][i]` ([`Plant::lane_consts`]),
+    /// lane `i` has the plant constants `k[·][i]` ([`LanePlant::lane_consts`]),
     /// the state `x[·][i]`, the input `u[i]` and the start time `t0[i]`;
     /// `d` is the disturbance: the terms every lane shares and each lane's
     /// held random part (`None`: no terms).
@@ -195,7 +195,7 @@ impl Integrator {
     /// ([`lanes_dispatch`]).
     #[allow(clippy::too_many_arguments)]
     #[inline]
-    pub(crate) fn advance_lanes<P: Plant<N>, const N: usize>(
+    pub(crate) fn advance_lanes<P: LanePlant<N>, const N: usize>(
         self,
         k: &[Lane; PLANT_CONSTS],
         x: &mut [Lane; N],
@@ -224,7 +224,7 @@ impl Integrator {
 
     #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
     #[inline(always)]
-    fn advance_lanes_impl<P: Plant<N>, const N: usize>(
+    fn advance_lanes_impl<P: LanePlant<N>, const N: usize>(
         self,
         k: &[Lane; PLANT_CONSTS],
         x: &mut [Lane; N],

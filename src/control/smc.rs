@@ -337,6 +337,27 @@ mod tests {
     use super::*;
     use crate::integrate::Integrator;
 
+    /// The `SlidingPlant` of docs/extending.md, section 1b, as the guide
+    /// writes it (extracted by build.rs).
+    #[cfg(extending_examples)]
+    mod extending_example {
+        use super::*;
+        use crate::plant::oscillator::Oscillator;
+
+        include!(concat!(env!("OUT_DIR"), "/extending_1.rs"));
+
+        #[test]
+        fn the_guides_surface_derivative_matches_its_dynamics() {
+            let p = Oscillator::default();
+            for (x, u) in [
+                (SVector::from([0.7, -0.4]), 1.5),
+                (SVector::from([-2.0, 3.0]), -0.2),
+            ] {
+                check_sdot(&p, &Oscillator::default_lambda(), Equivalent::Nonlinear, x, u);
+            }
+        }
+    }
+
     #[test]
     fn switching_functions() {
         assert_eq!(sat(0.5, 1.0), 0.5);

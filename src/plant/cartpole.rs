@@ -27,8 +27,9 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant, PLANT_CONSTS, PLANT_PARAMS};
+use super::{unknown_param, LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::error::{non_negative, positive, Error, Result};
+use crate::trig;
 
 /// Which pole model the cart-pole uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -164,52 +165,18 @@ impl Plant<4> for CartPole {
         SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
     }
 
-    const TRIG_ARG: usize = 2;
-
-    /// `[g, M, m, L, 1 (rigid rod) or 0 (point mass)]`.
+    /// [`LanePlant::deriv_from`] with `std`'s sine and cosine (what the
+    /// lanes give each env): one `sin_cos`, one division.
     #[inline]
-    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
-        let rod = f64::from(u8::from(self.model == CartPoleModel::RigidRod));
-        [self.g, self.cart_mass, self.pole_mass, self.length, rod]
+    fn deriv(&self, x: &SVector<f64, 4>, u: f64, d: f64) -> SVector<f64, 4> {
+        SVector::from(self.derivative()(&x.data.0[0], u, d))
     }
 
-    /// `[M + m, m l, J, m² l², m g l, g]`: the operations of the private
-    /// `consts` (so the same values).
-    #[inline(always)]
-    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
-        let [g, cart_mass, m, length, rod] = *p;
-        let l = 0.5 * length; // half_length()
-        let inertia = if rod != 0.0 {
-            m * length * length / 12.0
-        } else {
-            0.0
-        };
-        [
-            cart_mass + m,
-            m * l,
-            inertia + m * l * l,
-            m * m * l * l,
-            m * g * l,
-            g,
-        ]
-    }
-
-    /// One `sin_cos`, one division.
-    #[inline(always)]
-    fn deriv_from(
-        k: &[f64; PLANT_CONSTS],
-        x: &[f64; 4],
-        u: f64,
-        d: f64,
-        sc: impl Fn(f64) -> (f64, f64),
-    ) -> [f64; 4] {
-        let [mt, ml, j, m2l2, mgl, g] = *k;
-        let (s, co) = sc(x[2]);
-        let inv_d = 1.0 / (mt * j - m2l2 * co * co);
-        let push = u + ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
-        let xdd = (j * push - m2l2 * g * s * co) * inv_d;
-        let tdd = (mt * mgl * s - ml * co * push) * inv_d + d;
-        [x[1], xdd, x[3], tdd]
+    /// The constants once, then [`LanePlant::deriv_from`] at each call.
+    #[inline]
+    fn derivative(&self) -> impl Fn(&[f64; 4], f64, f64) -> [f64; 4] + '_ {
+        let k = self.lane_consts();
+        move |x, u, d| Self::deriv_from(&k, x, u, d, trig::sin_cos)
     }
 
     #[inline]
@@ -281,6 +248,56 @@ impl Plant<4> for CartPole {
         positive("m", self.pole_mass)?;
         positive("L", self.length)?;
         Ok(())
+    }
+}
+
+impl LanePlant<4> for CartPole {
+    const TRIG_ARG: usize = 2;
+
+    /// `[g, M, m, L, 1 (rigid rod) or 0 (point mass)]`.
+    #[inline]
+    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
+        let rod = f64::from(u8::from(self.model == CartPoleModel::RigidRod));
+        [self.g, self.cart_mass, self.pole_mass, self.length, rod]
+    }
+
+    /// `[M + m, m l, J, m² l², m g l, g]`: the operations of the private
+    /// `consts` (so the same values).
+    #[inline(always)]
+    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
+        let [g, cart_mass, m, length, rod] = *p;
+        let l = 0.5 * length; // half_length()
+        let inertia = if rod != 0.0 {
+            m * length * length / 12.0
+        } else {
+            0.0
+        };
+        [
+            cart_mass + m,
+            m * l,
+            inertia + m * l * l,
+            m * m * l * l,
+            m * g * l,
+            g,
+        ]
+    }
+
+    /// One `sin_cos`, one division.
+    #[inline(always)]
+    fn deriv_from(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; 4],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; 4] {
+        let [mt, ml, j, m2l2, mgl, g] = *k;
+        let (s, co) = sc(x[2]);
+        let inv_d = 1.0 / (mt * j - m2l2 * co * co);
+        let push = u + ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
+        let xdd = (j * push - m2l2 * g * s * co) * inv_d;
+        let tdd = (mt * mgl * s - ml * co * push) * inv_d + d;
+        [x[1], xdd, x[3], tdd]
     }
 }
 

@@ -11,17 +11,13 @@
 use nalgebra::{SMatrix, SVector};
 
 use crate::error::{Error, Result};
-use crate::trig;
-
-/// Slots in [`Plant::lane_consts`] (the largest plant's count).
-pub const PLANT_CONSTS: usize = 6;
-/// Slots in [`Plant::lane_params`] (the largest plant's count).
-pub const PLANT_PARAMS: usize = 5;
 
 mod cartpole;
+mod lanes;
 mod pendulum;
 
 pub use cartpole::{CartPole, CartPoleModel};
+pub use lanes::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
 pub use pendulum::Pendulum;
 
 /// A single-input plant `ẋ = f(x) + g(x)·u + e·d` with `N` states.
@@ -41,46 +37,24 @@ pub trait Plant<const N: usize>:
     /// Input gain `g(x)`.
     fn input_gain(&self, x: &SVector<f64, N>) -> SVector<f64, N>;
 
-    /// The coordinate whose sine and cosine [`Plant::deriv_from`] takes.
-    const TRIG_ARG: usize;
-
-    /// The parameters as numbers, the input of [`Plant::consts_from`] (what a
-    /// batch gathers into lanes; unused slots 0).
-    fn lane_params(&self) -> [f64; PLANT_PARAMS];
-
-    /// The constants [`Plant::deriv_from`] needs, from [`Plant::lane_params`]:
-    /// branch-free arithmetic, so that a batch computes them in lanes.
-    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS];
-
-    /// The constants [`Plant::deriv_from`] needs.
-    #[inline]
-    fn lane_consts(&self) -> [f64; PLANT_CONSTS] {
-        Self::consts_from(&self.lane_params())
-    }
-
-    /// `ẋ = f(x) + g(x)·u + e·d` from [`Plant::lane_consts`], with `sc` giving
-    /// `(sin, cos)` of `x[TRIG_ARG]`: branch-free arithmetic, the one formula
-    /// behind [`Plant::deriv`] and behind a batch's SIMD lanes (which pass
-    /// [`trig::sin_cos_poly`] and redo a lane whose angle is out of its range).
-    fn deriv_from(
-        k: &[f64; PLANT_CONSTS],
-        x: &[f64; N],
-        u: f64,
-        d: f64,
-        sc: impl Fn(f64) -> (f64, f64),
-    ) -> [f64; N];
-
-    /// `ẋ = f(x) + g(x)·u + e·d` in one pass: the hot path of every
-    /// integrator stage.
+    /// `ẋ = f(x) + g(x)·u + e·d` (`d` on the last state equation): the
+    /// integrators' derivative. The default adds up [`Plant::drift`] and
+    /// [`Plant::input_gain`]; a plant may fuse them for speed (a
+    /// [`LanePlant`] must: see its contract).
     #[inline]
     fn deriv(&self, x: &SVector<f64, N>, u: f64, d: f64) -> SVector<f64, N> {
-        SVector::from(Self::deriv_from(
-            &self.lane_consts(),
-            &x.data.0[0],
-            u,
-            d,
-            trig::sin_cos,
-        ))
+        let mut dx = self.drift(x) + self.input_gain(x) * u;
+        dx[N - 1] += d;
+        dx
+    }
+
+    /// [`Plant::deriv`] as a function of `(x, u, d)` on arrays, what the
+    /// integrators call at every stage of a step. A plant may override it to
+    /// compute its constants once per step rather than once per stage (the
+    /// result must stay [`Plant::deriv`]'s, bit for bit).
+    #[inline]
+    fn derivative(&self) -> impl Fn(&[f64; N], f64, f64) -> [f64; N] + '_ {
+        move |x, u, d| self.deriv(&SVector::from(*x), u, d).data.0[0]
     }
 
     /// Analytic Jacobian linearization at `(x, u)`:
@@ -109,6 +83,43 @@ pub(crate) fn unknown_param(plant: &str, name: &str, known: &[&str]) -> Error {
         what: format!("{plant} parameter"),
         name: name.to_string(),
         allowed: known.join(", "),
+    }
+}
+
+/// The plant of docs/extending.md, section 1a, as the guide writes
+/// `src/plant/oscillator.rs` (extracted by build.rs): it implements `Plant`
+/// only, so its batches step sub-env by sub-env.
+#[cfg(all(test, extending_examples))]
+pub(crate) mod oscillator {
+    include!(concat!(env!("OUT_DIR"), "/extending_0.rs"));
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+        use crate::plant::test_util::fd_jacobian;
+
+        #[test]
+        fn jacobian_matches_finite_differences_and_energy_is_conserved() {
+            let p = Oscillator {
+                m: 1.7,
+                k: 3.0,
+                c: 0.5,
+            };
+            for x in [SVector::from([0.3, -1.2]), SVector::from([-2.0, 0.7])] {
+                let (a, b) = p.linearize(&x, 0.4);
+                let (afd, bfd) = fd_jacobian(&p, &x, 0.4);
+                assert!((a - afd).norm() < 1e-6 && (b - bfd).norm() < 1e-6);
+            }
+            let p = Oscillator { c: 0.0, ..p };
+            let energy = |x: &SVector<f64, 2>| 0.5 * p.m * x[1] * x[1] + 0.5 * p.k * x[0] * x[0];
+            let mut x = SVector::from([1.0, 0.0]);
+            let e0 = energy(&x);
+            for _ in 0..1000 {
+                x = crate::integrate::Integrator::Rk4.step(&p, &x, 0.0, 0.0, 1e-3, &|_| 0.0);
+            }
+            assert!((energy(&x) - e0).abs() < 1e-9 * e0);
+            assert!(p.validate().is_ok() && Oscillator { m: 0.0, ..p }.validate().is_err());
+        }
     }
 }
 

@@ -17,8 +17,9 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, Plant, PLANT_CONSTS, PLANT_PARAMS};
+use super::{unknown_param, LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::error::{non_negative, positive, Result};
+use crate::trig;
 
 /// Parameters of the damped pendulum (eq. 27). Defaults are the paper's.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -61,34 +62,17 @@ impl Plant<2> for Pendulum {
     const STATE_NAMES: [&'static str; 2] = ["theta", "theta_dot"];
     const POSITION_INDICES: &'static [usize] = &[0];
     const PARAM_NAMES: &'static [&'static str] = &["g", "l", "m", "b"];
-    const TRIG_ARG: usize = 0;
-
-    /// `[g, l, m, b]`.
+    /// [`LanePlant::deriv_from`] with `std`'s sine (what the lanes give each env).
     #[inline]
-    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
-        [self.g, self.l, self.m, self.b, 0.0]
+    fn deriv(&self, x: &SVector<f64, 2>, u: f64, d: f64) -> SVector<f64, 2> {
+        SVector::from(self.derivative()(&x.data.0[0], u, d))
     }
 
-    /// `[g/l, b/(m l²), 1/(m l²)]`.
-    #[inline(always)]
-    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
-        let [g, l, m, b, _] = *p;
-        let inertia = m * l * l; // inertia()
-        [g / l, b / inertia, 1.0 / inertia, 0.0, 0.0, 0.0]
-    }
-
-    /// `θ̈ = −(g/l) sin θ − b/(m l²)·θ̇ + u/(m l²) + d`.
-    #[inline(always)]
-    fn deriv_from(
-        k: &[f64; PLANT_CONSTS],
-        x: &[f64; 2],
-        u: f64,
-        d: f64,
-        sc: impl Fn(f64) -> (f64, f64),
-    ) -> [f64; 2] {
-        let [gl, bi, ii, ..] = *k;
-        let (s, _) = sc(x[0]);
-        [x[1], (-gl * s - bi * x[1]) + ii * u + d]
+    /// The constants once, then [`LanePlant::deriv_from`] at each call.
+    #[inline]
+    fn derivative(&self) -> impl Fn(&[f64; 2], f64, f64) -> [f64; 2] + '_ {
+        let k = self.lane_consts();
+        move |x, u, d| Self::deriv_from(&k, x, u, d, trig::sin_cos)
     }
 
     #[inline]
@@ -141,6 +125,38 @@ impl Plant<2> for Pendulum {
         positive("m", self.m)?;
         non_negative("b", self.b)?;
         Ok(())
+    }
+}
+
+impl LanePlant<2> for Pendulum {
+    const TRIG_ARG: usize = 0;
+
+    /// `[g, l, m, b]`.
+    #[inline]
+    fn lane_params(&self) -> [f64; PLANT_PARAMS] {
+        [self.g, self.l, self.m, self.b, 0.0]
+    }
+
+    /// `[g/l, b/(m l²), 1/(m l²)]`.
+    #[inline(always)]
+    fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
+        let [g, l, m, b, _] = *p;
+        let inertia = m * l * l; // inertia()
+        [g / l, b / inertia, 1.0 / inertia, 0.0, 0.0, 0.0]
+    }
+
+    /// `θ̈ = −(g/l) sin θ − b/(m l²)·θ̇ + u/(m l²) + d`.
+    #[inline(always)]
+    fn deriv_from(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; 2],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> [f64; 2] {
+        let [gl, bi, ii, ..] = *k;
+        let (s, _) = sc(x[0]);
+        [x[1], (-gl * s - bi * x[1]) + ii * u + d]
     }
 }
 

@@ -323,7 +323,7 @@ impl PyBatchCore {
                         _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
                     }
                 }
-                AnyBatch::Pendulum(build(v, mode, max_episode_steps, num_threads)?)
+                AnyBatch::Pendulum(build(v, mode, max_episode_steps, num_threads)?.with_lanes())
             }
             AnyEnv::CartPole(_) => {
                 let mut v = Vec::with_capacity(envs.len());
@@ -333,7 +333,7 @@ impl PyBatchCore {
                         _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
                     }
                 }
-                AnyBatch::CartPole(build(v, mode, max_episode_steps, num_threads)?)
+                AnyBatch::CartPole(build(v, mode, max_episode_steps, num_threads)?.with_lanes())
             }
         };
         Ok(PyBatchCore {
@@ -506,6 +506,7 @@ impl PyBatchCore {
         with_batch!(me, b => b.check())?;
         with_batch_mut!(me, b => {
             b.share_configs();
+            b.enable_lanes();
             Ok::<(), Error>(())
         })?;
         let threads = me.threads;
