@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::{Env, LaneStep, StepOutcome};
 use crate::error::{Error, Result};
-use crate::integrate::LANES;
+use crate::lanes::LANES;
 use crate::plant::{LanePlant, Plant};
 
 /// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).
@@ -1335,10 +1335,10 @@ mod tests {
         // The AVX2 lane code where the CPU has it, and the baseline code. (Other
         // tests running meanwhile may see either: both give the same bits.)
         for avx2 in [true, false] {
-            crate::integrate::set_lanes_avx2(avx2);
+            crate::lanes::set_lanes_avx2(avx2);
             lanes_match_single_envs();
         }
-        crate::integrate::set_lanes_avx2(true);
+        crate::lanes::set_lanes_avx2(true);
     }
 
     fn lanes_match_single_envs() {

@@ -11,7 +11,6 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{finite, non_negative, positive, Error, Result};
-use crate::integrate::{Lane, LANES};
 
 /// One disturbance term. Frequencies are in rad/s, times in s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -243,7 +242,7 @@ impl DisturbanceSpec {
 
     /// The deterministic part at time `t` (0 for random kinds).
     #[inline]
-    fn at(&self, t: f64) -> f64 {
+    pub(crate) fn at(&self, t: f64) -> f64 {
         match *self {
             DisturbanceSpec::Sine {
                 amplitude,
@@ -398,46 +397,6 @@ impl Disturbance {
     /// `γ` with `|d(t)| <= γ`, or `None` when a Gaussian term makes it unbounded.
     pub fn bound(&self) -> Option<f64> {
         self.specs.iter().map(|s| s.bound()).sum()
-    }
-}
-
-/// [`Disturbance::eval`] in a batch's lanes: `out[i]` is `d(t[i])` of the
-/// terms `specs` (shared by the lanes) plus lane `i`'s held random part, by
-/// the same operations as `eval`, with the portable sine in SIMD lanes.
-/// Lanes where a sine's argument left the polynomial's range get 0 in
-/// `exact` (their value must be redone with `eval`).
-#[allow(clippy::needless_range_loop)]
-#[inline(always)]
-pub(crate) fn eval_lanes(
-    specs: &[DisturbanceSpec],
-    held_sum: &Lane,
-    t: &Lane,
-    out: &mut Lane,
-    exact: &mut [u64; LANES],
-) {
-    *out = [-0.0; LANES];
-    for spec in specs {
-        match *spec {
-            DisturbanceSpec::Sine {
-                amplitude,
-                frequency,
-                phase,
-            } => {
-                for i in 0..LANES {
-                    let a = frequency * t[i] + phase;
-                    exact[i] &= crate::trig::in_poly_range(a) as u64;
-                    out[i] += amplitude * crate::trig::sin_cos_poly(a).0;
-                }
-            }
-            _ => {
-                for i in 0..LANES {
-                    out[i] += spec.at(t[i]);
-                }
-            }
-        }
-    }
-    for i in 0..LANES {
-        out[i] += held_sum[i];
     }
 }
 

@@ -20,9 +20,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::disturbance::{eval_lanes, Disturbance, DisturbanceSpec};
+use crate::disturbance::{Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
-use crate::integrate::{lane, lanes_dispatch, Integrator, Lane, LANES};
+use crate::integrate::Integrator;
+use crate::lanes::{eval_lanes, lane, lanes_dispatch, Lane, LANES};
 use crate::plant::{LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::reference::{self, ReferenceSpec};
 

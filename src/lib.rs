@@ -14,6 +14,7 @@
 //! | [`disturbance`] | `d(t)`: sine, constant, step, impulse, white and OU noise |
 //! | [`reference`] | reference trajectories `x_d(t)` |
 //! | [`batch`] | N envs stepped together, Gymnasium vector semantics, optional threads |
+//! | [`lanes`] | a batch's SIMD path (opt-in per plant: [`lanes::LanePlant`]), bit-identical to single envs |
 //! | [`render`] | anti-aliased RGB frames of both plants (tiny-skia) |
 //! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
@@ -26,6 +27,7 @@ pub mod disturbance;
 pub mod episode;
 pub mod error;
 pub mod integrate;
+pub mod lanes;
 pub mod plant;
 pub mod reference;
 pub mod render;
