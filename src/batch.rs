@@ -759,7 +759,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
 impl<P: LanePlant<N>, const N: usize> BatchEnv<P, N> {
     /// Steps runs of up to [`LANES`] neighbouring sub-envs that share a
-    /// configuration together in SIMD lanes ([`Env::step_lanes`]): every
+    /// configuration together in SIMD lanes (`Env::step_lanes`): every
     /// sub-env ends bit-identical to a step of its own, as without lanes.
     pub fn with_lanes(mut self) -> Self {
         self.enable_lanes();

@@ -12,7 +12,7 @@ use crate::integrate::{axpy, axpy_n, rk4_sum, Integrator};
 pub use crate::plant::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
 use crate::trig;
 
-/// Sub-envs per chunk of a batch step ([`Integrator::advance_lanes`]).
+/// Sub-envs per chunk of a batch step (`Integrator::advance_lanes`).
 pub const LANES: usize = 64;
 
 /// A value per sub-env of a chunk.

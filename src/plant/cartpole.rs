@@ -117,17 +117,33 @@ impl CartPole {
         }
     }
 
+    /// [`LanePlant::lane_consts`] by name.
     #[inline]
     fn consts(&self) -> Consts {
-        let m = self.pole_mass;
-        let l = self.half_length();
-        Consts {
-            mt: self.cart_mass + m,
-            ml: m * l,
-            j: self.inertia() + m * l * l,
-            m2l2: m * m * l * l,
-            mgl: m * self.g * l,
-        }
+        let [mt, ml, j, m2l2, mgl, _] = self.lane_consts();
+        Consts { mt, ml, j, m2l2, mgl }
+    }
+
+    /// The equations of motion, the one formula behind `f`, `g` and `ẋ`: at
+    /// the state `x` with the input `u` and the disturbance `d`, from the
+    /// constants `k` ([`LanePlant::lane_consts`]) and `(sin θ, cos θ) =
+    /// sc(θ)`, the accelerations `(ẍ, θ̈)` (module docs) and their input gains
+    /// `(∂ẍ/∂u, ∂θ̈/∂u) = (J/D, −m l cos θ/D)`. One `sin_cos`, one division.
+    #[inline(always)]
+    fn motion(
+        k: &[f64; PLANT_CONSTS],
+        x: &[f64; 4],
+        u: f64,
+        d: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> ([f64; 2], [f64; 2]) {
+        let [mt, ml, j, m2l2, mgl, g] = *k;
+        let (s, co) = sc(x[2]);
+        let inv_d = 1.0 / (mt * j - m2l2 * co * co);
+        let push = u + ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
+        let xdd = (j * push - m2l2 * g * s * co) * inv_d;
+        let tdd = (mt * mgl * s - ml * co * push) * inv_d + d;
+        ([xdd, tdd], [j * inv_d, -ml * co * inv_d])
     }
 
     /// Eq. (43)'s coefficients `(a1, a2, a3, a4)`: the linearization at the
@@ -154,14 +170,10 @@ impl Plant<4> for CartPole {
     const POSITION_INDICES: &'static [usize] = &[0, 2];
     const PARAM_NAMES: &'static [&'static str] = &["g", "M", "m", "L"];
 
+    /// The equations of motion (the private `CartPole::motion`) at `u = 0`, `d = 0`.
     #[inline]
     fn drift(&self, x: &SVector<f64, 4>) -> SVector<f64, 4> {
-        let c = self.consts();
-        let (s, co) = x[2].sin_cos();
-        let w2 = x[3] * x[3];
-        let d = c.mt * c.j - c.m2l2 * co * co;
-        let xdd = (c.j * c.ml * w2 * s - c.m2l2 * self.g * s * co) / d;
-        let tdd = (c.mt * c.mgl * s - c.m2l2 * w2 * s * co) / d;
+        let ([xdd, tdd], _) = Self::motion(&self.lane_consts(), &x.data.0[0], 0.0, 0.0, trig::sin_cos);
         SVector::<f64, 4>::new(x[1], xdd, x[3], tdd)
     }
 
@@ -179,12 +191,11 @@ impl Plant<4> for CartPole {
         move |x, u, d| Self::deriv_from(&k, x, u, d, trig::sin_cos)
     }
 
+    /// The input gains of the equations of motion (the private `CartPole::motion`).
     #[inline]
     fn input_gain(&self, x: &SVector<f64, 4>) -> SVector<f64, 4> {
-        let c = self.consts();
-        let co = x[2].cos();
-        let d = c.mt * c.j - c.m2l2 * co * co;
-        SVector::<f64, 4>::new(0.0, c.j / d, 0.0, -c.ml * co / d)
+        let (_, [gx, gt]) = Self::motion(&self.lane_consts(), &x.data.0[0], 0.0, 0.0, trig::sin_cos);
+        SVector::<f64, 4>::new(0.0, gx, 0.0, gt)
     }
 
     fn linearize(&self, x: &SVector<f64, 4>, u: f64) -> (SMatrix<f64, 4, 4>, SVector<f64, 4>) {
@@ -261,8 +272,8 @@ impl LanePlant<4> for CartPole {
         [self.g, self.cart_mass, self.pole_mass, self.length, rod]
     }
 
-    /// `[M + m, m l, J, m² l², m g l, g]`: the operations of the private
-    /// `consts` (so the same values).
+    /// `[M + m, m l, J, m² l², m g l, g]`, with `l = L/2` and `J` of
+    /// [`CartPole::inertia`] (the same operations, so the same values).
     #[inline(always)]
     fn consts_from(p: &[f64; PLANT_PARAMS]) -> [f64; PLANT_CONSTS] {
         let [g, cart_mass, m, length, rod] = *p;
@@ -282,7 +293,7 @@ impl LanePlant<4> for CartPole {
         ]
     }
 
-    /// One `sin_cos`, one division.
+    /// The equations of motion (the private `CartPole::motion`; its gains unused, so not computed).
     #[inline(always)]
     fn deriv_from(
         k: &[f64; PLANT_CONSTS],
@@ -291,12 +302,7 @@ impl LanePlant<4> for CartPole {
         d: f64,
         sc: impl Fn(f64) -> (f64, f64),
     ) -> [f64; 4] {
-        let [mt, ml, j, m2l2, mgl, g] = *k;
-        let (s, co) = sc(x[2]);
-        let inv_d = 1.0 / (mt * j - m2l2 * co * co);
-        let push = u + ml * x[3] * x[3] * s; // u + m l θ̇² sin θ
-        let xdd = (j * push - m2l2 * g * s * co) * inv_d;
-        let tdd = (mt * mgl * s - ml * co * push) * inv_d + d;
+        let ([xdd, tdd], _) = Self::motion(k, x, u, d, sc);
         [x[1], xdd, x[3], tdd]
     }
 }

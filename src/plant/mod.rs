@@ -13,11 +13,11 @@ use nalgebra::{SMatrix, SVector};
 use crate::error::{Error, Result};
 
 mod cartpole;
-mod lanes;
+mod lane_plant;
 mod pendulum;
 
 pub use cartpole::{CartPole, CartPoleModel};
-pub use lanes::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
+pub use lane_plant::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
 pub use pendulum::Pendulum;
 
 /// A single-input plant `ẋ = f(x) + g(x)·u + e·d` with `N` states.

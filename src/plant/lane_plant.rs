@@ -1,4 +1,5 @@
-//! The opt-in extension of a [`Plant`] for a batch's SIMD lanes.
+//! The opt-in extension of a [`Plant`] for a batch's SIMD lanes (the lane
+//! machinery itself is [`crate::lanes`]).
 //!
 //! A batch ([`crate::batch::BatchEnv`]) steps the sub-envs of any plant one by
 //! one. A plant that also implements [`LanePlant`] can be stepped 64 sub-envs
