@@ -14,6 +14,7 @@ import subprocess
 import sys
 import warnings
 
+import gymnasium
 import numpy as np
 import pytest
 from conftest import (
@@ -169,9 +170,7 @@ obs, r, term, trunc, info = env.step(env.action_space.sample())
 assert obs.shape == ({DIM[env_id]},)
 print("OK")
 """
-    proc = subprocess.run(
-        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60
-    )
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().endswith("OK")
 
@@ -669,7 +668,9 @@ def test_unactuated_cartpole_conserves_energy_and_momentum(model):
 
     def energy(x):
         _, v, th, w = x
-        return 0.5 * (big_m + m) * v * v + m * l * math.cos(th) * v * w + 0.5 * j * w * w + m * p["g"] * l * math.cos(th)
+        return (
+            0.5 * (big_m + m) * v * v + m * l * math.cos(th) * v * w + 0.5 * j * w * w + m * p["g"] * l * math.cos(th)
+        )
 
     def momentum(x):
         return (big_m + m) * x[1] + m * l * math.cos(x[2]) * x[3]
@@ -1078,7 +1079,9 @@ DIVERGE_CASES = [
 ]
 
 
-@pytest.mark.parametrize(("env_id", "kwargs", "x0"), DIVERGE_CASES, ids=["pend-euler", "pend-rk4", "cart-rk4", "cart-euler"])
+@pytest.mark.parametrize(
+    ("env_id", "kwargs", "x0"), DIVERGE_CASES, ids=["pend-euler", "pend-rk4", "cart-rk4", "cart-euler"]
+)
 def test_non_finite_state_ends_episode_flagged(env_id, kwargs, x0, make):
     """A step whose integration overflows terminates with diverged=True, a finite in-space obs and a finite reward."""
     # Premise, checked independently: one step of the documented integrator overflows from x0.
@@ -1087,8 +1090,14 @@ def test_non_finite_state_ends_episode_flagged(env_id, kwargs, x0, make):
         warnings.simplefilter("ignore")
         try:
             x1 = integrate(
-                rhs_for(env_id, params), x0, 0.0, 0.0, kwargs.get("dt", DEFAULT_DT), kwargs.get("substeps", 10),
-                lambda t: 0.0, kwargs.get("integrator", "rk4"),
+                rhs_for(env_id, params),
+                x0,
+                0.0,
+                0.0,
+                kwargs.get("dt", DEFAULT_DT),
+                kwargs.get("substeps", 10),
+                lambda t: 0.0,
+                kwargs.get("integrator", "rk4"),
             )
         except np.linalg.LinAlgError:  # the mass matrix itself became non-finite
             x1 = np.array([np.nan])
@@ -1120,3 +1129,19 @@ def test_huge_max_speed_keeps_observations_finite():
 def test_version_is_exposed():
     """oasmc_gym.__version__ is the package version string."""
     assert isinstance(oasmc_gym.__version__, str) and oasmc_gym.__version__.count(".") >= 1
+
+
+@pytest.mark.parametrize("env_id", ["OasmcPendulum-v0", "OasmcCartPole-v0"])
+def test_array_actions_are_read_without_numpy_deprecation_warnings(env_id):
+    """A shape-(1,) action is read as an array, never through ``float(array)`` (a DeprecationWarning
+    on every step with numpy 1.25-2.3, an error after); a parameter given as an array is a TypeError."""
+    env = gymnasium.make(env_id)
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for a in (np.array([0.5], dtype=np.float32), np.array([0.5]), np.float32(0.5), 0.5, [0.5]):
+            env.step(a)
+    with pytest.raises(TypeError, match=r"dt must be a real number"):
+        gymnasium.make(env_id, dt=np.array([0.01]))
+    with pytest.raises(TypeError, match=r"amplitude must be a real number, got an array of shape \[1\]"):
+        gymnasium.make(env_id, disturbance={"kind": "sine", "amplitude": np.array([0.2]), "frequency": 1.0})
