@@ -15,9 +15,9 @@ use nalgebra::SVector;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::episode::{Env, LaneStep, StepOutcome};
+use crate::episode::{Env, StepOutcome};
 use crate::error::{Error, Result};
-use crate::lanes::LANES;
+use crate::lanes::{LaneStep, LANES};
 use crate::plant::{LanePlant, Plant};
 
 /// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).

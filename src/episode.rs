@@ -23,8 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::disturbance::{Disturbance, DisturbanceSpec};
 use crate::error::{positive, Error, Result};
 use crate::integrate::Integrator;
-use crate::lanes::{eval_lanes, lane, lanes_dispatch, Lane, LANES};
-use crate::plant::{LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
+use crate::plant::Plant;
 use crate::reference::{self, ReferenceSpec};
 
 /// The largest entry of `Q` and `R`: with every error clipped to the
@@ -145,7 +144,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// `v` clamped to `[lo, hi]` (`lo <= hi`): `f64::clamp`'s operations without
 /// its assertion, so that loops over a batch's lanes vectorize.
 #[inline(always)]
-fn clip(mut v: f64, lo: f64, hi: f64) -> f64 {
+pub(crate) fn clip(mut v: f64, lo: f64, hi: f64) -> f64 {
     if v < lo {
         v = lo;
     }
@@ -159,7 +158,7 @@ fn clip(mut v: f64, lo: f64, hi: f64) -> f64 {
 /// `eᵀ Q e` costs several times more instructions at these small fixed sizes,
 /// and this form vectorizes across a batch's lanes.
 #[inline(always)]
-fn stage_cost<const N: usize>(q: &SMatrix<f64, N, N>, r: f64, e: &[f64; N], u: f64) -> f64 {
+pub(crate) fn stage_cost<const N: usize>(q: &SMatrix<f64, N, N>, r: f64, e: &[f64; N], u: f64) -> f64 {
     let mut acc = 0.0;
     for i in 0..N {
         let mut row = 0.0;
@@ -173,79 +172,15 @@ fn stage_cost<const N: usize>(q: &SMatrix<f64, N, N>, r: f64, e: &[f64; N], u: f
 
 /// What a step computes before the physics.
 #[derive(Debug, Clone, Copy)]
-struct PreStep {
+pub(crate) struct PreStep {
     /// The input, saturated (0 for a non-finite input).
-    u: f64,
+    pub(crate) u: f64,
     /// The input was not finite.
-    bad_input: bool,
+    pub(crate) bad_input: bool,
     /// The stage cost of the step (without a fall penalty).
-    cost: f64,
+    pub(crate) cost: f64,
     /// The disturbance at the start of the step.
-    d0: f64,
-}
-
-/// Scratch and results of [`Env::step_lanes`]: lane `i` is the chunk's
-/// `i`-th env. Reused from chunk to chunk (no allocation, no zeroing).
-#[derive(Debug, Clone)]
-pub(crate) struct LaneStep<const N: usize> {
-    /// Lanes in use.
-    pub len: usize,
-    /// The state after the physics.
-    x: [Lane; N],
-    /// The tracking errors, where they are not the state.
-    err: [Lane; N],
-    /// The plants' parameters.
-    p: [Lane; PLANT_PARAMS],
-    /// The plants' constants.
-    k: [Lane; PLANT_CONSTS],
-    /// The bits of the constants in every lane of `k`, if all are the same.
-    k_all: Option<[u64; PLANT_CONSTS]>,
-    /// Start times.
-    t0: Lane,
-    /// Step counts after the step, as `f64`.
-    k1: Lane,
-    /// Stage costs.
-    cost: Lane,
-    /// 1 where the lane's physics equals `advance` (see `advance_lanes`).
-    exact: [u64; LANES],
-    /// Inputs after saturation.
-    pub u: Lane,
-    /// Disturbances at the start of the step.
-    pub d0: Lane,
-    /// The envs' held random disturbances.
-    held: Lane,
-    /// Rewards of the plain lanes.
-    pub reward: Lane,
-    /// Times after the step.
-    pub t: Lane,
-    /// Observations of the plain lanes, one row per lane (as a batch's output).
-    pub obs: [[f32; N]; LANES],
-    /// Lanes that [`Env::finish_lane`] must finish.
-    pub slow: [bool; LANES],
-}
-
-impl<const N: usize> Default for LaneStep<N> {
-    fn default() -> Self {
-        LaneStep {
-            len: 0,
-            x: [[0.0; LANES]; N],
-            err: [[0.0; LANES]; N],
-            p: [[0.0; LANES]; PLANT_PARAMS],
-            k: [[0.0; LANES]; PLANT_CONSTS],
-            k_all: None,
-            t0: [0.0; LANES],
-            k1: [0.0; LANES],
-            cost: [0.0; LANES],
-            exact: [1; LANES],
-            u: [0.0; LANES],
-            d0: [0.0; LANES],
-            held: [0.0; LANES],
-            reward: [0.0; LANES],
-            t: [0.0; LANES],
-            obs: [[0.0; N]; LANES],
-            slow: [false; LANES],
-        }
-    }
+    pub(crate) d0: f64,
 }
 
 /// One environment: config, true plant, state, time and RNG.
@@ -257,16 +192,16 @@ impl<const N: usize> Default for LaneStep<N> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Env<P, const N: usize> {
-    cfg: Arc<EnvConfig<P, N>>,
+    pub(crate) cfg: Arc<EnvConfig<P, N>>,
     /// Control steps taken in this episode; time is `k · dt`.
-    k: u64,
-    x: SVector<f64, N>,
+    pub(crate) k: u64,
+    pub(crate) x: SVector<f64, N>,
     /// The true plant of the current episode (differs from `cfg.nominal`
     /// under domain randomization).
-    plant: P,
+    pub(crate) plant: P,
     /// The measurement noise of the current observation (zero without noise).
     noise: SVector<f64, N>,
-    disturbance: Disturbance,
+    pub(crate) disturbance: Disturbance,
     rng: ChaCha8Rng,
     /// The measurement-noise stream: the same seed as `rng`, stream 1, so that
     /// turning noise on leaves every other draw (initial states, parameters,
@@ -685,7 +620,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// The part of a step after the physics (`x_new`): time, random
     /// disturbances, divergence, limits, measurement noise and reward.
     #[inline]
-    fn post_step(&mut self, pre: &PreStep, x_new: SVector<f64, N>) -> StepOutcome<N> {
+    pub(crate) fn post_step(&mut self, pre: &PreStep, x_new: SVector<f64, N>) -> StepOutcome<N> {
         self.k = self.k.saturating_add(1);
         let dt = self.cfg.dt;
         if !self.cfg.disturbance.is_empty() {
@@ -712,212 +647,6 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             u: pre.u,
             d: pre.d0,
         }
-    }
-}
-
-/// The batch's SIMD path (a [`LanePlant`]'s; other plants step env by env).
-impl<P: LanePlant<N>, const N: usize> Env<P, N> {
-    /// [`Env::step`] of up to [`LANES`] envs that share one configuration
-    /// ([`Env::shares_config_with`]), with finite `actions`, into `ls`.
-    ///
-    /// The input, the stage cost, the physics, the limits and the
-    /// observation run in SIMD lanes: loops over the envs that perform, env by
-    /// env, exactly the operations of `step`, so that each env ends
-    /// bit-identical to a `step` of its own. A lane whose step is plain (the
-    /// state stays finite, within its limits and its angle range, and the
-    /// configuration has no random disturbance, measurement noise or
-    /// reference) is complete in `ls`, and [`Env::commit_lane`] stores its new
-    /// state. Any other lane is marked `ls.slow` and must be finished with
-    /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
-    /// may also be left alone (neither committed nor finished): a batch does
-    /// that with the sub-envs it resets instead of stepping.
-    ///
-    /// Compiled for AVX2 and for the baseline, chosen at run time.
-    pub(crate) fn step_lanes(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
-        lanes_dispatch!((envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) => {
-            Env::<P, N>::step_lanes_impl(envs, actions, ls)
-        })
-    }
-
-    #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
-    #[inline(always)]
-    fn step_lanes_impl(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
-        let len = envs.len().min(LANES).min(actions.len());
-        ls.len = len;
-        let Some(first) = envs.first() else { return };
-        let cfg = &*first.cfg;
-        // Locals, not loads through `cfg`, so that the compiler sees that the
-        // loops' stores into `ls` leave them unchanged (and vectorizes).
-        let (dt, r, q, max_input) = (cfg.dt, cfg.r, cfg.q, cfg.max_input);
-        let (limits, obs_high) = (cfg.limits, cfg.obs_high);
-        for (i, e) in envs[..len].iter().enumerate() {
-            for (c, v) in e.x.iter().enumerate() {
-                ls.x[c][i] = *v;
-            }
-            ls.t0[i] = e.k as f64 * dt; // = time()
-            ls.k1[i] = e.k.saturating_add(1) as f64;
-        }
-        if cfg.param_ranges.is_empty() {
-            // Every true plant is the nominal one, bit for bit (Env::check
-            // holds decoded envs to that too): one set of constants.
-            let k = cfg.nominal.lane_consts();
-            if ls.k_all != Some(k.map(f64::to_bits)) {
-                for (lanes, v) in ls.k.iter_mut().zip(k) {
-                    *lanes = [v; LANES];
-                }
-                ls.k_all = Some(k.map(f64::to_bits));
-            }
-        } else {
-            for (i, e) in envs[..len].iter().enumerate() {
-                for (s, v) in e.plant.lane_params().into_iter().enumerate() {
-                    ls.p[s][i] = v;
-                }
-            }
-            for i in 0..LANES {
-                let k = P::consts_from(&lane(&ls.p, i));
-                for (s, v) in k.into_iter().enumerate() {
-                    ls.k[s][i] = v;
-                }
-            }
-            ls.k_all = None;
-        }
-        // pre_step (the input is finite: no `bad_input`).
-        for i in 0..len {
-            ls.u[i] = clip(Self::action_input(max_input, actions[i]), -max_input, max_input);
-        }
-        // error(): x − x_d(t), wrapped. Without a reference it is x − 0 = x, bit
-        // for bit, and wrapping leaves a state in range as it is.
-        let pi = std::f64::consts::PI;
-        let in_range = |v: &f64| (-pi..pi).contains(v);
-        let err = if !cfg.reference.is_empty()
-            || cfg
-                .wrap_angle
-                .is_some_and(|w| !ls.x[w][..len].iter().all(in_range))
-        {
-            for (i, e) in envs[..len].iter().enumerate() {
-                for (c, v) in e
-                    .error(&SVector::from(lane(&ls.x, i)), ls.t0[i])
-                    .iter()
-                    .enumerate()
-                {
-                    ls.err[c][i] = *v;
-                }
-            }
-            &ls.err
-        } else {
-            &ls.x
-        };
-        for i in 0..len {
-            let e: [f64; N] = std::array::from_fn(|c| clip(err[c][i], -obs_high[c], obs_high[c]));
-            ls.cost[i] = stage_cost(&q, r, &e, ls.u[i]) * dt;
-        }
-        // The disturbance: the config's terms (every env's, see check) in
-        // lanes, plus each env's held random part.
-        ls.exact = [1; LANES];
-        let has_dist = !cfg.disturbance.is_empty();
-        if has_dist {
-            for (i, e) in envs[..len].iter().enumerate() {
-                ls.held[i] = e.disturbance.held_sum();
-            }
-            eval_lanes(&cfg.disturbance, &ls.held, &ls.t0, &mut ls.d0, &mut ls.exact);
-        } else {
-            ls.d0 = [0.0; LANES]; // eval of no terms
-        }
-        // The physics.
-        let d = has_dist.then_some((cfg.disturbance.as_slice(), &ls.held));
-        cfg.integrator.advance_lanes::<P, N>(
-            &ls.k,
-            &mut ls.x,
-            &ls.u,
-            &ls.t0,
-            len,
-            dt,
-            cfg.substeps,
-            d,
-            &mut ls.exact,
-        );
-        // post_step and observation(), for plain lanes: simple loops over all
-        // the lanes (unused ones hold stale values) with 64-bit flags, so
-        // that they vectorize.
-        let cfg_slow = cfg.disturbance.iter().any(DisturbanceSpec::is_random)
-            || !cfg.reference.is_empty()
-            || cfg.obs_noise_std.iter().any(|&s| s > 0.0);
-        let mut plain = ls.exact;
-        for c in 0..N {
-            let (xc, lim, hi) = (&ls.x[c], limits[c], obs_high[c]);
-            for i in 0..LANES {
-                let a = xc[i].abs();
-                plain[i] &= ((a < f64::INFINITY) & (a <= lim)) as u64;
-                ls.obs[i][c] = clip(xc[i], -hi, hi) as f32;
-            }
-        }
-        if let Some(w) = cfg.wrap_angle {
-            let xw = &ls.x[w];
-            for i in 0..LANES {
-                plain[i] &= in_range(&xw[i]) as u64; // wrapped() leaves these as they are
-            }
-        }
-        for i in 0..LANES {
-            ls.slow[i] = cfg_slow | (plain[i] == 0);
-            ls.reward[i] = -ls.cost[i];
-            ls.t[i] = ls.k1[i] * dt;
-        }
-    }
-}
-
-impl<P: Plant<N>, const N: usize> Env<P, N> {
-    /// Stores lane `i`'s new state and time (a plain lane of [`Env::step_lanes`]).
-    #[inline]
-    pub(crate) fn commit_lane(&mut self, ls: &LaneStep<N>, i: usize) {
-        self.k = self.k.saturating_add(1);
-        self.x = SVector::from(lane(&ls.x, i));
-    }
-
-    /// The outcome of lane `i` of [`Env::step_lanes`], committed.
-    #[inline]
-    pub(crate) fn lane_outcome(&self, ls: &LaneStep<N>, i: usize) -> StepOutcome<N> {
-        StepOutcome {
-            state: self.x,
-            reward: ls.reward[i],
-            terminated: false,
-            diverged: false,
-            t: ls.t[i],
-            u: ls.u[i],
-            d: ls.d0[i],
-        }
-    }
-
-    /// Finishes lane `i` of [`Env::step_lanes`] as `step` would (the lanes
-    /// marked `slow`): redoes the physics where an angle left the
-    /// polynomial's range, then the rest of the step.
-    pub(crate) fn finish_lane(&mut self, ls: &LaneStep<N>, i: usize) -> StepOutcome<N> {
-        let cfg = &self.cfg;
-        let x_new = if ls.exact[i] != 0 {
-            SVector::from(lane(&ls.x, i))
-        } else {
-            let dist = &self.disturbance;
-            cfg.integrator.advance(
-                &self.plant,
-                &self.x, // not yet moved
-                ls.u[i],
-                ls.t0[i],
-                cfg.dt,
-                cfg.substeps,
-                &|t| dist.eval(t),
-            )
-        };
-        let pre = PreStep {
-            u: ls.u[i],
-            bad_input: false,
-            cost: ls.cost[i],
-            // (a lane's d0 is inexact only where its lane is)
-            d0: if ls.exact[i] != 0 {
-                ls.d0[i]
-            } else {
-                self.disturbance_at(ls.t0[i])
-            },
-        };
-        self.post_step(&pre, x_new)
     }
 
     /// Whether `self` and `other` share one configuration (one `Arc`: what
