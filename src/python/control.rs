@@ -45,10 +45,6 @@ pub struct PyControllerCore {
     states: Vec<ControllerState>,
 }
 
-fn lqr_err(e: lqr::LqrError) -> PyErr {
-    PyValueError::new_err(e.to_string())
-}
-
 fn to_dmatrix(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
     let v = a.as_array();
     let (r, c) = (v.nrows(), v.ncols());
@@ -74,15 +70,13 @@ pub fn solve_riccati<'py>(
     discrete: bool,
 ) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>, f64, usize)> {
     let (a, b, q, r) = (to_dmatrix(&a), to_dmatrix(&b), to_dmatrix(&q), to_dmatrix(&r));
-    let sol = py
-        .detach(|| {
-            if discrete {
-                lqr::solve_dare(&a, &b, &q, &r)
-            } else {
-                lqr::solve_care(&a, &b, &q, &r)
-            }
-        })
-        .map_err(lqr_err)?;
+    let sol = py.detach(|| {
+        if discrete {
+            lqr::solve_dare(&a, &b, &q, &r)
+        } else {
+            lqr::solve_care(&a, &b, &q, &r)
+        }
+    })?;
     Ok((
         dmatrix_to_py(py, &sol.p),
         dmatrix_to_py(py, &sol.k),
@@ -563,13 +557,13 @@ impl PyControllerCore {
         match (inner, &mut env.inner) {
             (AnyCtrl::Pendulum(c), AnyEnv::Pendulum(e)) => {
                 let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
                 self.states = vec![st];
                 trajectory_dict(py, tr)
             }
             (AnyCtrl::CartPole(c), AnyEnv::CartPole(e)) => {
                 let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps));
+                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
                 self.states = vec![st];
                 trajectory_dict(py, tr)
             }
