@@ -15,11 +15,15 @@ __all__ = [
     "DISTURBANCE_KINDS",
     "__version__",
     "STATE_VERSION",
+    "LIMITS",
 ]
 
 __version__: str
 DISTURBANCE_KINDS: list[str]
 STATE_VERSION: int
+#: The size limits the core enforces (MAX_SUBSTEPS, MAX_NUM_ENVS, MAX_THREADS, MAX_STEPS,
+#: MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS).
+LIMITS: dict[str, int]
 
 _Spec = Mapping[str, Any]
 

@@ -147,7 +147,7 @@ def _number(value: Any, name: str) -> float:
 
 
 #: The most adaptive states (envs) one controller holds.
-MAX_CONTROLLER_ENVS = 10_000_000
+MAX_CONTROLLER_ENVS: int = _core.LIMITS["MAX_CONTROLLER_ENVS"]
 
 
 def _count(value: Any, name: str, low: int, high: int) -> int:

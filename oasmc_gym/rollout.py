@@ -9,12 +9,13 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from oasmc_gym._core import LIMITS
 from oasmc_gym.control import Controller, _oasmc_env
 
 __all__ = ["Trajectory", "rollout", "time_limit", "MAX_ROLLOUT_STEPS"]
 
 #: The most steps of one rollout (its arrays are allocated up front).
-MAX_ROLLOUT_STEPS = 10_000_000
+MAX_ROLLOUT_STEPS: int = LIMITS["MAX_ROLLOUT_STEPS"]
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,9 @@ __all__ = ["OasmcVectorEnv", "OasmcPendulumVectorEnv", "OasmcCartPoleVectorEnv",
 
 
 #: The most sub-envs of one vector env (``num_envs``, SB3's ``n_envs``).
-MAX_NUM_ENVS = 2**20
+MAX_NUM_ENVS: int = _core.LIMITS["MAX_NUM_ENVS"]
 #: The most worker threads of one vector env.
-MAX_THREADS = 1024
+MAX_THREADS: int = _core.LIMITS["MAX_THREADS"]
 #: What one sub-env costs while a vector env is built (bytes): a single env
 #: (its Python object and its Rust core) per sub-env, about 4.5 KiB measured
 #: on CPython 3.11 for both plants, with headroom.

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::episode::{Env, StepOutcome};
 use crate::error::{Error, Result};
 use crate::lanes::{LaneStep, LANES};
+use crate::limits::{MAX_NUM_ENVS, MAX_STEPS, MAX_THREADS};
 use crate::plant::{LanePlant, Plant};
 
 /// When a finished sub-env is reset (Gymnasium's `AutoresetMode`).
@@ -438,8 +439,19 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         if envs.is_empty() {
             return Err(Error::param("num_envs", 0, "must be >= 1"));
         }
-        if max_episode_steps == Some(0) {
-            return Err(Error::param("max_episode_steps", 0, "must be >= 1 or None"));
+        if envs.len() > MAX_NUM_ENVS {
+            return Err(Error::param(
+                "num_envs",
+                envs.len(),
+                format!("must be in [1, {MAX_NUM_ENVS}]"),
+            ));
+        }
+        if let Some(m) = max_episode_steps.filter(|m| !(1..=MAX_STEPS).contains(m)) {
+            return Err(Error::param(
+                "max_episode_steps",
+                m,
+                format!("must be an integer in [1, {MAX_STEPS}] or None"),
+            ));
         }
         let n = envs.len();
         share_configs(&mut envs);
@@ -486,8 +498,12 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
     /// Spreads stepping over `threads` worker threads (1: the calling thread only).
     pub fn set_threads(&mut self, threads: usize) -> Result<()> {
-        if threads == 0 || threads > 1024 {
-            return Err(Error::param("num_threads", threads, "must be in [1, 1024]"));
+        if !(1..=MAX_THREADS).contains(&threads) {
+            return Err(Error::param(
+                "num_threads",
+                threads,
+                format!("must be in [1, {MAX_THREADS}]"),
+            ));
         }
         self.pool = if threads == 1 {
             None

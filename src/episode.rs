@@ -36,8 +36,7 @@ pub const MAX_INPUT: f64 = 1e38;
 pub const DT_MIN: f64 = 1e-7;
 /// Longest control period (s).
 pub const DT_MAX: f64 = 10.0;
-/// Most physics steps per control period.
-pub const MAX_SUBSTEPS: u32 = 100_000;
+pub use crate::limits::{MAX_STEPS, MAX_SUBSTEPS};
 
 /// What terminating an episode costs on top of the step's reward.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -239,6 +238,13 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
                 "dt",
                 self.dt,
                 format!("must be in [{DT_MIN:e}, {DT_MAX}] s"),
+            ));
+        }
+        if self.horizon_steps > MAX_STEPS {
+            return Err(Error::param(
+                "horizon_steps",
+                self.horizon_steps,
+                format!("must be an integer in [0, {MAX_STEPS}]"),
             ));
         }
         if !(1..=MAX_SUBSTEPS).contains(&self.substeps) {

@@ -28,6 +28,7 @@ pub mod episode;
 pub mod error;
 pub mod integrate;
 pub mod lanes;
+pub mod limits;
 pub mod plant;
 pub mod reference;
 pub mod render;

@@ -63,7 +63,7 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
     st: &mut ControllerState,
     max_steps: usize,
 ) -> Result<Trajectory<N>> {
-    let cap = max_steps.min(10_000_000);
+    let cap = max_steps.min(crate::limits::MAX_ROLLOUT_STEPS);
     let mut tr = Trajectory {
         t: Vec::with_capacity(cap + 1),
         x: Vec::with_capacity(cap + 1),

@@ -379,3 +379,51 @@ def test_model_accessors_reject_bad_input(env_id, make):
     assert mentions(str(err.value), "t")
     with pytest.raises(TypeError):
         env.disturbance_at("1.0")
+
+
+# -- the core's limits: one table in Rust, read by the Python layer -------------------
+def test_python_bounds_are_the_cores_limits():
+    import importlib
+
+    from oasmc_gym import _core, control, vector
+    from oasmc_gym.envs import base
+
+    rollout = importlib.import_module("oasmc_gym.rollout")  # the package's `rollout` is the function
+
+    limits = _core.LIMITS
+    assert set(limits) == {
+        "MAX_SUBSTEPS",
+        "MAX_NUM_ENVS",
+        "MAX_THREADS",
+        "MAX_STEPS",
+        "MAX_CONTROLLER_ENVS",
+        "MAX_ROLLOUT_STEPS",
+    }
+    assert (limits["MAX_SUBSTEPS"], limits["MAX_STEPS"]) == (base.MAX_SUBSTEPS, base.MAX_STEPS)
+    assert (limits["MAX_NUM_ENVS"], limits["MAX_THREADS"]) == (vector.MAX_NUM_ENVS, vector.MAX_THREADS)
+    assert limits["MAX_CONTROLLER_ENVS"] == control.MAX_CONTROLLER_ENVS
+    assert limits["MAX_ROLLOUT_STEPS"] == rollout.MAX_ROLLOUT_STEPS
+
+
+def test_the_core_itself_enforces_its_limits():
+    """Called on ``_core`` directly (no Python pre-check), every limit is a ValueError naming it."""
+    from oasmc_gym._core import LIMITS, BatchCore, ControllerCore, EnvCore
+
+    big = LIMITS["MAX_STEPS"] + 1
+    with pytest.raises(ValueError, match=rf"horizon_steps = {big} is invalid: must be an integer in \[0, "):
+        EnvCore("pendulum", horizon_steps=big)
+    with pytest.raises(ValueError, match=r"substeps = 100001 is invalid"):
+        EnvCore("pendulum", substeps=LIMITS["MAX_SUBSTEPS"] + 1)
+    env = EnvCore("pendulum")
+    with pytest.raises(ValueError, match=r"horizon_steps .* is invalid"):
+        env.horizon_steps = big
+    assert env.horizon_steps == 0
+    env.horizon_steps = LIMITS["MAX_STEPS"]
+    assert env.horizon_steps == LIMITS["MAX_STEPS"]
+    with pytest.raises(ValueError, match=r"max_episode_steps = .* is invalid: must be an integer in \[1, "):
+        BatchCore([EnvCore("pendulum")], max_episode_steps=big)
+    with pytest.raises(ValueError, match=r"num_threads = 1025 is invalid: must be in \[1, 1024\]"):
+        BatchCore([EnvCore("pendulum")], num_threads=LIMITS["MAX_THREADS"] + 1)
+    ctrl = ControllerCore(EnvCore("pendulum"), "lqr")
+    with pytest.raises(ValueError, match=r"n = 10000001 is invalid"):
+        ctrl.reset(LIMITS["MAX_CONTROLLER_ENVS"] + 1)

@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
-from oasmc_gym._core import EnvCore
+from oasmc_gym._core import LIMITS, EnvCore
 
 __all__ = ["OasmcEnv", "DisturbanceArg"]
 
@@ -383,13 +383,13 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
 #: The largest limit whose doubled observation bound still fits in float32.
 MAX_LIMIT = 1.0e38
-#: Most physics steps per control period (the core checks it too; checking here
-#: first turns a huge Python int into a ValueError instead of an OverflowError).
-MAX_SUBSTEPS = 100_000
+#: Most physics steps per control period. The limits are the core's (``_core.LIMITS``); checking
+#: here first turns a huge Python int into a ValueError instead of an OverflowError.
+MAX_SUBSTEPS: int = LIMITS["MAX_SUBSTEPS"]
 #: The largest step count of a horizon or time limit (``horizon_steps``,
 #: ``max_episode_steps``, a rollout's ``steps``): 10¹⁵ < 2⁵³, so step counts
 #: and times ``k·dt`` stay exact in float64.
-MAX_STEPS = 10**15
+MAX_STEPS: int = LIMITS["MAX_STEPS"]
 
 
 def positive_limit(name: str, value: SupportsFloat) -> float:

@@ -17,6 +17,7 @@ use crate::control::{
     Equivalent, Mlp, ObsNormalization, OutputTransform, Switching,
 };
 use crate::error::Error;
+use crate::limits::{MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS};
 use crate::plant::{CartPole, Pendulum};
 use crate::rollout::{rollout, Trajectory};
 
@@ -369,8 +370,8 @@ impl PyControllerCore {
     #[pyo3(signature = (n=None))]
     fn reset(&mut self, n: Option<usize>) -> PyResult<()> {
         let n = n.unwrap_or(self.states.len()).max(1);
-        if n > 10_000_000 {
-            return Err(Error::param("n", n, "must be <= 10_000_000").into());
+        if n > MAX_CONTROLLER_ENVS {
+            return Err(Error::param("n", n, format!("must be <= {MAX_CONTROLLER_ENVS}")).into());
         }
         let init = with_ctrl!(self, c => c.initial_state());
         self.states = vec![init; n];
@@ -538,8 +539,8 @@ impl PyControllerCore {
         mut env: PyRefMut<'py, PyEnvCore>,
         max_steps: usize,
     ) -> PyResult<Bound<'py, PyDict>> {
-        if max_steps > 100_000_000 {
-            return Err(Error::param("steps", max_steps, "must be <= 100_000_000").into());
+        if max_steps > MAX_ROLLOUT_STEPS {
+            return Err(Error::param("steps", max_steps, format!("must be <= {MAX_ROLLOUT_STEPS}")).into());
         }
         let (dt, max_input) = match &env.inner {
             AnyEnv::Pendulum(e) => (e.config().dt, e.config().max_input),

@@ -31,5 +31,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("DISTURBANCE_KINDS", DISTURBANCE_KINDS.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("STATE_VERSION", state::STATE_VERSION)?;
+    let limits = pyo3::types::PyDict::new(m.py());
+    for (name, value) in crate::limits::ALL {
+        limits.set_item(name, value)?;
+    }
+    m.add("LIMITS", limits)?;
     Ok(())
 }

@@ -1,0 +1,27 @@
+//! The size limits the core enforces, in one place. The Python bindings export them as
+//! `oasmc_gym._core.LIMITS`, and the Python layer reads its bounds from there (it checks them
+//! first only to word a message about a Python value, e.g. an int too large for 64 bits).
+
+/// Most physics steps per control period.
+pub const MAX_SUBSTEPS: u32 = 100_000;
+/// Most sub-envs of one batch.
+pub const MAX_NUM_ENVS: usize = 1 << 20;
+/// Most worker threads of one batch.
+pub const MAX_THREADS: usize = 1024;
+/// The largest step count of a horizon or time limit: 10¹⁵ < 2⁵³, so step counts and times
+/// `k·dt` stay exact in `f64`.
+pub const MAX_STEPS: u64 = 1_000_000_000_000_000;
+/// Most adaptive states (envs) of one controller.
+pub const MAX_CONTROLLER_ENVS: usize = 10_000_000;
+/// Most steps of one rollout (its trajectory is held in memory).
+pub const MAX_ROLLOUT_STEPS: usize = 10_000_000;
+
+/// Every limit by name, as the bindings export them.
+pub const ALL: [(&str, u64); 6] = [
+    ("MAX_SUBSTEPS", MAX_SUBSTEPS as u64),
+    ("MAX_NUM_ENVS", MAX_NUM_ENVS as u64),
+    ("MAX_THREADS", MAX_THREADS as u64),
+    ("MAX_STEPS", MAX_STEPS),
+    ("MAX_CONTROLLER_ENVS", MAX_CONTROLLER_ENVS as u64),
+    ("MAX_ROLLOUT_STEPS", MAX_ROLLOUT_STEPS as u64),
+];
