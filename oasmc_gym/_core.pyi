@@ -16,6 +16,7 @@ __all__ = [
     "__version__",
     "STATE_VERSION",
     "LIMITS",
+    "PLANTS",
 ]
 
 __version__: str
@@ -24,6 +25,8 @@ STATE_VERSION: int
 #: The size limits the core enforces (MAX_SUBSTEPS, MAX_NUM_ENVS, MAX_THREADS, MAX_STEPS,
 #: MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS).
 LIMITS: dict[str, int]
+#: The core's plants by name: ``dim``, ``state_names``, ``param_names``, ``position_indices``.
+PLANTS: dict[str, dict[str, Any]]
 
 _Spec = Mapping[str, Any]
 

@@ -427,3 +427,20 @@ def test_the_core_itself_enforces_its_limits():
     ctrl = ControllerCore(EnvCore("pendulum"), "lqr")
     with pytest.raises(ValueError, match=r"n = 10000001 is invalid"):
         ctrl.reset(LIMITS["MAX_CONTROLLER_ENVS"] + 1)
+
+
+def test_the_cores_plant_registry_is_what_the_envs_use():
+    from oasmc_gym._core import PLANTS, EnvCore
+
+    assert list(PLANTS) == ["pendulum", "cartpole"]
+    for name, cls in (("pendulum", OasmcPendulumEnv), ("cartpole", OasmcCartPoleEnv)):
+        info = PLANTS[name]
+        core = EnvCore(name)
+        assert info["dim"] == core.dim == len(info["state_names"]) == cls().observation_space.shape[0]
+        assert tuple(info["state_names"]) == cls.state_names_default == tuple(core.state_names)
+        assert core.plant == name
+    assert PLANTS["cartpole"]["param_names"] == ["g", "M", "m", "L"]
+    with pytest.raises(ValueError, match=r'unknown plant "acrobot": expected one of pendulum, cartpole'):
+        EnvCore("acrobot")
+    with pytest.raises(ValueError, match=r'unknown plant "acrobot"'):
+        EnvCore.from_bytes("acrobot", EnvCore("pendulum").to_bytes())

@@ -9,6 +9,7 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
+from oasmc_gym._core import PLANTS
 from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
 
 __all__ = ["OasmcCartPoleEnv", "PAPER_CARTPOLE_STATE", "paper_to_gym_order", "gym_to_paper_order"]
@@ -137,7 +138,7 @@ class OasmcCartPoleEnv(OasmcEnv):
     """
 
     plant: ClassVar[str] = "cartpole"
-    state_names_default: ClassVar[tuple[str, ...]] = ("x", "x_dot", "theta", "theta_dot")
+    state_names_default: ClassVar[tuple[str, ...]] = tuple(PLANTS["cartpole"]["state_names"])
     default_max_episode_steps: ClassVar[int] = 2000
 
     def __init__(

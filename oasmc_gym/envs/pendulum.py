@@ -8,6 +8,7 @@ from typing import ClassVar
 
 from numpy.typing import ArrayLike
 
+from oasmc_gym._core import PLANTS
 from oasmc_gym.envs.base import DisturbanceArg, OasmcEnv, positive_limit
 
 __all__ = ["OasmcPendulumEnv", "PAPER_PENDULUM_STATE"]
@@ -124,7 +125,7 @@ class OasmcPendulumEnv(OasmcEnv):
     """
 
     plant: ClassVar[str] = "pendulum"
-    state_names_default: ClassVar[tuple[str, ...]] = ("theta", "theta_dot")
+    state_names_default: ClassVar[tuple[str, ...]] = tuple(PLANTS["pendulum"]["state_names"])
     default_max_episode_steps: ClassVar[int] = 1000
 
     def __init__(

@@ -15,10 +15,12 @@ use crate::error::{Error, Result};
 mod cartpole;
 mod lane_plant;
 mod pendulum;
+mod registry;
 
 pub use cartpole::{CartPole, CartPoleModel};
 pub use lane_plant::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
 pub use pendulum::Pendulum;
+pub use registry::PlantKind;
 
 /// A single-input plant `ẋ = f(x) + g(x)·u + e·d` with `N` states.
 pub trait Plant<const N: usize>:

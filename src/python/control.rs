@@ -18,7 +18,7 @@ use crate::control::{
 };
 use crate::error::Error;
 use crate::limits::{MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS};
-use crate::plant::{CartPole, Pendulum};
+use crate::plant::{CartPole, Pendulum, PlantKind};
 use crate::rollout::{rollout, Trajectory};
 
 #[derive(Clone, Serialize, Deserialize)]
@@ -293,9 +293,10 @@ impl PyControllerCore {
     #[getter]
     fn plant(&self) -> &'static str {
         match self.inner {
-            AnyCtrl::Pendulum(_) => "pendulum",
-            AnyCtrl::CartPole(_) => "cartpole",
+            AnyCtrl::Pendulum(_) => PlantKind::Pendulum,
+            AnyCtrl::CartPole(_) => PlantKind::CartPole,
         }
+        .name()
     }
 
     /// State dimension.

@@ -15,7 +15,7 @@ use crate::disturbance::DisturbanceSpec;
 use crate::episode::{Env, EnvConfig, FallPenalty, StepOutcome};
 use crate::error::Error;
 use crate::integrate::Integrator;
-use crate::plant::{CartPole, CartPoleModel, Pendulum, Plant};
+use crate::plant::{CartPole, CartPoleModel, Pendulum, Plant, PlantKind};
 use crate::reference::ReferenceSpec;
 
 /// One environment of either plant.
@@ -23,6 +23,16 @@ use crate::reference::ReferenceSpec;
 pub(crate) enum AnyEnv {
     Pendulum(Box<Env<Pendulum, 2>>),
     CartPole(Box<Env<CartPole, 4>>),
+}
+
+impl AnyEnv {
+    /// Which plant this is.
+    pub(crate) fn kind(&self) -> PlantKind {
+        match self {
+            AnyEnv::Pendulum(_) => PlantKind::Pendulum,
+            AnyEnv::CartPole(_) => PlantKind::CartPole,
+        }
+    }
 }
 
 macro_rules! with_env {
@@ -374,18 +384,8 @@ impl PyEnvCore {
         horizon_steps: u64,
         seed: u64,
     ) -> PyResult<Self> {
-        let n = match plant {
-            "pendulum" => 2,
-            "cartpole" => 4,
-            _ => {
-                return Err(Error::Unknown {
-                    what: "plant".into(),
-                    name: plant.into(),
-                    allowed: "pendulum, cartpole".into(),
-                }
-                .into())
-            }
-        };
+        let kind = PlantKind::parse(plant)?;
+        let n = kind.dim();
         let substeps = u32::try_from(substeps)
             .ok()
             .filter(|&s| (1..=crate::episode::MAX_SUBSTEPS).contains(&s))
@@ -448,9 +448,9 @@ impl PyEnvCore {
             horizon_steps,
             params,
         };
-        let inner = match plant {
-            "pendulum" => AnyEnv::Pendulum(Box::new(build(Pendulum::default(), &raw, seed)?)),
-            _ => {
+        let inner = match kind {
+            PlantKind::Pendulum => AnyEnv::Pendulum(Box::new(build(Pendulum::default(), &raw, seed)?)),
+            PlantKind::CartPole => {
                 let nominal = CartPole {
                     model: CartPoleModel::parse(model)?,
                     ..CartPole::default()
@@ -464,10 +464,7 @@ impl PyEnvCore {
     /// `"pendulum"` or `"cartpole"`.
     #[getter]
     fn plant(&self) -> &'static str {
-        match self.inner {
-            AnyEnv::Pendulum(_) => "pendulum",
-            AnyEnv::CartPole(_) => "cartpole",
-        }
+        self.inner.kind().name()
     }
 
     /// The state dimension N.
@@ -771,10 +768,9 @@ impl PyEnvCore {
     #[staticmethod]
     fn from_bytes(plant: &str, data: &[u8]) -> PyResult<Self> {
         let data = state::payload(state::Kind::Env, data)?;
-        let inner = match plant {
-            "pendulum" => AnyEnv::Pendulum(Box::new(Env::from_bytes(data)?)),
-            "cartpole" => AnyEnv::CartPole(Box::new(Env::from_bytes(data)?)),
-            _ => return Err(PyValueError::new_err(format!("unknown plant {plant:?}"))),
+        let inner = match PlantKind::parse(plant)? {
+            PlantKind::Pendulum => AnyEnv::Pendulum(Box::new(Env::from_bytes(data)?)),
+            PlantKind::CartPole => AnyEnv::CartPole(Box::new(Env::from_bytes(data)?)),
         };
         Ok(PyEnvCore { inner })
     }

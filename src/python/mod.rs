@@ -9,6 +9,7 @@ use pyo3::prelude::*;
 
 use crate::disturbance::DISTURBANCE_KINDS;
 use crate::error::Error;
+use crate::plant::PlantKind;
 
 mod control;
 mod env;
@@ -36,5 +37,15 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         limits.set_item(name, value)?;
     }
     m.add("LIMITS", limits)?;
+    let plants = pyo3::types::PyDict::new(m.py());
+    for kind in PlantKind::ALL {
+        let info = pyo3::types::PyDict::new(m.py());
+        info.set_item("dim", kind.dim())?;
+        info.set_item("state_names", kind.state_names().to_vec())?;
+        info.set_item("param_names", kind.param_names().to_vec())?;
+        info.set_item("position_indices", kind.position_indices().to_vec())?;
+        plants.set_item(kind.name(), info)?;
+    }
+    m.add("PLANTS", plants)?;
     Ok(())
 }
