@@ -83,7 +83,12 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
         let obs = env.observation();
         let x = SVector::<f64, N>::from_fn(|i, _| f64::from(obs[i]));
         let u = ctrl.control_step(st, &x);
-        let u = ctrl.finite_law(u, &format!("the observation at rollout step {k}"), env.time(), &x)?;
+        let u = ctrl.finite_law(
+            u,
+            format_args!("the observation at rollout step {k}"),
+            env.time(),
+            &x,
+        )?;
         let a = ctrl.action(u);
         let out = env.step_input(f64::from(a) * env.config().max_input);
         tr.action.push(a);

@@ -664,28 +664,18 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
                 let u = self.learned_step(st, t, &x, ai);
-                *o = self.action(self.checked_row(u, i, t, &x)?);
+                *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
             }
         } else {
             for (i, ((st, row), o)) in next.iter_mut().zip(rows).zip(out.iter_mut()).enumerate() {
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
                 let u = self.control_step(st, &x);
-                *o = self.action(self.checked_row(u, i, t, &x)?);
+                *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
             }
         }
         states[..n].clone_from_slice(&next);
         Ok(())
-    }
-
-    /// [`Controller::finite_law`] for row `i` of a batch, its message built only on a refusal.
-    #[inline]
-    fn checked_row(&self, u: f64, i: usize, t: f64, x: &SVector<f64, N>) -> Result<f64> {
-        if u.is_finite() {
-            Ok(u)
-        } else {
-            self.finite_law(u, &format!("observation[{i}]"), t, x)
-        }
     }
 
     /// The law on the controller's own clock `t = steps·dt` (what `predict` uses).
@@ -695,14 +685,22 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     }
 
     /// `Ok(u)` when the law `u` computed at `(t, x)` is finite, else an error
-    /// naming the state (`what` says where it came from, e.g. `observation[3]`):
+    /// naming the state (`what` says where it came from, e.g. `observation[3]`;
+    /// formatted only on a refusal, so a `format_args!` costs nothing per step):
     /// a law that overflows is refused rather than sent as an action.
-    pub fn finite_law(&self, u: f64, what: &str, t: f64, x: &SVector<f64, N>) -> Result<f64> {
+    #[inline]
+    pub fn finite_law(
+        &self,
+        u: f64,
+        what: impl std::fmt::Display,
+        t: f64,
+        x: &SVector<f64, N>,
+    ) -> Result<f64> {
         if u.is_finite() {
             Ok(u)
         } else {
             Err(Error::param(
-                what,
+                what.to_string(),
                 format!("{:?} at t = {t}", x.as_slice()),
                 format!(
                     "gives a non-finite control law (u = {u}): the state is too large for this \
