@@ -1123,6 +1123,19 @@ fn roundtrip<P: FuzzPlant<N>, const N: usize>(env: &mut Env<P, N>, budget: &mut 
     Ok(())
 }
 
+/// A horizon within `MAX_STEPS` is set; one beyond is refused, leaving the old one.
+fn set_horizon<P: FuzzPlant<N>, const N: usize>(env: &mut Env<P, N>, steps: u64) -> R {
+    let before = env.config().horizon_steps;
+    let res = env.set_horizon_steps(steps);
+    let ok = if steps <= oasmc::limits::MAX_STEPS {
+        res.is_ok() && env.config().horizon_steps == steps
+    } else {
+        res.is_err() && env.config().horizon_steps == before
+    };
+    check!(ok, "horizon", "set_horizon_steps({steps}) gave {res:?}");
+    Ok(())
+}
+
 fn env_op<P: FuzzPlant<N>, const N: usize>(env: &mut Env<P, N>, op: &EnvOp, budget: &mut u64) -> R {
     match op {
         EnvOp::Step(a) => {
@@ -1162,7 +1175,7 @@ fn env_op<P: FuzzPlant<N>, const N: usize>(env: &mut Env<P, N>, op: &EnvOp, budg
         }
         EnvOp::Reset(r) => do_reset(env, r)?,
         EnvOp::Seed(s) => env.seed(*s),
-        EnvOp::Horizon(h) => env.set_horizon_steps(*h),
+        EnvOp::Horizon(h) => set_horizon(env, *h)?,
         EnvOp::RoundTrip => roundtrip(env, budget)?,
     }
     Ok(())
@@ -1621,7 +1634,7 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
             }
             BatchOp::Horizon { env, steps } => {
                 if let Some(e) = b.env_mut(usize::from(*env) % n_ops) {
-                    e.set_horizon_steps(*steps);
+                    set_horizon(e, *steps)?;
                 }
             }
             BatchOp::RoundTrip => batch_roundtrip(&mut b, &mut budget)?,

@@ -38,6 +38,18 @@ pub const DT_MIN: f64 = 1e-7;
 pub const DT_MAX: f64 = 10.0;
 pub use crate::limits::{MAX_STEPS, MAX_SUBSTEPS};
 
+/// `horizon_steps` within [0, [`MAX_STEPS`]].
+fn check_horizon(steps: u64) -> Result<()> {
+    if steps > MAX_STEPS {
+        return Err(Error::param(
+            "horizon_steps",
+            steps,
+            format!("must be an integer in [0, {MAX_STEPS}]"),
+        ));
+    }
+    Ok(())
+}
+
 /// What terminating an episode costs on top of the step's reward.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum FallPenalty {
@@ -240,13 +252,7 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
                 format!("must be in [{DT_MIN:e}, {DT_MAX}] s"),
             ));
         }
-        if self.horizon_steps > MAX_STEPS {
-            return Err(Error::param(
-                "horizon_steps",
-                self.horizon_steps,
-                format!("must be an integer in [0, {MAX_STEPS}]"),
-            ));
-        }
+        check_horizon(self.horizon_steps)?;
         if !(1..=MAX_SUBSTEPS).contains(&self.substeps) {
             return Err(Error::param(
                 "substeps",
@@ -416,11 +422,13 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         self.k as f64 * self.cfg.dt
     }
 
-    /// Sets the horizon used by [`FallPenalty::RemainingHorizon`].
-    pub fn set_horizon_steps(&mut self, steps: u64) {
+    /// Sets the horizon used by [`FallPenalty::RemainingHorizon`] (at most [`MAX_STEPS`]).
+    pub fn set_horizon_steps(&mut self, steps: u64) -> Result<()> {
+        check_horizon(steps)?;
         if self.cfg.horizon_steps != steps {
             Arc::make_mut(&mut self.cfg).horizon_steps = steps;
         }
+        Ok(())
     }
 
     /// Shares `other`'s configuration when it is the same as this one's, bit

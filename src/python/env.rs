@@ -571,16 +571,7 @@ impl PyEnvCore {
 
     #[setter]
     fn set_horizon_steps(&mut self, steps: u64) -> PyResult<()> {
-        if steps > crate::limits::MAX_STEPS {
-            return Err(Error::param(
-                "horizon_steps",
-                steps,
-                format!("must be an integer in [0, {}]", crate::limits::MAX_STEPS),
-            )
-            .into());
-        }
-        with_env_mut!(self, e => e.set_horizon_steps(steps));
-        Ok(())
+        Ok(with_env_mut!(self, e => e.set_horizon_steps(steps))?)
     }
 
     /// The disturbance terms as spec dicts.
