@@ -241,6 +241,14 @@ impl SlidingPlant<2> for Pendulum {
     }
 }
 
+/// The cart-pole's `s = λ1 z1 + λ2 z2 + λ3 z3 + z4` with `z = (e_x − r e_θ, ė_x − r ė_θ, c e_θ,
+/// c ė_θ)`, `r = a4/a3`, `c = a2 − a1 r` (one expression for `terms` and `surface`, so the two agree
+/// to the bit).
+#[inline]
+fn cartpole_surface(lam: &[f64], e: &SVector<f64, 4>, r: f64, c: f64) -> f64 {
+    lam[0] * (e[0] - r * e[2]) + lam[1] * (e[1] - r * e[3]) + lam[2] * (c * e[2]) + c * e[3]
+}
+
 impl SlidingPlant<4> for CartPole {
     const N_LAMBDA: usize = 3;
 
@@ -307,11 +315,8 @@ impl SlidingPlant<4> for CartPole {
             }
             Equivalent::Linear => (a2 * x[2], a1 * x[2], a4, a3),
         };
-        let z1 = e[0] - r * e[2];
         let z2 = e[1] - r * e[3];
-        let z3 = c * e[2];
-        let z4 = c * e[3];
-        let s = lam[0] * z1 + lam[1] * z2 + lam[2] * z3 + z4;
+        let s = cartpole_surface(lam, e, r, c);
         let exdd = f2 - xd_dot[1];
         let etdd = f4 - xd_dot[3];
         let alpha = lam[0] * z2 + lam[1] * (exdd - r * etdd) + lam[2] * c * e[3] + c * etdd;
@@ -327,9 +332,7 @@ impl SlidingPlant<4> for CartPole {
     fn surface(&self, lam: &[f64], e: &SVector<f64, 4>) -> f64 {
         let (a1, a2, a3, a4) = self.upright_coefficients();
         let r = a4 / a3;
-        let c = a2 - a1 * r;
-        // As in `terms`: z = (e_x − r e_θ, ė_x − r ė_θ, c e_θ, c ė_θ).
-        lam[0] * (e[0] - r * e[2]) + lam[1] * (e[1] - r * e[3]) + lam[2] * (c * e[2]) + c * e[3]
+        cartpole_surface(lam, e, r, a2 - a1 * r)
     }
 
     fn paper_adaptation_factor(&self) -> f64 {
