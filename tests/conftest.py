@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 
 # Headless test machines: SDL (pygame, used by render_mode="human" and by gymnasium's
 # env checker, which tries every render mode) must not probe for a real display.
@@ -84,3 +85,10 @@ def calm_state(env_id: str, rng: np.random.Generator) -> np.ndarray:
 def wrap(a: float) -> float:
     """An angle wrapped into [-π, π)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def bench_run_cmd(suite: object, *args: object, workers: object = 1) -> list[str]:
+    """The command line of ``oasmc-bench run SUITE ARGS... --workers W --no-figures`` in a fresh
+    interpreter (the tests that signal, kill or race a run need a process of its own)."""
+    cmd = [sys.executable, "-m", "oasmc_gym.bench.cli", "run", str(suite), *map(str, args)]
+    return [*cmd, "--workers", str(workers), "--no-figures"]

@@ -382,16 +382,11 @@ def test_model_accessors_reject_bad_input(env_id, make):
 
 
 # -- the core's limits: one table in Rust, read by the Python layer -------------------
-def test_python_bounds_are_the_cores_limits():
-    import importlib
+def test_the_core_itself_enforces_its_limits():
+    """Called on ``_core`` directly (no Python pre-check), every limit is a ValueError naming it."""
+    from oasmc_gym._core import LIMITS, BatchCore, ControllerCore, EnvCore
 
-    from oasmc_gym import _core, control, vector
-    from oasmc_gym.envs import base
-
-    rollout = importlib.import_module("oasmc_gym.rollout")  # the package's `rollout` is the function
-
-    limits = _core.LIMITS
-    assert set(limits) == {
+    assert set(LIMITS) == {
         "MAX_SUBSTEPS",
         "MAX_NUM_ENVS",
         "MAX_THREADS",
@@ -399,16 +394,6 @@ def test_python_bounds_are_the_cores_limits():
         "MAX_CONTROLLER_ENVS",
         "MAX_ROLLOUT_STEPS",
     }
-    assert (limits["MAX_SUBSTEPS"], limits["MAX_STEPS"]) == (base.MAX_SUBSTEPS, base.MAX_STEPS)
-    assert (limits["MAX_NUM_ENVS"], limits["MAX_THREADS"]) == (vector.MAX_NUM_ENVS, vector.MAX_THREADS)
-    assert limits["MAX_CONTROLLER_ENVS"] == control.MAX_CONTROLLER_ENVS
-    assert limits["MAX_ROLLOUT_STEPS"] == rollout.MAX_ROLLOUT_STEPS
-
-
-def test_the_core_itself_enforces_its_limits():
-    """Called on ``_core`` directly (no Python pre-check), every limit is a ValueError naming it."""
-    from oasmc_gym._core import LIMITS, BatchCore, ControllerCore, EnvCore
-
     big = LIMITS["MAX_STEPS"] + 1
     with pytest.raises(ValueError, match=rf"horizon_steps = {big} is invalid: must be an integer in \[0, "):
         EnvCore("pendulum", horizon_steps=big)

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
+from conftest import bench_run_cmd
 
 import oasmc_gym
 from oasmc_gym.bench import cli
@@ -437,23 +438,11 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
     --resume then runs only the missing cells, so the union is the full suite."""
     import signal
     import subprocess
-    import sys
     import time
 
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
-    cmd = [
-        sys.executable,
-        "-m",
-        "oasmc_gym.bench.cli",
-        "run",
-        str(suite),
-        "--out",
-        str(out),
-        "--workers",
-        workers,
-        "--no-figures",
-    ]
+    cmd = bench_run_cmd(suite, "--out", out, workers=workers)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*/results.jsonl")):

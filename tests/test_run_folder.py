@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import bench_run_cmd
 
 from oasmc_gym.bench import cli
 from oasmc_gym.bench.report import ResultLog, RunFolderBusy, RunLock, suite_hash
@@ -411,18 +412,7 @@ def test_two_runs_on_one_folder_never_compute_a_cell_twice(tmp_path):
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
     first = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "oasmc_gym.bench.cli",
-            "run",
-            str(suite),
-            "--out",
-            str(out),
-            "--workers",
-            "1",
-            "--no-figures",
-        ],
+        bench_run_cmd(suite, "--out", out),
         stderr=subprocess.PIPE,
         text=True,
     )
@@ -431,18 +421,7 @@ def test_two_runs_on_one_folder_never_compute_a_cell_twice(tmp_path):
         time.sleep(0.05)
     run = only_run(out)
     second = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "oasmc_gym.bench.cli",
-            "run",
-            str(suite),
-            "--resume",
-            str(run),
-            "--workers",
-            "1",
-            "--no-figures",
-        ],
+        bench_run_cmd(suite, "--resume", run),
         capture_output=True,
         text=True,
         timeout=120,
@@ -493,18 +472,7 @@ def _start_with_workers(tmp_path: Path) -> tuple[subprocess.Popen, set[int], Pat
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "oasmc_gym.bench.cli",
-            "run",
-            str(suite),
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-            "--no-figures",
-        ],
+        bench_run_cmd(suite, "--out", out, workers=2),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
