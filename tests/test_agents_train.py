@@ -443,6 +443,39 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     md = (dest / "training_summary.md").read_text()
     assert "## ppo-OasmcPendulum-v0" in md and f"| {best}* |" in md
 
+    # --extend: a third seed joins the shipped group; the selection is over all three.
+    more = tmp_path / "more"
+    tr.train_seeds(
+        "ppo", "OasmcPendulum-v0", [2], more / "ppo-OasmcPendulum-v0-default", total_timesteps=128, overrides=over
+    )
+    new = json.loads((more / "ppo-OasmcPendulum-v0-default" / "seed2" / "train_info.json").read_text())
+    rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
+    # Make a kept seed the best, so the shipped agent must stay as it is.
+    for r in rec["seeds"]:
+        r["best_validation_cost"] = -1.0 if r["seed"] == best else r["best_validation_cost"]
+    (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
+    before = (dest / "ppo-OasmcPendulum-v0.npz").read_bytes()
+    summary = ship.ship(more, dest, extend=True)
+    rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
+    assert [r["seed"] for r in rec["seeds"]] == [0, 1, 2] and rec["selected_seed"] == best
+    assert [r["seed"] for r in summary["groups"]["ppo-OasmcPendulum-v0"]["seeds"]] == [0, 1, 2]
+    assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() == before
+    assert (dest / "ppo-OasmcPendulum-v0-seed2.npz").is_file()
+    assert rec["learning_curves"][2] == "ppo-OasmcPendulum-v0_seed2_learning_curve.csv"
+    # When the new seed is the best, it becomes the shipped agent.
+    for r in rec["seeds"]:
+        r["best_validation_cost"] = new["best_validation_cost"] + 1.0
+    (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
+    ship.ship(more, dest, extend=True)
+    rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
+    assert rec["selected_seed"] == 2 and [r["seed"] for r in rec["seeds"]] == [0, 1, 2]
+    assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() != before
+    # Runs trained with another configuration cannot join the group.
+    rec["config"]["algo"]["gamma"] = 0.5
+    (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match=r"cannot extend.*\(algo: shipped"):
+        ship.ship(more, dest, extend=True)
+
 
 def test_learning_curve_figure_draws_every_shipped_curve(tmp_path):
     pytest.importorskip("matplotlib")

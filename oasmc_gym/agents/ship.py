@@ -26,6 +26,10 @@ A group with no finished seed is reported and skipped; the exit status is
 1 if any group was skipped, so nothing is silently missing. Groups already in
 ``DEST/training_summary.json`` that ``RUNS_ROOT`` does not hold keep their rows,
 so one retrained group can be shipped on its own.
+
+With ``--extend``, a group shipped earlier gains the new runs' seeds (same configuration
+required) and the selection is over all of them: more seeds of a group cost only their own
+training.
 """
 
 from __future__ import annotations
@@ -108,12 +112,22 @@ def _check_export(path: Path, sb3_policy: Any, env_id: str, n: int = 10_000) -> 
     return {"n_observations": n, "max_abs_action_difference": diff}
 
 
-def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
-    """Select, export and summarize every run group under ``root`` (see the module docs)."""
+def ship(
+    root: str | Path, dest: str | Path | None = None, *, score: bool = True, extend: bool = False
+) -> dict[str, Any]:
+    """Select, export and summarize every run group under ``root`` (see the module docs).
+
+    ``extend``: a group already shipped in ``dest`` gains the seeds of ``root`` instead of being
+    replaced by them. The runs must have been trained with the shipped record's configuration
+    (every hyperparameter but the seed list; a ValueError names the first difference). Shipped
+    seeds that ``root`` does not hold keep their rows, files and learning curves, and the
+    selection is over all seeds: when a kept seed has the lowest validation cost, the shipped
+    agent and its record stay as they are and only the seed list grows.
+    """
     from stable_baselines3.common.vec_env import VecNormalize
 
     from oasmc_gym.agents.export import export_sb3  # type: ignore[import-not-found,unused-ignore]
-    from oasmc_gym.agents.train import load_sb3_policy, reproduce_command
+    from oasmc_gym.agents.train import load_sb3_policy
     from oasmc_gym.control import LQR
     from oasmc_gym.sb3 import make_vec_env
 
@@ -133,15 +147,19 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
         algo, env_id, variant = first["algo"], first["env_id"], first["variant"]
         name = shipped_name(algo, env_id, variant)
         best_dir, best_info = min(runs, key=lambda r: r[1]["best_validation_cost"])
-        model = load_sb3_policy(algo, env_id, best_dir / "best_model.zip").model
-        venv = make_vec_env(env_id, 1, monitor=False)
-        stats = VecNormalize.load(str(best_dir / "best_vecnormalize.pkl"), venv)
-        training = {k: v for k, v in best_info.items() if k not in ("exported",)}
-        training["selected_from"] = str(best_dir.relative_to(root))
-        training["selection"] = "lowest best_validation_cost over the seeds"
-        path = export_sb3(model, dest / f"{name}.npz", vecnormalize=stats, env_id=env_id, training=training)
-        venv.close()
-        check = _check_export(path, load_sb3_policy(algo, env_id, best_dir / "best_model.zip"), env_id)
+        previous = _previous_record(dest / f"{name}.json", best_info["hyperparams"]) if extend else None
+        kept = [r for r in (previous or {}).get("seeds", []) if r["seed"] not in {i["seed"] for _, i in runs}]
+        keep_selected = bool(kept) and min(r["best_validation_cost"] for r in kept) < best_info["best_validation_cost"]
+        if not keep_selected:
+            model = load_sb3_policy(algo, env_id, best_dir / "best_model.zip").model
+            venv = make_vec_env(env_id, 1, monitor=False)
+            stats = VecNormalize.load(str(best_dir / "best_vecnormalize.pkl"), venv)
+            training = {k: v for k, v in best_info.items() if k not in ("exported",)}
+            training["selected_from"] = str(best_dir.relative_to(root))
+            training["selection"] = "lowest best_validation_cost over the seeds"
+            path = export_sb3(model, dest / f"{name}.npz", vecnormalize=stats, env_id=env_id, training=training)
+            venv.close()
+            check = _check_export(path, load_sb3_policy(algo, env_id, best_dir / "best_model.zip"), env_id)
         seeds = []
         vset = ValidationSet.from_table(best_info["hyperparams"]["eval"])
         for d, info in runs:
@@ -180,26 +198,14 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
             seeds.append(row)
         if score and env_id not in lqr_cache:
             lqr_cache[env_id] = _test_scores(LQR.from_env(gym.make(env_id)), env_id, vset)
-        record = {
-            "algorithm": algo,
-            "env_id": env_id,
-            "variant": variant,
-            "selected_seed": best_info["seed"],
-            "file": path.name,
-            "config": best_info["hyperparams"],
-            "budget": {
-                "total_timesteps": best_info["total_timesteps"],
-                "best_timesteps": best_info["best_timesteps"],
-                "wall_time_s": best_info["wall_time_s"],
-            },
-            "versions": best_info["versions"],
-            "machine": best_info.get("machine"),
-            "command": best_info.get("command"),
-            "reproduce": reproduce_command(best_info),
-            "export_check": check,
-            "seeds": seeds,
-            "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
-        }
+        if previous is not None:
+            seeds = sorted(kept + seeds, key=lambda r: r["seed"])
+        if keep_selected:
+            assert previous is not None
+            record = {**previous, "seeds": seeds}
+            record["learning_curves"] = [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds]
+        else:
+            record = _record(algo, env_id, variant, path.name, best_info, check, seeds, name)
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         summary["groups"][name] = {
             k: record[k]
@@ -220,6 +226,61 @@ def ship(root: str | Path, dest: str | Path | None = None, *, score: bool = True
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
     return summary
+
+
+def _record(
+    algo: str,
+    env_id: str,
+    variant: str,
+    file: str,
+    best_info: dict[str, Any],
+    check: dict[str, Any],
+    seeds: list[dict[str, Any]],
+    name: str,
+) -> dict[str, Any]:
+    """The shipped agent's record: what it is, how it was trained and every seed's summary."""
+    from oasmc_gym.agents.train import reproduce_command
+
+    return {
+        "algorithm": algo,
+        "env_id": env_id,
+        "variant": variant,
+        "selected_seed": best_info["seed"],
+        "file": file,
+        "config": best_info["hyperparams"],
+        "budget": {
+            "total_timesteps": best_info["total_timesteps"],
+            "best_timesteps": best_info["best_timesteps"],
+            "wall_time_s": best_info["wall_time_s"],
+        },
+        "versions": best_info["versions"],
+        "machine": best_info.get("machine"),
+        "command": best_info.get("command"),
+        "reproduce": reproduce_command(best_info),
+        "export_check": check,
+        "seeds": seeds,
+        "learning_curves": [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds],
+    }
+
+
+def _previous_record(path: Path, config: dict[str, Any]) -> dict[str, Any] | None:
+    """The shipped record at ``path`` (None if there is none), after checking that ``config``
+    (a new run's hyperparameters) is the one its seeds were trained with, seed list aside."""
+    if not path.exists():
+        return None
+    try:
+        previous: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read the shipped record ({exc})") from exc
+    old = {k: v for k, v in previous.get("config", {}).items() if k != "seeds"}
+    new = {k: v for k, v in json.loads(json.dumps(config, default=str)).items() if k != "seeds"}
+    if old != new:
+        key = next(k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k))
+        raise ValueError(
+            f"{path}: cannot extend, the new runs were trained with another configuration "
+            f"({key}: shipped {old.get(key)!r}, new {new.get(key)!r}); ship them as their own group"
+        )
+    return previous
 
 
 def _merge_previous(path: Path, summary: dict[str, Any]) -> dict[str, Any]:
@@ -276,16 +337,21 @@ def _markdown(summary: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score]``."""
+    """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``."""
     ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
     ap.add_argument("root", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
     ap.add_argument("--dest", default=None, help="where to write the agents (default: oasmc_gym/agents/shipped/)")
     ap.add_argument("--no-score", action="store_true", help="skip the test-episode scores")
+    ap.add_argument(
+        "--extend",
+        action="store_true",
+        help="add the runs' seeds to a group already shipped with the same configuration (selection over all seeds)",
+    )
     args = ap.parse_args(argv)
     if not Path(args.root).is_dir():
         print(f"error: {args.root} is not a folder", file=sys.stderr)
         return 2
-    summary = ship(args.root, args.dest, score=not args.no_score)
+    summary = ship(args.root, args.dest, score=not args.no_score, extend=args.extend)
     print((Path(args.dest) if args.dest else SHIPPED_DIR).joinpath("training_summary.md").read_text(encoding="utf-8"))
     if summary["skipped"]:
         print(f"error: {len(summary['skipped'])} run folder(s) skipped (see above)", file=sys.stderr)
