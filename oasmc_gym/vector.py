@@ -66,9 +66,18 @@ def check_num_envs(value: Any, name: str) -> int:
 
 
 def rust_seed(seed: int) -> int:
-    """The core RNG seed a single env derives from ``reset(seed=seed)``."""
+    """The core RNG seed a single env derives from ``reset(seed=seed)``: Gymnasium's
+    ``np_random(seed)[0].integers(0, 2**63)``."""
     rng, _ = seeding.np_random(seed)
     return int(rng.integers(0, 2**63, dtype=np.int64))
+
+
+def rust_seeds(seeds: Sequence[int]) -> NDArray[np.uint64]:
+    """:func:`rust_seed` of every seed, computed by the core in one call (bit for bit the
+    same numbers; a seed beyond 64 bits takes the Python path)."""
+    if all(s < 2**64 for s in seeds):
+        return _core.gymnasium_core_seeds(np.asarray(seeds, dtype=np.uint64))
+    return np.array([rust_seed(s) for s in seeds], dtype=np.uint64)
 
 
 class OasmcVectorEnv(VectorEnv):
@@ -143,25 +152,30 @@ class OasmcVectorEnv(VectorEnv):
             raise ValueError(
                 f"render_mode={render_mode!r} is not supported by the vector env: expected None or 'rgb_array'"
             )
-        envs = []
-        for i in range(num_envs):
-            extra = dict(per_env_kwargs[i]) if per_env_kwargs is not None else {}
-            envs.append(self.env_cls(render_mode=render_mode, **{**kwargs, **extra}))
+        if per_env_kwargs is None:
+            # One configuration: one env, whose core the batch copies num_envs times in Rust
+            # (the copies share its configuration; each gets its own RNG when it is seeded).
+            envs = [self.env_cls(render_mode=render_mode, **kwargs)]
+            cores = [envs[0]._core] * num_envs
+        else:
+            envs = [self.env_cls(render_mode=render_mode, **{**kwargs, **dict(extra)}) for extra in per_env_kwargs]
+            cores = [e._core for e in envs]
         first = envs[0]
         for i, e in enumerate(envs[1:], start=1):
             if e.observation_space != first.observation_space:
                 raise ValueError(f"per_env_kwargs[{i}] changes the observation bounds; every sub-env must share them")
         self._batch = _core.BatchCore(
-            [e._core for e in envs],
+            cores,
             autoreset_mode=mode.value,
             max_episode_steps=limit,
             num_threads=int(num_threads),
         )
+        del cores
         self._template = first
         self._max_episode_steps = limit
         # Bounds on |reward| of a step and |return| of an episode over the
         # sub-envs (for the SB3 VecEnv, whose rewards are float32).
-        bounds = [e._reward_bound(limit) for e in (envs if per_env_kwargs is not None else envs[:1])]
+        bounds = [e._reward_bound(limit) for e in envs]
         self._reward_bounds = (max(b[0] for b in bounds), max(b[1] for b in bounds))
         self.num_envs = num_envs
         self.render_mode = render_mode
@@ -186,11 +200,12 @@ class OasmcVectorEnv(VectorEnv):
         ints/None. ``options``: ``reset_mask`` (bool array of shape (num_envs,)),
         ``state`` (initial states, shape (num_envs, obs_dim)).
         """
+        seeds: int | list[int | None] | None
         if seed is None:
-            seeds: list[int | None] = [None] * self.num_envs
+            seeds = None
         elif isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             _check_seed(seed)
-            seeds = [int(seed) + i for i in range(self.num_envs)]
+            seeds = int(seed)
             super().reset(seed=int(seed))
         else:
             if not isinstance(seed, (list, tuple, np.ndarray)):
@@ -220,16 +235,33 @@ class OasmcVectorEnv(VectorEnv):
                     raise ValueError(
                         f"options['state'] must have shape ({self.num_envs}, {self._batch.dim}), got {state.shape}"
                     )
-        for i, s in enumerate(seeds):
-            if mask is not None and not mask[i]:
-                continue
-            if s is not None:
-                self._batch.seed(i, rust_seed(s))
-                self._seeded[i] = True
-            elif not self._seeded[i]:
-                self._batch.seed(i, int(self.np_random.integers(0, 2**63, dtype=np.int64)))
-                self._seeded[i] = True
+        self._seed_sub_envs(seeds, mask)
         return self._batch.reset(mask=mask, state=state)
+
+    def _seed_sub_envs(self, seeds: int | list[int | None] | None, mask: NDArray[np.bool_] | None) -> None:
+        """Seeds the sub-envs a reset touches (all, or those in ``mask``): sub-env ``i`` as a single
+        env's ``reset(seed=s)`` would, with ``s = seeds + i`` (an int) or ``s = seeds[i]`` (a list),
+        and where no seed is given (``None``) once from ``np_random`` if it never was seeded."""
+        todo = np.ones(self.num_envs, dtype=bool) if mask is None else mask
+        if isinstance(seeds, int) and seeds + self.num_envs <= 2**64:
+            idx = np.flatnonzero(todo).astype(np.uint64)
+            self._batch.seed_many(idx, _core.gymnasium_core_seeds(idx + np.uint64(seeds)))
+            todo = np.zeros(self.num_envs, dtype=bool)
+        elif seeds is not None:
+            given = [seeds + i for i in range(self.num_envs)] if isinstance(seeds, int) else seeds
+            has = np.fromiter((s is not None for s in given), dtype=bool, count=self.num_envs) & todo
+            if has.any():
+                pos = np.flatnonzero(has)
+                self._batch.seed_many(pos.astype(np.uint64), rust_seeds([int(given[i] or 0) for i in pos]))
+            todo = todo & ~has
+        else:
+            todo = todo.copy()
+        fresh = np.flatnonzero(todo & ~self._seeded)
+        if fresh.size:
+            # One draw per sub-env, in index order: the same numbers as one call per sub-env.
+            draws = self.np_random.integers(0, 2**63, size=fresh.size, dtype=np.int64).astype(np.uint64)
+            self._batch.seed_many(fresh.astype(np.uint64), draws)
+        self._seeded |= np.ones(self.num_envs, dtype=bool) if mask is None else mask
 
     def step(
         self, actions: Any

@@ -18,6 +18,7 @@
 //! | [`render`] | anti-aliased RGB frames of both plants (tiny-skia) |
 //! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
+//! | [`seeding`] | the core seed of a Gymnasium seed, as numpy derives it |
 //! | [`control`] | LQR (CARE, DARE), SMC and OASMC |
 //! | [`error`] | the error type; nothing here panics on user input |
 
@@ -33,6 +34,7 @@ pub mod plant;
 pub mod reference;
 pub mod render;
 pub mod rollout;
+pub mod seeding;
 pub mod trig;
 
 #[cfg(feature = "python")]

@@ -631,6 +631,54 @@ def test_masked_reset_with_seed_seeds_only_masked():
             break
 
 
+def test_core_seeds_match_gymnasiums_generator():
+    """The core derives a seed's RNG seed as Gymnasium's np_random does, bit for bit: many
+    small seeds, seeds around 2**32 and 2**64, and beyond 64 bits (the Python path)."""
+    from oasmc_gym import _core
+    from oasmc_gym.vector import rust_seed, rust_seeds
+
+    small = np.arange(0, 5000, dtype=np.uint64)
+    assert [int(v) for v in _core.gymnasium_core_seeds(small)] == [rust_seed(int(s)) for s in small]
+    edges = [2**32 - 1, 2**32, 2**32 + 1, 2**48 + 12345, 2**63 - 1, 2**63, 2**64 - 2, 2**64 - 1]
+    assert [int(v) for v in rust_seeds(edges)] == [rust_seed(s) for s in edges]
+    assert [int(v) for v in rust_seeds([2**64, 2**70 + 3])] == [rust_seed(2**64), rust_seed(2**70 + 3)]
+
+
+def test_large_batch_built_in_one_call_equals_single_envs():
+    """N = 65536 sub-envs sharing one configuration are built from one env in one call;
+    a sample of them (first, last, random) equals single envs seeded seed + i, over resets,
+    steps and an autoreset."""
+    n = 65536
+    vec = gym.make_vec(CARTPOLE, num_envs=n)
+    obs, _ = vec.reset(seed=123)
+    sample = [0, 1, 7, 8, 4095, 40000, n - 2, n - 1]
+    singles = {i: gym.make(CARTPOLE) for i in sample}
+    for i, e in singles.items():
+        assert_same(obs[i], e.reset(seed=123 + i)[0], f"reset[{i}]")
+    rng = np.random.default_rng(0)
+    ended = {i: False for i in sample}
+    autoresets = 0
+    for k in range(60):
+        a = random_actions(rng, n)
+        o, r, term, trunc, _ = vec.step(a)
+        for i, e in singles.items():
+            if ended[i]:  # NextStep: this step was the reset
+                want = e.reset()[0]
+                assert_same(o[i], want, f"autoreset[{i}] step {k}")
+                ended[i] = False
+                autoresets += 1
+                continue
+            wo, wr, wt, wu, _ = e.step(a[i])
+            assert_same((o[i], r[i], term[i], trunc[i]), (wo, wr, wt, wu), f"step {k} sub-env {i}")
+            ended[i] = bool(wt or wu)
+    assert autoresets > 0, "random actions drop the pole within 60 steps: the autoreset is compared too"
+    # Seeds that would pass 2**64 for the last sub-envs take the per-seed Python path.
+    small = gym.make_vec(CARTPOLE, num_envs=3)
+    obs, _ = small.reset(seed=2**64 - 2)
+    for i in range(3):
+        assert_same(obs[i], gym.make(CARTPOLE).reset(seed=2**64 - 2 + i)[0])
+
+
 # -- per-sub-env parameters and domain randomization -------------------------------------
 @pytest.mark.parametrize(("n", "run"), [(4, 1), (64, 16)], ids=["n4-runs1", "n64-runs16"])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])

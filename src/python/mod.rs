@@ -13,6 +13,7 @@ use crate::plant::PlantKind;
 
 mod control;
 mod env;
+mod seeding;
 mod state;
 mod vector;
 
@@ -29,6 +30,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<control::PyControllerCore>()?;
     m.add_class::<vector::PyBatchCore>()?;
     m.add_function(wrap_pyfunction!(control::solve_riccati, m)?)?;
+    m.add_function(wrap_pyfunction!(seeding::gymnasium_core_seeds, m)?)?;
     m.add("DISTURBANCE_KINDS", DISTURBANCE_KINDS.to_vec())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("STATE_VERSION", state::STATE_VERSION)?;

@@ -413,6 +413,36 @@ impl PyBatchCore {
         Ok(())
     }
 
+    /// `seed_many(indices, seeds)`: seeds sub-env `indices[k]`'s RNG stream with `seeds[k]`,
+    /// all in one call (as `seed` for each pair). Nothing is seeded if an index is out of range.
+    fn seed_many(
+        &mut self,
+        indices: PyReadonlyArray1<'_, u64>,
+        seeds: PyReadonlyArray1<'_, u64>,
+    ) -> PyResult<()> {
+        let (idx, seeds) = (indices.as_array(), seeds.as_array());
+        if idx.len() != seeds.len() {
+            return Err(Error::Shape {
+                name: "seeds".into(),
+                expected: format!("({},) like indices", idx.len()),
+                got: format!("({},)", seeds.len()),
+            }
+            .into());
+        }
+        with_batch_mut!(self, b => {
+            let n = b.len();
+            if let Some(&bad) = idx.iter().find(|&&i| i >= n as u64) {
+                return Err(Error::param("indices", bad, format!("must be < {n}")).into());
+            }
+            for (&i, &s) in idx.iter().zip(seeds.iter()) {
+                if let Some(e) = b.env_mut(i as usize) {
+                    e.seed(s);
+                }
+            }
+        });
+        Ok(())
+    }
+
     /// Resets the sub-envs where `mask` is true (all when None); `state`
     /// (n, N) gives exact initial states. Returns `(obs, info)`.
     #[pyo3(signature = (mask=None, state=None))]
