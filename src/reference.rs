@@ -264,9 +264,13 @@ pub fn check_total(specs: &[ReferenceSpec]) -> Result<()> {
 }
 
 /// `x_d(t)` and `ẋ_d(t)` from a sum of reference terms (zero when there are none).
+#[inline]
 pub fn evaluate<const N: usize>(specs: &[ReferenceSpec], t: f64) -> (SVector<f64, N>, SVector<f64, N>) {
     let mut x = SVector::<f64, N>::zeros();
     let mut xd = SVector::<f64, N>::zeros();
+    if specs.is_empty() {
+        return (x, xd); // regulation to the origin, the common case
+    }
     for s in specs {
         let (r, rd, rdd) = s.signal(t);
         let i = s.coordinate;

@@ -575,6 +575,13 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// (physical units, before actuator saturation), records the diagnostics
     /// in `st.last`, and advances the adaptation by one period.
     pub fn control(&self, st: &mut ControllerState, t: f64, x: &SVector<f64, N>) -> f64 {
+        self.control_with(&self.plant.surface_constants(), st, t, x)
+    }
+
+    /// [`Controller::control`] with the plant's [`SlidingPlant::surface_constants`] `k`
+    /// computed by the caller (once for a batch of rows or a whole rollout).
+    #[inline]
+    pub fn control_with(&self, k: &[f64; 4], st: &mut ControllerState, t: f64, x: &SVector<f64, N>) -> f64 {
         if let Some(m) = &self.policy {
             let mut a = [0f32];
             // The sizes match (checked at construction): forward cannot fail.
@@ -591,10 +598,10 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         // LQR reports s but needs no α, β: the model (and its trigonometry) is evaluated only
         // for the sliding laws.
         let terms = if p.kind.has_smc() {
-            self.plant.terms(&p.lam, p.equivalent, x, &e, &xr_dot)
+            self.plant.terms_with(k, &p.lam, p.equivalent, x, &e, &xr_dot)
         } else {
             SurfaceTerms {
-                s: self.plant.surface(&p.lam, &e),
+                s: self.plant.surface_with(k, &p.lam, &e),
                 alpha: 0.0,
                 beta: 1.0,
             }
@@ -652,29 +659,50 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// naming `observation[i]`), and then no state advances: a refused call
     /// leaves the controller as it was.
     pub fn predict_batch(&self, states: &mut [ControllerState], obs: &[f64], out: &mut [f32]) -> Result<()> {
+        let mut next = Vec::new();
+        self.predict_rows(states, &mut next, obs, out)?;
+        states[..next.len()].copy_from_slice(&next);
+        Ok(())
+    }
+
+    /// [`Controller::predict_batch`] without touching `states`: row `i`'s next state is written
+    /// to `next[i]` (`next` is resized to the rows computed, `min(obs rows, states, out)`; its
+    /// capacity is reused). A caller that keeps two buffers swaps them on success and keeps
+    /// `states` on a refusal, so no state is copied.
+    pub fn predict_rows(
+        &self,
+        states: &[ControllerState],
+        next: &mut Vec<ControllerState>,
+        obs: &[f64],
+        out: &mut [f32],
+    ) -> Result<()> {
         let n = (obs.len() / N).min(states.len()).min(out.len());
-        let mut next = states[..n].to_vec();
+        next.clear();
+        next.reserve(n);
         let rows = obs.chunks_exact(N).take(n);
         if let Some(m) = &self.policy {
             let mut a = vec![0f32; n];
             m.forward(&obs[..n * N], &mut a)?;
-            for (i, (((st, row), o), &ai)) in
-                next.iter_mut().zip(rows).zip(out.iter_mut()).zip(&a).enumerate()
+            for (i, (((old, row), o), &ai)) in states.iter().zip(rows).zip(out.iter_mut()).zip(&a).enumerate()
             {
+                let mut st = *old;
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
-                let u = self.learned_step(st, t, &x, ai);
+                let u = self.learned_step(&mut st, t, &x, ai);
                 *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
+                next.push(st);
             }
         } else {
-            for (i, ((st, row), o)) in next.iter_mut().zip(rows).zip(out.iter_mut()).enumerate() {
+            let k = self.plant.surface_constants();
+            for (i, ((old, row), o)) in states.iter().zip(rows).zip(out.iter_mut()).enumerate() {
+                let mut st = *old;
                 let x = SVector::<f64, N>::from_column_slice(row);
                 let t = st.steps as f64 * self.dt;
-                let u = self.control_step(st, &x);
+                let u = self.control_with(&k, &mut st, t, &x);
                 *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
+                next.push(st);
             }
         }
-        states[..n].clone_from_slice(&next);
         Ok(())
     }
 

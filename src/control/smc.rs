@@ -179,6 +179,34 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
     /// The sliding variable alone, `terms(..).s` to the bit: linear in `e`, no model evaluation
     /// (what a law that reports `s` but uses no equivalent control, LQR, needs).
     fn surface(&self, lam: &[f64], e: &SVector<f64, N>) -> f64;
+    /// What [`SlidingPlant::terms`] and [`SlidingPlant::surface`] compute from the nominal
+    /// parameters alone (the cart-pole's upright coefficients), for a controller to compute
+    /// once and pass to [`SlidingPlant::terms_with`] / [`SlidingPlant::surface_with`] on every
+    /// row of a batch. Optional: the default is nothing to precompute.
+    #[inline]
+    fn surface_constants(&self) -> [f64; 4] {
+        [0.0; 4]
+    }
+    /// [`SlidingPlant::terms`] (to the bit) from the constants of
+    /// [`SlidingPlant::surface_constants`]; the default ignores them.
+    #[inline]
+    fn terms_with(
+        &self,
+        _k: &[f64; 4],
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, N>,
+        e: &SVector<f64, N>,
+        xd_dot: &SVector<f64, N>,
+    ) -> SurfaceTerms {
+        self.terms(lam, equivalent, x, e, xd_dot)
+    }
+    /// [`SlidingPlant::surface`] (to the bit) from the constants of
+    /// [`SlidingPlant::surface_constants`]; the default ignores them.
+    #[inline]
+    fn surface_with(&self, _k: &[f64; 4], lam: &[f64], e: &SVector<f64, N>) -> f64 {
+        self.surface(lam, e)
+    }
     /// The factor the paper's cart-pole adaptation laws (eqs. 49–50) carry
     /// (`c = a2 − a1 a4/a3`); 1 for the pendulum (eqs. 38, 41).
     fn paper_adaptation_factor(&self) -> f64 {
@@ -304,13 +332,36 @@ impl SlidingPlant<4> for CartPole {
         e: &SVector<f64, 4>,
         xd_dot: &SVector<f64, 4>,
     ) -> SurfaceTerms {
+        self.terms_with(&self.surface_constants(), lam, equivalent, x, e, xd_dot)
+    }
+
+    fn surface(&self, lam: &[f64], e: &SVector<f64, 4>) -> f64 {
+        self.surface_with(&self.surface_constants(), lam, e)
+    }
+
+    /// Eq. (43)'s `(a1, a2, a3, a4)` ([`CartPole::upright_coefficients`]).
+    #[inline]
+    fn surface_constants(&self) -> [f64; 4] {
         let (a1, a2, a3, a4) = self.upright_coefficients();
+        [a1, a2, a3, a4]
+    }
+
+    #[inline]
+    fn terms_with(
+        &self,
+        k: &[f64; 4],
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, 4>,
+        e: &SVector<f64, 4>,
+        xd_dot: &SVector<f64, 4>,
+    ) -> SurfaceTerms {
+        let [a1, a2, a3, a4] = *k;
         let r = a4 / a3;
         let c = a2 - a1 * r;
         let (f2, f4, g2, g4) = match equivalent {
             Equivalent::Nonlinear => {
-                let f = self.drift(x);
-                let g = self.input_gain(x);
+                let (f, g) = self.drift_and_gain(x);
                 (f[1], f[3], g[1], g[3])
             }
             Equivalent::Linear => (a2 * x[2], a1 * x[2], a4, a3),
@@ -329,8 +380,9 @@ impl SlidingPlant<4> for CartPole {
         SurfaceTerms { s, alpha, beta }
     }
 
-    fn surface(&self, lam: &[f64], e: &SVector<f64, 4>) -> f64 {
-        let (a1, a2, a3, a4) = self.upright_coefficients();
+    #[inline]
+    fn surface_with(&self, k: &[f64; 4], lam: &[f64], e: &SVector<f64, 4>) -> f64 {
+        let [a1, a2, a3, a4] = *k;
         let r = a4 / a3;
         cartpole_surface(lam, e, r, a2 - a1 * r)
     }

@@ -198,6 +198,17 @@ impl Plant<4> for CartPole {
         SVector::<f64, 4>::new(0.0, gx, 0.0, gt)
     }
 
+    /// One evaluation of the equations of motion for both (the same numbers as `drift` and
+    /// `input_gain`).
+    #[inline]
+    fn drift_and_gain(&self, x: &SVector<f64, 4>) -> (SVector<f64, 4>, SVector<f64, 4>) {
+        let ([xdd, tdd], [gx, gt]) = Self::motion(&self.lane_consts(), &x.data.0[0], 0.0, 0.0, trig::sin_cos);
+        (
+            SVector::<f64, 4>::new(x[1], xdd, x[3], tdd),
+            SVector::<f64, 4>::new(0.0, gx, 0.0, gt),
+        )
+    }
+
     fn linearize(&self, x: &SVector<f64, 4>, u: f64) -> (SMatrix<f64, 4, 4>, SVector<f64, 4>) {
         let c = self.consts();
         let (s, co) = x[2].sin_cos();

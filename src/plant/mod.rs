@@ -38,6 +38,13 @@ pub trait Plant<const N: usize>:
     fn drift(&self, x: &SVector<f64, N>) -> SVector<f64, N>;
     /// Input gain `g(x)`.
     fn input_gain(&self, x: &SVector<f64, N>) -> SVector<f64, N>;
+    /// `(f(x), g(x))` together, each to the bit what [`Plant::drift`] and
+    /// [`Plant::input_gain`] return; a plant whose two share work (the cart-pole's one
+    /// `sin_cos` and division) may fuse them.
+    #[inline]
+    fn drift_and_gain(&self, x: &SVector<f64, N>) -> (SVector<f64, N>, SVector<f64, N>) {
+        (self.drift(x), self.input_gain(x))
+    }
 
     /// `ẋ = f(x) + g(x)·u + e·d` (`d` on the last state equation): the
     /// integrators' derivative. The default adds up [`Plant::drift`] and

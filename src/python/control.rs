@@ -44,6 +44,9 @@ macro_rules! with_ctrl {
 pub struct PyControllerCore {
     inner: AnyCtrl,
     states: Vec<ControllerState>,
+    /// Scratch for `predict`'s new states (swapped with `states` on success).
+    #[serde(skip)]
+    spare: Vec<ControllerState>,
 }
 
 fn to_dmatrix(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
@@ -199,9 +202,13 @@ impl PyControllerCore {
             AnyEnv::CartPole(e) => AnyCtrl::CartPole(Box::new(Controller::new(kind, &params, e)?)),
         };
         let states = vec![
-            with_ctrl!((PyControllerCore { inner: inner.clone(), states: vec![] }), c => c.initial_state()),
+            with_ctrl!((PyControllerCore { inner: inner.clone(), states: vec![], spare: vec![] }), c => c.initial_state()),
         ];
-        Ok(PyControllerCore { inner, states })
+        Ok(PyControllerCore {
+            inner,
+            states,
+            spare: vec![],
+        })
     }
 
     /// A learned policy for `env`'s plant: dense `layers` `[(weight (out, in),
@@ -254,6 +261,7 @@ impl PyControllerCore {
         Ok(PyControllerCore {
             inner,
             states: vec![init],
+            spare: vec![],
         })
     }
 
@@ -437,12 +445,18 @@ impl PyControllerCore {
             .into());
         }
         let mut out = vec![0f32; n];
-        let states = &mut self.states;
+        let (states, spare) = (&mut self.states, &mut self.spare);
         let inner = &self.inner;
         py.detach(|| match inner {
-            AnyCtrl::Pendulum(c) => c.predict_batch(states, flat, &mut out),
-            AnyCtrl::CartPole(c) => c.predict_batch(states, flat, &mut out),
+            AnyCtrl::Pendulum(c) => c.predict_rows(states, spare, flat, &mut out),
+            AnyCtrl::CartPole(c) => c.predict_rows(states, spare, flat, &mut out),
         })?;
+        // Two buffers: the new states become current, the old ones the next call's scratch.
+        if spare.len() == states.len() {
+            std::mem::swap(states, spare);
+        } else {
+            states[..spare.len()].copy_from_slice(spare);
+        }
         Array2::from_shape_vec((n, 1), out)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
