@@ -20,7 +20,10 @@ mod registry;
 pub use cartpole::{CartPole, CartPoleModel};
 pub use lane_plant::{LanePlant, PLANT_CONSTS, PLANT_PARAMS};
 pub use pendulum::Pendulum;
-pub use registry::PlantKind;
+// The bindings (feature `python`) generate their per-plant enums from it.
+#[cfg_attr(not(feature = "python"), allow(unused_imports))]
+pub(crate) use registry::for_each_plant;
+pub use registry::{PlantKind, RegisteredPlant};
 
 /// A single-input plant `ẋ = f(x) + g(x)·u + e·d` with `N` states.
 pub trait Plant<const N: usize>:

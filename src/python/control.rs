@@ -18,21 +18,21 @@ use crate::control::{
 };
 use crate::error::Error;
 use crate::limits::{MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS};
-use crate::plant::{CartPole, Pendulum, PlantKind};
 use crate::rollout::{rollout, Trajectory};
 
-#[derive(Clone, Serialize, Deserialize)]
-enum AnyCtrl {
-    Pendulum(Box<Controller<Pendulum, 2>>),
-    CartPole(Box<Controller<CartPole, 4>>),
-}
+/// A controller of a plant (boxed: the enum stays small).
+type CtrlOf<P, const N: usize> = Box<Controller<P, N>>;
 
+plant_enum!(
+    /// A controller of any plant.
+    #[derive(Clone, Serialize, Deserialize)]
+    enum AnyCtrl of CtrlOf
+);
+
+/// `with_plant!` on the controller of a `PyControllerCore`.
 macro_rules! with_ctrl {
     ($self:expr, $c:ident => $body:expr) => {
-        match &$self.inner {
-            AnyCtrl::Pendulum($c) => $body,
-            AnyCtrl::CartPole($c) => $body,
-        }
+        with_plant!(AnyCtrl, &$self.inner, $c => $body)
     };
 }
 
@@ -194,13 +194,9 @@ impl PyControllerCore {
             gain,
             discrete,
         };
-        let inner = match &env.inner {
-            AnyEnv::Pendulum(e) => AnyCtrl::Pendulum(Box::new(Controller::new(kind, &params, e)?)),
-            AnyEnv::CartPole(e) => AnyCtrl::CartPole(Box::new(Controller::new(kind, &params, e)?)),
-        };
-        let states = vec![
-            with_ctrl!((PyControllerCore { inner: inner.clone(), states: vec![] }), c => c.initial_state()),
-        ];
+        let inner =
+            map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::new(kind, &params, e)?));
+        let states = vec![with_plant!(AnyCtrl, &inner, c => c.initial_state())];
         Ok(PyControllerCore { inner, states })
     }
 
@@ -243,14 +239,8 @@ impl PyControllerCore {
             OutputTransform::parse(output)?,
             normalization,
         )?;
-        let inner = match &env.inner {
-            AnyEnv::Pendulum(e) => AnyCtrl::Pendulum(Box::new(Controller::learned(mlp, e)?)),
-            AnyEnv::CartPole(e) => AnyCtrl::CartPole(Box::new(Controller::learned(mlp, e)?)),
-        };
-        let init = match &inner {
-            AnyCtrl::Pendulum(c) => c.initial_state(),
-            AnyCtrl::CartPole(c) => c.initial_state(),
-        };
+        let inner = map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::learned(mlp, e)?));
+        let init = with_plant!(AnyCtrl, &inner, c => c.initial_state());
         Ok(PyControllerCore {
             inner,
             states: vec![init],
@@ -292,20 +282,13 @@ impl PyControllerCore {
     /// `"pendulum"` or `"cartpole"`.
     #[getter]
     fn plant(&self) -> &'static str {
-        match self.inner {
-            AnyCtrl::Pendulum(_) => PlantKind::Pendulum,
-            AnyCtrl::CartPole(_) => PlantKind::CartPole,
-        }
-        .name()
+        self.inner.kind().name()
     }
 
     /// State dimension.
     #[getter]
     fn dim(&self) -> usize {
-        match self.inner {
-            AnyCtrl::Pendulum(_) => 2,
-            AnyCtrl::CartPole(_) => 4,
-        }
+        self.inner.kind().dim()
     }
 
     /// The control period the controller was built for.
@@ -439,10 +422,7 @@ impl PyControllerCore {
         let mut out = vec![0f32; n];
         let states = &mut self.states;
         let inner = &self.inner;
-        py.detach(|| match inner {
-            AnyCtrl::Pendulum(c) => c.predict_batch(states, flat, &mut out),
-            AnyCtrl::CartPole(c) => c.predict_batch(states, flat, &mut out),
-        })?;
+        py.detach(|| with_plant!(AnyCtrl, inner, c => c.predict_batch(states, flat, &mut out)))?;
         Array2::from_shape_vec((n, 1), out)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
@@ -458,18 +438,11 @@ impl PyControllerCore {
         let st = &mut self.states[0];
         // On a copy of the state: a refused law leaves the controller as it was.
         let mut next = *st;
-        let u = match &self.inner {
-            AnyCtrl::Pendulum(c) => {
-                let x = vec_n::<2>(&x, "x")?;
-                check_finite(&x)?;
-                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
-            }
-            AnyCtrl::CartPole(c) => {
-                let x = vec_n::<4>(&x, "x")?;
-                check_finite(&x)?;
-                c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
-            }
-        };
+        let u = with_ctrl!(self, c => {
+            let x = vec_n(&x, "x")?;
+            check_finite(&x)?;
+            c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
+        });
         *st = next;
         Ok(u)
     }
@@ -477,18 +450,11 @@ impl PyControllerCore {
     /// The sliding variable s at `(t, x)` (for any controller: the common surface).
     fn surface(&self, t: f64, x: Vec<f64>) -> PyResult<f64> {
         crate::error::finite("t", t)?;
-        let (s, x) = match &self.inner {
-            AnyCtrl::Pendulum(c) => {
-                let x = vec_n::<2>(&x, "x")?;
-                check_finite(&x)?;
-                (c.surface(t, &x), x.as_slice().to_vec())
-            }
-            AnyCtrl::CartPole(c) => {
-                let x = vec_n::<4>(&x, "x")?;
-                check_finite(&x)?;
-                (c.surface(t, &x), x.as_slice().to_vec())
-            }
-        };
+        let (s, x) = with_ctrl!(self, c => {
+            let x = vec_n(&x, "x")?;
+            check_finite(&x)?;
+            (c.surface(t, &x), x.as_slice().to_vec())
+        });
         if !s.is_finite() {
             return Err(Error::param(
                 "x",
@@ -543,10 +509,7 @@ impl PyControllerCore {
         if max_steps > MAX_ROLLOUT_STEPS {
             return Err(Error::param("steps", max_steps, format!("must be <= {MAX_ROLLOUT_STEPS}")).into());
         }
-        let (dt, max_input) = match &env.inner {
-            AnyEnv::Pendulum(e) => (e.config().dt, e.config().max_input),
-            AnyEnv::CartPole(e) => (e.config().dt, e.config().max_input),
-        };
+        let (dt, max_input) = with_plant!(AnyEnv, &env.inner, e => (e.config().dt, e.config().max_input));
         if dt != self.dt() || max_input != self.max_input() {
             return Err(PyValueError::new_err(format!(
                 "the controller was built for dt = {} and an actuator limit of {}, the env has dt = {dt} \
@@ -556,24 +519,15 @@ impl PyControllerCore {
             )));
         }
         let inner = &self.inner;
-        match (inner, &mut env.inner) {
-            (AnyCtrl::Pendulum(c), AnyEnv::Pendulum(e)) => {
-                let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
-                self.states = vec![st];
-                trajectory_dict(py, tr)
-            }
-            (AnyCtrl::CartPole(c), AnyEnv::CartPole(e)) => {
-                let mut st = c.initial_state();
-                let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
-                self.states = vec![st];
-                trajectory_dict(py, tr)
-            }
-            _ => Err(PyValueError::new_err(format!(
-                "the controller is for the {} plant but the env simulates another",
-                self.plant()
-            ))),
-        }
+        zip_plant!((AnyCtrl, inner), (AnyEnv, &mut env.inner), (c, e) => {
+            let mut st = c.initial_state();
+            let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
+            self.states = vec![st];
+            trajectory_dict(py, tr)
+        }, _ => Err(PyValueError::new_err(format!(
+            "the controller is for the {} plant but the env simulates another",
+            self.plant()
+        ))))
     }
 
     /// The controller (design, adaptive states) as bytes: the stored state

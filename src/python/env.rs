@@ -15,41 +15,25 @@ use crate::disturbance::DisturbanceSpec;
 use crate::episode::{Env, EnvConfig, FallPenalty, StepOutcome};
 use crate::error::Error;
 use crate::integrate::Integrator;
-use crate::plant::{CartPole, CartPoleModel, Pendulum, Plant, PlantKind};
+use crate::plant::{Plant, PlantKind, RegisteredPlant};
 use crate::reference::ReferenceSpec;
 
-/// One environment of either plant.
-#[derive(Clone)]
-pub(crate) enum AnyEnv {
-    Pendulum(Box<Env<Pendulum, 2>>),
-    CartPole(Box<Env<CartPole, 4>>),
-}
+/// One environment of a plant: a plant's env (boxed: the enums stay small).
+pub(crate) type EnvOf<P, const N: usize> = Box<Env<P, N>>;
 
-impl AnyEnv {
-    /// Which plant this is.
-    pub(crate) fn kind(&self) -> PlantKind {
-        match self {
-            AnyEnv::Pendulum(_) => PlantKind::Pendulum,
-            AnyEnv::CartPole(_) => PlantKind::CartPole,
-        }
-    }
-}
+plant_enum!(
+    /// One environment of any plant.
+    #[derive(Clone)]
+    pub(crate) enum AnyEnv of EnvOf
+);
 
+/// `with_plant!` on the env of a `PyEnvCore` (`&self.inner` or, with `mut`, `&mut self.inner`).
 macro_rules! with_env {
     ($self:expr, $e:ident => $body:expr) => {
-        match &$self.inner {
-            AnyEnv::Pendulum($e) => $body,
-            AnyEnv::CartPole($e) => $body,
-        }
+        with_plant!(AnyEnv, &$self.inner, $e => $body)
     };
-}
-
-macro_rules! with_env_mut {
-    ($self:expr, $e:ident => $body:expr) => {
-        match &mut $self.inner {
-            AnyEnv::Pendulum($e) => $body,
-            AnyEnv::CartPole($e) => $body,
-        }
+    (mut $self:expr, $e:ident => $body:expr) => {
+        with_plant!(AnyEnv, &mut $self.inner, $e => $body)
     };
 }
 
@@ -173,7 +157,12 @@ struct RawConfig<'py> {
     params: Option<Bound<'py, PyDict>>,
 }
 
-fn build<P: Plant<N>, const N: usize>(mut nominal: P, raw: &RawConfig<'_>, seed: u64) -> PyResult<Env<P, N>> {
+fn build<P: RegisteredPlant<N>, const N: usize>(
+    model: &str,
+    raw: &RawConfig<'_>,
+    seed: u64,
+) -> PyResult<Env<P, N>> {
+    let mut nominal = P::nominal(model)?;
     if let Some(params) = &raw.params {
         for (k, v) in params.iter() {
             let name: String = k.extract()?;
@@ -448,16 +437,7 @@ impl PyEnvCore {
             horizon_steps,
             params,
         };
-        let inner = match kind {
-            PlantKind::Pendulum => AnyEnv::Pendulum(Box::new(build(Pendulum::default(), &raw, seed)?)),
-            PlantKind::CartPole => {
-                let nominal = CartPole {
-                    model: CartPoleModel::parse(model)?,
-                    ..CartPole::default()
-                };
-                AnyEnv::CartPole(Box::new(build(nominal, &raw, seed)?))
-            }
-        };
+        let inner = from_kind!(kind, AnyEnv, Box::new(build(model, &raw, seed)?));
         Ok(PyEnvCore { inner })
     }
 
@@ -470,19 +450,13 @@ impl PyEnvCore {
     /// The state dimension N.
     #[getter]
     fn dim(&self) -> usize {
-        match self.inner {
-            AnyEnv::Pendulum(_) => 2,
-            AnyEnv::CartPole(_) => 4,
-        }
+        self.inner.kind().dim()
     }
 
     /// The state names, in state order.
     #[getter]
     fn state_names(&self) -> Vec<&'static str> {
-        match self.inner {
-            AnyEnv::Pendulum(_) => Pendulum::STATE_NAMES.to_vec(),
-            AnyEnv::CartPole(_) => CartPole::STATE_NAMES.to_vec(),
-        }
+        self.inner.kind().state_names().to_vec()
     }
 
     /// The control period (s).
@@ -514,10 +488,7 @@ impl PyEnvCore {
     /// The cart-pole model name (`None` for the pendulum).
     #[getter]
     fn model(&self) -> Option<&'static str> {
-        match &self.inner {
-            AnyEnv::Pendulum(_) => None,
-            AnyEnv::CartPole(e) => Some(e.config().nominal.model.name()),
-        }
+        with_env!(self, e => e.config().nominal.model_name())
     }
 
     /// The nominal parameters (what controllers are told).
@@ -571,7 +542,7 @@ impl PyEnvCore {
 
     #[setter]
     fn set_horizon_steps(&mut self, steps: u64) -> PyResult<()> {
-        Ok(with_env_mut!(self, e => e.set_horizon_steps(steps))?)
+        Ok(with_env!(mut self, e => e.set_horizon_steps(steps))?)
     }
 
     /// The disturbance terms as spec dicts.
@@ -596,7 +567,7 @@ impl PyEnvCore {
 
     /// Restarts the RNG stream from `seed` (0 ≤ seed < 2⁶⁴).
     fn seed(&mut self, seed: u64) {
-        with_env_mut!(self, e => e.seed(seed))
+        with_env!(mut self, e => e.seed(seed))
     }
 
     /// Starts an episode; returns `(observation, info)`. `state` sets the
@@ -609,7 +580,7 @@ impl PyEnvCore {
         low: Option<Vec<f64>>,
         high: Option<Vec<f64>>,
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)> {
-        with_env_mut!(self, e => {
+        with_env!(mut self, e => {
             let state = state.map(|s| vec_n(&s, "state")).transpose()?;
             let bounds = match (low, high) {
                 (None, None) => None,
@@ -631,7 +602,7 @@ impl PyEnvCore {
     /// returns `(observation, reward, terminated, info)`.
     fn step<'py>(&mut self, py: Python<'py>, action: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let a = extract_action(action)?;
-        with_env_mut!(self, e => {
+        with_env!(mut self, e => {
             let out = e.step(a)?;
             step_tuple(py, e, &out)
         })
@@ -642,7 +613,7 @@ impl PyEnvCore {
         if !u.is_finite() {
             return Err(Error::param("u", u, "must be a finite number").into());
         }
-        with_env_mut!(self, e => {
+        with_env!(mut self, e => {
             let out = e.step_input(u);
             step_tuple(py, e, &out)
         })
@@ -713,37 +684,17 @@ impl PyEnvCore {
         t: f64,
         x_threshold: f64,
     ) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
-        let (rgb, w, h) = match &self.inner {
-            AnyEnv::Pendulum(e) => {
-                let o = crate::render::Overlay {
-                    u,
-                    u_max: e.config().max_input,
-                    d,
-                    d_scale,
-                    t,
-                };
-                (
-                    crate::render::render_pendulum(e.plant(), &e.state(), &o, width, height)?,
-                    width,
-                    height,
-                )
-            }
-            AnyEnv::CartPole(e) => {
-                let o = crate::render::Overlay {
-                    u,
-                    u_max: e.config().max_input,
-                    d,
-                    d_scale,
-                    t,
-                };
-                (
-                    crate::render::render_cartpole(e.plant(), &e.state(), &o, x_threshold, width, height)?,
-                    width,
-                    height,
-                )
-            }
-        };
-        numpy::ndarray::Array3::from_shape_vec((h as usize, w as usize, 3), rgb)
+        let rgb = with_env!(self, e => {
+            let o = crate::render::Overlay {
+                u,
+                u_max: e.config().max_input,
+                d,
+                d_scale,
+                t,
+            };
+            e.plant().render(&e.state(), &o, x_threshold, width, height)?
+        });
+        numpy::ndarray::Array3::from_shape_vec((height as usize, width as usize, 3), rgb)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
     }
@@ -759,10 +710,7 @@ impl PyEnvCore {
     #[staticmethod]
     fn from_bytes(plant: &str, data: &[u8]) -> PyResult<Self> {
         let data = state::payload(state::Kind::Env, data)?;
-        let inner = match PlantKind::parse(plant)? {
-            PlantKind::Pendulum => AnyEnv::Pendulum(Box::new(Env::from_bytes(data)?)),
-            PlantKind::CartPole => AnyEnv::CartPole(Box::new(Env::from_bytes(data)?)),
-        };
+        let inner = from_kind!(PlantKind::parse(plant)?, AnyEnv, Box::new(Env::from_bytes(data)?));
         Ok(PyEnvCore { inner })
     }
 

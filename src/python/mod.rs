@@ -11,6 +11,8 @@ use crate::disturbance::DISTURBANCE_KINDS;
 use crate::error::Error;
 use crate::plant::PlantKind;
 
+#[macro_use]
+mod dispatch;
 mod control;
 mod env;
 mod state;

@@ -16,31 +16,28 @@ use super::env::{AnyEnv, PyEnvCore};
 use super::state;
 use crate::batch::{AutoresetMode, BatchEnv, StepOut, SubStep};
 use crate::error::Error;
-use crate::plant::{CartPole, Pendulum, Plant};
+use crate::plant::{Plant, RegisteredPlant};
 use numpy::PyArrayMethods;
 
-#[derive(Clone, Serialize, Deserialize)]
-enum AnyBatch {
-    Pendulum(BatchEnv<Pendulum, 2>),
-    CartPole(BatchEnv<CartPole, 4>),
-}
+plant_enum!(
+    /// A batch of any plant.
+    #[derive(Clone, Serialize, Deserialize)]
+    enum AnyBatch of BatchEnv
+);
 
+/// `with_plant!` on the batch of a `PyBatchCore` (`&$self.inner` or, with `mut`, `&mut`).
 macro_rules! with_batch {
     ($self:expr, $b:ident => $body:expr) => {
-        match &$self.inner {
-            AnyBatch::Pendulum($b) => $body,
-            AnyBatch::CartPole($b) => $body,
-        }
+        with_plant!(AnyBatch, &$self.inner, $b => $body)
+    };
+    (mut $self:expr, $b:ident => $body:expr) => {
+        with_plant!(AnyBatch, &mut $self.inner, $b => $body)
     };
 }
 
-macro_rules! with_batch_mut {
-    ($self:expr, $b:ident => $body:expr) => {
-        match &mut $self.inner {
-            AnyBatch::Pendulum($b) => $body,
-            AnyBatch::CartPole($b) => $body,
-        }
-    };
+/// `other`'s env when it simulates the same plant as `like` (whose type names the plant).
+fn same_plant<'a, T: 'static>(_like: &T, other: &'a AnyEnv) -> Option<&'a T> {
+    with_plant!(AnyEnv, other, e => (e as &dyn std::any::Any).downcast_ref::<T>())
 }
 
 /// A batch of environments of one plant (Gymnasium vector semantics). The
@@ -214,7 +211,8 @@ fn step_numpy<'py, P: Plant<N>, const N: usize>(
     )
 }
 
-fn build<P: Plant<N>, const N: usize>(
+/// The batch over `envs`, on the plant's SIMD lanes where it has them.
+fn build<P: RegisteredPlant<N>, const N: usize>(
     envs: Vec<crate::episode::Env<P, N>>,
     mode: AutoresetMode,
     max_steps: Option<u64>,
@@ -222,6 +220,7 @@ fn build<P: Plant<N>, const N: usize>(
 ) -> PyResult<BatchEnv<P, N>> {
     let mut b = BatchEnv::new(envs, mode, max_steps)?;
     b.set_threads(threads)?;
+    P::enable_lanes(&mut b);
     Ok(b)
 }
 
@@ -314,28 +313,17 @@ impl PyBatchCore {
         let first = envs
             .first()
             .ok_or_else(|| Error::param("num_envs", 0, "must be >= 1"))?;
-        let inner = match &first.inner {
-            AnyEnv::Pendulum(_) => {
-                let mut v = Vec::with_capacity(envs.len());
-                for e in &envs {
-                    match &e.inner {
-                        AnyEnv::Pendulum(x) => v.push((**x).clone()),
-                        _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
-                    }
-                }
-                AnyBatch::Pendulum(build(v, mode, max_episode_steps, num_threads)?.with_lanes())
-            }
-            AnyEnv::CartPole(_) => {
-                let mut v = Vec::with_capacity(envs.len());
-                for e in &envs {
-                    match &e.inner {
-                        AnyEnv::CartPole(x) => v.push((**x).clone()),
-                        _ => return Err(PyValueError::new_err("all sub-envs must simulate the same plant")),
-                    }
-                }
-                AnyBatch::CartPole(build(v, mode, max_episode_steps, num_threads)?.with_lanes())
-            }
-        };
+        let inner = map_plant!(&first.inner, AnyEnv => AnyBatch, f => {
+            let v = envs
+                .iter()
+                .map(|e| {
+                    same_plant(f, &e.inner)
+                        .map(|x| (**x).clone())
+                        .ok_or_else(|| PyValueError::new_err("all sub-envs must simulate the same plant"))
+                })
+                .collect::<PyResult<Vec<_>>>()?;
+            build(v, mode, max_episode_steps, num_threads)?
+        });
         Ok(PyBatchCore {
             inner,
             threads: num_threads,
@@ -351,10 +339,7 @@ impl PyBatchCore {
     /// State dimension.
     #[getter]
     fn dim(&self) -> usize {
-        match self.inner {
-            AnyBatch::Pendulum(_) => 2,
-            AnyBatch::CartPole(_) => 4,
-        }
+        self.inner.kind().dim()
     }
 
     /// `"NextStep"`, `"SameStep"` or `"Disabled"`.
@@ -406,7 +391,7 @@ impl PyBatchCore {
 
     /// Seeds sub-env `i`'s RNG stream (used by its next reset and autoresets).
     fn seed(&mut self, i: usize, seed: u64) -> PyResult<()> {
-        with_batch_mut!(self, b => {
+        with_batch!(mut self, b => {
             let n = b.len();
             b.env_mut(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?.seed(seed);
         });
@@ -423,10 +408,7 @@ impl PyBatchCore {
         state: Option<PyReadonlyArray2<'py, f64>>,
     ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyDict>)> {
         let mask: Option<Vec<bool>> = mask.map(|m| m.as_array().iter().copied().collect());
-        match &mut self.inner {
-            AnyBatch::Pendulum(b) => reset_impl(py, b, mask, state),
-            AnyBatch::CartPole(b) => reset_impl(py, b, mask, state),
-        }
+        with_batch!(mut self, b => reset_impl(py, b, mask, state))
     }
 
     /// One step of every sub-env: `actions` (n,) or (n, 1), normalized.
@@ -453,10 +435,7 @@ impl PyBatchCore {
             ));
         };
         let acts = &acts[..];
-        match &mut self.inner {
-            AnyBatch::Pendulum(b) => step_numpy(py, b, acts),
-            AnyBatch::CartPole(b) => step_numpy(py, b, acts),
-        }
+        with_batch!(mut self, b => step_numpy(py, b, acts))
     }
 
     /// An RGB frame of sub-env `i` (see `EnvCore.render`), with the input and
@@ -475,18 +454,11 @@ impl PyBatchCore {
         if i >= n {
             return Err(Error::param("i", i, format!("must be < {n}")).into());
         }
-        let rgb = match &self.inner {
-            AnyBatch::Pendulum(b) => {
-                let e = &b.envs()[i];
-                let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
-                crate::render::render_pendulum(e.plant(), &e.state(), &o, width, height)?
-            }
-            AnyBatch::CartPole(b) => {
-                let e = &b.envs()[i];
-                let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
-                crate::render::render_cartpole(e.plant(), &e.state(), &o, x_threshold, width, height)?
-            }
-        };
+        let rgb = with_batch!(self, b => {
+            let e = &b.envs()[i];
+            let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
+            e.plant().render(&e.state(), &o, x_threshold, width, height)?
+        });
         numpy::ndarray::Array3::from_shape_vec((height as usize, width as usize, 3), rgb)
             .map(|a| a.into_pyarray(py))
             .map_err(|e| PyValueError::new_err(e.to_string()))
@@ -504,13 +476,13 @@ impl PyBatchCore {
         let data = state::payload(state::Kind::Batch, data)?;
         let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
         with_batch!(me, b => b.check())?;
-        with_batch_mut!(me, b => {
+        with_batch!(mut me, b => {
             b.share_configs();
-            b.enable_lanes();
+            RegisteredPlant::enable_lanes(b);
             Ok::<(), Error>(())
         })?;
         let threads = me.threads;
-        with_batch_mut!(me, b => b.set_threads(threads))?;
+        with_batch!(mut me, b => b.set_threads(threads))?;
         Ok(me)
     }
 
