@@ -1,7 +1,7 @@
 """Type stubs of the compiled core ``oasmc_gym._core`` (Rust, PyO3)."""
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Literal, final
+from typing import Any, Literal, TypedDict, final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,10 +22,25 @@ __all__ = [
 __version__: str
 DISTURBANCE_KINDS: list[str]
 STATE_VERSION: int
-#: The size limits the core enforces (MAX_SUBSTEPS, MAX_NUM_ENVS, MAX_THREADS, MAX_STEPS,
-#: MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS).
-LIMITS: dict[str, int]
-#: The core's plants by name: ``dim``, ``state_names``, ``param_names``, ``position_indices``.
+
+class _Limits(TypedDict):
+    MAX_SUBSTEPS: int
+    MAX_NUM_ENVS: int
+    MAX_THREADS: int
+    MAX_STEPS: int
+    MAX_CONTROLLER_ENVS: int
+    MAX_ROLLOUT_STEPS: int
+    MAX_INPUT: float
+    MAX_WEIGHT: float
+    MAX_OBS_HIGH: float
+    MAX_REFERENCE: float
+    MAX_DISTURBANCE: float
+
+#: The limits the core enforces: size limits (ints) and magnitude limits (floats).
+LIMITS: _Limits
+#: The core's plants by name: ``dim``, ``state_names``, ``param_names``, ``position_indices``,
+#: ``param_bounds`` (parameter name -> ``(low, high, low_inclusive)``: finite values with
+#: ``low < v <= high``, or ``low <= v <= high`` when ``low_inclusive``).
 PLANTS: dict[str, dict[str, Any]]
 
 _Spec = Mapping[str, Any]

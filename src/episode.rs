@@ -32,6 +32,8 @@ use crate::reference::{self, ReferenceSpec};
 pub const MAX_WEIGHT: f64 = 1e100;
 /// The largest actuator limit: `R·u_max²` stays finite with `R <= MAX_WEIGHT`.
 pub const MAX_INPUT: f64 = 1e38;
+/// The largest observation bound (observations are `f32`).
+pub const MAX_OBS_HIGH: f64 = f32::MAX as f64;
 /// Shortest control period (s).
 pub const DT_MIN: f64 = 1e-7;
 /// Longest control period (s).
@@ -320,7 +322,7 @@ impl<P: Plant<N>, const N: usize> EnvConfig<P, N> {
             "obs_high",
             &self.obs_high,
             "must be > 0 and at most 3.4e38 (observations are float32)",
-            |v| v > 0.0 && v <= f64::from(f32::MAX),
+            |v| v > 0.0 && v <= MAX_OBS_HIGH,
         )?;
         for i in 0..N {
             let v = self.obs_noise_std[i];

@@ -1,6 +1,8 @@
-//! The size limits the core enforces, in one place. The Python bindings export them as
-//! `oasmc_gym._core.LIMITS`, and the Python layer reads its bounds from there (it checks them
-//! first only to word a message about a Python value, e.g. an int too large for 64 bits).
+//! The limits the core enforces, in one table ([`ALL`]): the size limits, defined here, and the
+//! magnitude limits, defined beside the checks whose reasons they explain. The Python bindings
+//! export the table as `oasmc_gym._core.LIMITS`, and the Python layer reads its bounds from
+//! there (it checks them first only to word a message about a Python value, e.g. an int too
+//! large for 64 bits).
 
 /// Most physics steps per control period.
 pub const MAX_SUBSTEPS: u32 = 100_000;
@@ -16,12 +18,29 @@ pub const MAX_CONTROLLER_ENVS: usize = 10_000_000;
 /// Most steps of one rollout (its trajectory is held in memory).
 pub const MAX_ROLLOUT_STEPS: usize = 10_000_000;
 
+/// A limit's value: a count (an int in Python) or a magnitude (a float).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Limit {
+    /// A largest count (steps, envs, threads).
+    Count(u64),
+    /// A largest magnitude.
+    Magnitude(f64),
+}
+
 /// Every limit by name, as the bindings export them.
-pub const ALL: [(&str, u64); 6] = [
-    ("MAX_SUBSTEPS", MAX_SUBSTEPS as u64),
-    ("MAX_NUM_ENVS", MAX_NUM_ENVS as u64),
-    ("MAX_THREADS", MAX_THREADS as u64),
-    ("MAX_STEPS", MAX_STEPS),
-    ("MAX_CONTROLLER_ENVS", MAX_CONTROLLER_ENVS as u64),
-    ("MAX_ROLLOUT_STEPS", MAX_ROLLOUT_STEPS as u64),
+pub const ALL: [(&str, Limit); 11] = [
+    ("MAX_SUBSTEPS", Limit::Count(MAX_SUBSTEPS as u64)),
+    ("MAX_NUM_ENVS", Limit::Count(MAX_NUM_ENVS as u64)),
+    ("MAX_THREADS", Limit::Count(MAX_THREADS as u64)),
+    ("MAX_STEPS", Limit::Count(MAX_STEPS)),
+    ("MAX_CONTROLLER_ENVS", Limit::Count(MAX_CONTROLLER_ENVS as u64)),
+    ("MAX_ROLLOUT_STEPS", Limit::Count(MAX_ROLLOUT_STEPS as u64)),
+    ("MAX_INPUT", Limit::Magnitude(crate::episode::MAX_INPUT)),
+    ("MAX_WEIGHT", Limit::Magnitude(crate::episode::MAX_WEIGHT)),
+    ("MAX_OBS_HIGH", Limit::Magnitude(crate::episode::MAX_OBS_HIGH)),
+    ("MAX_REFERENCE", Limit::Magnitude(crate::reference::MAX_REFERENCE)),
+    (
+        "MAX_DISTURBANCE",
+        Limit::Magnitude(crate::disturbance::MAX_DISTURBANCE),
+    ),
 ];

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 import warnings
 
 import gymnasium as gym
@@ -393,6 +394,11 @@ def test_the_core_itself_enforces_its_limits():
         "MAX_STEPS",
         "MAX_CONTROLLER_ENVS",
         "MAX_ROLLOUT_STEPS",
+        "MAX_INPUT",
+        "MAX_WEIGHT",
+        "MAX_OBS_HIGH",
+        "MAX_REFERENCE",
+        "MAX_DISTURBANCE",
     }
     big = LIMITS["MAX_STEPS"] + 1
     with pytest.raises(ValueError, match=rf"horizon_steps = {big} is invalid: must be an integer in \[0, "):
@@ -412,6 +418,48 @@ def test_the_core_itself_enforces_its_limits():
     ctrl = ControllerCore(EnvCore("pendulum"), "lqr")
     with pytest.raises(ValueError, match=r"n = 10000001 is invalid"):
         ctrl.reset(LIMITS["MAX_CONTROLLER_ENVS"] + 1)
+
+
+def test_the_core_enforces_its_magnitude_limits_exactly():
+    """Each exported magnitude limit is accepted and the next float above it refused, by ``_core``."""
+    from oasmc_gym._core import LIMITS, EnvCore
+
+    def up(v: float) -> float:
+        return math.nextafter(v, math.inf)
+
+    cases = {
+        "MAX_INPUT": lambda v: EnvCore("pendulum", max_input=v),
+        "MAX_WEIGHT": lambda v: EnvCore("pendulum", r=v),
+        "MAX_OBS_HIGH": lambda v: EnvCore("pendulum", obs_high=[v, v]),
+        "MAX_REFERENCE": lambda v: EnvCore("pendulum", reference={"kind": "constant", "value": v}),
+        "MAX_DISTURBANCE": lambda v: EnvCore("pendulum", disturbance={"kind": "constant", "value": v}),
+    }
+    assert {k for k, v in LIMITS.items() if isinstance(v, float)} == set(cases)
+    for name, make in cases.items():
+        limit = LIMITS[name]
+        make(limit)
+        with pytest.raises(ValueError, match="is invalid"):
+            make(up(limit))
+    assert LIMITS["MAX_OBS_HIGH"] == float(np.finfo(np.float32).max)
+
+
+def test_the_exported_parameter_ranges_are_what_the_core_enforces():
+    """Per plant and parameter: the bounds of ``PLANTS[...]["param_bounds"]`` and just outside them."""
+    from oasmc_gym._core import PLANTS, EnvCore
+
+    for plant, info in PLANTS.items():
+        ranges = info["param_bounds"]
+        assert list(ranges) == info["param_names"]
+        for p, (low, high, low_inclusive) in ranges.items():
+            lowest = low if low_inclusive else math.nextafter(low, math.inf)
+            below = math.nextafter(low, -math.inf) if low_inclusive else low
+            for v in (lowest, 1.0, high):
+                assert EnvCore(plant, params={p: v}).nominal_params[p] == v
+            for v in (below, math.inf, math.nan):
+                with pytest.raises(ValueError, match=rf"{p} = .* is invalid"):
+                    EnvCore(plant, params={p: v})
+    assert PLANTS["pendulum"]["param_bounds"]["m"] == (0.0, sys.float_info.max, False)
+    assert PLANTS["pendulum"]["param_bounds"]["b"] == (0.0, sys.float_info.max, True)
 
 
 def test_the_cores_plant_registry_is_what_the_envs_use():

@@ -381,8 +381,9 @@ class OasmcEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
             self._window = None
 
 
-#: The largest limit whose doubled observation bound still fits in float32.
-MAX_LIMIT = 1.0e38
+#: The largest limit: the core's largest actuator limit (``MAX_INPUT``), also used for the state
+#: limits, whose doubled observation bounds then fit in float32 (the core's ``MAX_OBS_HIGH``).
+MAX_LIMIT: float = LIMITS["MAX_INPUT"]
 #: Most physics steps per control period. The limits are the core's (``_core.LIMITS``); checking
 #: here first turns a huge Python int into a ValueError instead of an OverflowError.
 MAX_SUBSTEPS: int = LIMITS["MAX_SUBSTEPS"]

@@ -27,8 +27,8 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
-use crate::error::{non_negative, positive, Error, Result};
+use super::{unknown_param, LanePlant, ParamBound, Plant, PLANT_CONSTS, PLANT_PARAMS};
+use crate::error::{Error, Result};
 use crate::trig;
 
 /// Which pole model the cart-pole uses.
@@ -169,6 +169,12 @@ impl Plant<4> for CartPole {
     const STATE_NAMES: [&'static str; 4] = ["x", "x_dot", "theta", "theta_dot"];
     const POSITION_INDICES: &'static [usize] = &[0, 2];
     const PARAM_NAMES: &'static [&'static str] = &["g", "M", "m", "L"];
+    const PARAM_BOUNDS: &'static [(&'static str, ParamBound)] = &[
+        ("g", ParamBound::NonNegative),
+        ("M", ParamBound::Positive),
+        ("m", ParamBound::Positive),
+        ("L", ParamBound::Positive),
+    ];
 
     /// The equations of motion (the private `CartPole::motion`) at `u = 0`, `d = 0`.
     #[inline]
@@ -244,20 +250,12 @@ impl Plant<4> for CartPole {
 
     fn set_param(&mut self, name: &str, value: f64) -> Result<()> {
         match name {
-            "g" => self.g = non_negative("g", value)?,
-            "M" => self.cart_mass = positive("M", value)?,
-            "m" => self.pole_mass = positive("m", value)?,
-            "L" => self.length = positive("L", value)?,
+            "g" => self.g = Self::check_param("g", value)?,
+            "M" => self.cart_mass = Self::check_param("M", value)?,
+            "m" => self.pole_mass = Self::check_param("m", value)?,
+            "L" => self.length = Self::check_param("L", value)?,
             _ => return Err(unknown_param("cart-pole", name, Self::PARAM_NAMES)),
         }
-        Ok(())
-    }
-
-    fn validate(&self) -> Result<()> {
-        non_negative("g", self.g)?;
-        positive("M", self.cart_mass)?;
-        positive("m", self.pole_mass)?;
-        positive("L", self.length)?;
         Ok(())
     }
 }

@@ -10,7 +10,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use crate::error::{Error, Result};
+use crate::error::{finite, non_negative, positive, Error, Result};
 
 mod cartpole;
 mod lane_plant;
@@ -36,6 +36,10 @@ pub trait Plant<const N: usize>:
     const POSITION_INDICES: &'static [usize];
     /// Names of the physical parameters, in a fixed order.
     const PARAM_NAMES: &'static [&'static str];
+    /// The range of each parameter, in [`Plant::PARAM_NAMES`] order: what
+    /// [`Plant::check_param`] and [`Plant::validate`] enforce, and what the bindings export
+    /// (`oasmc_gym._core.PLANTS[name]["param_bounds"]`).
+    const PARAM_BOUNDS: &'static [(&'static str, ParamBound)];
 
     /// Drift `f(x)`.
     fn drift(&self, x: &SVector<f64, N>) -> SVector<f64, N>;
@@ -70,8 +74,22 @@ pub trait Plant<const N: usize>:
     fn param(&self, name: &str) -> Option<f64>;
     /// Sets a parameter by name, validating the new value.
     fn set_param(&mut self, name: &str, value: f64) -> Result<()>;
-    /// Checks every parameter (finite, in range).
-    fn validate(&self) -> Result<()>;
+    /// Checks every parameter (finite, in its [`Plant::PARAM_BOUNDS`] range).
+    fn validate(&self) -> Result<()> {
+        for &(name, range) in Self::PARAM_BOUNDS {
+            range.check(name, self.param(name).unwrap_or(f64::NAN))?;
+        }
+        Ok(())
+    }
+
+    /// `Ok(value)` when `value` is in the range of parameter `name` (finite for a name
+    /// without a range): what [`Plant::set_param`] checks.
+    fn check_param(name: &str, value: f64) -> Result<f64> {
+        match Self::PARAM_BOUNDS.iter().find(|(n, _)| *n == name) {
+            Some((_, range)) => range.check(name, value),
+            None => finite(name, value),
+        }
+    }
 
     /// The parameters as `(name, value)` pairs, in [`Plant::PARAM_NAMES`] order.
     fn params(&self) -> Vec<(&'static str, f64)> {
@@ -79,6 +97,34 @@ pub trait Plant<const N: usize>:
             .iter()
             .map(|&n| (n, self.param(n).unwrap_or(f64::NAN)))
             .collect()
+    }
+}
+
+/// The range a physical parameter must lie in; every parameter must also be finite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamBound {
+    /// `> 0`.
+    Positive,
+    /// `>= 0`.
+    NonNegative,
+}
+
+impl ParamBound {
+    /// `Ok(v)` when `v` is in the range (the error names `name` and the range).
+    pub fn check(self, name: &str, v: f64) -> Result<f64> {
+        match self {
+            ParamBound::Positive => positive(name, v),
+            ParamBound::NonNegative => non_negative(name, v),
+        }
+    }
+
+    /// `(low, high, low_inclusive)`: the range is `low < v <= high` (`low <= v <= high` when
+    /// `low_inclusive`), `high` the largest finite `f64`.
+    pub fn bounds(self) -> (f64, f64, bool) {
+        match self {
+            ParamBound::Positive => (0.0, f64::MAX, false),
+            ParamBound::NonNegative => (0.0, f64::MAX, true),
+        }
     }
 }
 

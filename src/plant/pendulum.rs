@@ -17,8 +17,8 @@
 use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
-use super::{unknown_param, LanePlant, Plant, PLANT_CONSTS, PLANT_PARAMS};
-use crate::error::{non_negative, positive, Result};
+use super::{unknown_param, LanePlant, ParamBound, Plant, PLANT_CONSTS, PLANT_PARAMS};
+use crate::error::Result;
 use crate::trig;
 
 /// Parameters of the damped pendulum (eq. 27). Defaults are the paper's.
@@ -62,6 +62,13 @@ impl Plant<2> for Pendulum {
     const STATE_NAMES: [&'static str; 2] = ["theta", "theta_dot"];
     const POSITION_INDICES: &'static [usize] = &[0];
     const PARAM_NAMES: &'static [&'static str] = &["g", "l", "m", "b"];
+    const PARAM_BOUNDS: &'static [(&'static str, ParamBound)] = &[
+        ("g", ParamBound::NonNegative),
+        ("l", ParamBound::Positive),
+        ("m", ParamBound::Positive),
+        ("b", ParamBound::NonNegative),
+    ];
+
     /// [`LanePlant::deriv_from`] with `std`'s sine (what the lanes give each env).
     #[inline]
     fn deriv(&self, x: &SVector<f64, 2>, u: f64, d: f64) -> SVector<f64, 2> {
@@ -110,20 +117,12 @@ impl Plant<2> for Pendulum {
 
     fn set_param(&mut self, name: &str, value: f64) -> Result<()> {
         match name {
-            "g" => self.g = non_negative("g", value)?,
-            "l" => self.l = positive("l", value)?,
-            "m" => self.m = positive("m", value)?,
-            "b" => self.b = non_negative("b", value)?,
+            "g" => self.g = Self::check_param("g", value)?,
+            "l" => self.l = Self::check_param("l", value)?,
+            "m" => self.m = Self::check_param("m", value)?,
+            "b" => self.b = Self::check_param("b", value)?,
             _ => return Err(unknown_param("pendulum", name, Self::PARAM_NAMES)),
         }
-        Ok(())
-    }
-
-    fn validate(&self) -> Result<()> {
-        non_negative("g", self.g)?;
-        positive("l", self.l)?;
-        positive("m", self.m)?;
-        non_negative("b", self.b)?;
         Ok(())
     }
 }

@@ -5,7 +5,7 @@
 
 use nalgebra::SVector;
 
-use super::{CartPole, CartPoleModel, Pendulum, Plant};
+use super::{CartPole, CartPoleModel, ParamBound, Pendulum, Plant};
 use crate::batch::BatchEnv;
 use crate::error::{Error, Result};
 use crate::render::{render_cartpole, render_pendulum, Overlay};
@@ -140,6 +140,14 @@ macro_rules! plant_kind {
                 }
             }
 
+            /// The range of each parameter, in [`PlantKind::param_names`] order (what the
+            /// plant's `set_param` and `validate` enforce).
+            pub fn param_bounds(self) -> &'static [(&'static str, ParamBound)] {
+                match self {
+                    $(PlantKind::$v => <$t as Plant<$n>>::PARAM_BOUNDS,)*
+                }
+            }
+
             /// The state indices that are positions (the rest are their rates).
             pub fn position_indices(self) -> &'static [usize] {
                 match self {
@@ -210,6 +218,27 @@ mod tests {
                 .unwrap_err();
             assert!(e.to_string().contains("not available for the oscillator"), "{e}");
         }
+    }
+
+    #[test]
+    fn every_parameter_has_its_range_and_the_ranges_are_what_set_param_enforces() {
+        macro_rules! check {
+            ($($(#[$doc:meta])* [$v:ident: $t:ty, $n:literal, $name:literal])*) => {$(
+                let names: Vec<_> = PlantKind::$v.param_bounds().iter().map(|(n, _)| *n).collect();
+                assert_eq!(names, PlantKind::$v.param_names(), "{}", $name);
+                for &(p, range) in PlantKind::$v.param_bounds() {
+                    let (low, high, low_inclusive) = range.bounds();
+                    let mut plant = <$t>::default();
+                    let below = if low_inclusive { -f64::MIN_POSITIVE } else { low };
+                    let inside = if low_inclusive { low } else { f64::MIN_POSITIVE };
+                    for (v, ok) in [(below, false), (inside, true), (high, true), (f64::INFINITY, false), (f64::NAN, false)] {
+                        assert_eq!(Plant::<$n>::set_param(&mut plant, p, v).is_ok(), ok, "{} {p} = {v}", $name);
+                    }
+                    assert!(Plant::<$n>::validate(&plant).is_ok());
+                }
+            )*};
+        }
+        for_each_plant!(check {});
     }
 
     #[test]

@@ -36,7 +36,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("STATE_VERSION", state::STATE_VERSION)?;
     let limits = pyo3::types::PyDict::new(m.py());
     for (name, value) in crate::limits::ALL {
-        limits.set_item(name, value)?;
+        match value {
+            crate::limits::Limit::Count(n) => limits.set_item(name, n)?,
+            crate::limits::Limit::Magnitude(v) => limits.set_item(name, v)?,
+        }
     }
     m.add("LIMITS", limits)?;
     let plants = pyo3::types::PyDict::new(m.py());
@@ -46,6 +49,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         info.set_item("state_names", kind.state_names().to_vec())?;
         info.set_item("param_names", kind.param_names().to_vec())?;
         info.set_item("position_indices", kind.position_indices().to_vec())?;
+        let ranges = pyo3::types::PyDict::new(m.py());
+        for &(name, range) in kind.param_bounds() {
+            ranges.set_item(name, range.bounds())?;
+        }
+        info.set_item("param_bounds", ranges)?;
         plants.set_item(kind.name(), info)?;
     }
     m.add("PLANTS", plants)?;
