@@ -14,7 +14,7 @@ use crate::render::{render_cartpole, render_pendulum, Overlay};
 /// group each (doc attributes first), after the tokens given in braces. The one list of
 /// plants: adding a plant adds a group here (and a [`RegisteredPlant`] impl).
 ///
-/// ```ignore
+/// ```text
 /// macro_rules! names {
 ///     ($($(#[$doc:meta])* [$v:ident: $t:ty, $n:literal, $name:literal])*) => { [$($name),*] };
 /// }

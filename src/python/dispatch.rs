@@ -8,7 +8,7 @@
 /// Declares an enum with one variant per plant, named as the plant, holding `$of<Plant, N>`,
 /// and its `kind()` (the [`crate::plant::PlantKind`] of the variant).
 ///
-/// ```ignore
+/// ```text
 /// type EnvOf<P, const N: usize> = Box<Env<P, N>>;
 /// plant_enum!(#[derive(Clone)] pub(crate) enum AnyEnv of EnvOf);
 /// // enum AnyEnv { Pendulum(EnvOf<Pendulum, 2>), CartPole(EnvOf<CartPole, 4>) }
@@ -40,7 +40,7 @@ macro_rules! plant_enum {
 /// is: the body is compiled once per plant, with that plant's types. `$value` may be a
 /// shared or mutable reference or owned.
 ///
-/// ```ignore
+/// ```text
 /// with_plant!(AnyEnv, &self.inner, e => e.time())
 /// with_plant!(AnyEnv, &mut self.inner, e => e.seed(seed))
 /// ```
@@ -59,7 +59,7 @@ macro_rules! with_plant {
 /// Maps a value of the plant enum `$from` to the same plant's variant of `$to`, whose content
 /// is `$body` (with `$x` bound to the content of `$value`).
 ///
-/// ```ignore
+/// ```text
 /// let inner = map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::learned(mlp, e)?));
 /// ```
 macro_rules! map_plant {
@@ -77,7 +77,7 @@ macro_rules! map_plant {
 /// The variant of the plant enum `$to` for the [`crate::plant::PlantKind`] `$kind`, whose
 /// content is `$body` (its type, hence the plant's, is inferred from the variant).
 ///
-/// ```ignore
+/// ```text
 /// let inner = from_kind!(PlantKind::parse(plant)?, AnyEnv, Box::new(Env::from_bytes(data)?));
 /// ```
 macro_rules! from_kind {
@@ -95,7 +95,7 @@ macro_rules! from_kind {
 /// Runs `$body` on the contents of two plant-enum values when they hold the same plant, and
 /// `$mismatch` when not.
 ///
-/// ```ignore
+/// ```text
 /// zip_plant!((AnyCtrl, &self.inner), (AnyEnv, &mut env.inner), (c, e) => rollout(e, c, ..),
 ///     _ => Err(PyValueError::new_err("another plant")))
 /// ```
