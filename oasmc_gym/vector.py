@@ -33,9 +33,10 @@ __all__ = ["OasmcVectorEnv", "OasmcPendulumVectorEnv", "OasmcCartPoleVectorEnv",
 MAX_NUM_ENVS: int = _core.LIMITS["MAX_NUM_ENVS"]
 #: The most worker threads of one vector env.
 MAX_THREADS: int = _core.LIMITS["MAX_THREADS"]
-#: What one sub-env costs while a vector env is built (bytes): a single env
-#: (its Python object and its Rust core) per sub-env, about 4.5 KiB measured
-#: on CPython 3.11 for both plants, with headroom.
+#: The most one sub-env costs while a vector env is built (bytes): with ``per_env_kwargs``, a
+#: single env (its Python object and its Rust core) per sub-env, about 4.5 KiB measured on
+#: CPython 3.11 for both plants, with headroom. Sub-envs that share one configuration are
+#: copies of one core, about 1 KiB each (``benchmarks/throughput.py`` measures it).
 BYTES_PER_SUB_ENV = 8192
 
 
@@ -86,8 +87,8 @@ class OasmcVectorEnv(VectorEnv):
     Args:
         num_envs: number of sub-envs, in [1, 2²⁰]; checked before anything is
             allocated, together with an estimate of the memory they need
-            (8 KiB each while they are built), which must stay below half of
-            the machine's physical memory.
+            (at most 8 KiB each while they are built), which must stay below
+            half of the machine's physical memory.
         autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or
             ``DISABLED`` (then reset finished sub-envs with
             ``reset(options={"reset_mask": mask})``).
