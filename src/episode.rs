@@ -14,9 +14,9 @@
 
 use std::sync::Arc;
 
+use crate::rng::{ChaCha8, LazyStream};
 use nalgebra::{SMatrix, SVector};
 use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
@@ -215,18 +215,16 @@ pub struct Env<P, const N: usize> {
     /// The measurement noise of the current observation (zero without noise).
     noise: SVector<f64, N>,
     pub(crate) disturbance: Disturbance,
-    rng: ChaCha8Rng,
+    rng: ChaCha8,
     /// The measurement-noise stream: the same seed as `rng`, stream 1, so that
     /// turning noise on leaves every other draw (initial states, parameters,
     /// random disturbances) as it was.
-    noise_rng: ChaCha8Rng,
+    noise_rng: LazyStream,
 }
 
-/// The RNG of the measurement noise for `seed`.
-fn noise_rng(seed: u64) -> ChaCha8Rng {
-    let mut r = ChaCha8Rng::seed_from_u64(seed);
-    r.set_stream(1);
-    r
+/// The RNG of the measurement noise for `seed` (created on its first draw).
+fn noise_rng(seed: u64) -> LazyStream {
+    LazyStream::new(seed, 1)
 }
 
 fn check_vec<const N: usize>(
@@ -394,7 +392,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             x: SVector::zeros(),
             noise: SVector::zeros(),
             k: 0,
-            rng: ChaCha8Rng::seed_from_u64(seed),
+            rng: ChaCha8::seed_from_u64(seed),
             noise_rng: noise_rng(seed),
         })
     }
@@ -447,7 +445,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
 
     /// Restarts both RNG streams (episode draws and measurement noise) from `seed`.
     pub fn seed(&mut self, seed: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.rng = ChaCha8::seed_from_u64(seed);
         self.noise_rng = noise_rng(seed);
     }
 
@@ -543,7 +541,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         for i in 0..N {
             let std = self.cfg.obs_noise_std[i];
             if std > 0.0 {
-                let z: f64 = self.noise_rng.sample(StandardNormal);
+                let z: f64 = self.noise_rng.get().sample(StandardNormal);
                 self.noise[i] = std * z;
             }
         }
@@ -743,9 +741,12 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         check_vec("state", &self.x, "must be finite", f64::is_finite)?;
         check_vec("noise", &self.noise, "must be finite", f64::is_finite)?;
         // A stream position this far on is not reachable by stepping (2^67
-        // words), and near 2^68 rand_chacha's encoding stops round-tripping.
-        for (name, rng) in [("rng", &self.rng), ("noise_rng", &self.noise_rng)] {
-            if rng.get_word_pos() >= 1 << 67 {
+        // words), and near 2^68 the encoding (rand_chacha's) stops round-tripping.
+        for (name, pos) in [
+            ("rng", self.rng.get_word_pos()),
+            ("noise_rng", self.noise_rng.get_word_pos()),
+        ] {
+            if pos >= 1 << 67 {
                 return Err(Error::State(format!("{name}: word position beyond 2^67")));
             }
         }

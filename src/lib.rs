@@ -16,6 +16,7 @@
 //! | [`batch`] | N envs stepped together, Gymnasium vector semantics, optional threads |
 //! | [`lanes`] | a batch's SIMD path (opt-in per plant: [`lanes::LanePlant`]), bit-identical to single envs |
 //! | [`render`] | anti-aliased RGB frames of both plants (tiny-skia) |
+//! | [`rng`] | the episode RNG: `rand_chacha`'s ChaCha8 stream with a one-block buffer |
 //! | [`rollout`] | closed-loop episodes of a Rust controller, all in Rust |
 //! | [`episode`] | reward, termination, reset distribution, seeded RNG |
 //! | [`seeding`] | the core seed of a Gymnasium seed, as numpy derives it |
@@ -33,6 +34,7 @@ pub mod limits;
 pub mod plant;
 pub mod reference;
 pub mod render;
+pub mod rng;
 pub mod rollout;
 pub mod seeding;
 pub mod trig;
