@@ -31,6 +31,8 @@ class _Limits(TypedDict):
     MAX_STEPS: int
     MAX_CONTROLLER_ENVS: int
     MAX_ROLLOUT_STEPS: int
+    DT_MIN: float
+    DT_MAX: float
     MAX_INPUT: float
     MAX_WEIGHT: float
     MAX_OBS_HIGH: float

@@ -23,18 +23,20 @@ pub const MAX_ROLLOUT_STEPS: usize = 10_000_000;
 pub enum Limit {
     /// A largest count (steps, envs, threads).
     Count(u64),
-    /// A largest magnitude.
+    /// A magnitude bound (largest, or for `DT_MIN` smallest).
     Magnitude(f64),
 }
 
 /// Every limit by name, as the bindings export them.
-pub const ALL: [(&str, Limit); 11] = [
+pub const ALL: [(&str, Limit); 13] = [
     ("MAX_SUBSTEPS", Limit::Count(MAX_SUBSTEPS as u64)),
     ("MAX_NUM_ENVS", Limit::Count(MAX_NUM_ENVS as u64)),
     ("MAX_THREADS", Limit::Count(MAX_THREADS as u64)),
     ("MAX_STEPS", Limit::Count(MAX_STEPS)),
     ("MAX_CONTROLLER_ENVS", Limit::Count(MAX_CONTROLLER_ENVS as u64)),
     ("MAX_ROLLOUT_STEPS", Limit::Count(MAX_ROLLOUT_STEPS as u64)),
+    ("DT_MIN", Limit::Magnitude(crate::episode::DT_MIN)),
+    ("DT_MAX", Limit::Magnitude(crate::episode::DT_MAX)),
     ("MAX_INPUT", Limit::Magnitude(crate::episode::MAX_INPUT)),
     ("MAX_WEIGHT", Limit::Magnitude(crate::episode::MAX_WEIGHT)),
     ("MAX_OBS_HIGH", Limit::Magnitude(crate::episode::MAX_OBS_HIGH)),

@@ -394,6 +394,8 @@ def test_the_core_itself_enforces_its_limits():
         "MAX_STEPS",
         "MAX_CONTROLLER_ENVS",
         "MAX_ROLLOUT_STEPS",
+        "DT_MIN",
+        "DT_MAX",
         "MAX_INPUT",
         "MAX_WEIGHT",
         "MAX_OBS_HIGH",
@@ -434,12 +436,18 @@ def test_the_core_enforces_its_magnitude_limits_exactly():
         "MAX_REFERENCE": lambda v: EnvCore("pendulum", reference={"kind": "constant", "value": v}),
         "MAX_DISTURBANCE": lambda v: EnvCore("pendulum", disturbance={"kind": "constant", "value": v}),
     }
-    assert {k for k, v in LIMITS.items() if isinstance(v, float)} == set(cases)
+    assert {k for k, v in LIMITS.items() if isinstance(v, float)} == set(cases) | {"DT_MIN", "DT_MAX"}
     for name, make in cases.items():
         limit = LIMITS[name]
         make(limit)
         with pytest.raises(ValueError, match="is invalid"):
             make(up(limit))
+    # The step size: both ends accepted, the next float outside refused.
+    for dt in (LIMITS["DT_MIN"], LIMITS["DT_MAX"]):
+        assert EnvCore("pendulum", dt=dt).dt == dt
+    for dt in (math.nextafter(LIMITS["DT_MIN"], 0.0), up(LIMITS["DT_MAX"])):
+        with pytest.raises(ValueError, match=r"dt = .* is invalid"):
+            EnvCore("pendulum", dt=dt)
     assert LIMITS["MAX_OBS_HIGH"] == float(np.finfo(np.float32).max)
 
 
