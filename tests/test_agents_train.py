@@ -470,7 +470,11 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
     assert rec["selected_seed"] == 2 and [r["seed"] for r in rec["seeds"]] == [0, 1, 2]
     assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() != before
-    # Runs trained with another configuration cannot join the group.
+    # A reason written after the group was trained does not matter; another value does.
+    rec["config"].setdefault("reason", {})["gamma"] = "a reason added later"
+    (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
+    ship.ship(more, dest, extend=True)
+    rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
     rec["config"]["algo"]["gamma"] = 0.5
     (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match=r"cannot extend.*\(algo: shipped"):

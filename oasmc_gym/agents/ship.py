@@ -263,6 +263,16 @@ def _record(
     }
 
 
+def _training_config(config: dict[str, Any]) -> dict[str, Any]:
+    """What a run's training depends on: its hyperparameters without the seed list and the
+    ``reason`` tables (documentation, which may grow after a group was trained)."""
+
+    def strip(v: Any) -> Any:
+        return {k: strip(x) for k, x in v.items() if k != "reason"} if isinstance(v, dict) else v
+
+    return {k: strip(v) for k, v in config.items() if k not in ("seeds", "reason")}
+
+
 def _previous_record(path: Path, config: dict[str, Any]) -> dict[str, Any] | None:
     """The shipped record at ``path`` (None if there is none), after checking that ``config``
     (a new run's hyperparameters) is the one its seeds were trained with, seed list aside."""
@@ -272,8 +282,8 @@ def _previous_record(path: Path, config: dict[str, Any]) -> dict[str, Any] | Non
         previous: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: cannot read the shipped record ({exc})") from exc
-    old = {k: v for k, v in previous.get("config", {}).items() if k != "seeds"}
-    new = {k: v for k, v in json.loads(json.dumps(config, default=str)).items() if k != "seeds"}
+    old = _training_config(previous.get("config", {}))
+    new = _training_config(json.loads(json.dumps(config, default=str)))
     if old != new:
         key = next(k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k))
         raise ValueError(
