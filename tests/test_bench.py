@@ -443,7 +443,15 @@ def test_ctrl_c_keeps_finished_cells_and_resume_completes_the_rest(tmp_path, wor
     suite = write(tmp_path, SLOW)
     out = tmp_path / "runs"
     cmd = bench_run_cmd(suite, "--out", out, workers=workers)
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # The run as a terminal starts it, with SIGINT at its default: a test runner started as a
+    # background job of a script inherits SIGINT ignored, and Python then keeps ignoring it.
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not list(out.glob("*/results.jsonl")):
         time.sleep(0.05)
