@@ -243,19 +243,18 @@ impl LazyStream {
         }
     }
 
-    fn fresh(&self) -> ChaCha8 {
-        let mut r = ChaCha8::seed_from_u64(self.seed);
-        r.set_stream(self.stream);
+    fn fresh(seed: u64, stream: u64) -> ChaCha8 {
+        let mut r = ChaCha8::seed_from_u64(seed);
+        r.set_stream(stream);
         r
     }
 
     /// The generator (created now if it was not).
     #[inline]
     pub fn get(&mut self) -> &mut ChaCha8 {
-        if self.rng.is_none() {
-            self.rng = Some(Box::new(self.fresh()));
-        }
-        self.rng.as_mut().expect("created above")
+        let (seed, stream) = (self.seed, self.stream);
+        self.rng
+            .get_or_insert_with(|| Box::new(Self::fresh(seed, stream)))
     }
 
     /// The stream position in words (0 until the first draw).
@@ -264,7 +263,10 @@ impl LazyStream {
     }
 
     fn current(&self) -> ChaCha8 {
-        self.rng.as_deref().cloned().unwrap_or_else(|| self.fresh())
+        self.rng
+            .as_deref()
+            .cloned()
+            .unwrap_or_else(|| Self::fresh(self.seed, self.stream))
     }
 }
 

@@ -78,11 +78,13 @@ pub fn rollout<P: SlidingPlant<N>, const N: usize>(
     };
     tr.t.push(env.time());
     tr.x.push(env.state());
+    let consts = ctrl.surface_constants();
     for k in 0..max_steps {
-        tr.s_true.push(ctrl.surface(env.time(), &env.state()));
+        tr.s_true
+            .push(ctrl.surface_with(&consts, env.time(), &env.state()));
         let obs = env.observation();
         let x = SVector::<f64, N>::from_fn(|i, _| f64::from(obs[i]));
-        let u = ctrl.control_step(st, &x);
+        let u = ctrl.control_step_with(&consts, st, &x);
         let u = ctrl.finite_law(
             u,
             format_args!("the observation at rollout step {k}"),

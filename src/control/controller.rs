@@ -558,8 +558,21 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// The sliding variable at `(t, x)` (the common surface every controller,
     /// LQR and learned policies included, is measured on).
     pub fn surface(&self, t: f64, x: &SVector<f64, N>) -> f64 {
+        self.surface_with(&self.surface_constants(), t, x)
+    }
+
+    /// The plant's [`SlidingPlant::surface_constants`]: what a caller that evaluates the law
+    /// or `s` many times (a batch, a rollout) computes once and passes to the `_with` methods.
+    #[inline]
+    pub fn surface_constants(&self) -> [f64; 4] {
+        self.plant.surface_constants()
+    }
+
+    /// [`Controller::surface`] with the constants `k` of [`Controller::surface_constants`].
+    #[inline]
+    pub fn surface_with(&self, k: &[f64; 4], t: f64, x: &SVector<f64, N>) -> f64 {
         let (xr, _) = reference::evaluate(&self.reference, t);
-        self.plant.surface(&self.params.lam, &self.error(x, &xr))
+        self.plant.surface_with(k, &self.params.lam, &self.error(x, &xr))
     }
 
     #[inline]
@@ -575,7 +588,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// (physical units, before actuator saturation), records the diagnostics
     /// in `st.last`, and advances the adaptation by one period.
     pub fn control(&self, st: &mut ControllerState, t: f64, x: &SVector<f64, N>) -> f64 {
-        self.control_with(&self.plant.surface_constants(), st, t, x)
+        self.control_with(&self.surface_constants(), st, t, x)
     }
 
     /// [`Controller::control`] with the plant's [`SlidingPlant::surface_constants`] `k`
@@ -588,7 +601,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             if m.forward(x.as_slice(), &mut a).is_err() {
                 a[0] = f32::NAN;
             }
-            return self.learned_step(st, t, x, a[0]);
+            return self.learned_step(k, st, t, x, a[0]);
         }
         let p = &self.params;
         let (xr, xr_dot) = reference::evaluate(&self.reference, t);
@@ -634,10 +647,17 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     }
 
     /// Records a learned policy's step (action `a`) in `st`; returns `u`.
-    fn learned_step(&self, st: &mut ControllerState, t: f64, x: &SVector<f64, N>, a: f32) -> f64 {
+    fn learned_step(
+        &self,
+        k: &[f64; 4],
+        st: &mut ControllerState,
+        t: f64,
+        x: &SVector<f64, N>,
+        a: f32,
+    ) -> f64 {
         let u = f64::from(a) * self.max_input;
         st.last = Diagnostics {
-            s: self.surface(t, x),
+            s: self.surface_with(k, t, x),
             u_eq: 0.0,
             u_sw: 0.0,
             u_lqr: 0.0,
@@ -680,36 +700,41 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         next.clear();
         next.reserve(n);
         let rows = obs.chunks_exact(N).take(n);
-        if let Some(m) = &self.policy {
-            let mut a = vec![0f32; n];
-            m.forward(&obs[..n * N], &mut a)?;
-            for (i, (((old, row), o), &ai)) in states.iter().zip(rows).zip(out.iter_mut()).zip(&a).enumerate()
-            {
-                let mut st = *old;
-                let x = SVector::<f64, N>::from_column_slice(row);
-                let t = st.steps as f64 * self.dt;
-                let u = self.learned_step(&mut st, t, &x, ai);
-                *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
-                next.push(st);
+        // A learned policy's network runs on the whole batch at once; its actions are then
+        // recorded row by row like a law's.
+        let actions = match &self.policy {
+            Some(m) => {
+                let mut a = vec![0f32; n];
+                m.forward(&obs[..n * N], &mut a)?;
+                Some(a)
             }
-        } else {
-            let k = self.plant.surface_constants();
-            for (i, ((old, row), o)) in states.iter().zip(rows).zip(out.iter_mut()).enumerate() {
-                let mut st = *old;
-                let x = SVector::<f64, N>::from_column_slice(row);
-                let t = st.steps as f64 * self.dt;
-                let u = self.control_with(&k, &mut st, t, &x);
-                *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
-                next.push(st);
-            }
+            None => None,
+        };
+        let k = self.surface_constants();
+        for (i, ((old, row), o)) in states.iter().zip(rows).zip(out.iter_mut()).enumerate() {
+            let mut st = *old;
+            let x = SVector::<f64, N>::from_column_slice(row);
+            let t = st.steps as f64 * self.dt;
+            let u = match &actions {
+                Some(a) => self.learned_step(&k, &mut st, t, &x, a[i]),
+                None => self.control_with(&k, &mut st, t, &x),
+            };
+            *o = self.action(self.finite_law(u, format_args!("observation[{i}]"), t, &x)?);
+            next.push(st);
         }
         Ok(())
     }
 
     /// The law on the controller's own clock `t = steps·dt` (what `predict` uses).
     pub fn control_step(&self, st: &mut ControllerState, x: &SVector<f64, N>) -> f64 {
+        self.control_step_with(&self.surface_constants(), st, x)
+    }
+
+    /// [`Controller::control_step`] with the constants `k` of [`Controller::surface_constants`].
+    #[inline]
+    pub fn control_step_with(&self, k: &[f64; 4], st: &mut ControllerState, x: &SVector<f64, N>) -> f64 {
         let t = st.steps as f64 * self.dt;
-        self.control(st, t, x)
+        self.control_with(k, st, t, x)
     }
 
     /// `Ok(u)` when the law `u` computed at `(t, x)` is finite, else an error
