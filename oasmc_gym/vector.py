@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from gymnasium.utils import seeding
@@ -253,7 +253,7 @@ class OasmcVectorEnv(VectorEnv):
             has = np.fromiter((s is not None for s in given), dtype=bool, count=self.num_envs) & todo
             if has.any():
                 pos = np.flatnonzero(has)
-                self._batch.seed_many(pos.astype(np.uint64), rust_seeds([int(given[i] or 0) for i in pos]))
+                self._batch.seed_many(pos.astype(np.uint64), rust_seeds([cast(int, given[i]) for i in pos]))
             todo = todo & ~has
         else:
             todo = todo.copy()
