@@ -226,10 +226,17 @@ class Controller:
         Returns ``(actions, state)``: shape (1,) for one observation, (n, 1) for
         a batch; ``state`` is passed through (the adaptive state lives here).
         """
-        try:
-            obs = np.asarray(observation, dtype=np.float64)
-        except OverflowError:  # an int beyond float64
-            raise ValueError("observation holds an integer too large for float64: values must be finite") from None
+        if isinstance(observation, np.ndarray) and observation.dtype == np.float32:
+            # What the envs return: the core reads float32 as it is (converted exactly, as
+            # astype(float64) would), without a float64 copy of the batch.
+            obs = observation
+        else:
+            try:
+                obs = np.asarray(observation, dtype=np.float64)
+            except OverflowError:  # an int beyond float64
+                raise ValueError(
+                    "observation holds an integer too large for float64: values must be finite"
+                ) from None
         single = obs.ndim == 1
         if single:
             obs = obs[None, :]

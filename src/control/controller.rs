@@ -19,9 +19,12 @@ use super::lqr;
 use super::mlp::Mlp;
 use super::smc::{sat, Equivalent, SlidingPlant, SurfaceTerms, Switching};
 use crate::disturbance::Disturbance;
-use crate::episode::{wrap_angle, Env};
+use crate::episode::{clip, wrap_angle, Env};
 use crate::error::{finite, non_negative, positive, Error, Result};
 use crate::reference::{self, ReferenceSpec};
+
+mod batch;
+pub use batch::{ControllerStates, Observation};
 
 /// Which of the paper's controllers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -603,18 +606,45 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             }
             return self.learned_step(k, st, t, x, a[0]);
         }
-        let p = &self.params;
         let (xr, xr_dot) = reference::evaluate(&self.reference, t);
         let e = self.error(x, &xr);
-        let u_lqr = if p.kind.has_lqr() { -self.gain.dot(&e) } else { 0.0 };
         let (k1, phi) = (st.k1, st.phi);
+        let (u, last) = self.law_core(k, t, x, &e, &xr_dot, k1, phi, crate::trig::sin_cos);
+        st.last = last;
+        st.steps = st.steps.saturating_add(1);
+        if self.params.kind == ControllerKind::Oasmc {
+            (st.k1, st.phi, st.phi_collapsed) = self.adapted(k1, phi, st.phi_collapsed, last.s);
+        }
+        u
+    }
+
+    /// The law proper (no policy): the command `u` and the diagnostics at time `t`, state `x`,
+    /// error `e = x − x_d` (angle wrapped), reference derivative `xr_dot` and gains `k1`, `φ`,
+    /// with `sc` as the plant's `sin_cos` ([`SlidingPlant::terms_sc`]). One function for the
+    /// row-by-row law ([`Controller::control_with`], with [`crate::trig::sin_cos`]) and the batch
+    /// (`batch.rs`), so the two agree to the bit.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn law_core(
+        &self,
+        k: &[f64; 4],
+        t: f64,
+        x: &SVector<f64, N>,
+        e: &SVector<f64, N>,
+        xr_dot: &SVector<f64, N>,
+        k1: f64,
+        phi: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> (f64, Diagnostics) {
+        let p = &self.params;
+        let u_lqr = if p.kind.has_lqr() { -self.gain.dot(e) } else { 0.0 };
         // LQR reports s but needs no α, β: the model (and its trigonometry) is evaluated only
         // for the sliding laws.
         let terms = if p.kind.has_smc() {
-            self.plant.terms_with(k, &p.lam, p.equivalent, x, &e, &xr_dot)
+            self.plant.terms_sc(k, &p.lam, p.equivalent, x, e, xr_dot, sc)
         } else {
             SurfaceTerms {
-                s: self.plant.surface_with(k, &p.lam, &e),
+                s: self.plant.surface_with(k, &p.lam, e),
                 alpha: 0.0,
                 beta: 1.0,
             }
@@ -630,20 +660,18 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             (0.0, 0.0)
         };
         let u = u_lqr + u_eq + u_sw;
-        st.last = Diagnostics {
-            s,
-            u_eq,
-            u_sw,
-            u_lqr,
+        (
             u,
-            k1,
-            phi,
-        };
-        st.steps = st.steps.saturating_add(1);
-        if p.kind == ControllerKind::Oasmc {
-            self.adapt(st, s);
-        }
-        u
+            Diagnostics {
+                s,
+                u_eq,
+                u_sw,
+                u_lqr,
+                u,
+                k1,
+                phi,
+            },
+        )
     }
 
     /// Records a learned policy's step (action `a`) in `st`; returns `u`.
@@ -775,24 +803,24 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         }
     }
 
-    /// One explicit-Euler step of the adaptation laws over `dt`.
-    fn adapt(&self, st: &mut ControllerState, s: f64) {
-        if !s.is_finite() {
-            // A state so far out that s overflows carries no gradient
-            // information: keep k1 and φ rather than poison them with NaN.
-            return;
-        }
+    /// One explicit-Euler step of the adaptation laws over `dt` from `(k1, φ, phi_collapsed)`
+    /// at the sliding variable `s`: the next `(k1, φ, phi_collapsed)`. Branch-free in the rows
+    /// of a batch (selects), so the batch's loop vectorizes.
+    #[inline(always)]
+    pub(crate) fn adapted(&self, k1: f64, phi: f64, collapsed: bool, s: f64) -> (f64, f64, bool) {
         let p = &self.params;
-        let (k1, phi) = (st.k1, st.phi);
         let inside = phi > 0.0 && s.abs() < phi;
         let ratio2 = if inside { (s / phi) * (s / phi) } else { 0.0 };
-        match p.mode {
+        let next = match p.mode {
             AdaptationMode::Corrected => {
                 // ∂(s ṡ)/∂φ = k1 s²/φ² inside the layer, ∂(s ṡ)/∂k1 = −s sat(s/φ).
                 let phi_dot = -p.psi1 * k1 * ratio2;
                 let k1_dot = p.psi2 * s * sat(s, phi);
-                st.phi = (phi + self.dt * phi_dot).clamp(p.phi_min, p.phi_max);
-                st.k1 = (k1 + self.dt * k1_dot).clamp(p.k1_min, p.k1_max);
+                (
+                    clip(k1 + self.dt * k1_dot, p.k1_min, p.k1_max),
+                    clip(phi + self.dt * phi_dot, p.phi_min, p.phi_max),
+                    collapsed,
+                )
             }
             AdaptationMode::Paper => {
                 // Pendulum: eqs. (38), (41); cart-pole: eqs. (49), (50) with c.
@@ -800,15 +828,21 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 let phi_dot = -p.psi1 * k1 * c * ratio2;
                 let k1_dot = P::paper_k1_rate(p.psi2, s, phi, c);
                 let next = phi + self.dt * phi_dot;
-                if next <= 0.0 || !next.is_finite() {
-                    st.phi = 0.0;
-                    st.phi_collapsed = true;
-                } else {
-                    st.phi = next;
-                }
                 let k1_next = k1 + self.dt * k1_dot;
-                st.k1 = if k1_next.is_finite() { k1_next } else { k1 };
+                let k1_next = if k1_next.is_finite() { k1_next } else { k1 };
+                if next <= 0.0 || !next.is_finite() {
+                    (k1_next, 0.0, true)
+                } else {
+                    (k1_next, next, collapsed)
+                }
             }
+        };
+        // A state so far out that s overflows carries no gradient information: keep k1 and φ
+        // rather than poison them with NaN.
+        if s.is_finite() {
+            next
+        } else {
+            (k1, phi, collapsed)
         }
     }
 

@@ -13,7 +13,8 @@ pub mod mlp;
 pub mod smc;
 
 pub use controller::{
-    AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Diagnostics,
+    AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, ControllerStates,
+    Diagnostics, Observation,
 };
 pub use mlp::{Activation, Dense, Mlp, ObsNormalization, OutputTransform};
 pub use smc::{Equivalent, SlidingPlant, Switching};

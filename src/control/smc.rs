@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::plant::{CartPole, Pendulum, Plant};
+use crate::trig;
 
 /// The switching function `sw(s)` of the discontinuous term.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -201,6 +202,29 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
     ) -> SurfaceTerms {
         self.terms(lam, equivalent, x, e, xd_dot)
     }
+    /// The state index whose sine and cosine [`SlidingPlant::terms_sc`] takes with its `sc`
+    /// (the cart-pole's angle), or `None` when `terms_sc` ignores `sc` (the default). A batch
+    /// passes [`crate::trig::sin_cos_poly`], which SIMD lanes can evaluate, and redoes with
+    /// [`SlidingPlant::terms_with`] the rows whose angle is outside [`crate::trig::in_poly_range`].
+    const TERMS_TRIG_ARG: Option<usize> = None;
+    /// [`SlidingPlant::terms_with`] with `sc` as the sine and cosine of `x[TERMS_TRIG_ARG]`:
+    /// to the bit `terms_with` wherever `sc` agrees with [`crate::trig::sin_cos`]. A plant whose
+    /// `terms_with` takes `sin_cos` of one state gives it here so that a batch of rows can
+    /// vectorize; the default ignores `sc` and calls `terms_with`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn terms_sc(
+        &self,
+        k: &[f64; 4],
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, N>,
+        e: &SVector<f64, N>,
+        xd_dot: &SVector<f64, N>,
+        _sc: impl Fn(f64) -> (f64, f64),
+    ) -> SurfaceTerms {
+        self.terms_with(k, lam, equivalent, x, e, xd_dot)
+    }
     /// [`SlidingPlant::surface`] (to the bit) from the constants of
     /// [`SlidingPlant::surface_constants`]; the default ignores them.
     #[inline]
@@ -356,12 +380,31 @@ impl SlidingPlant<4> for CartPole {
         e: &SVector<f64, 4>,
         xd_dot: &SVector<f64, 4>,
     ) -> SurfaceTerms {
+        self.terms_sc(k, lam, equivalent, x, e, xd_dot, trig::sin_cos)
+    }
+
+    /// The angle `θ = x[2]`.
+    const TERMS_TRIG_ARG: Option<usize> = Some(2);
+
+    /// [`SlidingPlant::terms_with`] with `sc` for `sin_cos(θ)` in the equations of motion
+    /// ([`Plant::drift_and_gain`] is them with [`trig::sin_cos`]).
+    #[inline(always)]
+    fn terms_sc(
+        &self,
+        k: &[f64; 4],
+        lam: &[f64],
+        equivalent: Equivalent,
+        x: &SVector<f64, 4>,
+        e: &SVector<f64, 4>,
+        xd_dot: &SVector<f64, 4>,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> SurfaceTerms {
         let [a1, a2, a3, a4] = *k;
         let r = a4 / a3;
         let c = a2 - a1 * r;
         let (f2, f4, g2, g4) = match equivalent {
             Equivalent::Nonlinear => {
-                let (f, g) = self.drift_and_gain(x);
+                let (f, g) = self.drift_and_gain_sc(x, sc);
                 (f[1], f[3], g[1], g[3])
             }
             Equivalent::Linear => (a2 * x[2], a1 * x[2], a4, a3),

@@ -154,6 +154,21 @@ impl CartPole {
         (c.mt * c.mgl / d0, -c.m2l2 * self.g / d0, -c.ml / d0, c.j / d0)
     }
 
+    /// [`Plant::drift_and_gain`] with `sc` for `sin_cos(θ)` (a batch of controller rows passes
+    /// [`trig::sin_cos_poly`] to vectorize).
+    #[inline(always)]
+    pub(crate) fn drift_and_gain_sc(
+        &self,
+        x: &SVector<f64, 4>,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> (SVector<f64, 4>, SVector<f64, 4>) {
+        let ([xdd, tdd], [gx, gt]) = Self::motion(&self.lane_consts(), &x.data.0[0], 0.0, 0.0, sc);
+        (
+            SVector::<f64, 4>::new(x[1], xdd, x[3], tdd),
+            SVector::<f64, 4>::new(0.0, gx, 0.0, gt),
+        )
+    }
+
     /// Total mechanical energy (J) with the potential zero at the upright pole:
     /// conserved when `u = 0`, `d = 0`.
     pub fn energy(&self, x: &SVector<f64, 4>) -> f64 {
@@ -208,11 +223,7 @@ impl Plant<4> for CartPole {
     /// `input_gain`).
     #[inline]
     fn drift_and_gain(&self, x: &SVector<f64, 4>) -> (SVector<f64, 4>, SVector<f64, 4>) {
-        let ([xdd, tdd], [gx, gt]) = Self::motion(&self.lane_consts(), &x.data.0[0], 0.0, 0.0, trig::sin_cos);
-        (
-            SVector::<f64, 4>::new(x[1], xdd, x[3], tdd),
-            SVector::<f64, 4>::new(0.0, gx, 0.0, gt),
-        )
+        self.drift_and_gain_sc(x, trig::sin_cos)
     }
 
     fn linearize(&self, x: &SVector<f64, 4>, u: f64) -> (SMatrix<f64, 4, 4>, SVector<f64, 4>) {

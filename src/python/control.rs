@@ -13,8 +13,8 @@ use super::env::{mat_to_py, vec_n, AnyEnv, PyEnvCore};
 use super::state;
 use crate::control::lqr;
 use crate::control::{
-    Activation, AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState, Dense,
-    Equivalent, Mlp, ObsNormalization, OutputTransform, Switching,
+    Activation, AdaptationMode, Controller, ControllerKind, ControllerParams, ControllerState,
+    ControllerStates, Dense, Equivalent, Mlp, ObsNormalization, Observation, OutputTransform, Switching,
 };
 use crate::error::Error;
 use crate::limits::{MAX_CONTROLLER_ENVS, MAX_ROLLOUT_STEPS};
@@ -40,13 +40,72 @@ macro_rules! with_ctrl {
 /// adaptive state per environment of a batch. The Python classes in
 /// `oasmc_gym.control` wrap it.
 #[pyclass(module = "oasmc_gym._core", name = "ControllerCore", from_py_object)]
-#[derive(Clone, Serialize, Deserialize)]
+#[derive(Clone)]
 pub struct PyControllerCore {
     inner: AnyCtrl,
+    /// The per-env states as columns (`predict` runs over them without a per-row state copy).
+    states: ControllerStates,
+}
+
+/// What `to_bytes` writes: the controller and its states row by row (the stored format).
+#[derive(Serialize)]
+struct StoredRef<'a> {
+    inner: &'a AnyCtrl,
     states: Vec<ControllerState>,
-    /// Scratch for `predict`'s new states (swapped with `states` on success).
-    #[serde(skip)]
-    spare: Vec<ControllerState>,
+}
+
+/// What `from_bytes` reads ([`StoredRef`]).
+#[derive(Deserialize)]
+struct Stored {
+    inner: AnyCtrl,
+    states: Vec<ControllerState>,
+}
+
+impl PyControllerCore {
+    fn with_states(inner: AnyCtrl, n: usize) -> Self {
+        let states = with_plant!(AnyCtrl, &inner, c => c.initial_states(n));
+        PyControllerCore { inner, states }
+    }
+
+    /// Row `i`'s state (`None` past the end).
+    fn state(&self, i: usize) -> Option<ControllerState> {
+        with_ctrl!(self, c => self.states.get(c, i))
+    }
+
+    fn predict_typed<'py, T: Observation + numpy::Element>(
+        &mut self,
+        py: Python<'py>,
+        obs: PyReadonlyArray2<'py, T>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let n_dim = self.dim();
+        let shape = obs.shape();
+        if shape[1] != n_dim {
+            return Err(Error::Shape {
+                name: "observation".into(),
+                expected: format!("(n, {n_dim})"),
+                got: format!("{shape:?}"),
+            }
+            .into());
+        }
+        let n = shape[0];
+        if n != self.states.len() {
+            self.reset(Some(n))?;
+        }
+        let owned;
+        let flat: &[T] = match obs.as_slice() {
+            Ok(s) => s,
+            Err(_) => {
+                owned = obs.as_array().iter().copied().collect::<Vec<T>>();
+                &owned
+            }
+        };
+        let mut out = vec![0f32; n];
+        let (states, inner) = (&mut self.states, &self.inner);
+        py.detach(|| with_plant!(AnyCtrl, inner, c => c.predict_states(states, flat, &mut out)))?;
+        Array2::from_shape_vec((n, 1), out)
+            .map(|a| a.into_pyarray(py))
+            .map_err(|e| PyValueError::new_err(e.to_string()))
+    }
 }
 
 fn to_dmatrix(a: &PyReadonlyArray2<'_, f64>) -> DMatrix<f64> {
@@ -199,12 +258,7 @@ impl PyControllerCore {
         };
         let inner =
             map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::new(kind, &params, e)?));
-        let states = vec![with_plant!(AnyCtrl, &inner, c => c.initial_state())];
-        Ok(PyControllerCore {
-            inner,
-            states,
-            spare: vec![],
-        })
+        Ok(PyControllerCore::with_states(inner, 1))
     }
 
     /// A learned policy for `env`'s plant: dense `layers` `[(weight (out, in),
@@ -247,12 +301,7 @@ impl PyControllerCore {
             normalization,
         )?;
         let inner = map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::learned(mlp, e)?));
-        let init = with_plant!(AnyCtrl, &inner, c => c.initial_state());
-        Ok(PyControllerCore {
-            inner,
-            states: vec![init],
-            spare: vec![],
-        })
+        Ok(PyControllerCore::with_states(inner, 1))
     }
 
     /// The network of a learned controller: `layers` (weight, bias) pairs,
@@ -365,8 +414,7 @@ impl PyControllerCore {
         if n > MAX_CONTROLLER_ENVS {
             return Err(Error::param("n", n, format!("must be <= {MAX_CONTROLLER_ENVS}")).into());
         }
-        let init = with_ctrl!(self, c => c.initial_state());
-        self.states = vec![init; n];
+        self.states = with_ctrl!(self, c => c.initial_states(n));
         Ok(())
     }
 
@@ -380,66 +428,24 @@ impl PyControllerCore {
             }
             .into());
         }
-        let init = with_ctrl!(self, c => c.initial_state());
-        for (st, m) in self.states.iter_mut().zip(mask) {
-            if m {
-                *st = init;
-            }
-        }
+        let states = &mut self.states;
+        with_ctrl!(self, c => states.reset_where(c, &mask));
         Ok(())
     }
 
-    /// Normalized actions (n, 1) float32 for observations (n, N): one step of
-    /// every env's controller, run with the interpreter released. A batch of a
-    /// different size than the held states starts fresh states.
+    /// Normalized actions (n, 1) float32 for observations (n, N), float32 (what the envs
+    /// return) or float64: one step of every env's controller, run with the interpreter
+    /// released. A batch of a different size than the held states starts fresh states.
     fn predict<'py>(
         &mut self,
         py: Python<'py>,
-        obs: PyReadonlyArray2<'py, f64>,
+        obs: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let n_dim = self.dim();
-        let shape = obs.shape();
-        if shape[1] != n_dim {
-            return Err(Error::Shape {
-                name: "observation".into(),
-                expected: format!("(n, {n_dim})"),
-                got: format!("{shape:?}"),
-            }
-            .into());
+        if let Ok(a) = obs.extract::<PyReadonlyArray2<'py, f32>>() {
+            return self.predict_typed(py, a);
         }
-        let n = shape[0];
-        if n != self.states.len() {
-            self.reset(Some(n))?;
-        }
-        let owned;
-        let flat: &[f64] = match obs.as_slice() {
-            Ok(s) => s,
-            Err(_) => {
-                owned = obs.as_array().iter().copied().collect::<Vec<f64>>();
-                &owned
-            }
-        };
-        if let Some(i) = flat.iter().position(|v| !v.is_finite()) {
-            return Err(Error::param(
-                format!("observation[{}, {}]", i / n_dim, i % n_dim),
-                flat[i],
-                "must be finite",
-            )
-            .into());
-        }
-        let mut out = vec![0f32; n];
-        let (states, spare) = (&mut self.states, &mut self.spare);
-        let inner = &self.inner;
-        py.detach(|| with_plant!(AnyCtrl, inner, c => c.predict_rows(states, spare, flat, &mut out)))?;
-        // Two buffers: the new states become current, the old ones the next call's scratch.
-        if spare.len() == states.len() {
-            std::mem::swap(states, spare);
-        } else {
-            states[..spare.len()].copy_from_slice(spare);
-        }
-        Array2::from_shape_vec((n, 1), out)
-            .map(|a| a.into_pyarray(py))
-            .map_err(|e| PyValueError::new_err(e.to_string()))
+        let a: PyReadonlyArray2<'py, f64> = obs.extract()?;
+        self.predict_typed(py, a)
     }
 
     /// The raw law: the command u (physical units, before saturation) at time
@@ -449,16 +455,18 @@ impl PyControllerCore {
         if self.states.is_empty() {
             self.reset(Some(1))?;
         }
-        let st = &mut self.states[0];
         // On a copy of the state: a refused law leaves the controller as it was.
-        let mut next = *st;
-        let u = with_ctrl!(self, c => {
+        let states = &mut self.states;
+        with_ctrl!(self, c => {
             let x = vec_n(&x, "x")?;
             check_finite(&x)?;
-            c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?
-        });
-        *st = next;
-        Ok(u)
+            let Some(mut next) = states.get(c, 0) else {
+                return Err(Error::State("no controller state".into()).into());
+            };
+            let u = c.finite_law(c.control(&mut next, t, &x), "x", t, &x)?;
+            states.set(c, 0, &next);
+            Ok(u)
+        })
     }
 
     /// The sliding variable s at `(t, x)` (for any controller: the common surface).
@@ -487,27 +495,21 @@ impl PyControllerCore {
     /// phi_collapsed, t.
     #[pyo3(signature = (i=0))]
     fn diagnostics<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
-        let st = self.states.get(i).ok_or_else(|| {
+        let st = self.state(i).ok_or_else(|| {
             Error::param(
                 "i",
                 i,
                 format!("must be < {} (the number of states)", self.states.len()),
             )
         })?;
-        diag_dict(py, st, self.dt())
+        diag_dict(py, &st, self.dt())
     }
 
     /// The adaptive state of every env: arrays `k1`, `phi`.
     fn adaptive_state<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
-        d.set_item(
-            "k1",
-            PyArray1::from_vec(py, self.states.iter().map(|s| s.k1).collect()),
-        )?;
-        d.set_item(
-            "phi",
-            PyArray1::from_vec(py, self.states.iter().map(|s| s.phi).collect()),
-        )?;
+        d.set_item("k1", PyArray1::from_slice(py, self.states.k1()))?;
+        d.set_item("phi", PyArray1::from_slice(py, self.states.phi()))?;
         Ok(d)
     }
 
@@ -536,7 +538,7 @@ impl PyControllerCore {
         zip_plant!((AnyCtrl, inner), (AnyEnv, &mut env.inner), (c, e) => {
             let mut st = c.initial_state();
             let tr = py.detach(|| rollout(e, c, &mut st, max_steps))?;
-            self.states = vec![st];
+            self.states = ControllerStates::from_states(&[st]);
             trajectory_dict(py, tr)
         }, _ => Err(PyValueError::new_err(format!(
             "the controller is for the {} plant but the env simulates another",
@@ -547,16 +549,23 @@ impl PyControllerCore {
     /// The controller (design, adaptive states) as bytes: the stored state
     /// format of `super::state`.
     fn to_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
-        let b = postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))?;
+        let stored = StoredRef {
+            inner: &self.inner,
+            states: with_ctrl!(self, c => self.states.to_states(c)),
+        };
+        let b = postcard::to_stdvec(&stored).map_err(|e| Error::State(e.to_string()))?;
         Ok(PyBytes::new(py, &state::tagged(state::Kind::Controller, &b)))
     }
 
     #[staticmethod]
     fn from_bytes(data: &[u8]) -> PyResult<Self> {
         let data = state::payload(state::Kind::Controller, data)?;
-        let me: PyControllerCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
-        with_ctrl!(me, c => c.check())?;
-        Ok(me)
+        let me: Stored = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
+        with_plant!(AnyCtrl, &me.inner, c => c.check())?;
+        Ok(PyControllerCore {
+            inner: me.inner,
+            states: ControllerStates::from_states(&me.states),
+        })
     }
 
     fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {

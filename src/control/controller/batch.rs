@@ -1,0 +1,686 @@
+//! The batched `predict` over per-env states kept as columns ([`ControllerStates`]).
+//!
+//! A batch of `n` rows used to read and write one 88-byte [`ControllerState`] per row, and
+//! evaluated the law row by row through the generic code. Here the states are a column per
+//! field (the clock, `k1`, `φ`, the collapse flag and the last diagnostics), the per-batch
+//! constants are computed once, and the rows go through loops the compiler vectorizes
+//! (compiled for AVX2 and the baseline, chosen at run time; no FMA, so both give the same bits):
+//!
+//! * LQR without a reference touches the observation, the action and the clock only: it needs
+//!   no sliding surface and no adaptive state, so its diagnostics are kept lazily (each row's
+//!   last observation; [`ControllerStates::get`] re-evaluates the law on it).
+//! * SMC, OSMC and OASMC without a reference or a known disturbance evaluate
+//!   [`Controller::law_core`], the very function of the row-by-row law, with the plant's
+//!   vectorizable `sin_cos` ([`SlidingPlant::terms_sc`]); the rare row whose angle is outside
+//!   the polynomial's range, or (pendulum) outside `[−π, π)`, is redone row by row.
+//! * Everything else (learned policies, references, a known disturbance) goes through
+//!   [`Controller::predict_rows`], the row-by-row reference the fast paths are tested against.
+//!
+//! Each path equals [`Controller::predict_rows`] to the bit, refusals included: a call that is
+//! refused (a non-finite observation or law) changes no state.
+
+use std::f64::consts::PI;
+
+use nalgebra::SVector;
+
+use super::{Controller, ControllerKind, ControllerState, Diagnostics};
+use crate::control::smc::SlidingPlant;
+use crate::error::{Error, Result};
+use crate::trig;
+
+/// An observation element type `predict` accepts: `f32` (what the envs return) or `f64`.
+/// Converted to `f64` exactly, so both give the same actions.
+pub trait Observation: Copy + Into<f64> + Send + Sync {}
+impl Observation for f32 {}
+impl Observation for f64 {}
+
+/// The last diagnostics of every row, a column per field.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct DiagCols {
+    s: Vec<f64>,
+    u_eq: Vec<f64>,
+    u_sw: Vec<f64>,
+    u_lqr: Vec<f64>,
+    u: Vec<f64>,
+    k1: Vec<f64>,
+    phi: Vec<f64>,
+}
+
+impl DiagCols {
+    fn cols(&mut self) -> [&mut Vec<f64>; 7] {
+        [
+            &mut self.s,
+            &mut self.u_eq,
+            &mut self.u_sw,
+            &mut self.u_lqr,
+            &mut self.u,
+            &mut self.k1,
+            &mut self.phi,
+        ]
+    }
+
+    fn resize(&mut self, n: usize) {
+        for c in self.cols() {
+            c.resize(n, 0.0);
+        }
+    }
+
+    fn get(&self, i: usize) -> Diagnostics {
+        Diagnostics {
+            s: self.s[i],
+            u_eq: self.u_eq[i],
+            u_sw: self.u_sw[i],
+            u_lqr: self.u_lqr[i],
+            u: self.u[i],
+            k1: self.k1[i],
+            phi: self.phi[i],
+        }
+    }
+
+    fn set(&mut self, i: usize, d: &Diagnostics) {
+        self.s[i] = d.s;
+        self.u_eq[i] = d.u_eq;
+        self.u_sw[i] = d.u_sw;
+        self.u_lqr[i] = d.u_lqr;
+        self.u[i] = d.u;
+        self.k1[i] = d.k1;
+        self.phi[i] = d.phi;
+    }
+
+    fn push(&mut self, d: &Diagnostics) {
+        self.s.push(d.s);
+        self.u_eq.push(d.u_eq);
+        self.u_sw.push(d.u_sw);
+        self.u_lqr.push(d.u_lqr);
+        self.u.push(d.u);
+        self.k1.push(d.k1);
+        self.phi.push(d.phi);
+    }
+}
+
+/// The columns a call computes before it commits them (swapped in on success, so a refused
+/// call leaves the states as they were and no state is copied).
+#[derive(Debug, Default)]
+struct Spare {
+    k1: Vec<f64>,
+    phi: Vec<f64>,
+    steps: Vec<u64>,
+    collapsed: Vec<bool>,
+    diag: DiagCols,
+    obs: Vec<f64>,
+}
+
+/// The per-env states of a batch (what a `Vec<ControllerState>` holds, a column per field):
+/// row `i` is [`ControllerStates::get`]`(c, i)`.
+#[derive(Debug, Default)]
+pub struct ControllerStates {
+    k1: Vec<f64>,
+    phi: Vec<f64>,
+    steps: Vec<u64>,
+    collapsed: Vec<bool>,
+    diag: DiagCols,
+    /// Whether `diag` is stale and each row's diagnostics are the law re-evaluated on its last
+    /// observation `obs` (LQR without a reference; a row with `steps == 0` was reset since and
+    /// has the default diagnostics).
+    lazy: bool,
+    /// The rows' last observations (`N` per row) while `lazy`.
+    obs: Vec<f64>,
+    spare: Spare,
+}
+
+impl Clone for ControllerStates {
+    /// The states, without the scratch columns.
+    fn clone(&self) -> Self {
+        ControllerStates {
+            k1: self.k1.clone(),
+            phi: self.phi.clone(),
+            steps: self.steps.clone(),
+            collapsed: self.collapsed.clone(),
+            diag: self.diag.clone(),
+            lazy: self.lazy,
+            obs: self.obs.clone(),
+            spare: Spare::default(),
+        }
+    }
+}
+
+impl ControllerStates {
+    /// The states of `states`, row by row.
+    pub fn from_states(states: &[ControllerState]) -> Self {
+        let mut me = ControllerStates::default();
+        for st in states {
+            me.k1.push(st.k1);
+            me.phi.push(st.phi);
+            me.steps.push(st.steps);
+            me.collapsed.push(st.phi_collapsed);
+            me.diag.push(&st.last);
+        }
+        me
+    }
+
+    /// `n` copies of `st`.
+    pub fn filled(st: &ControllerState, n: usize) -> Self {
+        ControllerStates {
+            k1: vec![st.k1; n],
+            phi: vec![st.phi; n],
+            steps: vec![st.steps; n],
+            collapsed: vec![st.phi_collapsed; n],
+            diag: DiagCols {
+                s: vec![st.last.s; n],
+                u_eq: vec![st.last.u_eq; n],
+                u_sw: vec![st.last.u_sw; n],
+                u_lqr: vec![st.last.u_lqr; n],
+                u: vec![st.last.u; n],
+                k1: vec![st.last.k1; n],
+                phi: vec![st.last.phi; n],
+            },
+            lazy: false,
+            obs: Vec::new(),
+            spare: Spare::default(),
+        }
+    }
+
+    /// The number of rows.
+    pub fn len(&self) -> usize {
+        self.k1.len()
+    }
+
+    /// Whether there are no rows.
+    pub fn is_empty(&self) -> bool {
+        self.k1.is_empty()
+    }
+
+    /// Every row's `k1`.
+    pub fn k1(&self) -> &[f64] {
+        &self.k1
+    }
+
+    /// Every row's `φ`.
+    pub fn phi(&self) -> &[f64] {
+        &self.phi
+    }
+
+    /// Row `i` as a [`ControllerState`] (`c` is the controller whose `predict` these states
+    /// are: a lazy row's diagnostics are its law re-evaluated); `None` past the end.
+    pub fn get<P: SlidingPlant<N>, const N: usize>(
+        &self,
+        c: &Controller<P, N>,
+        i: usize,
+    ) -> Option<ControllerState> {
+        if i >= self.len() {
+            return None;
+        }
+        let last = if !self.lazy {
+            self.diag.get(i)
+        } else if self.steps[i] == 0 {
+            Diagnostics::default()
+        } else {
+            // The law of the step that produced this row (no reference: t plays no part).
+            let mut st = self.row_without_diag(i);
+            let x = SVector::<f64, N>::from_column_slice(&self.obs[i * N..(i + 1) * N]);
+            c.control_with(&c.surface_constants(), &mut st, 0.0, &x);
+            st.last
+        };
+        Some(ControllerState {
+            last,
+            ..self.row_without_diag(i)
+        })
+    }
+
+    fn row_without_diag(&self, i: usize) -> ControllerState {
+        ControllerState {
+            k1: self.k1[i],
+            phi: self.phi[i],
+            steps: self.steps[i],
+            phi_collapsed: self.collapsed[i],
+            last: Diagnostics::default(),
+        }
+    }
+
+    /// Every row as a [`ControllerState`].
+    pub fn to_states<P: SlidingPlant<N>, const N: usize>(
+        &self,
+        c: &Controller<P, N>,
+    ) -> Vec<ControllerState> {
+        (0..self.len()).filter_map(|i| self.get(c, i)).collect()
+    }
+
+    /// Writes the diagnostics of lazy rows into the columns.
+    fn materialize<P: SlidingPlant<N>, const N: usize>(&mut self, c: &Controller<P, N>) {
+        if !self.lazy {
+            return;
+        }
+        let n = self.len();
+        let mut diag = std::mem::take(&mut self.diag);
+        diag.resize(n);
+        for i in 0..n {
+            if let Some(st) = self.get(c, i) {
+                diag.set(i, &st.last);
+            }
+        }
+        self.diag = diag;
+        self.lazy = false;
+    }
+
+    /// Sets row `i` to `st` (nothing past the end).
+    pub fn set<P: SlidingPlant<N>, const N: usize>(
+        &mut self,
+        c: &Controller<P, N>,
+        i: usize,
+        st: &ControllerState,
+    ) {
+        if i >= self.len() {
+            return;
+        }
+        self.materialize(c);
+        self.k1[i] = st.k1;
+        self.phi[i] = st.phi;
+        self.steps[i] = st.steps;
+        self.collapsed[i] = st.phi_collapsed;
+        self.diag.set(i, &st.last);
+    }
+
+    /// Sets the rows where `mask` is true to `c`'s initial state.
+    pub fn reset_where<P: SlidingPlant<N>, const N: usize>(&mut self, c: &Controller<P, N>, mask: &[bool]) {
+        let init = c.initial_state();
+        if init.last != Diagnostics::default() || init.steps != 0 {
+            // A lazy row with steps == 0 has the default diagnostics: anything else is written out.
+            self.materialize(c);
+        }
+        for (i, _) in mask.iter().enumerate().take(self.len()).filter(|(_, &m)| m) {
+            self.k1[i] = init.k1;
+            self.phi[i] = init.phi;
+            self.steps[i] = init.steps;
+            self.collapsed[i] = init.phi_collapsed;
+            if !self.lazy {
+                self.diag.set(i, &init.last);
+            }
+        }
+    }
+}
+
+/// Runs `$body` in a function of its own compiled for AVX2 when the CPU has it, or for the
+/// baseline otherwise (as `lanes_dispatch!`: not inlined, so that the vectorizer knows the
+/// slices do not overlap; no FMA either way, so the same bits).
+macro_rules! rows_dispatch {
+    (($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty => $body:expr) => {{
+        #[inline(never)]
+        fn base<P: SlidingPlant<N>, T: Observation, const N: usize>($($arg: $ty),*) -> $ret {
+            $body
+        }
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        #[inline(never)]
+        unsafe fn avx2<P: SlidingPlant<N>, T: Observation, const N: usize>($($arg: $ty),*) -> $ret {
+            $body
+        }
+        #[cfg(target_arch = "x86_64")]
+        if $crate::lanes::lanes_use_avx2() {
+            // SAFETY: the CPU has AVX2 (detected at run time).
+            return unsafe { avx2::<P, T, N>($($arg),*) };
+        }
+        base::<P, T, N>($($arg),*)
+    }};
+}
+
+/// What a fast loop found: a non-finite observation or law somewhere (the call is refused,
+/// through the row-by-row path that names the first), and rows to redo row by row.
+#[derive(Clone, Copy)]
+struct Flags {
+    bad: bool,
+    redo: bool,
+}
+
+/// Row `i` of `obs` as `f64`, with whether it is finite.
+#[inline(always)]
+fn row_of<T: Observation, const N: usize>(obs: &[T], i: usize) -> (SVector<f64, N>, bool) {
+    let mut x = SVector::<f64, N>::zeros();
+    let mut finite = true;
+    for j in 0..N {
+        let v: f64 = obs[i * N + j].into();
+        finite &= v.is_finite();
+        x[j] = v;
+    }
+    (x, finite)
+}
+
+/// The error `e = x − 0` of a row without a reference, and whether it is what `error` gives:
+/// `wrap_angle` returns an angle in `[−π, π)` untouched; a row outside is redone.
+#[inline(always)]
+fn error_no_reference<const N: usize>(x: &SVector<f64, N>, wrap: Option<usize>) -> (SVector<f64, N>, bool) {
+    match wrap {
+        Some(w) if w < N => (*x, (-PI..PI).contains(&x[w])),
+        _ => (*x, true),
+    }
+}
+
+impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
+    /// Fresh states for `n` envs.
+    pub fn initial_states(&self, n: usize) -> ControllerStates {
+        ControllerStates::filled(&self.initial_state(), n)
+    }
+
+    /// [`Controller::predict_batch`] on column states: normalized actions into `out` for the
+    /// rows of `obs` (row-major, `N` per row, as many rows as `states`), one step of each row's
+    /// state; to the bit what [`Controller::predict_rows`] gives, refusals included (a
+    /// non-finite observation is refused first, naming `observation[i, j]`, then a non-finite
+    /// law, naming `observation[i]`; a refused call changes no state).
+    pub fn predict_states<T: Observation>(
+        &self,
+        states: &mut ControllerStates,
+        obs: &[T],
+        out: &mut [f32],
+    ) -> Result<()> {
+        let n = states.len();
+        if obs.len() != n * N || out.len() != n {
+            return Err(Error::Shape {
+                name: "observation".into(),
+                expected: format!("({n}, {N}) with {n} actions"),
+                got: format!("{} values and {} actions", obs.len(), out.len()),
+            });
+        }
+        let plain = self.policy.is_none() && self.reference.is_empty();
+        match self.params.kind {
+            ControllerKind::Lqr if plain => self.predict_lqr(states, obs, out),
+            ControllerKind::Smc | ControllerKind::Osmc | ControllerKind::Oasmc
+                if plain && !self.params.known_disturbance =>
+            {
+                self.predict_sliding(states, obs, out)
+            }
+            _ => self.predict_generic(states, obs, out),
+        }
+    }
+
+    /// The first non-finite observation, refused.
+    fn check_observation<T: Observation>(obs: &[T]) -> Result<()> {
+        if let Some(i) = obs.iter().position(|v| !(*v).into().is_finite()) {
+            let v: f64 = obs[i].into();
+            return Err(Error::param(
+                format!("observation[{}, {}]", i / N, i % N),
+                v,
+                "must be finite",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Row by row through [`Controller::predict_rows`] (the reference the fast paths equal).
+    fn predict_generic<T: Observation>(
+        &self,
+        states: &mut ControllerStates,
+        obs: &[T],
+        out: &mut [f32],
+    ) -> Result<()> {
+        Self::check_observation(obs)?;
+        let flat: Vec<f64> = obs.iter().map(|&v| v.into()).collect();
+        let old = states.to_states(self);
+        let mut next = Vec::with_capacity(old.len());
+        self.predict_rows(&old, &mut next, &flat, out)?;
+        *states = ControllerStates::from_states(&next);
+        Ok(())
+    }
+
+    /// Row `i` of `obs` stepped row by row from `states`' row `i` (a fast loop's redo): the new
+    /// state and the action, or `None` when its law is not finite.
+    fn redo_row<T: Observation>(
+        &self,
+        k: &[f64; 4],
+        states: &ControllerStates,
+        obs: &[T],
+        i: usize,
+    ) -> Option<(ControllerState, f32)> {
+        let (x, _) = row_of::<T, N>(obs, i);
+        let mut st = states.row_without_diag(i);
+        let t = st.steps as f64 * self.dt;
+        let u = self.control_with(k, &mut st, t, &x);
+        u.is_finite().then(|| (st, self.action(u)))
+    }
+
+    /// LQR without a reference: `u = −K x`, the clock, and the observation kept for the lazy
+    /// diagnostics; no surface, no adaptive state.
+    fn predict_lqr<T: Observation>(
+        &self,
+        states: &mut ControllerStates,
+        obs: &[T],
+        out: &mut [f32],
+    ) -> Result<()> {
+        let n = states.len();
+        let sp = &mut states.spare;
+        sp.steps.resize(n, 0);
+        sp.obs.resize(n * N, 0.0);
+        let flags = Self::lqr_rows(self, obs, &states.steps, &mut sp.steps, &mut sp.obs, out);
+        if flags.bad {
+            return self.predict_generic(states, obs, out);
+        }
+        if flags.redo {
+            let k = self.surface_constants();
+            for i in 0..n {
+                let (x, _) = row_of::<T, N>(obs, i);
+                if !error_no_reference(&x, self.wrap_angle).1 {
+                    match self.redo_row(&k, states, obs, i) {
+                        Some((_, a)) => out[i] = a,
+                        None => return self.predict_generic(states, obs, out),
+                    }
+                }
+            }
+        }
+        let sp = &mut states.spare;
+        std::mem::swap(&mut states.steps, &mut sp.steps);
+        std::mem::swap(&mut states.obs, &mut sp.obs);
+        states.lazy = true;
+        Ok(())
+    }
+
+    #[allow(clippy::needless_range_loop)]
+    fn lqr_rows<T: Observation>(
+        c: &Self,
+        obs: &[T],
+        steps: &[u64],
+        steps_new: &mut [u64],
+        obs_new: &mut [f64],
+        out: &mut [f32],
+    ) -> Flags {
+        rows_dispatch!((c: &Controller<P, N>, obs: &[T], steps: &[u64], steps_new: &mut [u64],
+                        obs_new: &mut [f64], out: &mut [f32]) -> Flags => {
+            let n = out.len();
+            let (obs, steps, steps_new, obs_new) =
+                (&obs[..n * N], &steps[..n], &mut steps_new[..n], &mut obs_new[..n * N]);
+            let (mut finite, mut in_range) = (true, true);
+            for i in 0..n {
+                let (x, ok) = row_of::<T, N>(obs, i);
+                finite &= ok;
+                obs_new[i * N..(i + 1) * N].copy_from_slice(x.as_slice());
+                let (e, wrapped) = error_no_reference(&x, c.wrap_angle);
+                in_range &= wrapped;
+                // `law_core` for LQR: u = u_lqr + u_eq + u_sw with u_eq = u_sw = 0.
+                let u = -c.gain.dot(&e) + 0.0 + 0.0;
+                finite &= u.is_finite();
+                out[i] = c.action(u);
+                steps_new[i] = steps[i].saturating_add(1);
+            }
+            Flags { bad: !finite, redo: !in_range }
+        })
+    }
+
+    /// SMC, OSMC and OASMC without a reference or a known disturbance.
+    fn predict_sliding<T: Observation>(
+        &self,
+        states: &mut ControllerStates,
+        obs: &[T],
+        out: &mut [f32],
+    ) -> Result<()> {
+        let n = states.len();
+        let adapt = self.params.kind == ControllerKind::Oasmc;
+        let k = self.surface_constants();
+        let sp = &mut states.spare;
+        sp.steps.resize(n, 0);
+        sp.diag.resize(n);
+        if adapt {
+            sp.k1.resize(n, 0.0);
+            sp.phi.resize(n, 0.0);
+            sp.collapsed.resize(n, false);
+        }
+        // The previous call's lazy diagnostics (none for these laws) would be overwritten anyway.
+        let flags = Self::sliding_rows(self, &k, obs, states, out, adapt);
+        if flags.bad {
+            return self.predict_generic(states, obs, out);
+        }
+        if flags.redo {
+            for i in 0..n {
+                let (x, _) = row_of::<T, N>(obs, i);
+                let trig_ok = P::TERMS_TRIG_ARG.is_none_or(|j| trig::in_poly_range(x[j]));
+                if !(trig_ok && error_no_reference(&x, self.wrap_angle).1) {
+                    let Some((st, a)) = self.redo_row(&k, states, obs, i) else {
+                        return self.predict_generic(states, obs, out);
+                    };
+                    out[i] = a;
+                    let sp = &mut states.spare;
+                    sp.steps[i] = st.steps;
+                    sp.diag.set(i, &st.last);
+                    if adapt {
+                        sp.k1[i] = st.k1;
+                        sp.phi[i] = st.phi;
+                        sp.collapsed[i] = st.phi_collapsed;
+                    }
+                }
+            }
+        }
+        let sp = &mut states.spare;
+        std::mem::swap(&mut states.steps, &mut sp.steps);
+        std::mem::swap(&mut states.diag, &mut sp.diag);
+        if adapt {
+            std::mem::swap(&mut states.k1, &mut sp.k1);
+            std::mem::swap(&mut states.phi, &mut sp.phi);
+            std::mem::swap(&mut states.collapsed, &mut sp.collapsed);
+        }
+        states.lazy = false;
+        Ok(())
+    }
+
+    fn sliding_rows<T: Observation>(
+        c: &Self,
+        k: &[f64; 4],
+        obs: &[T],
+        states: &mut ControllerStates,
+        out: &mut [f32],
+        adapt: bool,
+    ) -> Flags {
+        let ControllerStates {
+            k1,
+            phi,
+            steps,
+            collapsed,
+            spare,
+            ..
+        } = states;
+        let d = &mut spare.diag;
+        let cols = SlidingCols {
+            k1,
+            phi,
+            steps,
+            collapsed,
+            steps_new: &mut spare.steps,
+            k1_new: &mut spare.k1,
+            phi_new: &mut spare.phi,
+            collapsed_new: &mut spare.collapsed,
+            diag: [
+                &mut d.s,
+                &mut d.u_eq,
+                &mut d.u_sw,
+                &mut d.u_lqr,
+                &mut d.u,
+                &mut d.k1,
+                &mut d.phi,
+            ],
+        };
+        if adapt {
+            rows_dispatch!((c: &Controller<P, N>, k: &[f64; 4], obs: &[T], cols: SlidingCols<'_>,
+                            out: &mut [f32]) -> Flags => sliding_body::<P, T, N, true>(c, k, obs, cols, out))
+        } else {
+            rows_dispatch!((c: &Controller<P, N>, k: &[f64; 4], obs: &[T], cols: SlidingCols<'_>,
+                            out: &mut [f32]) -> Flags => sliding_body::<P, T, N, false>(c, k, obs, cols, out))
+        }
+    }
+}
+
+/// One loop over the rows for the sliding laws (`ADAPT`: OASMC's adaptation).
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn sliding_body<P: SlidingPlant<N>, T: Observation, const N: usize, const ADAPT: bool>(
+    c: &Controller<P, N>,
+    k: &[f64; 4],
+    obs: &[T],
+    cols: SlidingCols<'_>,
+    out: &mut [f32],
+) -> Flags {
+    let n = out.len();
+    let obs = &obs[..n * N];
+    let (k1, phi, steps) = (&cols.k1[..n], &cols.phi[..n], &cols.steps[..n]);
+    let steps_new = &mut cols.steps_new[..n];
+    let [ds, du_eq, du_sw, du_lqr, du, dk1, dphi] = cols.diag;
+    let (ds, du_eq, du_sw, du_lqr) = (&mut ds[..n], &mut du_eq[..n], &mut du_sw[..n], &mut du_lqr[..n]);
+    let (du, dk1, dphi) = (&mut du[..n], &mut dk1[..n], &mut dphi[..n]);
+    let zero = SVector::<f64, N>::zeros();
+    let (mut finite, mut exact) = (true, true);
+    // The adaptive columns exist only for OASMC (empty otherwise).
+    let (collapsed, k1_new, phi_new, collapsed_new) = if ADAPT {
+        (
+            &cols.collapsed[..n],
+            &mut cols.k1_new[..n],
+            &mut cols.phi_new[..n],
+            &mut cols.collapsed_new[..n],
+        )
+    } else {
+        (
+            &cols.collapsed[..0],
+            &mut cols.k1_new[..0],
+            &mut cols.phi_new[..0],
+            &mut cols.collapsed_new[..0],
+        )
+    };
+    for i in 0..n {
+        let (x, ok) = row_of::<T, N>(obs, i);
+        finite &= ok;
+        let (e, wrapped) = error_no_reference(&x, c.wrap_angle);
+        let trig_ok = match P::TERMS_TRIG_ARG {
+            Some(j) if j < N => trig::in_poly_range(x[j]),
+            _ => true,
+        };
+        exact &= wrapped & trig_ok;
+        let (k1_i, phi_i) = (k1[i], phi[i]);
+        let (u, d) = c.law_core(k, 0.0, &x, &e, &zero, k1_i, phi_i, trig::sin_cos_poly);
+        finite &= u.is_finite();
+        out[i] = c.action(u);
+        steps_new[i] = steps[i].saturating_add(1);
+        ds[i] = d.s;
+        du_eq[i] = d.u_eq;
+        du_sw[i] = d.u_sw;
+        du_lqr[i] = d.u_lqr;
+        du[i] = d.u;
+        dk1[i] = d.k1;
+        dphi[i] = d.phi;
+        if ADAPT {
+            let (a, b, cc) = c.adapted(k1_i, phi_i, collapsed[i], d.s);
+            k1_new[i] = a;
+            phi_new[i] = b;
+            collapsed_new[i] = cc;
+        }
+    }
+    Flags {
+        bad: !finite,
+        redo: !exact,
+    }
+}
+
+/// The columns the sliding laws' loop reads and writes.
+struct SlidingCols<'a> {
+    k1: &'a [f64],
+    phi: &'a [f64],
+    steps: &'a [u64],
+    collapsed: &'a [bool],
+    steps_new: &'a mut [u64],
+    k1_new: &'a mut [f64],
+    phi_new: &'a mut [f64],
+    collapsed_new: &'a mut [bool],
+    diag: [&'a mut Vec<f64>; 7],
+}
