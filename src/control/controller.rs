@@ -235,6 +235,17 @@ pub struct Diagnostics {
     pub phi: f64,
 }
 
+/// What a law computes, as [`Controller::law_core_as`] takes it: the LQR term, the sliding
+/// terms, the switching function, the equivalent-control model and whether `d(t)` is cancelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct LawShape {
+    pub(crate) lqr: bool,
+    pub(crate) smc: bool,
+    pub(crate) switching: Switching,
+    pub(crate) equivalent: Equivalent,
+    pub(crate) known_disturbance: bool,
+}
+
 /// The per-episode state of a controller.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ControllerState {
@@ -637,25 +648,56 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         sc: impl Fn(f64) -> (f64, f64),
     ) -> (f64, Diagnostics) {
         let p = &self.params;
-        let u_lqr = if p.kind.has_lqr() { -self.gain.dot(e) } else { 0.0 };
+        let shape = LawShape {
+            lqr: p.kind.has_lqr(),
+            smc: p.kind.has_smc(),
+            switching: p.switching,
+            equivalent: p.equivalent,
+            known_disturbance: p.known_disturbance,
+        };
+        self.law_core_as(shape, &p.lam, k, t, x, e, xr_dot, k1, phi, sc)
+    }
+
+    /// [`Controller::law_core`] with the law's shape and λ given (what `law_core` reads from the
+    /// parameters): a batch passes constants and λ in an array of the plant's size, so that
+    /// its loop has no branch on them (nor a bounds check).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn law_core_as(
+        &self,
+        shape: LawShape,
+        lam: &[f64],
+        k: &[f64; 4],
+        t: f64,
+        x: &SVector<f64, N>,
+        e: &SVector<f64, N>,
+        xr_dot: &SVector<f64, N>,
+        k1: f64,
+        phi: f64,
+        sc: impl Fn(f64) -> (f64, f64),
+    ) -> (f64, Diagnostics) {
+        let u_lqr = if shape.lqr { -self.gain.dot(e) } else { 0.0 };
         // LQR reports s but needs no α, β: the model (and its trigonometry) is evaluated only
         // for the sliding laws.
-        let terms = if p.kind.has_smc() {
-            self.plant.terms_sc(k, &p.lam, p.equivalent, x, e, xr_dot, sc)
+        let terms = if shape.smc {
+            self.plant.terms_sc(k, lam, shape.equivalent, x, e, xr_dot, sc)
         } else {
             SurfaceTerms {
-                s: self.plant.surface_with(k, &p.lam, e),
+                s: self.plant.surface_with(k, lam, e),
                 alpha: 0.0,
                 beta: 1.0,
             }
         };
         let s = terms.s;
-        let (u_eq, u_sw) = if p.kind.has_smc() {
+        let (u_eq, u_sw) = if shape.smc {
             let mut alpha = terms.alpha;
-            if p.known_disturbance {
+            if shape.known_disturbance {
                 alpha += self.gamma_d * self.disturbance.eval(t);
             }
-            (-alpha / terms.beta, -k1 * p.switching.eval(s, phi) / terms.beta)
+            (
+                -alpha / terms.beta,
+                -k1 * shape.switching.eval(s, phi) / terms.beta,
+            )
         } else {
             (0.0, 0.0)
         };
@@ -808,10 +850,23 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
     /// of a batch (selects), so the batch's loop vectorizes.
     #[inline(always)]
     pub(crate) fn adapted(&self, k1: f64, phi: f64, collapsed: bool, s: f64) -> (f64, f64, bool) {
+        self.adapted_as(self.params.mode, k1, phi, collapsed, s)
+    }
+
+    /// [`Controller::adapted`] in the given mode (a batch passes a constant).
+    #[inline(always)]
+    pub(crate) fn adapted_as(
+        &self,
+        mode: AdaptationMode,
+        k1: f64,
+        phi: f64,
+        collapsed: bool,
+        s: f64,
+    ) -> (f64, f64, bool) {
         let p = &self.params;
         let inside = phi > 0.0 && s.abs() < phi;
         let ratio2 = if inside { (s / phi) * (s / phi) } else { 0.0 };
-        let next = match p.mode {
+        let next = match mode {
             AdaptationMode::Corrected => {
                 // ∂(s ṡ)/∂φ = k1 s²/φ² inside the layer, ∂(s ṡ)/∂k1 = −s sat(s/φ).
                 let phi_dot = -p.psi1 * k1 * ratio2;

@@ -23,8 +23,9 @@ use std::f64::consts::PI;
 
 use nalgebra::SVector;
 
-use super::{Controller, ControllerKind, ControllerState, Diagnostics};
+use super::{AdaptationMode, Controller, ControllerKind, ControllerState, Diagnostics, LawShape};
 use crate::control::smc::SlidingPlant;
+use crate::control::smc::{Equivalent, Switching};
 use crate::error::{Error, Result};
 use crate::trig;
 
@@ -305,23 +306,72 @@ impl ControllerStates {
 macro_rules! rows_dispatch {
     (($($arg:ident: $ty:ty),* $(,)?) -> $ret:ty => $body:expr) => {{
         #[inline(never)]
-        fn base<P: SlidingPlant<N>, T: Observation, const N: usize>($($arg: $ty),*) -> $ret {
+        fn base<P: SlidingPlant<N>, T: Observation, L: Shape, const N: usize>($($arg: $ty),*) -> $ret {
             $body
         }
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         #[inline(never)]
-        unsafe fn avx2<P: SlidingPlant<N>, T: Observation, const N: usize>($($arg: $ty),*) -> $ret {
+        unsafe fn avx2<P: SlidingPlant<N>, T: Observation, L: Shape, const N: usize>($($arg: $ty),*) -> $ret {
             $body
         }
         #[cfg(target_arch = "x86_64")]
         if $crate::lanes::lanes_use_avx2() {
             // SAFETY: the CPU has AVX2 (detected at run time).
-            return unsafe { avx2::<P, T, N>($($arg),*) };
+            return unsafe { avx2::<P, T, L, N>($($arg),*) };
         }
-        base::<P, T, N>($($arg),*)
+        base::<P, T, L, N>($($arg),*)
     }};
 }
+
+/// Rows per block of the loops: a block's observations are transposed into columns, so that
+/// the law runs over the rows of a column in SIMD lanes.
+const B: usize = 64;
+
+/// The most surface coefficients λ the sliding laws' loop takes (a plant with more goes row by
+/// row).
+const MAX_LAMBDA: usize = 8;
+
+/// A law's shape as constants ([`LawShape`] and the adaptation, `None` for none): the batch's
+/// loops are compiled once per shape, without a branch on it in the loop.
+trait Shape {
+    const SHAPE: LawShape;
+    const ADAPT: Option<AdaptationMode>;
+}
+
+macro_rules! shapes {
+    ($($name:ident: $lqr:expr, $switching:ident, $equivalent:ident, $adapt:expr;)*) => {$(
+        struct $name;
+        impl Shape for $name {
+            const SHAPE: LawShape = LawShape {
+                lqr: $lqr,
+                smc: true,
+                switching: Switching::$switching,
+                equivalent: Equivalent::$equivalent,
+                known_disturbance: false,
+            };
+            const ADAPT: Option<AdaptationMode> = $adapt;
+        }
+    )*};
+}
+
+shapes! {
+    SmcSign: false, Sign, Nonlinear, None;
+    SmcSat: false, Sat, Nonlinear, None;
+    SmcSignLin: false, Sign, Linear, None;
+    SmcSatLin: false, Sat, Linear, None;
+    OsmcSign: true, Sign, Nonlinear, None;
+    OsmcSat: true, Sat, Nonlinear, None;
+    OsmcSignLin: true, Sign, Linear, None;
+    OsmcSatLin: true, Sat, Linear, None;
+    Oasmc: true, Sat, Nonlinear, Some(AdaptationMode::Corrected);
+    OasmcLin: true, Sat, Linear, Some(AdaptationMode::Corrected);
+    OasmcPaper: true, Sat, Nonlinear, Some(AdaptationMode::Paper);
+    OasmcPaperLin: true, Sat, Linear, Some(AdaptationMode::Paper);
+}
+
+/// What LQR's loop passes for the shape it does not use.
+type NoShape = SmcSign;
 
 /// What a fast loop found: a non-finite observation or law somewhere (the call is refused,
 /// through the row-by-row path that names the first), and rows to redo row by row.
@@ -480,23 +530,49 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         obs_new: &mut [f64],
         out: &mut [f32],
     ) -> Flags {
+        // LQR's loop has no shape.
+        type L = NoShape;
         rows_dispatch!((c: &Controller<P, N>, obs: &[T], steps: &[u64], steps_new: &mut [u64],
                         obs_new: &mut [f64], out: &mut [f32]) -> Flags => {
             let n = out.len();
-            let (obs, steps, steps_new, obs_new) =
-                (&obs[..n * N], &steps[..n], &mut steps_new[..n], &mut obs_new[..n * N]);
+            let obs_new = &mut obs_new[..n * N];
+            for (d, v) in obs_new.iter_mut().zip(&obs[..n * N]) {
+                *d = (*v).into();
+            }
+            for (d, v) in steps_new[..n].iter_mut().zip(&steps[..n]) {
+                *d = v.saturating_add(1);
+            }
             let (mut finite, mut in_range) = (true, true);
-            for i in 0..n {
-                let (x, ok) = row_of::<T, N>(obs, i);
-                finite &= ok;
-                obs_new[i * N..(i + 1) * N].copy_from_slice(x.as_slice());
-                let (e, wrapped) = error_no_reference(&x, c.wrap_angle);
-                in_range &= wrapped;
-                // `law_core` for LQR: u = u_lqr + u_eq + u_sw with u_eq = u_sw = 0.
-                let u = -c.gain.dot(&e) + 0.0 + 0.0;
-                finite &= u.is_finite();
-                out[i] = c.action(u);
-                steps_new[i] = steps[i].saturating_add(1);
+            let wrap = c.wrap_angle.filter(|&w| w < N);
+            for (rows, out) in obs_new.chunks(B * N).zip(out.chunks_mut(B)) {
+                let mut xs = [[0.0f64; B]; N];
+                for (i, row) in rows.chunks_exact(N).enumerate().take(B) {
+                    for j in 0..N {
+                        xs[j][i] = row[j];
+                    }
+                }
+                let mut u = [0.0f64; B];
+                for i in 0..B {
+                    let x = SVector::<f64, N>::from_fn(|j, _| xs[j][i]);
+                    // `law_core` for LQR: u = u_lqr + u_eq + u_sw with u_eq = u_sw = 0.
+                    u[i] = -c.gain.dot(&x) + 0.0 + 0.0;
+                }
+                for col in &xs {
+                    for v in col {
+                        finite &= v.is_finite();
+                    }
+                }
+                for v in &u {
+                    finite &= v.is_finite();
+                }
+                if let Some(w) = wrap {
+                    for v in &xs[w] {
+                        in_range &= (-PI..PI).contains(v);
+                    }
+                }
+                for (o, &v) in out.iter_mut().zip(&u) {
+                    *o = c.action(v);
+                }
             }
             Flags { bad: !finite, redo: !in_range }
         })
@@ -520,8 +596,51 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             sp.phi.resize(n, 0.0);
             sp.collapsed.resize(n, false);
         }
-        // The previous call's lazy diagnostics (none for these laws) would be overwritten anyway.
-        let flags = Self::sliding_rows(self, &k, obs, states, out, adapt);
+        let p = &self.params;
+        let run = match (p.kind, p.switching, p.equivalent, p.mode) {
+            (ControllerKind::Smc, Switching::Sign, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, SmcSign>
+            }
+            (ControllerKind::Smc, Switching::Sat, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, SmcSat>
+            }
+            (ControllerKind::Smc, Switching::Sign, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, SmcSignLin>
+            }
+            (ControllerKind::Smc, Switching::Sat, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, SmcSatLin>
+            }
+            (ControllerKind::Osmc, Switching::Sign, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, OsmcSign>
+            }
+            (ControllerKind::Osmc, Switching::Sat, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, OsmcSat>
+            }
+            (ControllerKind::Osmc, Switching::Sign, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, OsmcSignLin>
+            }
+            (ControllerKind::Osmc, Switching::Sat, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, OsmcSatLin>
+            }
+            (ControllerKind::Oasmc, Switching::Sat, Equivalent::Nonlinear, AdaptationMode::Corrected) => {
+                Self::sliding_rows::<T, Oasmc>
+            }
+            (ControllerKind::Oasmc, Switching::Sat, Equivalent::Linear, AdaptationMode::Corrected) => {
+                Self::sliding_rows::<T, OasmcLin>
+            }
+            (ControllerKind::Oasmc, Switching::Sat, Equivalent::Nonlinear, AdaptationMode::Paper) => {
+                Self::sliding_rows::<T, OasmcPaper>
+            }
+            (ControllerKind::Oasmc, Switching::Sat, Equivalent::Linear, AdaptationMode::Paper) => {
+                Self::sliding_rows::<T, OasmcPaperLin>
+            }
+            // tanh (a libm call per row) and anything else: row by row.
+            _ => return self.predict_generic(states, obs, out),
+        };
+        if P::N_LAMBDA > MAX_LAMBDA || p.lam.len() != P::N_LAMBDA {
+            return self.predict_generic(states, obs, out);
+        }
+        let flags = run(self, &k, obs, states, out);
         if flags.bad {
             return self.predict_generic(states, obs, out);
         }
@@ -557,13 +676,13 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         Ok(())
     }
 
-    fn sliding_rows<T: Observation>(
+    /// The loop of [`Controller::predict_sliding`] for the law of shape `L`.
+    fn sliding_rows<T: Observation, L: Shape>(
         c: &Self,
         k: &[f64; 4],
         obs: &[T],
         states: &mut ControllerStates,
         out: &mut [f32],
-        adapt: bool,
     ) -> Flags {
         let ControllerStates {
             k1,
@@ -593,82 +712,8 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 &mut d.phi,
             ],
         };
-        if adapt {
-            rows_dispatch!((c: &Controller<P, N>, k: &[f64; 4], obs: &[T], cols: SlidingCols<'_>,
-                            out: &mut [f32]) -> Flags => sliding_body::<P, T, N, true>(c, k, obs, cols, out))
-        } else {
-            rows_dispatch!((c: &Controller<P, N>, k: &[f64; 4], obs: &[T], cols: SlidingCols<'_>,
-                            out: &mut [f32]) -> Flags => sliding_body::<P, T, N, false>(c, k, obs, cols, out))
-        }
-    }
-}
-
-/// One loop over the rows for the sliding laws (`ADAPT`: OASMC's adaptation).
-#[allow(clippy::needless_range_loop)]
-#[inline(always)]
-fn sliding_body<P: SlidingPlant<N>, T: Observation, const N: usize, const ADAPT: bool>(
-    c: &Controller<P, N>,
-    k: &[f64; 4],
-    obs: &[T],
-    cols: SlidingCols<'_>,
-    out: &mut [f32],
-) -> Flags {
-    let n = out.len();
-    let obs = &obs[..n * N];
-    let (k1, phi, steps) = (&cols.k1[..n], &cols.phi[..n], &cols.steps[..n]);
-    let steps_new = &mut cols.steps_new[..n];
-    let [ds, du_eq, du_sw, du_lqr, du, dk1, dphi] = cols.diag;
-    let (ds, du_eq, du_sw, du_lqr) = (&mut ds[..n], &mut du_eq[..n], &mut du_sw[..n], &mut du_lqr[..n]);
-    let (du, dk1, dphi) = (&mut du[..n], &mut dk1[..n], &mut dphi[..n]);
-    let zero = SVector::<f64, N>::zeros();
-    let (mut finite, mut exact) = (true, true);
-    // The adaptive columns exist only for OASMC (empty otherwise).
-    let (collapsed, k1_new, phi_new, collapsed_new) = if ADAPT {
-        (
-            &cols.collapsed[..n],
-            &mut cols.k1_new[..n],
-            &mut cols.phi_new[..n],
-            &mut cols.collapsed_new[..n],
-        )
-    } else {
-        (
-            &cols.collapsed[..0],
-            &mut cols.k1_new[..0],
-            &mut cols.phi_new[..0],
-            &mut cols.collapsed_new[..0],
-        )
-    };
-    for i in 0..n {
-        let (x, ok) = row_of::<T, N>(obs, i);
-        finite &= ok;
-        let (e, wrapped) = error_no_reference(&x, c.wrap_angle);
-        let trig_ok = match P::TERMS_TRIG_ARG {
-            Some(j) if j < N => trig::in_poly_range(x[j]),
-            _ => true,
-        };
-        exact &= wrapped & trig_ok;
-        let (k1_i, phi_i) = (k1[i], phi[i]);
-        let (u, d) = c.law_core(k, 0.0, &x, &e, &zero, k1_i, phi_i, trig::sin_cos_poly);
-        finite &= u.is_finite();
-        out[i] = c.action(u);
-        steps_new[i] = steps[i].saturating_add(1);
-        ds[i] = d.s;
-        du_eq[i] = d.u_eq;
-        du_sw[i] = d.u_sw;
-        du_lqr[i] = d.u_lqr;
-        du[i] = d.u;
-        dk1[i] = d.k1;
-        dphi[i] = d.phi;
-        if ADAPT {
-            let (a, b, cc) = c.adapted(k1_i, phi_i, collapsed[i], d.s);
-            k1_new[i] = a;
-            phi_new[i] = b;
-            collapsed_new[i] = cc;
-        }
-    }
-    Flags {
-        bad: !finite,
-        redo: !exact,
+        rows_dispatch!((c: &Controller<P, N>, k: &[f64; 4], obs: &[T], cols: SlidingCols<'_>,
+                        out: &mut [f32]) -> Flags => sliding_body::<P, T, L, N>(c, k, obs, cols, out))
     }
 }
 
@@ -683,4 +728,111 @@ struct SlidingCols<'a> {
     phi_new: &'a mut [f64],
     collapsed_new: &'a mut [bool],
     diag: [&'a mut Vec<f64>; 7],
+}
+
+/// The loop over the rows for the sliding laws, block by block: the block's observations
+/// transposed into columns, [`Controller::law_core_as`] (and OASMC's
+/// [`Controller::adapted_as`]) over the block's rows, then the results written out.
+#[allow(clippy::needless_range_loop)]
+#[inline(always)]
+fn sliding_body<P: SlidingPlant<N>, T: Observation, L: Shape, const N: usize>(
+    c: &Controller<P, N>,
+    k: &[f64; 4],
+    obs: &[T],
+    cols: SlidingCols<'_>,
+    out: &mut [f32],
+) -> Flags {
+    let n = out.len();
+    let obs = &obs[..n * N];
+    for (d, v) in cols.steps_new[..n].iter_mut().zip(&cols.steps[..n]) {
+        *d = v.saturating_add(1);
+    }
+    let zero = SVector::<f64, N>::zeros();
+    let wrap = c.wrap_angle.filter(|&w| w < N);
+    let trig_arg = P::TERMS_TRIG_ARG.filter(|&j| j < N);
+    let (mut finite, mut exact) = (true, true);
+    let [ds, du_eq, du_sw, du_lqr, du, dk1, dphi] = cols.diag;
+    // λ in an array, as a slice of the plant's constant length (checked by the caller).
+    let mut lam_buf = [0.0f64; MAX_LAMBDA];
+    lam_buf[..P::N_LAMBDA].copy_from_slice(&c.params.lam[..P::N_LAMBDA]);
+    let lam = &lam_buf[..P::N_LAMBDA];
+    for r0 in (0..n).step_by(B) {
+        let len = B.min(n - r0);
+        let rows = r0..r0 + len;
+        let mut xs = [[0.0f64; B]; N];
+        for (i, row) in obs[r0 * N..(r0 + len) * N].chunks_exact(N).enumerate().take(B) {
+            for j in 0..N {
+                xs[j][i] = row[j].into();
+            }
+        }
+        let (mut k1, mut phi, mut collapsed) = ([0.0f64; B], [0.0f64; B], [false; B]);
+        k1[..len].copy_from_slice(&cols.k1[rows.clone()]);
+        phi[..len].copy_from_slice(&cols.phi[rows.clone()]);
+        if L::ADAPT.is_some() {
+            collapsed[..len].copy_from_slice(&cols.collapsed[rows.clone()]);
+        }
+        let mut r = [[0.0f64; B]; 5]; // u, s, u_eq, u_sw, u_lqr
+        let (mut k1_new, mut phi_new, mut collapsed_new) = ([0.0f64; B], [0.0f64; B], [false; B]);
+        for i in 0..B {
+            let x = SVector::<f64, N>::from_fn(|j, _| xs[j][i]);
+            let (u, d) = c.law_core_as(
+                L::SHAPE,
+                lam,
+                k,
+                0.0,
+                &x,
+                &x,
+                &zero,
+                k1[i],
+                phi[i],
+                trig::sin_cos_poly,
+            );
+            r[0][i] = u;
+            r[1][i] = d.s;
+            r[2][i] = d.u_eq;
+            r[3][i] = d.u_sw;
+            r[4][i] = d.u_lqr;
+            if let Some(mode) = L::ADAPT {
+                (k1_new[i], phi_new[i], collapsed_new[i]) =
+                    c.adapted_as(mode, k1[i], phi[i], collapsed[i], d.s);
+            }
+        }
+        for col in &xs {
+            for v in col {
+                finite &= v.is_finite();
+            }
+        }
+        for v in &r[0] {
+            finite &= v.is_finite();
+        }
+        if let Some(j) = trig_arg {
+            for v in &xs[j] {
+                exact &= trig::in_poly_range(*v);
+            }
+        }
+        if let Some(w) = wrap {
+            for v in &xs[w] {
+                exact &= (-PI..PI).contains(v);
+            }
+        }
+        for (o, &v) in out[rows.clone()].iter_mut().zip(&r[0]) {
+            *o = c.action(v);
+        }
+        du[rows.clone()].copy_from_slice(&r[0][..len]);
+        ds[rows.clone()].copy_from_slice(&r[1][..len]);
+        du_eq[rows.clone()].copy_from_slice(&r[2][..len]);
+        du_sw[rows.clone()].copy_from_slice(&r[3][..len]);
+        du_lqr[rows.clone()].copy_from_slice(&r[4][..len]);
+        dk1[rows.clone()].copy_from_slice(&k1[..len]);
+        dphi[rows.clone()].copy_from_slice(&phi[..len]);
+        if L::ADAPT.is_some() {
+            cols.k1_new[rows.clone()].copy_from_slice(&k1_new[..len]);
+            cols.phi_new[rows.clone()].copy_from_slice(&phi_new[..len]);
+            cols.collapsed_new[rows].copy_from_slice(&collapsed_new[..len]);
+        }
+    }
+    Flags {
+        bad: !finite,
+        redo: !exact,
+    }
 }
