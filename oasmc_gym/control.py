@@ -234,9 +234,7 @@ class Controller:
             try:
                 obs = np.asarray(observation, dtype=np.float64)
             except OverflowError:  # an int beyond float64
-                raise ValueError(
-                    "observation holds an integer too large for float64: values must be finite"
-                ) from None
+                raise ValueError("observation holds an integer too large for float64: values must be finite") from None
         single = obs.ndim == 1
         if single:
             obs = obs[None, :]

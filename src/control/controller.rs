@@ -24,7 +24,7 @@ use crate::error::{finite, non_negative, positive, Error, Result};
 use crate::reference::{self, ReferenceSpec};
 
 mod batch;
-pub use batch::{ControllerStates, Observation};
+pub use batch::{ControllerStates, KeptObservations, Observation};
 
 /// Which of the paper's controllers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

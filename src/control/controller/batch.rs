@@ -31,9 +31,64 @@ use crate::trig;
 
 /// An observation element type `predict` accepts: `f32` (what the envs return) or `f64`.
 /// Converted to `f64` exactly, so both give the same actions.
-pub trait Observation: Copy + Into<f64> + Send + Sync {}
-impl Observation for f32 {}
-impl Observation for f64 {}
+pub trait Observation: Copy + Into<f64> + Send + Sync {
+    /// `len` values of this type in `kept` (a float32 batch is kept as float32), to be
+    /// overwritten.
+    fn slot(kept: &mut KeptObservations, len: usize) -> &mut [Self];
+}
+
+impl Observation for f32 {
+    fn slot(kept: &mut KeptObservations, len: usize) -> &mut [f32] {
+        if !matches!(kept, KeptObservations::F32(_)) {
+            *kept = KeptObservations::F32(Vec::new());
+        }
+        match kept {
+            KeptObservations::F32(v) => {
+                v.resize(len, 0.0);
+                v
+            }
+            _ => &mut [],
+        }
+    }
+}
+
+impl Observation for f64 {
+    fn slot(kept: &mut KeptObservations, len: usize) -> &mut [f64] {
+        if !matches!(kept, KeptObservations::F64(_)) {
+            *kept = KeptObservations::F64(Vec::new());
+        }
+        match kept {
+            KeptObservations::F64(v) => {
+                v.resize(len, 0.0);
+                v
+            }
+            _ => &mut [],
+        }
+    }
+}
+
+/// A batch's observations as they came (row-major), kept for LQR's lazy diagnostics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum KeptObservations {
+    /// None kept.
+    #[default]
+    None,
+    /// float32 rows.
+    F32(Vec<f32>),
+    /// float64 rows.
+    F64(Vec<f64>),
+}
+
+impl KeptObservations {
+    /// Row `i` (`N` values) as `f64`; zeros when none is kept.
+    fn row<const N: usize>(&self, i: usize) -> SVector<f64, N> {
+        match self {
+            KeptObservations::None => SVector::zeros(),
+            KeptObservations::F32(v) => SVector::from_fn(|j, _| f64::from(v[i * N + j])),
+            KeptObservations::F64(v) => SVector::from_column_slice(&v[i * N..(i + 1) * N]),
+        }
+    }
+}
 
 /// The last diagnostics of every row, a column per field.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -108,7 +163,7 @@ struct Spare {
     steps: Vec<u64>,
     collapsed: Vec<bool>,
     diag: DiagCols,
-    obs: Vec<f64>,
+    obs: KeptObservations,
 }
 
 /// The per-env states of a batch (what a `Vec<ControllerState>` holds, a column per field):
@@ -125,7 +180,10 @@ pub struct ControllerStates {
     /// has the default diagnostics).
     lazy: bool,
     /// The rows' last observations (`N` per row) while `lazy`.
-    obs: Vec<f64>,
+    obs: KeptObservations,
+    /// Steps every row took on top of `steps` (LQR's calls count here rather than in every
+    /// row): row `i`'s clock is `steps[i].saturating_add(ticks)`.
+    ticks: u64,
     spare: Spare,
 }
 
@@ -140,6 +198,7 @@ impl Clone for ControllerStates {
             diag: self.diag.clone(),
             lazy: self.lazy,
             obs: self.obs.clone(),
+            ticks: self.ticks,
             spare: Spare::default(),
         }
     }
@@ -176,7 +235,8 @@ impl ControllerStates {
                 phi: vec![st.last.phi; n],
             },
             lazy: false,
-            obs: Vec::new(),
+            obs: KeptObservations::None,
+            ticks: 0,
             spare: Spare::default(),
         }
     }
@@ -213,12 +273,12 @@ impl ControllerStates {
         }
         let last = if !self.lazy {
             self.diag.get(i)
-        } else if self.steps[i] == 0 {
+        } else if self.steps_of(i) == 0 {
             Diagnostics::default()
         } else {
             // The law of the step that produced this row (no reference: t plays no part).
             let mut st = self.row_without_diag(i);
-            let x = SVector::<f64, N>::from_column_slice(&self.obs[i * N..(i + 1) * N]);
+            let x = self.obs.row::<N>(i);
             c.control_with(&c.surface_constants(), &mut st, 0.0, &x);
             st.last
         };
@@ -232,9 +292,26 @@ impl ControllerStates {
         ControllerState {
             k1: self.k1[i],
             phi: self.phi[i],
-            steps: self.steps[i],
+            steps: self.steps_of(i),
             phi_collapsed: self.collapsed[i],
             last: Diagnostics::default(),
+        }
+    }
+
+    /// Row `i`'s clock.
+    #[inline]
+    fn steps_of(&self, i: usize) -> u64 {
+        self.steps[i].saturating_add(self.ticks)
+    }
+
+    /// Adds `ticks` into every row's clock.
+    fn fold_ticks(&mut self) {
+        if self.ticks != 0 {
+            let t = self.ticks;
+            for s in &mut self.steps {
+                *s = s.saturating_add(t);
+            }
+            self.ticks = 0;
         }
     }
 
@@ -274,6 +351,7 @@ impl ControllerStates {
             return;
         }
         self.materialize(c);
+        self.fold_ticks();
         self.k1[i] = st.k1;
         self.phi[i] = st.phi;
         self.steps[i] = st.steps;
@@ -288,6 +366,7 @@ impl ControllerStates {
             // A lazy row with steps == 0 has the default diagnostics: anything else is written out.
             self.materialize(c);
         }
+        self.fold_ticks();
         for (i, _) in mask.iter().enumerate().take(self.len()).filter(|(_, &m)| m) {
             self.k1[i] = init.k1;
             self.phi[i] = init.phi;
@@ -495,10 +574,8 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         out: &mut [f32],
     ) -> Result<()> {
         let n = states.len();
-        let sp = &mut states.spare;
-        sp.steps.resize(n, 0);
-        sp.obs.resize(n * N, 0.0);
-        let flags = Self::lqr_rows(self, obs, &states.steps, &mut sp.steps, &mut sp.obs, out);
+        let kept = T::slot(&mut states.spare.obs, n * N);
+        let flags = Self::lqr_rows(self, obs, kept, out);
         if flags.bad {
             return self.predict_generic(states, obs, out);
         }
@@ -514,41 +591,30 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 }
             }
         }
-        let sp = &mut states.spare;
-        std::mem::swap(&mut states.steps, &mut sp.steps);
-        std::mem::swap(&mut states.obs, &mut sp.obs);
+        // Committed: the observations kept for the diagnostics, one more step on every clock.
+        std::mem::swap(&mut states.obs, &mut states.spare.obs);
+        states.ticks = states.ticks.saturating_add(1);
         states.lazy = true;
         Ok(())
     }
 
     #[allow(clippy::needless_range_loop)]
-    fn lqr_rows<T: Observation>(
-        c: &Self,
-        obs: &[T],
-        steps: &[u64],
-        steps_new: &mut [u64],
-        obs_new: &mut [f64],
-        out: &mut [f32],
-    ) -> Flags {
+    fn lqr_rows<T: Observation>(c: &Self, obs: &[T], kept: &mut [T], out: &mut [f32]) -> Flags {
         // LQR's loop has no shape.
         type L = NoShape;
-        rows_dispatch!((c: &Controller<P, N>, obs: &[T], steps: &[u64], steps_new: &mut [u64],
-                        obs_new: &mut [f64], out: &mut [f32]) -> Flags => {
+        rows_dispatch!((c: &Controller<P, N>, obs: &[T], kept: &mut [T], out: &mut [f32]) -> Flags => {
             let n = out.len();
-            let obs_new = &mut obs_new[..n * N];
-            for (d, v) in obs_new.iter_mut().zip(&obs[..n * N]) {
-                *d = (*v).into();
-            }
-            for (d, v) in steps_new[..n].iter_mut().zip(&steps[..n]) {
-                *d = v.saturating_add(1);
-            }
+            kept[..n * N].copy_from_slice(&obs[..n * N]);
             let (mut finite, mut in_range) = (true, true);
             let wrap = c.wrap_angle.filter(|&w| w < N);
-            for (rows, out) in obs_new.chunks(B * N).zip(out.chunks_mut(B)) {
-                let mut xs = [[0.0f64; B]; N];
+            let mut xs = [[0.0f64; B]; N];
+            for (rows, out) in obs[..n * N].chunks(B * N).zip(out.chunks_mut(B)) {
+                if rows.len() < B * N {
+                    xs = [[0.0f64; B]; N];
+                }
                 for (i, row) in rows.chunks_exact(N).enumerate().take(B) {
                     for j in 0..N {
-                        xs[j][i] = row[j];
+                        xs[j][i] = row[j].into();
                     }
                 }
                 let mut u = [0.0f64; B];
@@ -586,6 +652,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         out: &mut [f32],
     ) -> Result<()> {
         let n = states.len();
+        states.fold_ticks();
         let adapt = self.params.kind == ControllerKind::Oasmc;
         let k = self.surface_constants();
         let sp = &mut states.spare;
@@ -834,5 +901,266 @@ fn sliding_body<P: SlidingPlant<N>, T: Observation, L: Shape, const N: usize>(
     Flags {
         bad: !finite,
         redo: !exact,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::SMatrix;
+
+    use super::*;
+    use crate::control::ControllerParams;
+    use crate::disturbance::DisturbanceSpec;
+    use crate::episode::{Env, EnvConfig, FallPenalty};
+    use crate::integrate::Integrator;
+    use crate::plant::{CartPole, Pendulum};
+
+    fn env<P: SlidingPlant<N>, const N: usize>(
+        nominal: P,
+        wrap_angle: Option<usize>,
+        disturbance: Vec<DisturbanceSpec>,
+    ) -> Env<P, N> {
+        Env::new(
+            EnvConfig {
+                nominal,
+                dt: 0.01,
+                substeps: 1,
+                integrator: Integrator::Rk4,
+                disturbance,
+                reference: vec![],
+                max_input: 20.0,
+                q: SMatrix::<f64, N, N>::identity(),
+                r: 1.0,
+                param_ranges: vec![],
+                init_low: SVector::zeros(),
+                init_high: SVector::zeros(),
+                limits: SVector::from([f64::INFINITY; N]),
+                obs_high: SVector::from([1e6; N]),
+                wrap_angle,
+                obs_noise_std: SVector::zeros(),
+                fall_penalty: FallPenalty::Constant(0.0),
+                horizon_steps: 0,
+            },
+            0,
+        )
+        .unwrap()
+    }
+
+    /// Every field's bits (NaN-safe equality).
+    fn bits(st: &ControllerState) -> [u64; 11] {
+        let l = &st.last;
+        [
+            st.k1.to_bits(),
+            st.phi.to_bits(),
+            st.steps,
+            u64::from(st.phi_collapsed),
+            l.s.to_bits(),
+            l.u_eq.to_bits(),
+            l.u_sw.to_bits(),
+            l.u_lqr.to_bits(),
+            l.u.to_bits(),
+            l.k1.to_bits(),
+            l.phi.to_bits(),
+        ]
+    }
+
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+        fn uniform(&mut self) -> f64 {
+            (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        }
+        /// Mostly near the origin, some far out (saturation, the nonlinear region, angles
+        /// beyond ±π and beyond the polynomial's range), some signed zeros and huge values.
+        fn value(&mut self) -> f64 {
+            let u = 2.0 * self.uniform() - 1.0;
+            match self.next() % 40 {
+                0 => -0.0,
+                1 => 0.0,
+                2 => u * 1e6,
+                3 => u * 2e5,
+                4 => std::f64::consts::PI,
+                5 => -std::f64::consts::PI,
+                6..=12 => u * 10.0,
+                13 => u * 1e30,
+                _ => u * 0.5,
+            }
+        }
+    }
+
+    /// `predict_states` against `predict_rows` (the row-by-row law) for `calls` calls on the
+    /// same observations, f32 and f64, refusals included, with a reset of some rows between
+    /// calls; `bad` puts a non-finite value (observation) or a huge one (law) in some calls.
+    fn check<P: SlidingPlant<N>, const N: usize>(c: &Controller<P, N>, rng: &mut Rng, bad: bool) {
+        for n in [1, 3, 63, 64, 65, 130] {
+            let mut cols = c.initial_states(n);
+            let mut cols32 = c.initial_states(n);
+            let mut rows = vec![c.initial_state(); n];
+            for call in 0..6 {
+                let mut obs: Vec<f64> = (0..n * N).map(|_| rng.value()).collect();
+                if bad && call % 3 == 2 {
+                    let i = (rng.next() % (n * N) as u64) as usize;
+                    obs[i] = [f64::NAN, f64::INFINITY, -f64::INFINITY, 1e300, -1e300][call % 5];
+                }
+                let obs32: Vec<f32> = obs.iter().map(|&v| v as f32).collect();
+                // The f32 rows are what the f32 batch sees, exactly.
+                let obs_of32: Vec<f64> = obs32.iter().map(|&v| f64::from(v)).collect();
+                for (o, c_states, is32) in [(&obs, &mut cols, false), (&obs_of32, &mut cols32, true)] {
+                    let before = c_states.to_states(c);
+                    let mut next = Vec::new();
+                    let mut want = vec![0f32; n];
+                    // What the bindings did before the batch: refuse a non-finite observation,
+                    // then the row-by-row law.
+                    let expect = Controller::<P, N>::check_observation(o)
+                        .and_then(|()| c.predict_rows(&before, &mut next, o, &mut want));
+                    let mut got = vec![0f32; n];
+                    let res = if is32 {
+                        c.predict_states(c_states, &obs32, &mut got)
+                    } else {
+                        c.predict_states(c_states, o, &mut got)
+                    };
+                    let after = c_states.to_states(c);
+                    match (&expect, &res) {
+                        (Ok(()), Ok(())) => {
+                            let (w, g): (Vec<u32>, Vec<u32>) = (
+                                want.iter().map(|a| a.to_bits()).collect(),
+                                got.iter().map(|a| a.to_bits()).collect(),
+                            );
+                            assert_eq!(w, g, "actions, n = {n}, call {call}");
+                            for i in 0..n {
+                                assert_eq!(
+                                    bits(&next[i]),
+                                    bits(&after[i]),
+                                    "state {i}, n = {n}, call {call}"
+                                );
+                            }
+                        }
+                        (Err(a), Err(b)) => {
+                            assert_eq!(a.to_string(), b.to_string());
+                            for i in 0..n {
+                                assert_eq!(bits(&before[i]), bits(&after[i]), "refused: state {i} changed");
+                            }
+                        }
+                        _ => panic!("rows {expect:?} but columns {res:?}, n = {n}, call {call}, {o:?}"),
+                    }
+                    if !is32 && expect.is_ok() {
+                        rows = next;
+                    }
+                }
+                // Some rows start a new episode.
+                let mask: Vec<bool> = (0..n).map(|_| rng.next() % 4 == 0).collect();
+                cols.reset_where(c, &mask);
+                cols32.reset_where(c, &mask);
+                for (r, &m) in rows.iter_mut().zip(&mask) {
+                    if m {
+                        *r = c.initial_state();
+                    }
+                }
+                for (i, r) in rows.iter().enumerate() {
+                    assert_eq!(bits(r), bits(&cols.get(c, i).unwrap()));
+                }
+            }
+            // The stored form round-trips.
+            let back = ControllerStates::from_states(&cols.to_states(c));
+            for i in 0..n {
+                assert_eq!(bits(&back.get(c, i).unwrap()), bits(&cols.get(c, i).unwrap()));
+            }
+        }
+    }
+
+    fn all_params() -> Vec<(ControllerKind, ControllerParams)> {
+        let mut v = vec![(ControllerKind::Lqr, ControllerParams::default())];
+        v.push((ControllerKind::Zero, ControllerParams::default()));
+        for kind in [ControllerKind::Smc, ControllerKind::Osmc] {
+            for sw in [Switching::Sign, Switching::Sat, Switching::Tanh] {
+                for eq in [Equivalent::Nonlinear, Equivalent::Linear] {
+                    v.push((
+                        kind,
+                        ControllerParams {
+                            switching: Some(sw),
+                            equivalent: eq,
+                            ..Default::default()
+                        },
+                    ));
+                }
+            }
+        }
+        for mode in [AdaptationMode::Corrected, AdaptationMode::Paper] {
+            for eq in [Equivalent::Nonlinear, Equivalent::Linear] {
+                v.push((
+                    ControllerKind::Oasmc,
+                    ControllerParams {
+                        mode,
+                        equivalent: eq,
+                        psi1: Some(40.0),
+                        psi2: Some(40.0),
+                        ..Default::default()
+                    },
+                ));
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn batch_equals_the_row_by_row_law_for_every_law() {
+        let mut rng = Rng(0x2545_F491_4F6C_DD1D);
+        let sine = vec![DisturbanceSpec::Sine {
+            amplitude: 0.5,
+            frequency: 1.0,
+            phase: 0.0,
+        }];
+        for avx2 in [true, false] {
+            crate::lanes::set_lanes_avx2(avx2);
+            for (kind, params) in all_params() {
+                for known in [false, true] {
+                    let params = ControllerParams {
+                        known_disturbance: known,
+                        ..params.clone()
+                    };
+                    let cp = env(CartPole::default(), None, sine.clone());
+                    let c = Controller::new(kind, &params, &cp).unwrap();
+                    check(&c, &mut rng, false);
+                    check(&c, &mut rng, true);
+                    let pd = env(Pendulum::default(), Some(0), sine.clone());
+                    let params = ControllerParams { lam: None, ..params };
+                    let c = Controller::new(kind, &params, &pd).unwrap();
+                    check(&c, &mut rng, false);
+                    check(&c, &mut rng, true);
+                }
+            }
+        }
+        crate::lanes::set_lanes_avx2(true);
+    }
+
+    #[test]
+    fn lqr_keeps_no_adaptive_state_and_its_diagnostics_are_the_laws() {
+        let cp = env(CartPole::default(), None, vec![]);
+        let c = Controller::new(ControllerKind::Lqr, &ControllerParams::default(), &cp).unwrap();
+        let mut st = c.initial_states(2);
+        let obs = [0.1f32, -0.2, 0.05, 0.3, 1.0, 2.0, -0.5, 4.0];
+        let mut out = [0f32; 2];
+        c.predict_states(&mut st, &obs, &mut out).unwrap();
+        c.predict_states(&mut st, &obs, &mut out).unwrap();
+        assert!(st.lazy && st.ticks == 2 && st.steps == [0, 0]);
+        for i in 0..2 {
+            let x = SVector::<f64, 4>::from_fn(|j, _| f64::from(obs[i * 4 + j]));
+            let mut one = c.initial_state();
+            c.control_step(&mut one, &x);
+            c.control_step(&mut one, &x);
+            let got = st.get(&c, i).unwrap();
+            assert_eq!(bits(&one), bits(&got));
+            assert_eq!(got.last.s.to_bits(), c.surface(0.0, &x).to_bits());
+            assert_eq!(got.last.u_lqr.to_bits(), (-c.gain().dot(&x)).to_bits());
+        }
+        // A state set (or reset) writes the diagnostics out and folds the clock.
+        let one = st.get(&c, 0).unwrap();
+        st.set(&c, 1, &one);
+        assert!(!st.lazy && st.ticks == 0 && st.steps == [2, 2]);
     }
 }
