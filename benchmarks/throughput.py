@@ -685,19 +685,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="short timings (smoke test)")
     parser.add_argument("--no-ppo", action="store_true", help="skip the PPO comparison")
+    parts = ("single", "vector", "variants", "controllers", "ppo")
+    parser.add_argument(
+        "--only",
+        default=",".join(parts),
+        help=f"comma-separated parts to run, of {', '.join(parts)} (default: all; the equal-physics check always runs)",
+    )
+    parser.add_argument(
+        "--sizes", default=None, help="comma-separated N of the vector table (default 1,16,256,4096,16384,65536)"
+    )
     args = parser.parse_args()
+    only = {p.strip() for p in args.only.split(",") if p.strip()}
+    if unknown := only - set(parts):
+        parser.error(f"--only: unknown part(s) {', '.join(sorted(unknown))}; choose from {', '.join(parts)}")
     seconds = 0.1 if args.quick else 1.0
     print(
         f"oasmc-gym {oasmc_gym.__version__}, gymnasium {gym.__version__}, numpy {np.__version__}, "
         f"Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, load average {os.getloadavg()}"
     )
     check_equal_physics()
-    bench_single(seconds)
+    if "single" in only:
+        bench_single(seconds)
     sizes = [1, 16, 256, 4096] if args.quick else [1, 16, 256, 4096, 16384, 65536]
-    bench_vector(sizes, seconds, rounds=1 if args.quick else 3)
-    bench_vector_variants([16, 4096] if args.quick else [16, 4096, 65536], seconds / 2)
-    bench_controllers(seconds / 2)
-    if not args.no_ppo:
+    if args.sizes:
+        sizes = [int(v) for v in args.sizes.split(",")]
+    if "vector" in only:
+        bench_vector(sizes, seconds, rounds=1 if args.quick else 3)
+    if "variants" in only:
+        bench_vector_variants([16, 4096] if args.quick else [16, 4096, 65536], seconds / 2)
+    if "controllers" in only:
+        bench_controllers(seconds / 2)
+    if "ppo" in only and not args.no_ppo:
         bench_ppo(512 if args.quick else 16384, pairs=1 if args.quick else 3, quick=args.quick)
     print(f"\nload average at the end {os.getloadavg()}")
 

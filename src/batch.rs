@@ -801,6 +801,26 @@ fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
     }
 }
 
+/// Asks the CPU to bring every cache line of `e` into the cache (a hint: no effect on
+/// results).
+#[inline(always)]
+fn prefetch_env<T>(e: &T) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = std::ptr::from_ref(e).cast::<i8>();
+        let mut off = 0;
+        while off < std::mem::size_of::<T>() + 63 {
+            // SAFETY: SSE is part of the x86-64 baseline, and a prefetch reads nothing (any
+            // address is allowed).
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(off.min(std::mem::size_of::<T>() - 1))) };
+            off += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = e;
+}
+
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
 /// step together in SIMD lanes (`step_lanes`, [`Env::step_lanes`], with the
@@ -819,6 +839,14 @@ fn step_range<P: Plant<N>, const N: usize>(
     let n = envs.len();
     let mut start = 0;
     while start < n {
+        if mode == AutoresetMode::NextStep {
+            // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
+            // scattered over memory: ask for them now, while this run steps.
+            let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
+            for (e, _) in envs[ahead.clone()].iter().zip(&done[ahead]).filter(|(_, &d)| d) {
+                prefetch_env(e);
+            }
+        }
         let head = &envs[start];
         let end = start
             + 1
@@ -848,6 +876,11 @@ fn step_range<P: Plant<N>, const N: usize>(
             &mut elapsed[start..end],
         );
         step_lanes(envs, &actions[start..end], ls);
+        // The lanes finished env by env (ended episodes) read more of their `Env`: all of
+        // their lines requested at once rather than one miss after another.
+        for (e, _) in envs.iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
+            prefetch_env(e);
+        }
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
         put(
