@@ -469,6 +469,39 @@ def test_batch_predict_equals_separate_controllers(env_id, cls):
         assert len(set(zip(state["k1"], state["phi"], strict=True))) == n, state
 
 
+@pytest.mark.parametrize("cls", CLASSES, ids=lambda c: c.__name__)
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_float32_and_float64_batches_agree_and_diagnostics_are_the_single_rows(env_id, cls):
+    """A float32 batch (what the envs return, read without a float64 copy) gives the bits of the same batch as
+    float64 and of one controller per row, with the same diagnostics, adaptive state and stored bytes; rows far out
+    (saturation, angles beyond the polynomial's range) and a reset row included."""
+    env = gym.make(env_id)
+    space = env.observation_space
+    rng = np.random.default_rng(7)
+    n = 70  # more than one block of rows
+    b32, b64 = cls.from_env(env), cls.from_env(env)
+    singles = [cls.from_env(env) for _ in range(n)]
+    for k in range(12):
+        obs = rng.uniform(-1, 1, size=(n, space.shape[0])) * np.where(rng.random((n, 1)) < 0.2, 1e3, 0.3)
+        obs[0, -2] = 3e5  # an angle (cart-pole) / rate beyond the polynomial's range
+        obs = obs.astype(np.float32)
+        start = np.zeros(n, dtype=bool)
+        start[5] = k == 6
+        a32, _ = b32.predict(obs, episode_start=start)
+        a64, _ = b64.predict(obs.astype(np.float64), episode_start=start)
+        assert a32.dtype == np.float32 and np.array_equal(a32.view(np.uint32), a64.view(np.uint32))
+        for i in range(n):
+            if start[i]:
+                singles[i].reset()
+            a_i, _ = singles[i].predict(obs[i])
+            assert a_i.view(np.uint32)[0] == a32.view(np.uint32)[i, 0], (k, i)
+    for i in range(n):
+        assert b32.diagnostics_of(i) == b64.diagnostics_of(i) == singles[i].diagnostics
+    for key in ("k1", "phi"):
+        assert np.array_equal(b32.adaptive_state[key], b64.adaptive_state[key])
+    assert pickle.dumps(b32) == pickle.dumps(b64)
+
+
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_episode_start_resets_only_flagged_rows(env_id):
     """episode_start = [F, T, F] resets row 1's adaptive state (k1(0), φ(0), clock 0) and leaves rows 0 and 2 alone."""
