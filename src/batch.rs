@@ -801,6 +801,10 @@ fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
     }
 }
 
+/// The size of a range of sub-envs above which `step_range` prefetches (8 MiB: far beyond a
+/// core's L2; at 320 bytes per cart-pole sub-env, above N = 26214).
+const PREFETCH_BYTES: usize = 8 << 20;
+
 /// Asks the CPU to bring every cache line of `e` into the cache (a hint: no effect on
 /// results).
 #[inline(always)]
@@ -837,9 +841,12 @@ fn step_range<P: Plant<N>, const N: usize>(
     limit: Option<u64>,
 ) {
     let n = envs.len();
+    // Only where the sub-envs far exceed the caches does prefetching pay (at N = 65536 it saves
+    // about 13% of a step; at 4096, in cache, it costs about 5%).
+    let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
     let mut start = 0;
     while start < n {
-        if mode == AutoresetMode::NextStep {
+        if prefetch && mode == AutoresetMode::NextStep {
             // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
             // scattered over memory: ask for them now, while this run steps.
             let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
@@ -878,8 +885,10 @@ fn step_range<P: Plant<N>, const N: usize>(
         step_lanes(envs, &actions[start..end], ls);
         // The lanes finished env by env (ended episodes) read more of their `Env`: all of
         // their lines requested at once rather than one miss after another.
-        for (e, _) in envs.iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
-            prefetch_env(e);
+        if prefetch {
+            for (e, _) in envs.iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
+                prefetch_env(e);
+            }
         }
         // Every row as a plain step; the other rows are then rewritten below.
         let (len, rs) = (ls.len, start..end);
