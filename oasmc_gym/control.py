@@ -148,6 +148,9 @@ def _number(value: Any, name: str) -> float:
 
 #: The most adaptive states (envs) one controller holds.
 MAX_CONTROLLER_ENVS: int = _core.LIMITS["MAX_CONTROLLER_ENVS"]
+#: The dtype of native float32 arrays (a float32 array's `dtype` is this object; an identity test
+#: is cheaper than `==`, and any other float32 array takes the float64 path, with the same result).
+_FLOAT32 = np.dtype(np.float32)
 
 
 def _count(value: Any, name: str, low: int, high: int) -> int:
@@ -226,7 +229,7 @@ class Controller:
         Returns ``(actions, state)``: shape (1,) for one observation, (n, 1) for
         a batch; ``state`` is passed through (the adaptive state lives here).
         """
-        if isinstance(observation, np.ndarray) and observation.dtype == np.float32:
+        if isinstance(observation, np.ndarray) and observation.dtype is _FLOAT32:
             # What the envs return: the core reads float32 as it is (converted exactly, as
             # astype(float64) would), without a float64 copy of the batch.
             obs = observation
@@ -252,7 +255,7 @@ class Controller:
                 )
             if starts.shape[0] == self._core.n_states and starts.any():
                 self._core.reset_mask([bool(s) for s in starts])
-        actions = self._core.predict(np.ascontiguousarray(obs))
+        actions = self._core.predict(obs)  # the core copies a non-contiguous array itself
         return (actions[0] if single else actions), state
 
     def reset(self, n_envs: int | None = None) -> None:
