@@ -13,7 +13,9 @@
 //!   [`Controller::law_core`], the very function of the row-by-row law, with the plant's
 //!   vectorizable `sin_cos` ([`SlidingPlant::terms_sc`]); the rare row whose angle is outside
 //!   the polynomial's range, or (pendulum) outside `[−π, π)`, is redone row by row.
-//! * Everything else (learned policies, references, a known disturbance) goes through
+//! * A learned policy runs its network on the batch and records each row's step into the
+//!   columns (`predict_learned`).
+//! * Everything else (references, a known disturbance) goes through
 //!   [`Controller::predict_rows`], the row-by-row reference the fast paths are tested against.
 //!
 //! Each path equals [`Controller::predict_rows`] to the bit, refusals included: a call that is
@@ -23,7 +25,7 @@ use std::f64::consts::PI;
 
 use nalgebra::SVector;
 
-use super::{AdaptationMode, Controller, ControllerKind, ControllerState, Diagnostics, LawShape};
+use super::{AdaptationMode, Controller, ControllerKind, ControllerState, Diagnostics, LawShape, Mlp};
 use crate::control::smc::SlidingPlant;
 use crate::control::smc::{Equivalent, Switching};
 use crate::error::{Error, Result};
@@ -443,6 +445,10 @@ shapes! {
     OsmcSat: true, Sat, Nonlinear, None;
     OsmcSignLin: true, Sign, Linear, None;
     OsmcSatLin: true, Sat, Linear, None;
+    SmcTanh: false, Tanh, Nonlinear, None;
+    SmcTanhLin: false, Tanh, Linear, None;
+    OsmcTanh: true, Tanh, Nonlinear, None;
+    OsmcTanhLin: true, Tanh, Linear, None;
     Oasmc: true, Sat, Nonlinear, Some(AdaptationMode::Corrected);
     OasmcLin: true, Sat, Linear, Some(AdaptationMode::Corrected);
     OasmcPaper: true, Sat, Nonlinear, Some(AdaptationMode::Paper);
@@ -508,7 +514,10 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                 got: format!("{} values and {} actions", obs.len(), out.len()),
             });
         }
-        let plain = self.policy.is_none() && self.reference.is_empty();
+        if let Some(m) = &self.policy {
+            return self.predict_learned(m, states, obs, out);
+        }
+        let plain = self.reference.is_empty();
         match self.params.kind {
             ControllerKind::Lqr if plain => self.predict_lqr(states, obs, out),
             ControllerKind::Smc | ControllerKind::Osmc | ControllerKind::Oasmc
@@ -547,6 +556,54 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
         self.predict_rows(&old, &mut next, &flat, out)?;
         *states = ControllerStates::from_states(&next);
         Ok(())
+    }
+
+    /// A learned policy: the network on the whole batch, then each row's step recorded as
+    /// [`Controller::predict_rows`] records it (the surface, the command), written into the
+    /// columns without a per-row state copy.
+    fn predict_learned<T: Observation>(
+        &self,
+        m: &Mlp,
+        states: &mut ControllerStates,
+        obs: &[T],
+        out: &mut [f32],
+    ) -> Result<()> {
+        Self::check_observation(obs)?;
+        let n = states.len();
+        let flat: Vec<f64> = obs.iter().map(|&v| v.into()).collect();
+        let mut actions = vec![0f32; n];
+        m.forward(&flat, &mut actions)?;
+        states.materialize(self);
+        states.fold_ticks();
+        let k = self.surface_constants();
+        let (mut steps, mut diag) = (
+            std::mem::take(&mut states.spare.steps),
+            std::mem::take(&mut states.spare.diag),
+        );
+        steps.resize(n, 0);
+        diag.resize(n);
+        let mut refused = None;
+        for (i, (row, &a)) in flat.chunks_exact(N).zip(&actions).enumerate() {
+            let x = SVector::<f64, N>::from_column_slice(row);
+            let mut st = states.row_without_diag(i);
+            let t = st.steps as f64 * self.dt;
+            let u = self.learned_step(&k, &mut st, t, &x, a);
+            match self.finite_law(u, format_args!("observation[{i}]"), t, &x) {
+                Ok(u) => out[i] = self.action(u),
+                Err(e) => {
+                    refused = Some(e);
+                    break;
+                }
+            }
+            steps[i] = st.steps;
+            diag.set(i, &st.last);
+        }
+        if refused.is_none() {
+            std::mem::swap(&mut states.steps, &mut steps);
+            std::mem::swap(&mut states.diag, &mut diag);
+        }
+        (states.spare.steps, states.spare.diag) = (steps, diag);
+        refused.map_or(Ok(()), Err)
     }
 
     /// Row `i` of `obs` stepped row by row from `states`' row `i` (a fast loop's redo): the new
@@ -689,6 +746,19 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             (ControllerKind::Osmc, Switching::Sat, Equivalent::Linear, _) => {
                 Self::sliding_rows::<T, OsmcSatLin>
             }
+            // tanh is a libm call per row (that loop stays scalar), still without a state copy.
+            (ControllerKind::Smc, Switching::Tanh, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, SmcTanh>
+            }
+            (ControllerKind::Smc, Switching::Tanh, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, SmcTanhLin>
+            }
+            (ControllerKind::Osmc, Switching::Tanh, Equivalent::Nonlinear, _) => {
+                Self::sliding_rows::<T, OsmcTanh>
+            }
+            (ControllerKind::Osmc, Switching::Tanh, Equivalent::Linear, _) => {
+                Self::sliding_rows::<T, OsmcTanhLin>
+            }
             (ControllerKind::Oasmc, Switching::Sat, Equivalent::Nonlinear, AdaptationMode::Corrected) => {
                 Self::sliding_rows::<T, Oasmc>
             }
@@ -701,7 +771,7 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
             (ControllerKind::Oasmc, Switching::Sat, Equivalent::Linear, AdaptationMode::Paper) => {
                 Self::sliding_rows::<T, OasmcPaperLin>
             }
-            // tanh (a libm call per row) and anything else: row by row.
+            // Anything else (OASMC adapts through sat only): row by row.
             _ => return self.predict_generic(states, obs, out),
         };
         if P::N_LAMBDA > MAX_LAMBDA || p.lam.len() != P::N_LAMBDA {
@@ -1136,6 +1206,36 @@ mod tests {
             }
         }
         crate::lanes::set_lanes_avx2(true);
+    }
+
+    fn policy(n_in: usize) -> Mlp {
+        use crate::control::mlp::{Activation, Dense, OutputTransform};
+        let w = |o: usize, i: usize, k: f32| Dense {
+            n_out: o,
+            n_in: i,
+            weight: (0..o * i).map(|j| ((j as f32 * 0.37 + k).sin()) * 0.5).collect(),
+            bias: (0..o).map(|j| (j as f32 * 0.11 - k).cos() * 0.1).collect(),
+        };
+        Mlp::new(
+            vec![w(8, n_in, 0.3), w(1, 8, 0.7)],
+            Activation::Tanh,
+            OutputTransform::Clip,
+            None,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn learned_batch_equals_the_row_by_row_steps() {
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+        let cp = env(CartPole::default(), None, vec![]);
+        let c = Controller::learned(policy(4), &cp).unwrap();
+        check(&c, &mut rng, false);
+        check(&c, &mut rng, true);
+        let pd = env(Pendulum::default(), Some(0), vec![]);
+        let c = Controller::learned(policy(2), &pd).unwrap();
+        check(&c, &mut rng, false);
+        check(&c, &mut rng, true);
     }
 
     #[test]
