@@ -6,11 +6,12 @@
 //! constants are computed once, and the rows go through loops the compiler vectorizes
 //! (compiled for AVX2 and the baseline, chosen at run time; no FMA, so both give the same bits):
 //!
-//! * LQR without a reference touches the observation, the action and the clock only: it needs
-//!   no sliding surface and no adaptive state, so its diagnostics are kept lazily (each row's
-//!   last observation; [`ControllerStates::get`] re-evaluates the law on it).
+//! * LQR without a reference touches the observations and the actions only: it needs no
+//!   sliding surface and no adaptive state, its clock counts calls once for the batch, and its
+//!   diagnostics are kept lazily (each row's last observation; [`ControllerStates::get`]
+//!   re-evaluates the law on it).
 //! * SMC, OSMC and OASMC without a reference or a known disturbance evaluate
-//!   [`Controller::law_core`], the very function of the row-by-row law, with the plant's
+//!   [`Controller::law_core_as`], the very function of the row-by-row law, with the plant's
 //!   vectorizable `sin_cos` ([`SlidingPlant::terms_sc`]); the rare row whose angle is outside
 //!   the polynomial's range, or (pendulum) outside `[−π, π)`, is redone row by row.
 //! * A learned policy runs its network on the batch and records each row's step into the
