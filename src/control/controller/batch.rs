@@ -681,11 +681,9 @@ impl<P: SlidingPlant<N>, const N: usize> Controller<P, N> {
                     // `law_core` for LQR: u = u_lqr + u_eq + u_sw with u_eq = u_sw = 0.
                     u[i] = -c.gain.dot(&x) + 0.0 + 0.0;
                 }
-                for col in &xs {
-                    for v in col {
-                        finite &= v.is_finite();
-                    }
-                }
+                // A non-finite observation makes u non-finite (the gain is finite: a term
+                // g·x with x = ±∞ or NaN is ±∞ or NaN, 0·∞ = NaN, and a sum with one stays
+                // non-finite), so checking u checks the row.
                 for v in &u {
                     finite &= v.is_finite();
                 }
