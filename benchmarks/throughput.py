@@ -550,6 +550,24 @@ def bench_vector_variants(sizes: list[int], seconds: float) -> None:
                     r,
                 )
             )
+            # Two threads against one thread of ours, same physics and actions: the wall ratio is
+            # the speed-up (the CPU ratio counts both threads' time, so it is below 1 by design).
+            one = OasmcCartPoleVectorEnv(n, max_episode_steps=CARTPOLE_V1_STEPS, **EQUAL_PHYSICS)
+            [r] = interleaved(
+                vector_stepper(one, ours_acts, Episodes()),
+                [vector_stepper(two, ours_acts, Episodes())],
+                seconds,
+                pause=0.005,
+            )
+            print(
+                ratio_row(
+                    f"N={n}, 2 threads vs our 1 thread (read wall)",
+                    f"{n / r.wall / 1e6:.2f} M/s",
+                    f"{n / r.anchor_wall / 1e6:.2f} M/s",
+                    r,
+                    "target >= 1.6x wall for N >= 16384 on 2 idle cores" if n >= 16384 else "",
+                )
+            )
         if envpool is not None:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -604,12 +622,38 @@ def bench_controllers(seconds: float) -> None:
             "target >= 1x",
         )
     )
-    env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=1, max_episode_steps=20_000)
+    # rollout against the loop a user writes: predict, step, until the episode ends (OASMC on the
+    # cart-pole from the paper's start, 1 kHz with 10 RK4 substeps, 2000 steps), interleaved.
+    env = gym.make("OasmcCartPole-v0", dt=0.001, substeps=10, max_episode_steps=2000)
     ctrl = OASMC.from_env(env)
-    t0 = time.perf_counter()
-    tr = oasmc_gym.rollout(env, ctrl, state=oasmc_gym.PAPER_CARTPOLE_STATE)
-    dt = time.perf_counter() - t0
-    print(plain_row(f"oasmc_gym.rollout: OASMC, 20 s at 1 kHz ({tr.steps} steps)", f"{dt * 1e3:.1f} ms", "one run"))
+    start = {"state": oasmc_gym.PAPER_CARTPOLE_STATE}
+
+    def python_loop() -> object:
+        obs, _ = env.reset(seed=0, options=start)
+        ctrl.reset()
+        steps, done = 0, False
+        while not done:
+            action, _ = ctrl.predict(obs)
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+            steps += 1
+        return steps
+
+    def native_rollout() -> object:
+        return oasmc_gym.rollout(env, ctrl, seed=0, state=oasmc_gym.PAPER_CARTPOLE_STATE).steps
+
+    steps = native_rollout()
+    assert python_loop() == steps, "the Python loop and rollout ran episodes of different lengths"
+    (r,) = interleaved(python_loop, [native_rollout], seconds)
+    print(
+        ratio_row(
+            f"rollout vs Python predict/step loop, {steps} steps",
+            f"{r.wall / steps * 1e6:.2f} us/step",
+            f"{r.anchor_wall / steps * 1e6:.2f} us/step",
+            r,
+            "target >= 8x (OASMC, cart-pole, 1 kHz, RK4 x 10)",
+        )
+    )
 
 
 # -- PPO -------------------------------------------------------------------------

@@ -150,10 +150,11 @@ def test_quick_run_prints_every_row() -> None:
     assert sum("mean episode length ours / anchor" in line for line in lines) == 4, out
     for n in (16, 4096):
         ratio_line(f"N={n}, our defaults")
-        ratio_line(f"N={n}, 2 threads")
+        ratio_line(f"N={n}, 2 threads (equal physics")
+        ratio_line(f"N={n}, 2 threads vs our 1 thread")
     assert sum("predict on (4096, 4)" in line and "target <= 30 ns" in line for line in lines) == 3, out
     assert any("LQR.predict on (4096, 4)" in line and "as fast as numpy" in line for line in lines), out
     ratio_line("LQR.predict vs numpy clip(obs @ -K.T / u_max), N=4096")
-    assert any("oasmc_gym.rollout" in line for line in lines), out
+    assert "target >= 8x" in ratio_line("rollout vs Python predict/step loop")
     ratio_line("PPO: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)")
     assert any("env share of wall time" in line for line in lines), out
