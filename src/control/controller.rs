@@ -1122,7 +1122,7 @@ mod tests {
         assert!(x.iter().all(|v| v.is_finite()));
     }
 
-    fn tiny_policy(n_in: usize) -> Mlp {
+    pub(super) fn tiny_policy(n_in: usize) -> Mlp {
         use crate::control::mlp::{Activation, Dense, OutputTransform};
         let w = |o: usize, i: usize, k: f32| Dense {
             n_out: o,

@@ -40,35 +40,27 @@ pub trait Observation: Copy + Into<f64> + Send + Sync {
     fn slot(kept: &mut KeptObservations, len: usize) -> &mut [Self];
 }
 
-impl Observation for f32 {
-    fn slot(kept: &mut KeptObservations, len: usize) -> &mut [f32] {
-        if !matches!(kept, KeptObservations::F32(_)) {
-            *kept = KeptObservations::F32(Vec::new());
-        }
-        match kept {
-            KeptObservations::F32(v) => {
-                v.resize(len, 0.0);
-                v
+/// `Observation` for a float type kept in the `KeptObservations` variant of the same name.
+macro_rules! observation_impl {
+    ($t:ty, $variant:ident) => {
+        impl Observation for $t {
+            fn slot(kept: &mut KeptObservations, len: usize) -> &mut [$t] {
+                if !matches!(kept, KeptObservations::$variant(_)) {
+                    *kept = KeptObservations::$variant(Vec::new());
+                }
+                match kept {
+                    KeptObservations::$variant(v) => {
+                        v.resize(len, 0.0);
+                        v
+                    }
+                    _ => &mut [],
+                }
             }
-            _ => &mut [],
         }
-    }
+    };
 }
-
-impl Observation for f64 {
-    fn slot(kept: &mut KeptObservations, len: usize) -> &mut [f64] {
-        if !matches!(kept, KeptObservations::F64(_)) {
-            *kept = KeptObservations::F64(Vec::new());
-        }
-        match kept {
-            KeptObservations::F64(v) => {
-                v.resize(len, 0.0);
-                v
-            }
-            _ => &mut [],
-        }
-    }
-}
+observation_impl!(f32, F32);
+observation_impl!(f64, F64);
 
 /// A batch's observations as they came (row-major), kept for LQR's lazy diagnostics.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -978,6 +970,7 @@ mod tests {
     use nalgebra::SMatrix;
 
     use super::*;
+    use crate::control::controller::tests::tiny_policy;
     use crate::control::ControllerParams;
     use crate::disturbance::DisturbanceSpec;
     use crate::episode::{Env, EnvConfig, FallPenalty};
@@ -1207,32 +1200,15 @@ mod tests {
         crate::lanes::set_lanes_avx2(true);
     }
 
-    fn policy(n_in: usize) -> Mlp {
-        use crate::control::mlp::{Activation, Dense, OutputTransform};
-        let w = |o: usize, i: usize, k: f32| Dense {
-            n_out: o,
-            n_in: i,
-            weight: (0..o * i).map(|j| ((j as f32 * 0.37 + k).sin()) * 0.5).collect(),
-            bias: (0..o).map(|j| (j as f32 * 0.11 - k).cos() * 0.1).collect(),
-        };
-        Mlp::new(
-            vec![w(8, n_in, 0.3), w(1, 8, 0.7)],
-            Activation::Tanh,
-            OutputTransform::Clip,
-            None,
-        )
-        .unwrap()
-    }
-
     #[test]
     fn learned_batch_equals_the_row_by_row_steps() {
         let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
         let cp = env(CartPole::default(), None, vec![]);
-        let c = Controller::learned(policy(4), &cp).unwrap();
+        let c = Controller::learned(tiny_policy(4), &cp).unwrap();
         check(&c, &mut rng, false);
         check(&c, &mut rng, true);
         let pd = env(Pendulum::default(), Some(0), vec![]);
-        let c = Controller::learned(policy(2), &pd).unwrap();
+        let c = Controller::learned(tiny_policy(2), &pd).unwrap();
         check(&c, &mut rng, false);
         check(&c, &mut rng, true);
     }
