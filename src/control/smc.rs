@@ -182,16 +182,25 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
     fn surface(&self, lam: &[f64], e: &SVector<f64, N>) -> f64;
     /// What [`SlidingPlant::terms`] and [`SlidingPlant::surface`] compute from the nominal
     /// parameters alone (the cart-pole's upright coefficients), for a controller to compute
-    /// once and pass to [`SlidingPlant::terms_with`] / [`SlidingPlant::surface_with`] on every
+    /// once and pass to [`SlidingPlant::terms_sc`] / [`SlidingPlant::surface_with`] on every
     /// row of a batch. Optional: the default is nothing to precompute.
     #[inline]
     fn surface_constants(&self) -> [f64; 4] {
         [0.0; 4]
     }
-    /// [`SlidingPlant::terms`] (to the bit) from the constants of
-    /// [`SlidingPlant::surface_constants`]; the default ignores them.
-    #[inline]
-    fn terms_with(
+    /// The state index whose sine and cosine [`SlidingPlant::terms_sc`] takes with its `sc`
+    /// (the cart-pole's angle), or `None` when `terms_sc` ignores `sc` (the default). A batch
+    /// passes [`crate::trig::sin_cos_poly`], which SIMD lanes can evaluate, and redoes with
+    /// [`crate::trig::sin_cos`] the rows whose angle is outside [`crate::trig::in_poly_range`].
+    const TERMS_TRIG_ARG: Option<usize> = None;
+    /// [`SlidingPlant::terms`] from the constants of [`SlidingPlant::surface_constants`], with
+    /// `sc` as the sine and cosine of `x[TERMS_TRIG_ARG]`: to the bit `terms` wherever `sc`
+    /// agrees with [`crate::trig::sin_cos`]. A plant whose model takes `sin_cos` of one state
+    /// gives it here so that a batch of rows can vectorize; the default ignores `k` and `sc`
+    /// and calls `terms`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn terms_sc(
         &self,
         _k: &[f64; 4],
         lam: &[f64],
@@ -199,31 +208,9 @@ pub trait SlidingPlant<const N: usize>: Plant<N> {
         x: &SVector<f64, N>,
         e: &SVector<f64, N>,
         xd_dot: &SVector<f64, N>,
-    ) -> SurfaceTerms {
-        self.terms(lam, equivalent, x, e, xd_dot)
-    }
-    /// The state index whose sine and cosine [`SlidingPlant::terms_sc`] takes with its `sc`
-    /// (the cart-pole's angle), or `None` when `terms_sc` ignores `sc` (the default). A batch
-    /// passes [`crate::trig::sin_cos_poly`], which SIMD lanes can evaluate, and redoes with
-    /// [`SlidingPlant::terms_with`] the rows whose angle is outside [`crate::trig::in_poly_range`].
-    const TERMS_TRIG_ARG: Option<usize> = None;
-    /// [`SlidingPlant::terms_with`] with `sc` as the sine and cosine of `x[TERMS_TRIG_ARG]`:
-    /// to the bit `terms_with` wherever `sc` agrees with [`crate::trig::sin_cos`]. A plant whose
-    /// `terms_with` takes `sin_cos` of one state gives it here so that a batch of rows can
-    /// vectorize; the default ignores `sc` and calls `terms_with`.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn terms_sc(
-        &self,
-        k: &[f64; 4],
-        lam: &[f64],
-        equivalent: Equivalent,
-        x: &SVector<f64, N>,
-        e: &SVector<f64, N>,
-        xd_dot: &SVector<f64, N>,
         _sc: impl Fn(f64) -> (f64, f64),
     ) -> SurfaceTerms {
-        self.terms_with(k, lam, equivalent, x, e, xd_dot)
+        self.terms(lam, equivalent, x, e, xd_dot)
     }
     /// [`SlidingPlant::surface`] (to the bit) from the constants of
     /// [`SlidingPlant::surface_constants`]; the default ignores them.
@@ -356,7 +343,15 @@ impl SlidingPlant<4> for CartPole {
         e: &SVector<f64, 4>,
         xd_dot: &SVector<f64, 4>,
     ) -> SurfaceTerms {
-        self.terms_with(&self.surface_constants(), lam, equivalent, x, e, xd_dot)
+        self.terms_sc(
+            &self.surface_constants(),
+            lam,
+            equivalent,
+            x,
+            e,
+            xd_dot,
+            trig::sin_cos,
+        )
     }
 
     fn surface(&self, lam: &[f64], e: &SVector<f64, 4>) -> f64 {
@@ -370,23 +365,10 @@ impl SlidingPlant<4> for CartPole {
         [a1, a2, a3, a4]
     }
 
-    #[inline]
-    fn terms_with(
-        &self,
-        k: &[f64; 4],
-        lam: &[f64],
-        equivalent: Equivalent,
-        x: &SVector<f64, 4>,
-        e: &SVector<f64, 4>,
-        xd_dot: &SVector<f64, 4>,
-    ) -> SurfaceTerms {
-        self.terms_sc(k, lam, equivalent, x, e, xd_dot, trig::sin_cos)
-    }
-
     /// The angle `θ = x[2]`.
     const TERMS_TRIG_ARG: Option<usize> = Some(2);
 
-    /// [`SlidingPlant::terms_with`] with `sc` for `sin_cos(θ)` in the equations of motion
+    /// [`SlidingPlant::terms`] from the upright coefficients `k`, with `sc` for `sin_cos(θ)` in the equations of motion
     /// ([`Plant::drift_and_gain`] is them with [`trig::sin_cos`]).
     #[inline(always)]
     fn terms_sc(
