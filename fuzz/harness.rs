@@ -1232,7 +1232,7 @@ fn check_substep<P: FuzzPlant<N>, const N: usize>(
         "obs-nonfinite",
         "{what}: observation {:?} is not finite (state {:?})",
         s.obs,
-        b.envs()[i].state().as_slice()
+        b.state(i).as_ref().map(|x| x.as_slice())
     );
     check_reward(s.reward, &what, &|| format!("{s:?}"))?;
     let mode = b.mode();
@@ -1353,7 +1353,7 @@ fn scalar_twin<P: FuzzPlant<N>, const N: usize>(b: &BatchEnv<P, N>) -> Result<Ba
 /// After a step of `b` and of its [`scalar_twin`] `twin`: the whole state
 /// (every sub-env's state, RNG streams, counters, done flags) is the same.
 fn check_same_state<P: FuzzPlant<N>, const N: usize>(
-    b: &BatchEnv<P, N>,
+    b: &mut BatchEnv<P, N>,
     twin: &mut BatchEnv<P, N>,
     what: &str,
 ) -> R {
@@ -1363,18 +1363,17 @@ fn check_same_state<P: FuzzPlant<N>, const N: usize>(
         "roundtrip",
         "set_threads failed on a decoded batch"
     );
-    let twin = &*twin;
-    let (x, y) = (postcard::to_stdvec(b).ok(), postcard::to_stdvec(twin).ok());
-    let differs =
-        |i: &usize| postcard::to_stdvec(&b.envs()[*i]).ok() != postcard::to_stdvec(&twin.envs()[*i]).ok();
+    let (x, y) = (postcard::to_stdvec(&*b).ok(), postcard::to_stdvec(&*twin).ok());
+    let (be, te) = (b.envs(), twin.envs());
+    let differs = |i: &usize| postcard::to_stdvec(&be[*i]).ok() != postcard::to_stdvec(&te[*i]).ok();
     check!(
         x.is_some() && x == y,
         "lanes",
         "{what}: the batch's state differs from its sub-envs stepped one by one ({} sub-envs; first differing sub-env {:?}):\n{:?}\nvs\n{:?}",
-        b.len(),
-        (0..b.len()).find(differs),
-        (0..b.len()).find(differs).map(|i| &b.envs()[i]),
-        (0..b.len()).find(differs).map(|i| &twin.envs()[i])
+        be.len(),
+        (0..be.len()).find(differs),
+        (0..be.len()).find(differs).map(|i| &be[i]),
+        (0..be.len()).find(differs).map(|i| &te[i])
     );
     Ok(())
 }
@@ -1603,7 +1602,7 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
                                 "reset result {i} does not follow the mask"
                             );
                             if let Some(s) = s {
-                                let x = b.envs()[i].state();
+                                let x = b.state(i).unwrap_or_else(nalgebra::SVector::zeros);
                                 check!(
                                     all_finite(&x),
                                     "reset-state",

@@ -394,7 +394,15 @@ impl<'a, const N: usize> Rows<'a, N> {
 }
 
 /// N environments with Gymnasium's vector semantics.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+///
+/// What every step reads and writes (each sub-env's state and step count)
+/// is kept in columns of the batch (structure of arrays), so that a step
+/// streams those columns and touches a sub-env's [`Env`] (its RNG, true
+/// plant, disturbance) only where it resets or leaves the SIMD lanes. The
+/// columns are the sub-envs' state: an `Env`'s own `x` and `k` are brought up
+/// to date where it is handed out ([`BatchEnv::envs`], [`BatchEnv::env`],
+/// [`BatchEnv::env_mut`]) and stored with the columns' values.
+#[derive(Debug, Clone)]
 pub struct BatchEnv<P, const N: usize> {
     envs: Vec<Env<P, N>>,
     mode: AutoresetMode,
@@ -404,28 +412,87 @@ pub struct BatchEnv<P, const N: usize> {
     done: Vec<bool>,
     /// Steps since each sub-env's reset (the time limit's counter).
     elapsed: Vec<u64>,
-    #[serde(skip)]
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
+    /// The sub-envs' states, coordinate-major: `x[c][i]` is coordinate `c` of
+    /// sub-env `i` (what `envs[i].x` stands for).
+    x: [Vec<f64>; N],
+    /// The sub-envs' step counts (what `envs[i].k` stands for).
+    k: Vec<u64>,
+    /// Whether sub-env `i` starts a run of sub-envs that share one
+    /// configuration (`i == 0`, or another configuration than sub-env `i - 1`'s).
+    run_start: Vec<bool>,
+    /// Sub-envs handed out mutably ([`BatchEnv::env_mut`]): their `Env` is
+    /// newer than the columns until [`BatchEnv::absorb`] reads it back.
+    stale: Vec<bool>,
+    any_stale: bool,
     /// The last step's results, one row per sub-env (reused: no allocation per step).
-    #[serde(skip)]
     out: StepBuffers<N>,
     /// Scratch of [`Env::step_lanes`], one per part stepped in parallel.
-    #[serde(skip)]
     lanes: Vec<LaneStep<N>>,
     /// The SIMD step of a [`LanePlant`] ([`BatchEnv::with_lanes`]); `None`:
     /// sub-env by sub-env. Not stored: decoding gives `None`.
-    #[serde(skip, default = "no_lanes")]
     step_lanes: Option<StepLanes<P, N>>,
 }
 
-/// [`Env::step_lanes`] of one plant type.
-type StepLanes<P, const N: usize> = fn(&[Env<P, N>], &[f64], &mut LaneStep<N>);
-
-/// What decoding gives a batch (no `P: Default` bound, unlike `Default`).
-fn no_lanes<P, const N: usize>() -> Option<StepLanes<P, N>> {
-    None
+/// What a batch stores (its encoding: the sub-envs with the columns' states,
+/// then the bookkeeping), field for field.
+#[derive(Deserialize)]
+#[serde(rename = "BatchEnv")]
+struct StoredBatch<P, const N: usize> {
+    envs: Vec<Env<P, N>>,
+    mode: AutoresetMode,
+    max_episode_steps: Option<u64>,
+    done: Vec<bool>,
+    elapsed: Vec<u64>,
+    threads: usize,
 }
+
+impl<P: Plant<N>, const N: usize> Serialize for BatchEnv<P, N> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        /// The sub-envs, each with its state and step count from the columns.
+        struct Envs<'a, P, const N: usize>(&'a BatchEnv<P, N>);
+        /// Sub-env `i` of a batch.
+        struct One<'a, P, const N: usize>(&'a BatchEnv<P, N>, usize);
+        impl<P: Plant<N>, const N: usize> Serialize for One<'_, P, N> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                let (b, i) = (self.0, self.1);
+                let e = &b.envs[i];
+                if b.stale[i] {
+                    e.serialize(s) // handed out mutably: the `Env` is the newer
+                } else {
+                    e.serialize_with(b.k[i], &b.column_state(i), s)
+                }
+            }
+        }
+        impl<P: Plant<N>, const N: usize> Serialize for Envs<'_, P, N> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                s.collect_seq((0..self.0.envs.len()).map(|i| One(self.0, i)))
+            }
+        }
+        let mut st = s.serialize_struct("BatchEnv", 6)?;
+        st.serialize_field("envs", &Envs(self))?;
+        st.serialize_field("mode", &self.mode)?;
+        st.serialize_field("max_episode_steps", &self.max_episode_steps)?;
+        st.serialize_field("done", &self.done)?;
+        st.serialize_field("elapsed", &self.elapsed)?;
+        st.serialize_field("threads", &self.threads)?;
+        st.end()
+    }
+}
+
+impl<'de, P: Plant<N>, const N: usize> Deserialize<'de> for BatchEnv<P, N> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let s = StoredBatch::<P, N>::deserialize(d)?;
+        let mut b = BatchEnv::from_parts(s.envs, s.mode, s.max_episode_steps, s.done, s.elapsed);
+        b.threads = s.threads;
+        Ok(b)
+    }
+}
+
+/// [`Env::step_lanes`] of one plant type.
+type StepLanes<P, const N: usize> = fn(&[Env<P, N>], [&[f64]; N], &[u64], &[f64], &mut LaneStep<N>);
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// A batch of `envs` (at least one), all of the same plant type, stepped
@@ -455,18 +522,85 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         }
         let n = envs.len();
         share_configs(&mut envs);
-        Ok(BatchEnv {
+        Ok(BatchEnv::from_parts(
             envs,
             mode,
             max_episode_steps,
-            done: vec![false; n],
-            elapsed: vec![0; n],
+            vec![false; n],
+            vec![0; n],
+        ))
+    }
+
+    /// A batch of these parts as they are (not checked: see [`BatchEnv::check`]),
+    /// with the columns read from the sub-envs, one thread and no lanes.
+    fn from_parts(
+        envs: Vec<Env<P, N>>,
+        mode: AutoresetMode,
+        max_episode_steps: Option<u64>,
+        done: Vec<bool>,
+        elapsed: Vec<u64>,
+    ) -> Self {
+        let n = envs.len();
+        let mut b = BatchEnv {
+            x: std::array::from_fn(|c| envs.iter().map(|e| e.x[c]).collect()),
+            k: envs.iter().map(|e| e.k).collect(),
+            run_start: vec![true; n],
+            stale: vec![false; n],
+            any_stale: false,
+            envs,
+            mode,
+            max_episode_steps,
+            done,
+            elapsed,
             pool: None,
             threads: 1,
             out: StepBuffers::default(),
             lanes: Vec::new(),
             step_lanes: None,
-        })
+        };
+        b.find_runs();
+        b
+    }
+
+    /// Recomputes `run_start` from the sub-envs' configurations.
+    fn find_runs(&mut self) {
+        for (i, s) in self.run_start.iter_mut().enumerate() {
+            *s = i == 0 || !self.envs[i].shares_config_with(&self.envs[i - 1]);
+        }
+    }
+
+    /// Sub-env `i`'s state in the columns.
+    #[inline]
+    fn column_state(&self, i: usize) -> SVector<f64, N> {
+        SVector::from(std::array::from_fn(|c| self.x[c][i]))
+    }
+
+    /// Brings sub-env `i`'s `Env` up to date with the columns.
+    #[inline]
+    fn sync_env(&mut self, i: usize) {
+        if !self.stale[i] {
+            self.envs[i].x = self.column_state(i);
+            self.envs[i].k = self.k[i];
+        }
+    }
+
+    /// Reads the sub-envs handed out mutably back into the columns (their
+    /// state, step count and configuration runs).
+    fn absorb(&mut self) {
+        if !self.any_stale {
+            return;
+        }
+        for i in 0..self.envs.len() {
+            if self.stale[i] {
+                for c in 0..N {
+                    self.x[c][i] = self.envs[i].x[c];
+                }
+                self.k[i] = self.envs[i].k;
+                self.stale[i] = false;
+            }
+        }
+        self.any_stale = false;
+        self.find_runs();
     }
 
     /// Whether runs of sub-envs step in SIMD lanes ([`BatchEnv::with_lanes`]).
@@ -478,7 +612,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// `new` does; decoding gives every sub-env its own copy, and a batch
     /// steps in SIMD lanes only runs of sub-envs that share one).
     pub fn share_configs(&mut self) {
+        self.absorb();
         share_configs(&mut self.envs);
+        self.find_runs();
     }
 
     /// Checks the invariants that deserialized data may break (non-empty,
@@ -544,14 +680,72 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         self.max_episode_steps
     }
 
-    /// The sub-envs.
-    pub fn envs(&self) -> &[Env<P, N>] {
+    /// The sub-envs (each brought up to date with the batch's columns: O(n)).
+    pub fn envs(&mut self) -> &[Env<P, N>] {
+        self.absorb();
+        for i in 0..self.envs.len() {
+            self.sync_env(i);
+        }
         &self.envs
     }
 
-    /// Sub-env `i`, mutably (e.g. to seed it).
+    /// Sub-env `i` (brought up to date with the batch's columns).
+    pub fn env(&mut self, i: usize) -> Option<&Env<P, N>> {
+        if i >= self.envs.len() {
+            return None;
+        }
+        self.sync_env(i);
+        Some(&self.envs[i])
+    }
+
+    /// Sub-env `i`, mutably (e.g. to seed it, or to replace it): whatever is
+    /// done to it holds from the batch's next call on.
     pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
-        self.envs.get_mut(i)
+        if i >= self.envs.len() {
+            return None;
+        }
+        self.sync_env(i);
+        self.stale[i] = true;
+        self.any_stale = true;
+        Some(&mut self.envs[i])
+    }
+
+    /// Restarts sub-env `i`'s RNG streams from `seed` ([`Env::seed`]); false
+    /// when there is no sub-env `i`.
+    pub fn seed(&mut self, i: usize, seed: u64) -> bool {
+        match self.envs.get_mut(i) {
+            Some(e) => {
+                e.seed(seed); // the state and step count are not touched
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Sub-env `i`'s current state.
+    pub fn state(&self, i: usize) -> Option<SVector<f64, N>> {
+        if i >= self.envs.len() {
+            return None;
+        }
+        Some(if self.stale[i] {
+            self.envs[i].x
+        } else {
+            self.column_state(i)
+        })
+    }
+
+    /// Every sub-env's current observation, row by row (`n × N`).
+    pub fn observations(&self) -> Vec<f32> {
+        (0..self.envs.len())
+            .flat_map(|i| {
+                let e = &self.envs[i];
+                if self.stale[i] {
+                    e.observation()
+                } else {
+                    e.observation_at(&self.column_state(i))
+                }
+            })
+            .collect()
     }
 
     /// The last [`BatchEnv::step`]'s results (empty before the first step).
@@ -608,6 +802,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 }
             }
         }
+        self.absorb();
         let mut out = Vec::with_capacity(n);
         for i in 0..n {
             if mask.is_some_and(|m| !m[i]) {
@@ -615,6 +810,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 continue;
             }
             self.envs[i].reset(states.map(|s| s[i]), None)?;
+            store(&self.envs[i], &mut self.x, &mut self.k, i);
             self.done[i] = false;
             self.elapsed[i] = 0;
             out.push(Some(reset_substep(&self.envs[i])));
@@ -711,34 +907,43 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
+        self.absorb();
         self.out.resize(n);
         self.out.finals.clear();
         let rows = match main {
             Some(main) => self.out.rows_with(main),
             None => self.out.own_rows(),
         };
-        let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         let (lanes, step_lanes) = (&mut self.lanes, self.step_lanes);
+        let part = Part {
+            envs: &mut self.envs,
+            x: self.x.each_mut().map(|c| &mut c[..]),
+            k: &mut self.k,
+            run_start: &self.run_start,
+            done: &mut self.done,
+            elapsed: &mut self.elapsed,
+            actions,
+        };
         let (finals, x_ref_nonzero) = match &self.pool {
             Some(pool) if n >= 2 => {
-                let chunk = n.div_ceil(self.threads * 4).max(64);
+                // Whole chunks of lanes per task (the last one takes the rest).
+                let chunk = n.div_ceil(self.threads * 4).next_multiple_of(LANES);
                 let mut parts = Vec::with_capacity(n.div_ceil(chunk));
-                let mut rest = rows;
-                while rest.reward.len() > chunk {
+                let (mut rest, mut rest_rows) = (part, rows);
+                while rest_rows.reward.len() > chunk {
                     let (a, b) = rest.split_at(chunk);
-                    parts.push(a);
-                    rest = b;
+                    let (ra, rb) = rest_rows.split_at(chunk);
+                    parts.push((a, ra));
+                    (rest, rest_rows) = (b, rb);
                 }
-                parts.push(rest);
+                parts.push((rest, rest_rows));
                 lanes.resize_with(parts.len(), LaneStep::default);
                 pool.install(|| {
-                    envs.par_chunks_mut(chunk)
-                        .zip(done.par_chunks_mut(chunk))
-                        .zip(elapsed.par_chunks_mut(chunk))
-                        .zip(actions.par_chunks(chunk))
-                        .zip(parts.into_par_iter().zip(lanes.par_iter_mut()))
-                        .map(|((((e, d), el), a), (mut o, ls))| {
-                            step_range(e, d, el, a, &mut o, (step_lanes, ls), mode, limit);
+                    parts
+                        .into_par_iter()
+                        .zip(lanes.par_iter_mut())
+                        .map(|((mut p, mut o), ls)| {
+                            step_range(&mut p, &mut o, (step_lanes, ls), mode, limit);
                             (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
@@ -750,20 +955,11 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 })
             }
             _ => {
-                let mut rows = rows;
+                let (mut part, mut rows) = (part, rows);
                 if lanes.is_empty() {
                     lanes.push(LaneStep::default());
                 }
-                step_range(
-                    envs,
-                    done,
-                    elapsed,
-                    actions,
-                    &mut rows,
-                    (step_lanes, &mut lanes[0]),
-                    mode,
-                    limit,
-                );
+                step_range(&mut part, &mut rows, (step_lanes, &mut lanes[0]), mode, limit);
                 (rows.finals, rows.x_ref_nonzero)
             }
         };
@@ -825,73 +1021,153 @@ fn prefetch_env<T>(e: &T) {
     let _ = e;
 }
 
+/// The part of a batch that one rayon task steps (or the whole batch): its
+/// sub-envs, their columns and bookkeeping, and their actions.
+struct Part<'a, P, const N: usize> {
+    envs: &'a mut [Env<P, N>],
+    /// The states, coordinate-major (`BatchEnv::x`).
+    x: [&'a mut [f64]; N],
+    k: &'a mut [u64],
+    run_start: &'a [bool],
+    done: &'a mut [bool],
+    elapsed: &'a mut [u64],
+    actions: &'a [f64],
+}
+
+impl<P, const N: usize> Part<'_, P, N> {
+    /// Splits into sub-envs `[0, mid)` and `[mid, len)`.
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (e1, e2) = self.envs.split_at_mut(mid);
+        let mut x1 = self.x;
+        let x2 = std::array::from_fn(|c| {
+            let (a, b) = std::mem::take(&mut x1[c]).split_at_mut(mid);
+            x1[c] = a;
+            b
+        });
+        let (k1, k2) = self.k.split_at_mut(mid);
+        let (s1, s2) = self.run_start.split_at(mid);
+        let (d1, d2) = self.done.split_at_mut(mid);
+        let (el1, el2) = self.elapsed.split_at_mut(mid);
+        let (a1, a2) = self.actions.split_at(mid);
+        (
+            Part {
+                envs: e1,
+                x: x1,
+                k: k1,
+                run_start: s1,
+                done: d1,
+                elapsed: el1,
+                actions: a1,
+            },
+            Part {
+                envs: e2,
+                x: x2,
+                k: k2,
+                run_start: s2,
+                done: d2,
+                elapsed: el2,
+                actions: a2,
+            },
+        )
+    }
+}
+
+/// Sub-env `j`'s state and step count from the columns into its `Env` (before
+/// the `Env` steps or is read).
+#[inline]
+fn load<P, V: AsRef<[f64]>, const N: usize>(env: &mut Env<P, N>, x: &[V; N], k: &[u64], j: usize) {
+    env.x = SVector::from(std::array::from_fn(|c| x[c].as_ref()[j]));
+    env.k = k[j];
+}
+
+/// Sub-env `j`'s state and step count from its `Env` into the columns (after
+/// the `Env` stepped or reset).
+#[inline]
+fn store<P, V: AsMut<[f64]>, const N: usize>(env: &Env<P, N>, x: &mut [V; N], k: &mut [u64], j: usize) {
+    for (c, col) in x.iter_mut().enumerate() {
+        col.as_mut()[j] = env.x[c];
+    }
+    k[j] = env.k;
+}
+
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
 /// step together in SIMD lanes (`step_lanes`, [`Env::step_lanes`], with the
-/// scratch `ls`), if it is given; all others step env by env.
-#[allow(clippy::too_many_arguments)]
+/// scratch `ls`), if it is given; all others step env by env. A lane that
+/// stays plain (no reset, no end of its episode, no exception in its
+/// physics) is committed to the columns alone; the others go through their
+/// `Env`, as a single env would step.
+#[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
 fn step_range<P: Plant<N>, const N: usize>(
-    envs: &mut [Env<P, N>],
-    done: &mut [bool],
-    elapsed: &mut [u64],
-    actions: &[f64],
+    p: &mut Part<'_, P, N>,
     rows: &mut Rows<'_, N>,
     (step_lanes, ls): (Option<StepLanes<P, N>>, &mut LaneStep<N>),
     mode: AutoresetMode,
     limit: Option<u64>,
 ) {
-    let n = envs.len();
+    let n = p.envs.len();
     // Only where the sub-envs far exceed the caches does prefetching pay (at N = 65536 it saves
     // about 13% of a step; at 4096, in cache, it costs about 5%).
     let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
+    let next_step = mode == AutoresetMode::NextStep;
+    let same_step = mode == AutoresetMode::SameStep;
+    let (has_limit, max_steps) = (limit.is_some(), limit.unwrap_or(u64::MAX));
     let mut start = 0;
     while start < n {
-        if prefetch && mode == AutoresetMode::NextStep {
+        if prefetch && next_step {
             // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
             // scattered over memory: ask for them now, while this run steps.
             let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
-            for (e, _) in envs[ahead.clone()].iter().zip(&done[ahead]).filter(|(_, &d)| d) {
+            for (e, _) in p.envs[ahead.clone()]
+                .iter()
+                .zip(&p.done[ahead])
+                .filter(|(_, &d)| d)
+            {
                 prefetch_env(e);
             }
         }
-        let head = &envs[start];
         let end = start
             + 1
-            + envs[start + 1..n.min(start + LANES)]
+            + p.run_start[start + 1..n.min(start + LANES)]
                 .iter()
-                .take_while(|e| e.shares_config_with(head))
+                .take_while(|&&s| !s)
                 .count();
         let step_lanes = step_lanes.filter(|_| end - start >= MIN_LANES);
         let Some(step_lanes) = step_lanes else {
             // No lanes, or too short a run for them (their loops span all
             // LANES): the scalar step, the same results.
             for j in start..end {
-                let env = &mut envs[j];
-                if mode == AutoresetMode::NextStep && done[j] {
-                    next_step_reset(env, &mut done[j], &mut elapsed[j], rows, j);
+                let env = &mut p.envs[j];
+                if next_step && p.done[j] {
+                    next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
                 } else {
-                    let out = env.step_input(Env::<P, N>::action_input(env.config().max_input, actions[j]));
-                    finish_step(env, &mut done[j], &mut elapsed[j], &out, mode, limit, rows, j);
+                    load(env, &p.x, p.k, j);
+                    let out = env.step_input(Env::<P, N>::action_input(env.config().max_input, p.actions[j]));
+                    finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
                 }
+                store(env, &mut p.x, p.k, j);
             }
             start = end;
             continue;
         };
-        let (envs, done, elapsed) = (
-            &mut envs[start..end],
-            &mut done[start..end],
-            &mut elapsed[start..end],
+        let rs = start..end;
+        let xs: [&[f64]; N] = std::array::from_fn(|c| &p.x[c][rs.clone()]);
+        step_lanes(
+            &p.envs[rs.clone()],
+            xs,
+            &p.k[rs.clone()],
+            &p.actions[rs.clone()],
+            ls,
         );
-        step_lanes(envs, &actions[start..end], ls);
+        let len = ls.len;
         // The lanes finished env by env (ended episodes) read more of their `Env`: all of
         // their lines requested at once rather than one miss after another.
         if prefetch {
-            for (e, _) in envs.iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
+            for (e, _) in p.envs[rs.clone()].iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
                 prefetch_env(e);
             }
         }
         // Every row as a plain step; the other rows are then rewritten below.
-        let (len, rs) = (ls.len, start..end);
         put(
             &mut rows.obs[start * N..end * N],
             &ls.obs.as_flattened()[..len * N],
@@ -909,26 +1185,57 @@ fn step_range<P: Plant<N>, const N: usize>(
         for flags in [&mut *rows.was_reset, &mut *rows.final_mask] {
             flags[rs.clone()].fill(false);
         }
-        for (i, env) in envs.iter_mut().enumerate() {
-            let j = start + i;
-            if mode == AutoresetMode::NextStep && done[i] {
-                next_step_reset(env, &mut done[i], &mut elapsed[i], rows, j);
-            } else if ls.slow[i] {
-                let out = env.finish_lane(ls, i);
-                finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
-            } else {
-                env.commit_lane(ls, i);
+        // Which lanes are done env by env below: NextStep autoresets
+        // (`reset`), and the lanes not committed here (`rest`: those too, the
+        // lanes finished env by env and SameStep lanes at their time limit).
+        let (mut reset, mut rest) = ([false; LANES], [false; LANES]);
+        {
+            let (done, elapsed) = (&mut p.done[rs.clone()], &mut p.elapsed[rs.clone()]);
+            let truncated = &mut rows.truncated[rs.clone()];
+            for i in 0..len {
+                let r = next_step & done[i];
                 let el = elapsed[i].saturating_add(1);
-                let truncated = limit.is_some_and(|m| el >= m);
-                if truncated && mode == AutoresetMode::SameStep {
-                    let out = env.lane_outcome(ls, i);
-                    finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
-                } else {
-                    elapsed[i] = el;
-                    done[i] = truncated;
-                    rows.truncated[j] = MaybeUninit::new(truncated);
-                }
+                let tr = has_limit & (el >= max_steps);
+                let commit = !r & !ls.slow[i] & !(same_step & tr);
+                // (the other lanes' counters are read and written env by env)
+                elapsed[i] = if commit { el } else { elapsed[i] };
+                done[i] = tr;
+                truncated[i] = MaybeUninit::new(tr);
+                reset[i] = r;
+                rest[i] = !commit;
             }
+        }
+        // A slow lane steps on from its state before the step: into its `Env`
+        // before the columns take every lane's new state.
+        for i in 0..len {
+            if ls.slow[i] && !reset[i] {
+                load(&mut p.envs[start + i], &p.x, p.k, start + i);
+            }
+        }
+        for (col, lx) in p.x.iter_mut().zip(&ls.x) {
+            col[rs.clone()].copy_from_slice(&lx[..len]);
+        }
+        for k in &mut p.k[rs.clone()] {
+            *k = k.saturating_add(1);
+        }
+        for i in 0..len {
+            if !rest[i] {
+                continue;
+            }
+            let j = start + i;
+            let env = &mut p.envs[j];
+            if reset[i] {
+                next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
+            } else {
+                let out = if ls.slow[i] {
+                    env.finish_lane(ls, i) // (loaded above)
+                } else {
+                    load(env, &p.x, p.k, j); // the committed state
+                    env.lane_outcome(ls, i)
+                };
+                finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
+            }
+            store(env, &mut p.x, p.k, j);
         }
         start = end;
     }
@@ -1198,7 +1505,7 @@ mod tests {
         let at = hits[0] + xb.len();
         let plant_len = postcard::to_stdvec(e.plant()).unwrap().len();
         bytes[at + plant_len..at + plant_len + 8].copy_from_slice(&1.5f64.to_le_bytes());
-        let d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
+        let mut d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
         assert_eq!(d.envs()[1].noise()[0], 1.5);
         assert!(d.check().unwrap_err().to_string().contains("noise[0]"));
     }
@@ -1666,14 +1973,17 @@ mod tests {
         let mut b = BatchEnv::new((0..100).map(env).collect(), AutoresetMode::NextStep, Some(50))
             .unwrap()
             .with_lanes();
-        assert!(b.envs().iter().all(|e| e.shares_config_with(&b.envs()[0])));
+        let envs = b.envs();
+        assert!(envs.iter().all(|e| e.shares_config_with(&envs[0])));
         b.reset(None, None).unwrap();
         let bytes = postcard::to_stdvec(&b).unwrap();
         let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
         d.check().unwrap();
-        assert!(!d.envs()[1].shares_config_with(&d.envs()[0]), "decoding unshares");
+        let envs = d.envs();
+        assert!(!envs[1].shares_config_with(&envs[0]), "decoding unshares");
         d.share_configs();
-        assert!(d.envs().iter().all(|e| e.shares_config_with(&d.envs()[0])));
+        let envs = d.envs();
+        assert!(envs.iter().all(|e| e.shares_config_with(&envs[0])));
         // The lanes against the scalar path (decoding gives no lanes).
         assert!(b.uses_lanes() && !d.uses_lanes());
         let acts = vec![0.3; 100];
@@ -1689,14 +1999,15 @@ mod tests {
         let mut neg = cfg.clone();
         cfg.nominal.g = 0.0;
         neg.nominal.g = -0.0;
-        let b = BatchEnv::new(
+        let mut b = BatchEnv::new(
             vec![Env::new(cfg, 0).unwrap(), Env::new(neg, 1).unwrap()],
             AutoresetMode::NextStep,
             None,
         )
         .unwrap()
         .with_lanes();
-        assert!(!b.envs()[1].shares_config_with(&b.envs()[0]));
+        let envs = b.envs();
+        assert!(!envs[1].shares_config_with(&envs[0]));
         b.check().unwrap();
     }
 

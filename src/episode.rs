@@ -690,7 +690,14 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// `f32`. Without noise it is [`Env::observe`] of the state.
     #[inline]
     pub fn observation(&self) -> [f32; N] {
-        let mut y = self.x;
+        self.observation_at(&self.x)
+    }
+
+    /// [`Env::observation`] with the state `x` in place of the env's own (a
+    /// batch keeps its sub-envs' states in columns of its own).
+    #[inline]
+    pub(crate) fn observation_at(&self, x: &SVector<f64, N>) -> [f32; N] {
+        let mut y = *x;
         for i in 0..N {
             if self.cfg.obs_noise_std[i] > 0.0 {
                 y[i] += self.noise[i]; // only there: exact coordinates keep their bits
@@ -720,6 +727,32 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         P: Serialize,
     {
         postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))
+    }
+
+    /// Serializes the env as its derived `Serialize` does (the same fields, in
+    /// the same order), with the step count `k` and the state `x` given: a
+    /// batch that keeps those in columns of its own stores its sub-envs with
+    /// them, without a copy of each `Env`.
+    pub(crate) fn serialize_with<S: serde::Serializer>(
+        &self,
+        k: u64,
+        x: &SVector<f64, N>,
+        s: S,
+    ) -> std::result::Result<S::Ok, S::Error>
+    where
+        P: Serialize,
+    {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("Env", 8)?;
+        st.serialize_field("cfg", &self.cfg)?;
+        st.serialize_field("k", &k)?;
+        st.serialize_field("x", x)?;
+        st.serialize_field("plant", &self.plant)?;
+        st.serialize_field("noise", &self.noise)?;
+        st.serialize_field("disturbance", &self.disturbance)?;
+        st.serialize_field("rng", &self.rng)?;
+        st.serialize_field("noise_rng", &self.noise_rng)?;
+        st.end()
     }
 
     /// Decodes [`Env::to_bytes`], re-validating the configuration.
@@ -991,6 +1024,32 @@ mod tests {
             assert_eq!(a.step(0.1).unwrap(), b.step(0.1).unwrap());
         }
         assert!(Env::<CartPole, 4>::from_bytes(&[1, 2, 3]).is_err());
+    }
+
+    #[test]
+    fn serialize_with_equals_the_derived_encoding() {
+        let mut cfg = cartpole_cfg();
+        cfg.disturbance = vec![DisturbanceSpec::WhiteNoise { std: 0.3 }];
+        cfg.obs_noise_std = SVector::from([0.0, 0.1, 0.0, 0.0]);
+        let mut e = Env::new(cfg, 7).unwrap();
+        e.reset(None, None).unwrap();
+        for _ in 0..5 {
+            e.step(0.3).unwrap();
+        }
+        /// `e` with `k` and `x` through `serialize_with`.
+        struct With<'a>(&'a Env<CartPole, 4>, u64, SVector<f64, 4>);
+        impl Serialize for With<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                self.0.serialize_with(self.1, &self.2, s)
+            }
+        }
+        let with = |k, x| postcard::to_stdvec(&With(&e, k, x)).unwrap();
+        assert_eq!(with(e.k, e.x), e.to_bytes().unwrap());
+        // The given step count and state are the ones stored.
+        let x = SVector::from([0.5, -0.25, 0.125, 2.0]);
+        let d = Env::<CartPole, 4>::from_bytes(&with(42, x)).unwrap();
+        assert_eq!((d.k, d.x), (42, x));
+        assert_eq!(d.rng, e.rng);
     }
 
     #[test]

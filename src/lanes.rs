@@ -1,7 +1,7 @@
 //! The SIMD lane path of a batch, in one place: chunks of [`LANES`]
 //! sub-envs stored coordinate-major ([`Lane`]), the AVX2/baseline dispatch,
 //! the disturbance and the physics in lanes, and a chunk's env step
-//! (`Env::step_lanes` into a `LaneStep`, then `Env::commit_lane` or
+//! (`Env::step_lanes` into a `LaneStep`, then a commit to the batch's columns or
 //! `Env::finish_lane` per sub-env, which `batch` calls). A plant opts in with
 //! [`LanePlant`]; every other plant's batch steps sub-env by sub-env.
 //! Everything here performs, lane by lane, exactly the operations of the
@@ -239,7 +239,7 @@ pub(crate) struct LaneStep<const N: usize> {
     /// Lanes in use.
     pub len: usize,
     /// The state after the physics.
-    x: [Lane; N],
+    pub x: [Lane; N],
     /// The tracking errors, where they are not the state.
     err: [Lane; N],
     /// The plants' parameters.
@@ -299,7 +299,11 @@ impl<const N: usize> Default for LaneStep<N> {
 /// The batch's SIMD path (a [`LanePlant`]'s; other plants step env by env).
 impl<P: LanePlant<N>, const N: usize> Env<P, N> {
     /// [`Env::step`] of up to [`LANES`] envs that share one configuration
-    /// ([`Env::shares_config_with`]), with finite `actions`, into `ls`.
+    /// ([`Env::shares_config_with`]), with finite `actions`, into `ls`. The
+    /// envs' states and step counts are read from `x` (coordinate-major:
+    /// `x[c][i]` is coordinate `c` of env `i`) and `k`, a batch's columns,
+    /// not from the envs, whose other fields are read only where a
+    /// configuration needs them (randomized plants, a disturbance).
     ///
     /// The input, the stage cost, the physics, the limits and the
     /// observation run in SIMD lanes: loops over the envs that perform, env by
@@ -307,23 +311,34 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
     /// bit-identical to a `step` of its own. A lane whose step is plain (the
     /// state stays finite, within its limits and its angle range, and the
     /// configuration has no random disturbance, measurement noise or
-    /// reference) is complete in `ls`, and [`Env::commit_lane`] stores its new
-    /// state. Any other lane is marked `ls.slow` and must be finished with
+    /// reference) is complete in `ls`, and the batch stores its new state and
+    /// step count in its columns. Any other lane is marked `ls.slow` and must be finished with
     /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
     /// may also be left alone (neither committed nor finished): a batch does
     /// that with the sub-envs it resets instead of stepping.
     ///
     /// Compiled for AVX2 and for the baseline, chosen at run time.
-    pub(crate) fn step_lanes(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
-        lanes_dispatch!((envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) => {
-            Env::<P, N>::step_lanes_impl(envs, actions, ls)
-        })
+    pub(crate) fn step_lanes(
+        envs: &[Env<P, N>],
+        x: [&[f64]; N],
+        k: &[u64],
+        actions: &[f64],
+        ls: &mut LaneStep<N>,
+    ) {
+        lanes_dispatch!((
+            envs: &[Env<P, N>],
+            x: [&[f64]; N],
+            k: &[u64],
+            actions: &[f64],
+            ls: &mut LaneStep<N>,
+        ) => Env::<P, N>::step_lanes_impl(envs, x, k, actions, ls))
     }
 
     #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
     #[inline(always)]
-    fn step_lanes_impl(envs: &[Env<P, N>], actions: &[f64], ls: &mut LaneStep<N>) {
-        let len = envs.len().min(LANES).min(actions.len());
+    fn step_lanes_impl(envs: &[Env<P, N>], x: [&[f64]; N], k: &[u64], actions: &[f64], ls: &mut LaneStep<N>) {
+        let len = envs.len().min(LANES).min(actions.len()).min(k.len());
+        let len = x.iter().fold(len, |l, c| l.min(c.len()));
         ls.len = len;
         let Some(first) = envs.first() else { return };
         let cfg = &*first.cfg;
@@ -331,12 +346,12 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
         // loops' stores into `ls` leave them unchanged (and vectorizes).
         let (dt, r, q, max_input) = (cfg.dt, cfg.r, cfg.q, cfg.max_input);
         let (limits, obs_high) = (cfg.limits, cfg.obs_high);
-        for (i, e) in envs[..len].iter().enumerate() {
-            for (c, v) in e.x.iter().enumerate() {
-                ls.x[c][i] = *v;
-            }
-            ls.t0[i] = e.k as f64 * dt; // = time()
-            ls.k1[i] = e.k.saturating_add(1) as f64;
+        for (lane, col) in ls.x.iter_mut().zip(x) {
+            lane[..len].copy_from_slice(&col[..len]);
+        }
+        for i in 0..len {
+            ls.t0[i] = k[i] as f64 * dt; // = time()
+            ls.k1[i] = k[i].saturating_add(1) as f64;
         }
         if cfg.param_ranges.is_empty() {
             // Every true plant is the nominal one, bit for bit (Env::check
@@ -375,8 +390,9 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
                 .wrap_angle
                 .is_some_and(|w| !ls.x[w][..len].iter().all(in_range))
         {
-            for (i, e) in envs[..len].iter().enumerate() {
-                for (c, v) in e
+            // (`error` reads the configuration only, which the run shares)
+            for i in 0..len {
+                for (c, v) in first
                     .error(&SVector::from(lane(&ls.x, i)), ls.t0[i])
                     .iter()
                     .enumerate()
@@ -448,14 +464,8 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
 
 /// The rest of a lane's step, for any plant.
 impl<P: Plant<N>, const N: usize> Env<P, N> {
-    /// Stores lane `i`'s new state and time (a plain lane of [`Env::step_lanes`]).
-    #[inline]
-    pub(crate) fn commit_lane(&mut self, ls: &LaneStep<N>, i: usize) {
-        self.k = self.k.saturating_add(1);
-        self.x = SVector::from(lane(&ls.x, i));
-    }
-
-    /// The outcome of lane `i` of [`Env::step_lanes`], committed.
+    /// The outcome of lane `i` of [`Env::step_lanes`], a plain lane whose new
+    /// state and step count this env holds.
     #[inline]
     pub(crate) fn lane_outcome(&self, ls: &LaneStep<N>, i: usize) -> StepOutcome<N> {
         StepOutcome {

@@ -254,7 +254,7 @@ fn reset_impl<'py, P: Plant<N>, const N: usize>(
     let subs = b.reset(mask.as_deref(), states.as_deref())?;
     // Sub-envs outside the mask keep their last observation, which is the
     // observation of their current state.
-    let obs: Vec<f32> = b.envs().iter().flat_map(|e| e.observation()).collect();
+    let obs = b.observations();
     let info = info_arrays(py, &subs)?;
     Ok((arr2_f32(py, n, N, obs)?, info))
 }
@@ -372,16 +372,17 @@ impl PyBatchCore {
         with_batch!(self, b => {
             let n = b.len();
             let dim = self.dim();
-            let v: Vec<f64> = b.envs().iter().flat_map(|e| e.state().iter().copied().collect::<Vec<_>>()).collect();
+            let v: Vec<f64> = (0..n).filter_map(|i| b.state(i)).flat_map(|x| x.data.0[0]).collect();
             arr2_f64(py, n, dim, v)
         })
     }
 
     /// The true plant parameters of sub-env `i`'s current episode.
-    fn true_params<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
+    fn true_params<'py>(&mut self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
-        with_batch!(self, b => {
-            let e = b.envs().get(i).ok_or_else(|| Error::param("i", i, format!("must be < {}", b.len())))?;
+        with_batch!(mut self, b => {
+            let n = b.len();
+            let e = b.env(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?;
             for (k, v) in e.plant().params() {
                 d.set_item(k, v)?;
             }
@@ -393,7 +394,9 @@ impl PyBatchCore {
     fn seed(&mut self, i: usize, seed: u64) -> PyResult<()> {
         with_batch!(mut self, b => {
             let n = b.len();
-            b.env_mut(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?.seed(seed);
+            if !b.seed(i, seed) {
+                return Err(Error::param("i", i, format!("must be < {n}")).into());
+            }
         });
         Ok(())
     }
@@ -420,9 +423,7 @@ impl PyBatchCore {
                 return Err(Error::param("indices", bad, format!("must be < {n}")).into());
             }
             for (&i, &s) in idx.iter().zip(seeds.iter()) {
-                if let Some(e) = b.env_mut(i as usize) {
-                    e.seed(s);
-                }
+                b.seed(i as usize, s);
             }
         });
         Ok(())
@@ -472,7 +473,7 @@ impl PyBatchCore {
     /// disturbance of its last step.
     #[pyo3(signature = (i, width, height, d_scale, x_threshold=10.0))]
     fn render<'py>(
-        &self,
+        &mut self,
         py: Python<'py>,
         i: usize,
         width: u32,
@@ -484,9 +485,10 @@ impl PyBatchCore {
         if i >= n {
             return Err(Error::param("i", i, format!("must be < {n}")).into());
         }
-        let rgb = with_batch!(self, b => {
-            let e = &b.envs()[i];
-            let o = overlay_of(b.last_step().get(i).as_ref(), e.config().max_input, d_scale, e);
+        let rgb = with_batch!(mut self, b => {
+            let last = b.last_step().get(i);
+            let e = b.env(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?;
+            let o = overlay_of(last.as_ref(), e.config().max_input, d_scale, e);
             e.plant().render(&e.state(), &o, x_threshold, width, height)?
         });
         numpy::ndarray::Array3::from_shape_vec((height as usize, width as usize, 3), rgb)
