@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::{Env, StepOutcome};
 use crate::error::{Error, Result};
-use crate::lanes::{LaneStep, LANES};
+use crate::lanes::{lane, LaneStep, LANES};
 use crate::limits::{MAX_NUM_ENVS, MAX_STEPS, MAX_THREADS};
 use crate::plant::{LanePlant, Plant};
 
@@ -1179,36 +1179,41 @@ fn step_range<P: Plant<N>, const N: usize>(
         put(&mut rows.t[rs.clone()], &ls.t[..len]);
         put(&mut rows.u[rs.clone()], &ls.u[..len]);
         put(&mut rows.d[rs.clone()], &ls.d0[..len]);
-        for flags in [&mut *rows.terminated, &mut *rows.diverged] {
-            flags[rs.clone()].fill(MaybeUninit::new(false));
-        }
+        rows.diverged[rs.clone()].fill(MaybeUninit::new(false));
         for flags in [&mut *rows.was_reset, &mut *rows.final_mask] {
             flags[rs.clone()].fill(false);
         }
         // Which lanes are done env by env below: NextStep autoresets
         // (`reset`), and the lanes not committed here (`rest`: those too, the
         // lanes finished env by env and SameStep lanes at their time limit).
-        let (mut reset, mut rest) = ([false; LANES], [false; LANES]);
+        // Lanes that only ended their episode (`ended`; not in SameStep, whose
+        // reset needs the env) are committed here, terminated.
+        let (mut reset, mut rest, mut ended) = ([false; LANES], [false; LANES], [false; LANES]);
+        let mut any_ended = false;
         {
             let (done, elapsed) = (&mut p.done[rs.clone()], &mut p.elapsed[rs.clone()]);
-            let truncated = &mut rows.truncated[rs.clone()];
+            let (terminated, truncated) = (&mut rows.terminated[rs.clone()], &mut rows.truncated[rs.clone()]);
             for i in 0..len {
                 let r = next_step & done[i];
                 let el = elapsed[i].saturating_add(1);
                 let tr = has_limit & (el >= max_steps);
-                let commit = !r & !ls.slow[i] & !(same_step & tr);
+                let end = !same_step & !r & ls.ended[i];
+                let commit = !r & (!ls.slow[i] | end) & !(same_step & tr);
                 // (the other lanes' counters are read and written env by env)
                 elapsed[i] = if commit { el } else { elapsed[i] };
-                done[i] = tr;
+                done[i] = tr | end;
+                terminated[i] = MaybeUninit::new(end);
                 truncated[i] = MaybeUninit::new(tr);
                 reset[i] = r;
                 rest[i] = !commit;
+                ended[i] = end;
+                any_ended |= end;
             }
         }
         // A slow lane steps on from its state before the step: into its `Env`
         // before the columns take every lane's new state.
         for i in 0..len {
-            if ls.slow[i] && !reset[i] {
+            if rest[i] && ls.slow[i] && !reset[i] {
                 load(&mut p.envs[start + i], &p.x, p.k, start + i);
             }
         }
@@ -1217,6 +1222,14 @@ fn step_range<P: Plant<N>, const N: usize>(
         }
         for k in &mut p.k[rs.clone()] {
             *k = k.saturating_add(1);
+        }
+        if any_ended {
+            // `post_step`'s reward of a termination (the run shares one configuration).
+            let first = &p.envs[start];
+            for i in (0..len).filter(|&i| ended[i]) {
+                let penalty = first.fall_penalty_at(p.k[start + i], &SVector::from(lane(&ls.x, i)));
+                rows.reward[start + i] = MaybeUninit::new(ls.reward[i] - penalty);
+            }
         }
         for i in 0..len {
             if !rest[i] {

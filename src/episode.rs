@@ -672,14 +672,21 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
 
     /// The penalty a termination at the current time costs.
     pub fn fall_penalty(&self) -> f64 {
+        self.fall_penalty_at(self.k, &self.x)
+    }
+
+    /// [`Env::fall_penalty`] at step count `k` and state `x` (in place of the
+    /// env's own: it reads only the configuration otherwise).
+    #[inline]
+    pub(crate) fn fall_penalty_at(&self, k: u64, x: &SVector<f64, N>) -> f64 {
         match self.cfg.fall_penalty {
             FallPenalty::Constant(p) => p,
             FallPenalty::RemainingHorizon => {
-                let remaining = self.cfg.horizon_steps.saturating_sub(self.k) as f64 * self.cfg.dt;
+                let remaining = self.cfg.horizon_steps.saturating_sub(k) as f64 * self.cfg.dt;
                 if remaining == 0.0 {
                     return 0.0; // nothing left to lose (and no 0 · ∞)
                 }
-                let e = self.clipped(self.error(&self.x, self.time()));
+                let e = self.clipped(self.error(x, k as f64 * self.cfg.dt)); // (time() at k)
                 self.cost_rate(&e, self.cfg.max_input) * remaining
             }
         }

@@ -270,6 +270,11 @@ pub(crate) struct LaneStep<const N: usize> {
     pub obs: [[f32; N]; LANES],
     /// Lanes that [`Env::finish_lane`] must finish.
     pub slow: [bool; LANES],
+    /// Slow lanes whose step only ended the episode: an exact, finite new
+    /// state beyond the limits, under a configuration without disturbance
+    /// terms or noise (`post_step` draws nothing for them), whose reward is
+    /// `reward` less [`Env::fall_penalty_at`] the new state and step count.
+    pub ended: [bool; LANES],
 }
 
 impl<const N: usize> Default for LaneStep<N> {
@@ -292,6 +297,7 @@ impl<const N: usize> Default for LaneStep<N> {
             t: [0.0; LANES],
             obs: [[0.0; N]; LANES],
             slow: [false; LANES],
+            ended: [false; LANES],
         }
     }
 }
@@ -439,23 +445,30 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
         let cfg_slow = cfg.disturbance.iter().any(DisturbanceSpec::is_random)
             || !cfg.reference.is_empty()
             || cfg.obs_noise_std.iter().any(|&s| s > 0.0);
-        let mut plain = ls.exact;
+        // `ok`: exact, finite and (an angle) in range; `inside`: within the limits.
+        let (mut ok, mut inside) = (ls.exact, [1u64; LANES]);
         for c in 0..N {
             let (xc, lim, hi) = (&ls.x[c], limits[c], obs_high[c]);
             for i in 0..LANES {
                 let a = xc[i].abs();
-                plain[i] &= ((a < f64::INFINITY) & (a <= lim)) as u64;
+                ok[i] &= (a < f64::INFINITY) as u64;
+                inside[i] &= (a <= lim) as u64;
                 ls.obs[i][c] = clip(xc[i], -hi, hi) as f32;
             }
         }
         if let Some(w) = cfg.wrap_angle {
             let xw = &ls.x[w];
             for i in 0..LANES {
-                plain[i] &= in_range(&xw[i]) as u64; // wrapped() leaves these as they are
+                ok[i] &= in_range(&xw[i]) as u64; // wrapped() leaves these as they are
             }
         }
+        // A lane that left its limits needs nothing of its env but the
+        // configuration where the step draws nothing (no disturbance terms, no
+        // noise): `post_step` then only terminates it, with the fall penalty.
+        let ends_plainly = !cfg_slow && cfg.disturbance.is_empty();
         for i in 0..LANES {
-            ls.slow[i] = cfg_slow | (plain[i] == 0);
+            ls.slow[i] = cfg_slow | ((ok[i] & inside[i]) == 0);
+            ls.ended[i] = ends_plainly & ((ok[i] & !inside[i] & 1) != 0);
             ls.reward[i] = -ls.cost[i];
             ls.t[i] = ls.k1[i] * dt;
         }
