@@ -915,6 +915,10 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             None => self.out.own_rows(),
         };
         let (lanes, step_lanes) = (&mut self.lanes, self.step_lanes);
+        // Only where the sub-envs exceed the caches does prefetching the ones that reset or end
+        // pay (the plain lanes read only the columns, so a reset's `Env` is cold even at
+        // N = 16384, where it saves about 7% of a step; at 4096 it costs about 4%).
+        let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
         let part = Part {
             envs: &mut self.envs,
             x: self.x.each_mut().map(|c| &mut c[..]),
@@ -943,7 +947,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                         .into_par_iter()
                         .zip(lanes.par_iter_mut())
                         .map(|((mut p, mut o), ls)| {
-                            step_range(&mut p, &mut o, (step_lanes, ls), mode, limit);
+                            step_range(&mut p, &mut o, (step_lanes, ls), mode, limit, prefetch);
                             (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
@@ -959,7 +963,14 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 if lanes.is_empty() {
                     lanes.push(LaneStep::default());
                 }
-                step_range(&mut part, &mut rows, (step_lanes, &mut lanes[0]), mode, limit);
+                step_range(
+                    &mut part,
+                    &mut rows,
+                    (step_lanes, &mut lanes[0]),
+                    mode,
+                    limit,
+                    prefetch,
+                );
                 (rows.finals, rows.x_ref_nonzero)
             }
         };
@@ -997,9 +1008,9 @@ fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
     }
 }
 
-/// The size of a range of sub-envs above which `step_range` prefetches (8 MiB: far beyond a
-/// core's L2; at 320 bytes per cart-pole sub-env, above N = 26214).
-const PREFETCH_BYTES: usize = 8 << 20;
+/// The size of a batch's sub-envs above which `step_range` prefetches (2 MiB, four times a
+/// core's L2; at 320 bytes per cart-pole sub-env, above N = 6553).
+const PREFETCH_BYTES: usize = 2 << 20;
 
 /// Asks the CPU to bring every cache line of `e` into the cache (a hint: no effect on
 /// results).
@@ -1096,7 +1107,8 @@ fn store<P, V: AsMut<[f64]>, const N: usize>(env: &Env<P, N>, x: &mut [V; N], k:
 /// scratch `ls`), if it is given; all others step env by env. A lane that
 /// stays plain (no reset, no end of its episode, no exception in its
 /// physics) is committed to the columns alone; the others go through their
-/// `Env`, as a single env would step.
+/// `Env`, as a single env would step. `prefetch`: ask for the `Env`s of the
+/// sub-envs that reset or end ahead of their use (a hint: no effect on results).
 #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
 fn step_range<P: Plant<N>, const N: usize>(
     p: &mut Part<'_, P, N>,
@@ -1104,11 +1116,9 @@ fn step_range<P: Plant<N>, const N: usize>(
     (step_lanes, ls): (Option<StepLanes<P, N>>, &mut LaneStep<N>),
     mode: AutoresetMode,
     limit: Option<u64>,
+    prefetch: bool,
 ) {
     let n = p.envs.len();
-    // Only where the sub-envs far exceed the caches does prefetching pay (at N = 65536 it saves
-    // about 13% of a step; at 4096, in cache, it costs about 5%).
-    let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
     let next_step = mode == AutoresetMode::NextStep;
     let same_step = mode == AutoresetMode::SameStep;
     let (has_limit, max_steps) = (limit.is_some(), limit.unwrap_or(u64::MAX));
