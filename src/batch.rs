@@ -1101,6 +1101,46 @@ fn store<P, V: AsMut<[f64]>, const N: usize>(env: &Env<P, N>, x: &mut [V; N], k:
     k[j] = env.k;
 }
 
+/// The index of the first `true` in `flags` (its length if there is none), eight flags at
+/// a time.
+#[inline]
+fn first_true(flags: &[bool]) -> usize {
+    let mut chunks = flags.chunks_exact(8);
+    let mut at = 0;
+    for c in &mut chunks {
+        let w = u64::from_le_bytes(std::array::from_fn(|i| u8::from(c[i])));
+        if w != 0 {
+            return at + (w.trailing_zeros() / 8) as usize;
+        }
+        at += 8;
+    }
+    let rest = chunks.remainder();
+    at + rest.iter().position(|&f| f).unwrap_or(rest.len())
+}
+
+/// Bit `i` set where `flags[i]` is true (eight flags at a time: a multiplication
+/// gathers the low bits of eight bytes of 0 or 1 into one byte).
+#[inline]
+fn mask_of(flags: &[bool; LANES]) -> u64 {
+    const _: () = assert!(LANES % 8 == 0 && LANES <= 64);
+    let mut m = 0u64;
+    for (k, c) in flags.chunks_exact(8).enumerate() {
+        let w = u64::from_le_bytes(std::array::from_fn(|i| u8::from(c[i])));
+        m |= (w.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+    }
+    m
+}
+
+/// Bits `0..len` set (`len <= 64`).
+#[inline]
+fn lanes_below(len: usize) -> u64 {
+    if len >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << len) - 1
+    }
+}
+
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
 /// step together in SIMD lanes (`step_lanes`, [`Env::step_lanes`], with the
@@ -1136,12 +1176,7 @@ fn step_range<P: Plant<N>, const N: usize>(
                 prefetch_env(e);
             }
         }
-        let end = start
-            + 1
-            + p.run_start[start + 1..n.min(start + LANES)]
-                .iter()
-                .take_while(|&&s| !s)
-                .count();
+        let end = start + 1 + first_true(&p.run_start[start + 1..n.min(start + LANES)]);
         let step_lanes = step_lanes.filter(|_| end - start >= MIN_LANES);
         let Some(step_lanes) = step_lanes else {
             // No lanes, or too short a run for them (their loops span all
@@ -1170,11 +1205,15 @@ fn step_range<P: Plant<N>, const N: usize>(
             ls,
         );
         let len = ls.len;
-        // The lanes finished env by env (ended episodes) read more of their `Env`: all of
-        // their lines requested at once rather than one miss after another.
+        // The lanes finished env by env read more of their `Env`: all of their lines
+        // requested at once rather than one miss after another (not those that only ended
+        // their episode outside SameStep, which are committed to the columns below).
         if prefetch {
-            for (e, _) in p.envs[rs.clone()].iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
-                prefetch_env(e);
+            let env_by_env = mask_of(&ls.slow) & !(mask_of(&ls.ended) & if same_step { 0 } else { u64::MAX });
+            let mut m = env_by_env & lanes_below(len);
+            while m != 0 {
+                prefetch_env(&p.envs[start + m.trailing_zeros() as usize]);
+                m &= m - 1;
             }
         }
         // Every row as a plain step; the other rows are then rewritten below.
@@ -1220,12 +1259,14 @@ fn step_range<P: Plant<N>, const N: usize>(
                 any_ended |= end;
             }
         }
+        let (rest, reset) = (mask_of(&rest) & lanes_below(len), mask_of(&reset));
         // A slow lane steps on from its state before the step: into its `Env`
         // before the columns take every lane's new state.
-        for i in 0..len {
-            if rest[i] && ls.slow[i] && !reset[i] {
-                load(&mut p.envs[start + i], &p.x, p.k, start + i);
-            }
+        let mut slow = rest & mask_of(&ls.slow) & !reset;
+        while slow != 0 {
+            let j = start + slow.trailing_zeros() as usize;
+            slow &= slow - 1;
+            load(&mut p.envs[j], &p.x, p.k, j);
         }
         for (col, lx) in p.x.iter_mut().zip(&ls.x) {
             col[rs.clone()].copy_from_slice(&lx[..len]);
@@ -1241,13 +1282,13 @@ fn step_range<P: Plant<N>, const N: usize>(
                 rows.reward[start + i] = MaybeUninit::new(ls.reward[i] - penalty);
             }
         }
-        for i in 0..len {
-            if !rest[i] {
-                continue;
-            }
+        let mut todo = rest;
+        while todo != 0 {
+            let i = todo.trailing_zeros() as usize;
+            todo &= todo - 1;
             let j = start + i;
             let env = &mut p.envs[j];
-            if reset[i] {
+            if (reset >> i) & 1 != 0 {
                 next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
             } else {
                 let out = if ls.slow[i] {
@@ -2053,6 +2094,28 @@ mod tests {
             b.step(&[0.0; 20]).unwrap();
             assert!(b.elapsed.iter().all(|&e| e == u64::MAX));
         }
+    }
+
+    #[test]
+    fn flag_scans_equal_their_plain_loops() {
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        for k in 0..5000 {
+            let flags: [bool; LANES] = std::array::from_fn(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                s % (1 + k as u64 % 40) == 0
+            });
+            let want: u64 = (0..LANES).map(|i| u64::from(flags[i]) << i).sum();
+            assert_eq!(mask_of(&flags), want);
+            for len in [0, 1, 7, 8, 9, 33, 63] {
+                let f = &flags[1..1 + len];
+                assert_eq!(first_true(f), f.iter().position(|&b| b).unwrap_or(len));
+            }
+        }
+        assert_eq!(lanes_below(0), 0);
+        assert_eq!(lanes_below(3), 0b111);
+        assert_eq!(lanes_below(64), u64::MAX);
     }
 
     #[test]
