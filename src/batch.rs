@@ -2097,6 +2097,59 @@ mod tests {
     }
 
     #[test]
+    fn sub_envs_handed_out_mutably_are_read_back_into_the_columns() {
+        // Plain lanes (Euler, no disturbance) keep the state only in the columns.
+        let cfg = EnvConfig {
+            integrator: Integrator::Euler,
+            substeps: 1,
+            disturbance: vec![],
+            param_ranges: vec![],
+            ..cartpole_cfg()
+        };
+        let make = || {
+            let envs = (0..70).map(|s| Env::new(cfg.clone(), s).unwrap()).collect();
+            let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, Some(40))
+                .unwrap()
+                .with_lanes();
+            b.reset(None, None).unwrap();
+            b
+        };
+        let (mut a, mut b) = (make(), make());
+        let acts = vec![0.2; 70];
+        for _ in 0..5 {
+            a.step(&acts).unwrap();
+            b.step(&acts).unwrap();
+        }
+        // The handed-out env is up to date (its state is the columns').
+        let x = a.state(9).unwrap();
+        assert_eq!(a.env_mut(9).unwrap().state(), x);
+        assert_eq!(a.env(9).unwrap().steps(), 5);
+        // Whatever is done to it holds: read, stored and stepped on from.
+        let x0 = SVector::from([0.01, -0.02, 0.03, -0.04]);
+        a.env_mut(9).unwrap().reset(Some(x0), None).unwrap();
+        assert_eq!(a.state(9), Some(x0));
+        let bytes = postcard::to_stdvec(&a).unwrap();
+        let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
+        assert_eq!((d.state(9), d.env(9).unwrap().steps()), (Some(x0), 0));
+        assert_eq!(d.state(8), a.state(8));
+        let mut single = a.env_mut(9).unwrap().clone();
+        assert_eq!(single.state(), x0);
+        let mut e8 = a.env(8).unwrap().clone();
+        let (sa, sb) = (a.step(&acts).unwrap().clone(), b.step(&acts).unwrap().clone());
+        let out = single.step(0.2).unwrap();
+        assert_eq!(sa.get(9).unwrap().obs, single.observe(&out.state));
+        assert_eq!(a.state(9), Some(out.state));
+        // The other sub-envs go on as in the untouched batch.
+        assert_eq!(sa.get(8), sb.get(8));
+        let out8 = e8.step(0.2).unwrap();
+        assert_eq!(a.state(8), Some(out8.state));
+        // Seeding through the batch touches the RNG only.
+        let before = a.state(3);
+        assert!(a.seed(3, 77) && !a.seed(70, 1));
+        assert_eq!(a.state(3), before);
+    }
+
+    #[test]
     fn flag_scans_equal_their_plain_loops() {
         let mut s = 0x2545_f491_4f6c_dd1du64;
         for k in 0..5000 {
