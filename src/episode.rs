@@ -200,8 +200,9 @@ pub(crate) struct PreStep {
 ///
 /// The configuration is shared (`Arc`, copy-on-write) so that a batch of
 /// identically configured envs keeps one copy of it, and the fields a step
-/// touches come first (`repr(C)`), ahead of the large RNG: a batch step then
-/// reads about two cache lines per sub-env.
+/// touches come first (`repr(C)`), ahead of the large RNG. (A batch keeps
+/// its sub-envs' states and step counts in columns of its own and reads an
+/// `Env` only where it resets or finishes a step env by env.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Env<P, const N: usize> {
