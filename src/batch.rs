@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::{Env, StepOutcome};
 use crate::error::{Error, Result};
-use crate::lanes::{LaneStep, LANES};
+use crate::lanes::{lane, LaneStep, LANES};
 use crate::limits::{MAX_NUM_ENVS, MAX_STEPS, MAX_THREADS};
 use crate::plant::{LanePlant, Plant};
 
@@ -394,7 +394,15 @@ impl<'a, const N: usize> Rows<'a, N> {
 }
 
 /// N environments with Gymnasium's vector semantics.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+///
+/// What every step reads and writes (each sub-env's state and step count)
+/// is kept in columns of the batch (structure of arrays), so that a step
+/// streams those columns and touches a sub-env's [`Env`] (its RNG, true
+/// plant, disturbance) only where it resets or leaves the SIMD lanes. The
+/// columns are the sub-envs' state: an `Env`'s own `x` and `k` are brought up
+/// to date where it is handed out ([`BatchEnv::envs`], [`BatchEnv::env`],
+/// [`BatchEnv::env_mut`]) and stored with the columns' values.
+#[derive(Debug, Clone)]
 pub struct BatchEnv<P, const N: usize> {
     envs: Vec<Env<P, N>>,
     mode: AutoresetMode,
@@ -404,28 +412,87 @@ pub struct BatchEnv<P, const N: usize> {
     done: Vec<bool>,
     /// Steps since each sub-env's reset (the time limit's counter).
     elapsed: Vec<u64>,
-    #[serde(skip)]
     pool: Option<Arc<rayon::ThreadPool>>,
     threads: usize,
+    /// The sub-envs' states, coordinate-major: `x[c][i]` is coordinate `c` of
+    /// sub-env `i` (what `envs[i].x` stands for).
+    x: [Vec<f64>; N],
+    /// The sub-envs' step counts (what `envs[i].k` stands for).
+    k: Vec<u64>,
+    /// Whether sub-env `i` starts a run of sub-envs that share one
+    /// configuration (`i == 0`, or another configuration than sub-env `i - 1`'s).
+    run_start: Vec<bool>,
+    /// Sub-envs handed out mutably ([`BatchEnv::env_mut`]): their `Env` is
+    /// newer than the columns until [`BatchEnv::absorb`] reads it back.
+    stale: Vec<bool>,
+    any_stale: bool,
     /// The last step's results, one row per sub-env (reused: no allocation per step).
-    #[serde(skip)]
     out: StepBuffers<N>,
     /// Scratch of [`Env::step_lanes`], one per part stepped in parallel.
-    #[serde(skip)]
     lanes: Vec<LaneStep<N>>,
     /// The SIMD step of a [`LanePlant`] ([`BatchEnv::with_lanes`]); `None`:
     /// sub-env by sub-env. Not stored: decoding gives `None`.
-    #[serde(skip, default = "no_lanes")]
     step_lanes: Option<StepLanes<P, N>>,
 }
 
-/// [`Env::step_lanes`] of one plant type.
-type StepLanes<P, const N: usize> = fn(&[Env<P, N>], &[f64], &mut LaneStep<N>);
-
-/// What decoding gives a batch (no `P: Default` bound, unlike `Default`).
-fn no_lanes<P, const N: usize>() -> Option<StepLanes<P, N>> {
-    None
+/// What a batch stores (its encoding: the sub-envs with the columns' states,
+/// then the bookkeeping), field for field.
+#[derive(Deserialize)]
+#[serde(rename = "BatchEnv")]
+struct StoredBatch<P, const N: usize> {
+    envs: Vec<Env<P, N>>,
+    mode: AutoresetMode,
+    max_episode_steps: Option<u64>,
+    done: Vec<bool>,
+    elapsed: Vec<u64>,
+    threads: usize,
 }
+
+impl<P: Plant<N>, const N: usize> Serialize for BatchEnv<P, N> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        /// The sub-envs, each with its state and step count from the columns.
+        struct Envs<'a, P, const N: usize>(&'a BatchEnv<P, N>);
+        /// Sub-env `i` of a batch.
+        struct One<'a, P, const N: usize>(&'a BatchEnv<P, N>, usize);
+        impl<P: Plant<N>, const N: usize> Serialize for One<'_, P, N> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                let (b, i) = (self.0, self.1);
+                let e = &b.envs[i];
+                if b.stale[i] {
+                    e.serialize(s) // handed out mutably: the `Env` is the newer
+                } else {
+                    e.serialize_with(b.k[i], &b.column_state(i), s)
+                }
+            }
+        }
+        impl<P: Plant<N>, const N: usize> Serialize for Envs<'_, P, N> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                s.collect_seq((0..self.0.envs.len()).map(|i| One(self.0, i)))
+            }
+        }
+        let mut st = s.serialize_struct("BatchEnv", 6)?;
+        st.serialize_field("envs", &Envs(self))?;
+        st.serialize_field("mode", &self.mode)?;
+        st.serialize_field("max_episode_steps", &self.max_episode_steps)?;
+        st.serialize_field("done", &self.done)?;
+        st.serialize_field("elapsed", &self.elapsed)?;
+        st.serialize_field("threads", &self.threads)?;
+        st.end()
+    }
+}
+
+impl<'de, P: Plant<N>, const N: usize> Deserialize<'de> for BatchEnv<P, N> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let s = StoredBatch::<P, N>::deserialize(d)?;
+        let mut b = BatchEnv::from_parts(s.envs, s.mode, s.max_episode_steps, s.done, s.elapsed);
+        b.threads = s.threads;
+        Ok(b)
+    }
+}
+
+/// [`Env::step_lanes`] of one plant type.
+type StepLanes<P, const N: usize> = fn(&[Env<P, N>], [&[f64]; N], &[u64], &[f64], &mut LaneStep<N>);
 
 impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// A batch of `envs` (at least one), all of the same plant type, stepped
@@ -455,18 +522,85 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         }
         let n = envs.len();
         share_configs(&mut envs);
-        Ok(BatchEnv {
+        Ok(BatchEnv::from_parts(
             envs,
             mode,
             max_episode_steps,
-            done: vec![false; n],
-            elapsed: vec![0; n],
+            vec![false; n],
+            vec![0; n],
+        ))
+    }
+
+    /// A batch of these parts as they are (not checked: see [`BatchEnv::check`]),
+    /// with the columns read from the sub-envs, one thread and no lanes.
+    fn from_parts(
+        envs: Vec<Env<P, N>>,
+        mode: AutoresetMode,
+        max_episode_steps: Option<u64>,
+        done: Vec<bool>,
+        elapsed: Vec<u64>,
+    ) -> Self {
+        let n = envs.len();
+        let mut b = BatchEnv {
+            x: std::array::from_fn(|c| envs.iter().map(|e| e.x[c]).collect()),
+            k: envs.iter().map(|e| e.k).collect(),
+            run_start: vec![true; n],
+            stale: vec![false; n],
+            any_stale: false,
+            envs,
+            mode,
+            max_episode_steps,
+            done,
+            elapsed,
             pool: None,
             threads: 1,
             out: StepBuffers::default(),
             lanes: Vec::new(),
             step_lanes: None,
-        })
+        };
+        b.find_runs();
+        b
+    }
+
+    /// Recomputes `run_start` from the sub-envs' configurations.
+    fn find_runs(&mut self) {
+        for (i, s) in self.run_start.iter_mut().enumerate() {
+            *s = i == 0 || !self.envs[i].shares_config_with(&self.envs[i - 1]);
+        }
+    }
+
+    /// Sub-env `i`'s state in the columns.
+    #[inline]
+    fn column_state(&self, i: usize) -> SVector<f64, N> {
+        SVector::from(std::array::from_fn(|c| self.x[c][i]))
+    }
+
+    /// Brings sub-env `i`'s `Env` up to date with the columns.
+    #[inline]
+    fn sync_env(&mut self, i: usize) {
+        if !self.stale[i] {
+            self.envs[i].x = self.column_state(i);
+            self.envs[i].k = self.k[i];
+        }
+    }
+
+    /// Reads the sub-envs handed out mutably back into the columns (their
+    /// state, step count and configuration runs).
+    fn absorb(&mut self) {
+        if !self.any_stale {
+            return;
+        }
+        for i in 0..self.envs.len() {
+            if self.stale[i] {
+                for c in 0..N {
+                    self.x[c][i] = self.envs[i].x[c];
+                }
+                self.k[i] = self.envs[i].k;
+                self.stale[i] = false;
+            }
+        }
+        self.any_stale = false;
+        self.find_runs();
     }
 
     /// Whether runs of sub-envs step in SIMD lanes ([`BatchEnv::with_lanes`]).
@@ -478,7 +612,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// `new` does; decoding gives every sub-env its own copy, and a batch
     /// steps in SIMD lanes only runs of sub-envs that share one).
     pub fn share_configs(&mut self) {
+        self.absorb();
         share_configs(&mut self.envs);
+        self.find_runs();
     }
 
     /// Checks the invariants that deserialized data may break (non-empty,
@@ -544,14 +680,72 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         self.max_episode_steps
     }
 
-    /// The sub-envs.
-    pub fn envs(&self) -> &[Env<P, N>] {
+    /// The sub-envs (each brought up to date with the batch's columns: O(n)).
+    pub fn envs(&mut self) -> &[Env<P, N>] {
+        self.absorb();
+        for i in 0..self.envs.len() {
+            self.sync_env(i);
+        }
         &self.envs
     }
 
-    /// Sub-env `i`, mutably (e.g. to seed it).
+    /// Sub-env `i` (brought up to date with the batch's columns).
+    pub fn env(&mut self, i: usize) -> Option<&Env<P, N>> {
+        if i >= self.envs.len() {
+            return None;
+        }
+        self.sync_env(i);
+        Some(&self.envs[i])
+    }
+
+    /// Sub-env `i`, mutably (e.g. to seed it, or to replace it): whatever is
+    /// done to it holds from the batch's next call on.
     pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
-        self.envs.get_mut(i)
+        if i >= self.envs.len() {
+            return None;
+        }
+        self.sync_env(i);
+        self.stale[i] = true;
+        self.any_stale = true;
+        Some(&mut self.envs[i])
+    }
+
+    /// Restarts sub-env `i`'s RNG streams from `seed` ([`Env::seed`]); false
+    /// when there is no sub-env `i`.
+    pub fn seed(&mut self, i: usize, seed: u64) -> bool {
+        match self.envs.get_mut(i) {
+            Some(e) => {
+                e.seed(seed); // the state and step count are not touched
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Sub-env `i`'s current state.
+    pub fn state(&self, i: usize) -> Option<SVector<f64, N>> {
+        if i >= self.envs.len() {
+            return None;
+        }
+        Some(if self.stale[i] {
+            self.envs[i].x
+        } else {
+            self.column_state(i)
+        })
+    }
+
+    /// Every sub-env's current observation, row by row (`n × N`).
+    pub fn observations(&self) -> Vec<f32> {
+        (0..self.envs.len())
+            .flat_map(|i| {
+                let e = &self.envs[i];
+                if self.stale[i] {
+                    e.observation()
+                } else {
+                    e.observation_at(&self.column_state(i))
+                }
+            })
+            .collect()
     }
 
     /// The last [`BatchEnv::step`]'s results (empty before the first step).
@@ -608,6 +802,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 }
             }
         }
+        self.absorb();
         let mut out = Vec::with_capacity(n);
         for i in 0..n {
             if mask.is_some_and(|m| !m[i]) {
@@ -615,6 +810,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 continue;
             }
             self.envs[i].reset(states.map(|s| s[i]), None)?;
+            store(&self.envs[i], &mut self.x, &mut self.k, i);
             self.done[i] = false;
             self.elapsed[i] = 0;
             out.push(Some(reset_substep(&self.envs[i])));
@@ -711,34 +907,47 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
+        self.absorb();
         self.out.resize(n);
         self.out.finals.clear();
         let rows = match main {
             Some(main) => self.out.rows_with(main),
             None => self.out.own_rows(),
         };
-        let (envs, done, elapsed) = (&mut self.envs, &mut self.done, &mut self.elapsed);
         let (lanes, step_lanes) = (&mut self.lanes, self.step_lanes);
+        // Only where the sub-envs exceed the caches does prefetching the ones that reset or end
+        // pay (the plain lanes read only the columns, so a reset's `Env` is cold even at
+        // N = 16384, where it saves about 7% of a step; at 4096 it costs about 4%).
+        let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
+        let part = Part {
+            envs: &mut self.envs,
+            x: self.x.each_mut().map(|c| &mut c[..]),
+            k: &mut self.k,
+            run_start: &self.run_start,
+            done: &mut self.done,
+            elapsed: &mut self.elapsed,
+            actions,
+        };
         let (finals, x_ref_nonzero) = match &self.pool {
             Some(pool) if n >= 2 => {
-                let chunk = n.div_ceil(self.threads * 4).max(64);
+                // Whole chunks of lanes per task (the last one takes the rest).
+                let chunk = n.div_ceil(self.threads * 4).next_multiple_of(LANES);
                 let mut parts = Vec::with_capacity(n.div_ceil(chunk));
-                let mut rest = rows;
-                while rest.reward.len() > chunk {
+                let (mut rest, mut rest_rows) = (part, rows);
+                while rest_rows.reward.len() > chunk {
                     let (a, b) = rest.split_at(chunk);
-                    parts.push(a);
-                    rest = b;
+                    let (ra, rb) = rest_rows.split_at(chunk);
+                    parts.push((a, ra));
+                    (rest, rest_rows) = (b, rb);
                 }
-                parts.push(rest);
+                parts.push((rest, rest_rows));
                 lanes.resize_with(parts.len(), LaneStep::default);
                 pool.install(|| {
-                    envs.par_chunks_mut(chunk)
-                        .zip(done.par_chunks_mut(chunk))
-                        .zip(elapsed.par_chunks_mut(chunk))
-                        .zip(actions.par_chunks(chunk))
-                        .zip(parts.into_par_iter().zip(lanes.par_iter_mut()))
-                        .map(|((((e, d), el), a), (mut o, ls))| {
-                            step_range(e, d, el, a, &mut o, (step_lanes, ls), mode, limit);
+                    parts
+                        .into_par_iter()
+                        .zip(lanes.par_iter_mut())
+                        .map(|((mut p, mut o), ls)| {
+                            step_range(&mut p, &mut o, (step_lanes, ls), mode, limit, prefetch);
                             (o.finals, o.x_ref_nonzero)
                         })
                         .collect::<Vec<_>>()
@@ -750,19 +959,17 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 })
             }
             _ => {
-                let mut rows = rows;
+                let (mut part, mut rows) = (part, rows);
                 if lanes.is_empty() {
                     lanes.push(LaneStep::default());
                 }
                 step_range(
-                    envs,
-                    done,
-                    elapsed,
-                    actions,
+                    &mut part,
                     &mut rows,
                     (step_lanes, &mut lanes[0]),
                     mode,
                     limit,
+                    prefetch,
                 );
                 (rows.finals, rows.x_ref_nonzero)
             }
@@ -801,9 +1008,9 @@ fn share_configs<P: Plant<N>, const N: usize>(envs: &mut [Env<P, N>]) {
     }
 }
 
-/// The size of a range of sub-envs above which `step_range` prefetches (8 MiB: far beyond a
-/// core's L2; at 320 bytes per cart-pole sub-env, above N = 26214).
-const PREFETCH_BYTES: usize = 8 << 20;
+/// The size of a batch's sub-envs above which `step_range` prefetches (2 MiB, four times a
+/// core's L2; at 320 bytes per cart-pole sub-env, above N = 6553).
+const PREFETCH_BYTES: usize = 2 << 20;
 
 /// Asks the CPU to bring every cache line of `e` into the cache (a hint: no effect on
 /// results).
@@ -825,73 +1032,191 @@ fn prefetch_env<T>(e: &T) {
     let _ = e;
 }
 
+/// The part of a batch that one rayon task steps (or the whole batch): its
+/// sub-envs, their columns and bookkeeping, and their actions.
+struct Part<'a, P, const N: usize> {
+    envs: &'a mut [Env<P, N>],
+    /// The states, coordinate-major (`BatchEnv::x`).
+    x: [&'a mut [f64]; N],
+    k: &'a mut [u64],
+    run_start: &'a [bool],
+    done: &'a mut [bool],
+    elapsed: &'a mut [u64],
+    actions: &'a [f64],
+}
+
+impl<P, const N: usize> Part<'_, P, N> {
+    /// Splits into sub-envs `[0, mid)` and `[mid, len)`.
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (e1, e2) = self.envs.split_at_mut(mid);
+        let mut x1 = self.x;
+        let x2 = std::array::from_fn(|c| {
+            let (a, b) = std::mem::take(&mut x1[c]).split_at_mut(mid);
+            x1[c] = a;
+            b
+        });
+        let (k1, k2) = self.k.split_at_mut(mid);
+        let (s1, s2) = self.run_start.split_at(mid);
+        let (d1, d2) = self.done.split_at_mut(mid);
+        let (el1, el2) = self.elapsed.split_at_mut(mid);
+        let (a1, a2) = self.actions.split_at(mid);
+        (
+            Part {
+                envs: e1,
+                x: x1,
+                k: k1,
+                run_start: s1,
+                done: d1,
+                elapsed: el1,
+                actions: a1,
+            },
+            Part {
+                envs: e2,
+                x: x2,
+                k: k2,
+                run_start: s2,
+                done: d2,
+                elapsed: el2,
+                actions: a2,
+            },
+        )
+    }
+}
+
+/// Sub-env `j`'s state and step count from the columns into its `Env` (before
+/// the `Env` steps or is read).
+#[inline]
+fn load<P, V: AsRef<[f64]>, const N: usize>(env: &mut Env<P, N>, x: &[V; N], k: &[u64], j: usize) {
+    env.x = SVector::from(std::array::from_fn(|c| x[c].as_ref()[j]));
+    env.k = k[j];
+}
+
+/// Sub-env `j`'s state and step count from its `Env` into the columns (after
+/// the `Env` stepped or reset).
+#[inline]
+fn store<P, V: AsMut<[f64]>, const N: usize>(env: &Env<P, N>, x: &mut [V; N], k: &mut [u64], j: usize) {
+    for (c, col) in x.iter_mut().enumerate() {
+        col.as_mut()[j] = env.x[c];
+    }
+    k[j] = env.k;
+}
+
+/// The index of the first `true` in `flags` (its length if there is none), eight flags at
+/// a time.
+#[inline]
+fn first_true(flags: &[bool]) -> usize {
+    let mut chunks = flags.chunks_exact(8);
+    let mut at = 0;
+    for c in &mut chunks {
+        let w = u64::from_le_bytes(std::array::from_fn(|i| u8::from(c[i])));
+        if w != 0 {
+            return at + (w.trailing_zeros() / 8) as usize;
+        }
+        at += 8;
+    }
+    let rest = chunks.remainder();
+    at + rest.iter().position(|&f| f).unwrap_or(rest.len())
+}
+
+/// Bit `i` set where `flags[i]` is true (eight flags at a time: a multiplication
+/// gathers the low bits of eight bytes of 0 or 1 into one byte).
+#[inline]
+fn mask_of(flags: &[bool; LANES]) -> u64 {
+    const _: () = assert!(LANES % 8 == 0 && LANES <= 64);
+    let mut m = 0u64;
+    for (k, c) in flags.chunks_exact(8).enumerate() {
+        let w = u64::from_le_bytes(std::array::from_fn(|i| u8::from(c[i])));
+        m |= (w.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+    }
+    m
+}
+
+/// Bits `0..len` set (`len <= 64`).
+#[inline]
+fn lanes_below(len: usize) -> u64 {
+    if len >= 64 {
+        u64::MAX
+    } else {
+        (1u64 << len) - 1
+    }
+}
+
 /// Steps a contiguous range of sub-envs (one rayon task, or the whole batch):
 /// runs of up to [`LANES`] consecutive sub-envs that share one configuration
 /// step together in SIMD lanes (`step_lanes`, [`Env::step_lanes`], with the
-/// scratch `ls`), if it is given; all others step env by env.
-#[allow(clippy::too_many_arguments)]
+/// scratch `ls`), if it is given; all others step env by env. A lane that
+/// stays plain (no reset, no end of its episode, no exception in its
+/// physics) is committed to the columns alone; the others go through their
+/// `Env`, as a single env would step. `prefetch`: ask for the `Env`s of the
+/// sub-envs that reset or end ahead of their use (a hint: no effect on results).
+#[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
 fn step_range<P: Plant<N>, const N: usize>(
-    envs: &mut [Env<P, N>],
-    done: &mut [bool],
-    elapsed: &mut [u64],
-    actions: &[f64],
+    p: &mut Part<'_, P, N>,
     rows: &mut Rows<'_, N>,
     (step_lanes, ls): (Option<StepLanes<P, N>>, &mut LaneStep<N>),
     mode: AutoresetMode,
     limit: Option<u64>,
+    prefetch: bool,
 ) {
-    let n = envs.len();
-    // Only where the sub-envs far exceed the caches does prefetching pay (at N = 65536 it saves
-    // about 13% of a step; at 4096, in cache, it costs about 5%).
-    let prefetch = n.saturating_mul(std::mem::size_of::<Env<P, N>>()) > PREFETCH_BYTES;
+    let n = p.envs.len();
+    let next_step = mode == AutoresetMode::NextStep;
+    let same_step = mode == AutoresetMode::SameStep;
+    let (has_limit, max_steps) = (limit.is_some(), limit.unwrap_or(u64::MAX));
     let mut start = 0;
     while start < n {
-        if prefetch && mode == AutoresetMode::NextStep {
+        if prefetch && next_step {
             // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
             // scattered over memory: ask for them now, while this run steps.
             let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
-            for (e, _) in envs[ahead.clone()].iter().zip(&done[ahead]).filter(|(_, &d)| d) {
+            for (e, _) in p.envs[ahead.clone()]
+                .iter()
+                .zip(&p.done[ahead])
+                .filter(|(_, &d)| d)
+            {
                 prefetch_env(e);
             }
         }
-        let head = &envs[start];
-        let end = start
-            + 1
-            + envs[start + 1..n.min(start + LANES)]
-                .iter()
-                .take_while(|e| e.shares_config_with(head))
-                .count();
+        let end = start + 1 + first_true(&p.run_start[start + 1..n.min(start + LANES)]);
         let step_lanes = step_lanes.filter(|_| end - start >= MIN_LANES);
         let Some(step_lanes) = step_lanes else {
             // No lanes, or too short a run for them (their loops span all
             // LANES): the scalar step, the same results.
             for j in start..end {
-                let env = &mut envs[j];
-                if mode == AutoresetMode::NextStep && done[j] {
-                    next_step_reset(env, &mut done[j], &mut elapsed[j], rows, j);
+                let env = &mut p.envs[j];
+                if next_step && p.done[j] {
+                    next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
                 } else {
-                    let out = env.step_input(Env::<P, N>::action_input(env.config().max_input, actions[j]));
-                    finish_step(env, &mut done[j], &mut elapsed[j], &out, mode, limit, rows, j);
+                    load(env, &p.x, p.k, j);
+                    let out = env.step_input(Env::<P, N>::action_input(env.config().max_input, p.actions[j]));
+                    finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
                 }
+                store(env, &mut p.x, p.k, j);
             }
             start = end;
             continue;
         };
-        let (envs, done, elapsed) = (
-            &mut envs[start..end],
-            &mut done[start..end],
-            &mut elapsed[start..end],
+        let rs = start..end;
+        let xs: [&[f64]; N] = std::array::from_fn(|c| &p.x[c][rs.clone()]);
+        step_lanes(
+            &p.envs[rs.clone()],
+            xs,
+            &p.k[rs.clone()],
+            &p.actions[rs.clone()],
+            ls,
         );
-        step_lanes(envs, &actions[start..end], ls);
-        // The lanes finished env by env (ended episodes) read more of their `Env`: all of
-        // their lines requested at once rather than one miss after another.
+        let len = ls.len;
+        // The lanes finished env by env read more of their `Env`: all of their lines
+        // requested at once rather than one miss after another (not those that only ended
+        // their episode outside SameStep, which are committed to the columns below).
         if prefetch {
-            for (e, _) in envs.iter().zip(&ls.slow).filter(|(_, &slow)| slow) {
-                prefetch_env(e);
+            let env_by_env = mask_of(&ls.slow) & !(mask_of(&ls.ended) & if same_step { 0 } else { u64::MAX });
+            let mut m = env_by_env & lanes_below(len);
+            while m != 0 {
+                prefetch_env(&p.envs[start + m.trailing_zeros() as usize]);
+                m &= m - 1;
             }
         }
         // Every row as a plain step; the other rows are then rewritten below.
-        let (len, rs) = (ls.len, start..end);
         put(
             &mut rows.obs[start * N..end * N],
             &ls.obs.as_flattened()[..len * N],
@@ -903,32 +1228,78 @@ fn step_range<P: Plant<N>, const N: usize>(
         put(&mut rows.t[rs.clone()], &ls.t[..len]);
         put(&mut rows.u[rs.clone()], &ls.u[..len]);
         put(&mut rows.d[rs.clone()], &ls.d0[..len]);
-        for flags in [&mut *rows.terminated, &mut *rows.diverged] {
-            flags[rs.clone()].fill(MaybeUninit::new(false));
-        }
+        rows.diverged[rs.clone()].fill(MaybeUninit::new(false));
         for flags in [&mut *rows.was_reset, &mut *rows.final_mask] {
             flags[rs.clone()].fill(false);
         }
-        for (i, env) in envs.iter_mut().enumerate() {
-            let j = start + i;
-            if mode == AutoresetMode::NextStep && done[i] {
-                next_step_reset(env, &mut done[i], &mut elapsed[i], rows, j);
-            } else if ls.slow[i] {
-                let out = env.finish_lane(ls, i);
-                finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
-            } else {
-                env.commit_lane(ls, i);
+        // Which lanes are done env by env below: NextStep autoresets
+        // (`reset`), and the lanes not committed here (`rest`: those too, the
+        // lanes finished env by env and SameStep lanes at their time limit).
+        // Lanes that only ended their episode (`ended`; not in SameStep, whose
+        // reset needs the env) are committed here, terminated.
+        let (mut reset, mut rest, mut ended) = ([false; LANES], [false; LANES], [false; LANES]);
+        let mut any_ended = false;
+        {
+            let (done, elapsed) = (&mut p.done[rs.clone()], &mut p.elapsed[rs.clone()]);
+            let (terminated, truncated) = (&mut rows.terminated[rs.clone()], &mut rows.truncated[rs.clone()]);
+            for i in 0..len {
+                let r = next_step & done[i];
                 let el = elapsed[i].saturating_add(1);
-                let truncated = limit.is_some_and(|m| el >= m);
-                if truncated && mode == AutoresetMode::SameStep {
-                    let out = env.lane_outcome(ls, i);
-                    finish_step(env, &mut done[i], &mut elapsed[i], &out, mode, limit, rows, j);
-                } else {
-                    elapsed[i] = el;
-                    done[i] = truncated;
-                    rows.truncated[j] = MaybeUninit::new(truncated);
-                }
+                let tr = has_limit & (el >= max_steps);
+                let end = !same_step & !r & ls.ended[i];
+                let commit = !r & (!ls.slow[i] | end) & !(same_step & tr);
+                // (the other lanes' counters are read and written env by env)
+                elapsed[i] = if commit { el } else { elapsed[i] };
+                done[i] = tr | end;
+                terminated[i] = MaybeUninit::new(end);
+                truncated[i] = MaybeUninit::new(tr);
+                reset[i] = r;
+                rest[i] = !commit;
+                ended[i] = end;
+                any_ended |= end;
             }
+        }
+        let (rest, reset) = (mask_of(&rest) & lanes_below(len), mask_of(&reset));
+        // A slow lane steps on from its state before the step: into its `Env`
+        // before the columns take every lane's new state.
+        let mut slow = rest & mask_of(&ls.slow) & !reset;
+        while slow != 0 {
+            let j = start + slow.trailing_zeros() as usize;
+            slow &= slow - 1;
+            load(&mut p.envs[j], &p.x, p.k, j);
+        }
+        for (col, lx) in p.x.iter_mut().zip(&ls.x) {
+            col[rs.clone()].copy_from_slice(&lx[..len]);
+        }
+        for k in &mut p.k[rs.clone()] {
+            *k = k.saturating_add(1);
+        }
+        if any_ended {
+            // `post_step`'s reward of a termination (the run shares one configuration).
+            let first = &p.envs[start];
+            for i in (0..len).filter(|&i| ended[i]) {
+                let penalty = first.fall_penalty_at(p.k[start + i], &SVector::from(lane(&ls.x, i)));
+                rows.reward[start + i] = MaybeUninit::new(ls.reward[i] - penalty);
+            }
+        }
+        let mut todo = rest;
+        while todo != 0 {
+            let i = todo.trailing_zeros() as usize;
+            todo &= todo - 1;
+            let j = start + i;
+            let env = &mut p.envs[j];
+            if (reset >> i) & 1 != 0 {
+                next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
+            } else {
+                let out = if ls.slow[i] {
+                    env.finish_lane(ls, i) // (loaded above)
+                } else {
+                    load(env, &p.x, p.k, j); // the committed state
+                    env.lane_outcome(ls, i)
+                };
+                finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
+            }
+            store(env, &mut p.x, p.k, j);
         }
         start = end;
     }
@@ -1198,7 +1569,7 @@ mod tests {
         let at = hits[0] + xb.len();
         let plant_len = postcard::to_stdvec(e.plant()).unwrap().len();
         bytes[at + plant_len..at + plant_len + 8].copy_from_slice(&1.5f64.to_le_bytes());
-        let d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
+        let mut d = postcard::from_bytes::<BatchEnv<CartPole, 4>>(&bytes).unwrap();
         assert_eq!(d.envs()[1].noise()[0], 1.5);
         assert!(d.check().unwrap_err().to_string().contains("noise[0]"));
     }
@@ -1666,14 +2037,17 @@ mod tests {
         let mut b = BatchEnv::new((0..100).map(env).collect(), AutoresetMode::NextStep, Some(50))
             .unwrap()
             .with_lanes();
-        assert!(b.envs().iter().all(|e| e.shares_config_with(&b.envs()[0])));
+        let envs = b.envs();
+        assert!(envs.iter().all(|e| e.shares_config_with(&envs[0])));
         b.reset(None, None).unwrap();
         let bytes = postcard::to_stdvec(&b).unwrap();
         let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
         d.check().unwrap();
-        assert!(!d.envs()[1].shares_config_with(&d.envs()[0]), "decoding unshares");
+        let envs = d.envs();
+        assert!(!envs[1].shares_config_with(&envs[0]), "decoding unshares");
         d.share_configs();
-        assert!(d.envs().iter().all(|e| e.shares_config_with(&d.envs()[0])));
+        let envs = d.envs();
+        assert!(envs.iter().all(|e| e.shares_config_with(&envs[0])));
         // The lanes against the scalar path (decoding gives no lanes).
         assert!(b.uses_lanes() && !d.uses_lanes());
         let acts = vec![0.3; 100];
@@ -1689,14 +2063,15 @@ mod tests {
         let mut neg = cfg.clone();
         cfg.nominal.g = 0.0;
         neg.nominal.g = -0.0;
-        let b = BatchEnv::new(
+        let mut b = BatchEnv::new(
             vec![Env::new(cfg, 0).unwrap(), Env::new(neg, 1).unwrap()],
             AutoresetMode::NextStep,
             None,
         )
         .unwrap()
         .with_lanes();
-        assert!(!b.envs()[1].shares_config_with(&b.envs()[0]));
+        let envs = b.envs();
+        assert!(!envs[1].shares_config_with(&envs[0]));
         b.check().unwrap();
     }
 
@@ -1719,6 +2094,81 @@ mod tests {
             b.step(&[0.0; 20]).unwrap();
             assert!(b.elapsed.iter().all(|&e| e == u64::MAX));
         }
+    }
+
+    #[test]
+    fn sub_envs_handed_out_mutably_are_read_back_into_the_columns() {
+        // Plain lanes (Euler, no disturbance) keep the state only in the columns.
+        let cfg = EnvConfig {
+            integrator: Integrator::Euler,
+            substeps: 1,
+            disturbance: vec![],
+            param_ranges: vec![],
+            ..cartpole_cfg()
+        };
+        let make = || {
+            let envs = (0..70).map(|s| Env::new(cfg.clone(), s).unwrap()).collect();
+            let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, Some(40))
+                .unwrap()
+                .with_lanes();
+            b.reset(None, None).unwrap();
+            b
+        };
+        let (mut a, mut b) = (make(), make());
+        let acts = vec![0.2; 70];
+        for _ in 0..5 {
+            a.step(&acts).unwrap();
+            b.step(&acts).unwrap();
+        }
+        // The handed-out env is up to date (its state is the columns').
+        let x = a.state(9).unwrap();
+        assert_eq!(a.env_mut(9).unwrap().state(), x);
+        assert_eq!(a.env(9).unwrap().steps(), 5);
+        // Whatever is done to it holds: read, stored and stepped on from.
+        let x0 = SVector::from([0.01, -0.02, 0.03, -0.04]);
+        a.env_mut(9).unwrap().reset(Some(x0), None).unwrap();
+        assert_eq!(a.state(9), Some(x0));
+        let bytes = postcard::to_stdvec(&a).unwrap();
+        let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
+        assert_eq!((d.state(9), d.env(9).unwrap().steps()), (Some(x0), 0));
+        assert_eq!(d.state(8), a.state(8));
+        let mut single = a.env_mut(9).unwrap().clone();
+        assert_eq!(single.state(), x0);
+        let mut e8 = a.env(8).unwrap().clone();
+        let (sa, sb) = (a.step(&acts).unwrap().clone(), b.step(&acts).unwrap().clone());
+        let out = single.step(0.2).unwrap();
+        assert_eq!(sa.get(9).unwrap().obs, single.observe(&out.state));
+        assert_eq!(a.state(9), Some(out.state));
+        // The other sub-envs go on as in the untouched batch.
+        assert_eq!(sa.get(8), sb.get(8));
+        let out8 = e8.step(0.2).unwrap();
+        assert_eq!(a.state(8), Some(out8.state));
+        // Seeding through the batch touches the RNG only.
+        let before = a.state(3);
+        assert!(a.seed(3, 77) && !a.seed(70, 1));
+        assert_eq!(a.state(3), before);
+    }
+
+    #[test]
+    fn flag_scans_equal_their_plain_loops() {
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        for k in 0..5000 {
+            let flags: [bool; LANES] = std::array::from_fn(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                s % (1 + k as u64 % 40) == 0
+            });
+            let want: u64 = (0..LANES).map(|i| u64::from(flags[i]) << i).sum();
+            assert_eq!(mask_of(&flags), want);
+            for len in [0, 1, 7, 8, 9, 33, 63] {
+                let f = &flags[1..1 + len];
+                assert_eq!(first_true(f), f.iter().position(|&b| b).unwrap_or(len));
+            }
+        }
+        assert_eq!(lanes_below(0), 0);
+        assert_eq!(lanes_below(3), 0b111);
+        assert_eq!(lanes_below(64), u64::MAX);
     }
 
     #[test]

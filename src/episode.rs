@@ -200,8 +200,9 @@ pub(crate) struct PreStep {
 ///
 /// The configuration is shared (`Arc`, copy-on-write) so that a batch of
 /// identically configured envs keeps one copy of it, and the fields a step
-/// touches come first (`repr(C)`), ahead of the large RNG: a batch step then
-/// reads about two cache lines per sub-env.
+/// touches come first (`repr(C)`), ahead of the large RNG. (A batch keeps
+/// its sub-envs' states and step counts in columns of its own and reads an
+/// `Env` only where it resets or finishes a step env by env.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Env<P, const N: usize> {
@@ -672,14 +673,21 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
 
     /// The penalty a termination at the current time costs.
     pub fn fall_penalty(&self) -> f64 {
+        self.fall_penalty_at(self.k, &self.x)
+    }
+
+    /// [`Env::fall_penalty`] at step count `k` and state `x` (in place of the
+    /// env's own: it reads only the configuration otherwise).
+    #[inline]
+    pub(crate) fn fall_penalty_at(&self, k: u64, x: &SVector<f64, N>) -> f64 {
         match self.cfg.fall_penalty {
             FallPenalty::Constant(p) => p,
             FallPenalty::RemainingHorizon => {
-                let remaining = self.cfg.horizon_steps.saturating_sub(self.k) as f64 * self.cfg.dt;
+                let remaining = self.cfg.horizon_steps.saturating_sub(k) as f64 * self.cfg.dt;
                 if remaining == 0.0 {
                     return 0.0; // nothing left to lose (and no 0 · ∞)
                 }
-                let e = self.clipped(self.error(&self.x, self.time()));
+                let e = self.clipped(self.error(x, k as f64 * self.cfg.dt)); // (time() at k)
                 self.cost_rate(&e, self.cfg.max_input) * remaining
             }
         }
@@ -690,7 +698,14 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
     /// `f32`. Without noise it is [`Env::observe`] of the state.
     #[inline]
     pub fn observation(&self) -> [f32; N] {
-        let mut y = self.x;
+        self.observation_at(&self.x)
+    }
+
+    /// [`Env::observation`] with the state `x` in place of the env's own (a
+    /// batch keeps its sub-envs' states in columns of its own).
+    #[inline]
+    pub(crate) fn observation_at(&self, x: &SVector<f64, N>) -> [f32; N] {
+        let mut y = *x;
         for i in 0..N {
             if self.cfg.obs_noise_std[i] > 0.0 {
                 y[i] += self.noise[i]; // only there: exact coordinates keep their bits
@@ -720,6 +735,32 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         P: Serialize,
     {
         postcard::to_stdvec(self).map_err(|e| Error::State(e.to_string()))
+    }
+
+    /// Serializes the env as its derived `Serialize` does (the same fields, in
+    /// the same order), with the step count `k` and the state `x` given: a
+    /// batch that keeps those in columns of its own stores its sub-envs with
+    /// them, without a copy of each `Env`.
+    pub(crate) fn serialize_with<S: serde::Serializer>(
+        &self,
+        k: u64,
+        x: &SVector<f64, N>,
+        s: S,
+    ) -> std::result::Result<S::Ok, S::Error>
+    where
+        P: Serialize,
+    {
+        use serde::ser::SerializeStruct;
+        let mut st = s.serialize_struct("Env", 8)?;
+        st.serialize_field("cfg", &self.cfg)?;
+        st.serialize_field("k", &k)?;
+        st.serialize_field("x", x)?;
+        st.serialize_field("plant", &self.plant)?;
+        st.serialize_field("noise", &self.noise)?;
+        st.serialize_field("disturbance", &self.disturbance)?;
+        st.serialize_field("rng", &self.rng)?;
+        st.serialize_field("noise_rng", &self.noise_rng)?;
+        st.end()
     }
 
     /// Decodes [`Env::to_bytes`], re-validating the configuration.
@@ -991,6 +1032,32 @@ mod tests {
             assert_eq!(a.step(0.1).unwrap(), b.step(0.1).unwrap());
         }
         assert!(Env::<CartPole, 4>::from_bytes(&[1, 2, 3]).is_err());
+    }
+
+    #[test]
+    fn serialize_with_equals_the_derived_encoding() {
+        let mut cfg = cartpole_cfg();
+        cfg.disturbance = vec![DisturbanceSpec::WhiteNoise { std: 0.3 }];
+        cfg.obs_noise_std = SVector::from([0.0, 0.1, 0.0, 0.0]);
+        let mut e = Env::new(cfg, 7).unwrap();
+        e.reset(None, None).unwrap();
+        for _ in 0..5 {
+            e.step(0.3).unwrap();
+        }
+        /// `e` with `k` and `x` through `serialize_with`.
+        struct With<'a>(&'a Env<CartPole, 4>, u64, SVector<f64, 4>);
+        impl Serialize for With<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+                self.0.serialize_with(self.1, &self.2, s)
+            }
+        }
+        let with = |k, x| postcard::to_stdvec(&With(&e, k, x)).unwrap();
+        assert_eq!(with(e.k, e.x), e.to_bytes().unwrap());
+        // The given step count and state are the ones stored.
+        let x = SVector::from([0.5, -0.25, 0.125, 2.0]);
+        let d = Env::<CartPole, 4>::from_bytes(&with(42, x)).unwrap();
+        assert_eq!((d.k, d.x), (42, x));
+        assert_eq!(d.rng, e.rng);
     }
 
     #[test]
