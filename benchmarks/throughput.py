@@ -756,7 +756,7 @@ def main() -> None:
     if "vector" in only:
         bench_vector(sizes, seconds, rounds=1 if args.quick else 3)
     if "variants" in only:
-        bench_vector_variants([16, 4096] if args.quick else [16, 4096, 65536], seconds / 2)
+        bench_vector_variants([16, 4096] if args.quick else [16, 4096, 16384, 65536], seconds / 2)
     if "controllers" in only:
         bench_controllers(seconds / 2)
     if "ppo" in only and not args.no_ppo:
