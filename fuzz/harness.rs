@@ -1627,13 +1627,11 @@ pub fn run_batch<P: FuzzPlant<N>, const N: usize>(c: &BatchCase) -> R {
                 }
             }
             BatchOp::Seed { env, seed } => {
-                if let Some(e) = b.env_mut(usize::from(*env) % n_ops) {
-                    e.seed(*seed);
-                }
+                b.seed(usize::from(*env) % n_ops, *seed);
             }
             BatchOp::Horizon { env, steps } => {
-                if let Some(e) = b.env_mut(usize::from(*env) % n_ops) {
-                    set_horizon(e, *steps)?;
+                if let Some(r) = b.update_env(usize::from(*env) % n_ops, |e| set_horizon(e, *steps)) {
+                    r?;
                 }
             }
             BatchOp::RoundTrip => batch_roundtrip(&mut b, &mut budget)?,

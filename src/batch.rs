@@ -401,7 +401,8 @@ impl<'a, const N: usize> Rows<'a, N> {
 /// plant, disturbance) only where it resets or leaves the SIMD lanes. The
 /// columns are the sub-envs' state: an `Env`'s own `x` and `k` are brought up
 /// to date where it is handed out ([`BatchEnv::envs`], [`BatchEnv::env`],
-/// [`BatchEnv::env_mut`]) and stored with the columns' values.
+/// [`BatchEnv::update_env`], which reads the `Env` back into the columns when
+/// its closure returns) and stored with the columns' values.
 #[derive(Debug, Clone)]
 pub struct BatchEnv<P, const N: usize> {
     envs: Vec<Env<P, N>>,
@@ -422,10 +423,6 @@ pub struct BatchEnv<P, const N: usize> {
     /// Whether sub-env `i` starts a run of sub-envs that share one
     /// configuration (`i == 0`, or another configuration than sub-env `i - 1`'s).
     run_start: Vec<bool>,
-    /// Sub-envs handed out mutably ([`BatchEnv::env_mut`]): their `Env` is
-    /// newer than the columns until [`BatchEnv::absorb`] reads it back.
-    stale: Vec<bool>,
-    any_stale: bool,
     /// The last step's results, one row per sub-env (reused: no allocation per step).
     out: StepBuffers<N>,
     /// Scratch of [`Env::step_lanes`], one per part stepped in parallel.
@@ -458,12 +455,7 @@ impl<P: Plant<N>, const N: usize> Serialize for BatchEnv<P, N> {
         impl<P: Plant<N>, const N: usize> Serialize for One<'_, P, N> {
             fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
                 let (b, i) = (self.0, self.1);
-                let e = &b.envs[i];
-                if b.stale[i] {
-                    e.serialize(s) // handed out mutably: the `Env` is the newer
-                } else {
-                    e.serialize_with(b.k[i], &b.column_state(i), s)
-                }
+                b.envs[i].serialize_with(b.k[i], &b.column_state(i), s)
             }
         }
         impl<P: Plant<N>, const N: usize> Serialize for Envs<'_, P, N> {
@@ -545,8 +537,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             x: std::array::from_fn(|c| envs.iter().map(|e| e.x[c]).collect()),
             k: envs.iter().map(|e| e.k).collect(),
             run_start: vec![true; n],
-            stale: vec![false; n],
-            any_stale: false,
             envs,
             mode,
             max_episode_steps,
@@ -564,8 +554,13 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
     /// Recomputes `run_start` from the sub-envs' configurations.
     fn find_runs(&mut self) {
-        for (i, s) in self.run_start.iter_mut().enumerate() {
-            *s = i == 0 || !self.envs[i].shares_config_with(&self.envs[i - 1]);
+        self.find_runs_in(0..self.envs.len());
+    }
+
+    /// Recomputes `run_start` of the sub-envs in `range`.
+    fn find_runs_in(&mut self, range: std::ops::Range<usize>) {
+        for i in range {
+            self.run_start[i] = i == 0 || !self.envs[i].shares_config_with(&self.envs[i - 1]);
         }
     }
 
@@ -578,29 +573,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// Brings sub-env `i`'s `Env` up to date with the columns.
     #[inline]
     fn sync_env(&mut self, i: usize) {
-        if !self.stale[i] {
-            self.envs[i].x = self.column_state(i);
-            self.envs[i].k = self.k[i];
-        }
-    }
-
-    /// Reads the sub-envs handed out mutably back into the columns (their
-    /// state, step count and configuration runs).
-    fn absorb(&mut self) {
-        if !self.any_stale {
-            return;
-        }
-        for i in 0..self.envs.len() {
-            if self.stale[i] {
-                for c in 0..N {
-                    self.x[c][i] = self.envs[i].x[c];
-                }
-                self.k[i] = self.envs[i].k;
-                self.stale[i] = false;
-            }
-        }
-        self.any_stale = false;
-        self.find_runs();
+        load(&mut self.envs[i], &self.x, &self.k, i);
     }
 
     /// Whether runs of sub-envs step in SIMD lanes ([`BatchEnv::with_lanes`]).
@@ -612,7 +585,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// `new` does; decoding gives every sub-env its own copy, and a batch
     /// steps in SIMD lanes only runs of sub-envs that share one).
     pub fn share_configs(&mut self) {
-        self.absorb();
         share_configs(&mut self.envs);
         self.find_runs();
     }
@@ -682,7 +654,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
 
     /// The sub-envs (each brought up to date with the batch's columns: O(n)).
     pub fn envs(&mut self) -> &[Env<P, N>] {
-        self.absorb();
         for i in 0..self.envs.len() {
             self.sync_env(i);
         }
@@ -698,16 +669,19 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         Some(&self.envs[i])
     }
 
-    /// Sub-env `i`, mutably (e.g. to seed it, or to replace it): whatever is
-    /// done to it holds from the batch's next call on.
-    pub fn env_mut(&mut self, i: usize) -> Option<&mut Env<P, N>> {
+    /// Runs `f` on sub-env `i` (brought up to date with the columns; e.g. to
+    /// reset or replace it) and reads it back into the batch: its state, step
+    /// count and whether it shares its neighbours' configuration. `None` when
+    /// there is no sub-env `i`.
+    pub fn update_env<R>(&mut self, i: usize, f: impl FnOnce(&mut Env<P, N>) -> R) -> Option<R> {
         if i >= self.envs.len() {
             return None;
         }
         self.sync_env(i);
-        self.stale[i] = true;
-        self.any_stale = true;
-        Some(&mut self.envs[i])
+        let r = f(&mut self.envs[i]);
+        store(&self.envs[i], &mut self.x, &mut self.k, i);
+        self.find_runs_in(i..(i + 2).min(self.envs.len()));
+        Some(r)
     }
 
     /// Restarts sub-env `i`'s RNG streams from `seed` ([`Env::seed`]); false
@@ -727,24 +701,13 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         if i >= self.envs.len() {
             return None;
         }
-        Some(if self.stale[i] {
-            self.envs[i].x
-        } else {
-            self.column_state(i)
-        })
+        Some(self.column_state(i))
     }
 
     /// Every sub-env's current observation, row by row (`n × N`).
     pub fn observations(&self) -> Vec<f32> {
         (0..self.envs.len())
-            .flat_map(|i| {
-                let e = &self.envs[i];
-                if self.stale[i] {
-                    e.observation()
-                } else {
-                    e.observation_at(&self.column_state(i))
-                }
-            })
+            .flat_map(|i| self.envs[i].observation_at(&self.column_state(i)))
             .collect()
     }
 
@@ -802,7 +765,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 }
             }
         }
-        self.absorb();
         let mut out = Vec::with_capacity(n);
         for i in 0..n {
             if mask.is_some_and(|m| !m[i]) {
@@ -907,7 +869,6 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             }
         }
         let (mode, limit) = (self.mode, self.max_episode_steps);
-        self.absorb();
         self.out.resize(n);
         self.out.finals.clear();
         let rows = match main {
@@ -1208,8 +1169,9 @@ fn step_range<P: Plant<N>, const N: usize>(
         // The lanes finished env by env read more of their `Env`: all of their lines
         // requested at once rather than one miss after another (not those that only ended
         // their episode outside SameStep, which are committed to the columns below).
+        let slow_lanes = mask_of(&ls.slow);
         if prefetch {
-            let env_by_env = mask_of(&ls.slow) & !(mask_of(&ls.ended) & if same_step { 0 } else { u64::MAX });
+            let env_by_env = slow_lanes & !(mask_of(&ls.ended) & if same_step { 0 } else { u64::MAX });
             let mut m = env_by_env & lanes_below(len);
             while m != 0 {
                 prefetch_env(&p.envs[start + m.trailing_zeros() as usize]);
@@ -1262,7 +1224,7 @@ fn step_range<P: Plant<N>, const N: usize>(
         let (rest, reset) = (mask_of(&rest) & lanes_below(len), mask_of(&reset));
         // A slow lane steps on from its state before the step: into its `Env`
         // before the columns take every lane's new state.
-        let mut slow = rest & mask_of(&ls.slow) & !reset;
+        let mut slow = rest & slow_lanes & !reset;
         while slow != 0 {
             let j = start + slow.trailing_zeros() as usize;
             slow &= slow - 1;
@@ -1545,7 +1507,7 @@ mod tests {
             shape: crate::reference::ReferenceShape::Constant { value: 0.5 },
             coordinate: 0,
         }];
-        *b.env_mut(0).unwrap() = Env::new(cfg, 2).unwrap();
+        b.update_env(0, |e| *e = Env::new(cfg, 2).unwrap()).unwrap();
         b.step(&[0.0, 0.0]).unwrap();
         assert!(b.last_step().x_ref_nonzero);
         assert_eq!(b.last_step().x_ref[0], 0.5);
@@ -2122,17 +2084,18 @@ mod tests {
         }
         // The handed-out env is up to date (its state is the columns').
         let x = a.state(9).unwrap();
-        assert_eq!(a.env_mut(9).unwrap().state(), x);
+        assert_eq!(a.update_env(9, |e| e.state()), Some(x));
         assert_eq!(a.env(9).unwrap().steps(), 5);
+        assert!(a.update_env(70, |_| ()).is_none());
         // Whatever is done to it holds: read, stored and stepped on from.
         let x0 = SVector::from([0.01, -0.02, 0.03, -0.04]);
-        a.env_mut(9).unwrap().reset(Some(x0), None).unwrap();
+        a.update_env(9, |e| e.reset(Some(x0), None)).unwrap().unwrap();
         assert_eq!(a.state(9), Some(x0));
         let bytes = postcard::to_stdvec(&a).unwrap();
         let mut d: BatchEnv<CartPole, 4> = postcard::from_bytes(&bytes).unwrap();
         assert_eq!((d.state(9), d.env(9).unwrap().steps()), (Some(x0), 0));
         assert_eq!(d.state(8), a.state(8));
-        let mut single = a.env_mut(9).unwrap().clone();
+        let mut single = a.env(9).unwrap().clone();
         assert_eq!(single.state(), x0);
         let mut e8 = a.env(8).unwrap().clone();
         let (sa, sb) = (a.step(&acts).unwrap().clone(), b.step(&acts).unwrap().clone());
