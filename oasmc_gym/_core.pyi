@@ -184,6 +184,7 @@ class ControllerCore:
         obs_var: Sequence[float] | None = None,
         epsilon: float = 1e-8,
         clip_obs: float = 10.0,
+        odd: bool = False,
     ) -> ControllerCore: ...
     def network(self) -> dict[str, Any] | None: ...
     @property

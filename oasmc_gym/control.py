@@ -589,6 +589,7 @@ class LearnedPolicy(Controller):
                 "epsilon": float(pf.metadata["epsilon"]),
                 "clip_obs": float(pf.metadata["clip_obs"]),
             }
+        kwargs["odd"] = bool(pf.metadata.get("odd", False))
         try:
             self._core = _core.ControllerCore.learned(
                 self._env._core, pf.layers, pf.metadata["activation"], pf.metadata["output"], **kwargs

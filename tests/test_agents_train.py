@@ -63,7 +63,12 @@ def test_every_non_default_value_has_a_reason(algo, env_id, variant):
     reasons = hp["reason"]
     algo_defaults = _defaults(tr.ALGOS[algo])
     vn_defaults = _defaults(VecNormalize)
-    policy_defaults = {"net_arch": None, "activation_fn": "relu" if algo != "ppo" else "tanh", "log_std_init": 0.0}
+    policy_defaults = {
+        "net_arch": None,
+        "activation_fn": "relu" if algo != "ppo" else "tanh",
+        "log_std_init": 0.0,
+        "odd": False,
+    }
     missing = []
     for table, defaults in (("algo", algo_defaults), ("vecnormalize", vn_defaults), ("policy", policy_defaults)):
         for k, v in hp[table].items():
@@ -183,7 +188,7 @@ def test_replay_buffer_bootstraps_through_timeouts_only():
     for k, v in over.items():
         tr._set_dotted(hp, k, v)
     venv = tr.make_training_env(hp, "OasmcPendulum-v0", 0)
-    model = SAC("MlpPolicy", venv, **tr._model_kwargs("sac", hp, 1), seed=0, device="cpu")
+    model = SAC(env=venv, **tr._model_kwargs("sac", hp, 1), seed=0, device="cpu")
     assert model.replay_buffer.handle_timeout_termination
     model.learn(300)
     n = model.replay_buffer.pos
@@ -231,6 +236,37 @@ def test_each_algorithm_trains_briefly_and_exports(algo, env_id, tmp_path):
 
     learned = LearnedPolicy.from_file(gym.make(env_id), res.exported)
     np.testing.assert_allclose(learned.predict(obs)[0], sb3.predict(obs)[0], atol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ALGOS)
+def test_an_odd_policy_trains_under_mirrored_statistics_and_exports_an_odd_policy(algo, tmp_path):
+    from oasmc_gym.agents.symmetric import ODD_POLICIES, SymmetricRunningMeanStd
+    from oasmc_gym.control import LearnedPolicy
+
+    CARTPOLE = "OasmcCartPole-v0"
+    over = tiny(algo, CARTPOLE, **{"policy.odd": True})
+    res = tr.train(algo, CARTPOLE, 0, 300, tmp_path / "run", overrides=over)
+    assert "--set 'policy.odd=true'" in json.loads((tmp_path / "run" / "train_info.json").read_text())["command"]
+    sb3 = tr.load_sb3_policy(algo, CARTPOLE, tmp_path / "run" / "best_model.zip")
+    assert isinstance(sb3.model.policy, ODD_POLICIES[algo])
+    assert sb3.obs_rms is not None and np.all(sb3.obs_rms.mean == 0.0) and np.all(sb3.obs_rms.var > 0.0)
+    assert res.exported is not None
+    learned = LearnedPolicy.from_file(gym.make(CARTPOLE), res.exported)
+    assert learned.metadata["odd"] is True
+    obs = np.random.default_rng(1).uniform(-2, 2, (256, 4)).astype(np.float32)
+    np.testing.assert_allclose(learned.predict(obs)[0], sb3.predict(obs)[0], atol=1e-5)
+    np.testing.assert_array_equal(learned.predict(-obs)[0], -learned.predict(obs)[0])
+    # The statistics of a batch and its mirror image: mean exactly 0, variance the mean of squares.
+    rms = SymmetricRunningMeanStd(shape=(2,))
+    a, b = np.array([[1.0, 3.0], [2.0, -1.0]]), np.array([[4.0, 0.5]])
+    rms.update(a)
+    rms.update(b)
+    np.testing.assert_array_equal(rms.mean, 0.0)
+    both = np.concatenate([a, b, -a, -b])
+    np.testing.assert_allclose(rms.var, both.var(axis=0), rtol=0.0, atol=1e-3)  # RunningMeanStd's epsilon count
+    with pytest.raises(ValueError, match=r"policy\.odd must be true or false"):
+        tr._model_kwargs("ppo", {"policy": {"odd": 1}}, 1)
 
 
 @pytest.mark.slow

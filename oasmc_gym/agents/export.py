@@ -14,6 +14,11 @@ SAC    ``actor.latent_pi`` then ``actor.mu``             the policy's     ``tanh
 TD3    ``actor.mu`` (ends in ``nn.Tanh``)                the policy's     ``tanh``
 =====  ================================================  ===============  ==========
 
+An odd policy (:mod:`oasmc_gym.agents.symmetric`) is exported from the same
+layers inside its wrappers (PPO ``action_net.linear``; SAC ``latent_pi.net``
+and ``mu.linear``; TD3 ``mu.net``, the actor before its tanh) with
+``"odd": true``.
+
 Anything else (gSDE, image or dict observations, other feature extractors,
 mixed activations, layers without bias) is refused with a ValueError rather
 than exported wrongly.
@@ -100,10 +105,12 @@ def _check_extractor(extractor: Any, what: str) -> None:
         )
 
 
-def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str]:
-    """``(algorithm, layers, activation, output)`` of an SB3 model's deterministic actor."""
+def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str, bool]:
+    """``(algorithm, layers, activation, output, odd)`` of an SB3 model's deterministic actor."""
     from stable_baselines3 import PPO, SAC, TD3
     from torch import nn
+
+    from oasmc_gym.agents.symmetric import OddActorCriticPolicy, OddSACActor, OddTD3Actor
 
     def trunk_and_head(algo: str, trunk: Any, trunk_name: str, head: Any, head_name: str) -> tuple[list, str]:
         """PPO's and SAC's actor: a Linear/activation trunk, then one Linear head."""
@@ -120,22 +127,32 @@ def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str]:
         if getattr(pol, "use_sde", False) or pol.squash_output:
             raise ValueError("PPO with gSDE (use_sde=True) is not supported")
         _check_extractor(pol.pi_features_extractor, "PPO")
-        layers, act = trunk_and_head("PPO", pol.mlp_extractor.policy_net, "policy_net", pol.action_net, "action_net")
-        return "ppo", layers, act, "clip"
+        odd = isinstance(pol, OddActorCriticPolicy)
+        head = pol.action_net.linear if odd else pol.action_net
+        layers, act = trunk_and_head("PPO", pol.mlp_extractor.policy_net, "policy_net", head, "action_net")
+        return "ppo", layers, act, "clip", odd
     if isinstance(model, SAC):
         actor = model.policy.actor
         if actor.use_sde:
             raise ValueError("SAC with gSDE (use_sde=True) is not supported")
         _check_extractor(actor.features_extractor, "SAC")
-        layers, act = trunk_and_head("SAC", actor.latent_pi, "latent_pi", actor.mu, "mu")
-        return "sac", layers, act, "tanh"
+        odd = isinstance(actor, OddSACActor)
+        trunk, head = (actor.latent_pi.net, actor.mu.linear) if odd else (actor.latent_pi, actor.mu)
+        layers, act = trunk_and_head("SAC", trunk, "latent_pi", head, "mu")
+        return "sac", layers, act, "tanh", odd
     if isinstance(model, TD3):
         td3_actor: Any = model.policy.actor
         _check_extractor(td3_actor.features_extractor, "TD3")
+        if isinstance(td3_actor, OddTD3Actor):
+            odd_net: Any = td3_actor.mu.net
+            layers, acts, tail = _sequential_layers(list(odd_net), "TD3 mu")
+            if tail:
+                raise ValueError(f"TD3 mu: expected the odd actor's network to end in a Linear layer, got {tail}")
+            return "td3", layers, _activation_name(acts, "TD3"), "tanh", True
         layers, acts, tail = _sequential_layers(list(td3_actor.mu), "TD3 mu")
         if tail != [nn.Tanh]:
             raise ValueError(f"TD3 mu: expected the actor to end in Tanh, got {tail}")
-        return "td3", layers, _activation_name(acts, "TD3"), "tanh"
+        return "td3", layers, _activation_name(acts, "TD3"), "tanh", False
     raise TypeError(f"model must be a stable-baselines3 PPO, SAC or TD3 model, got {type(model).__name__}")
 
 
@@ -174,7 +191,7 @@ def export_sb3(
         raise TypeError(f"env_id must be a non-empty string, got {env_id!r}")
     if training is not None and not isinstance(training, dict):
         raise TypeError(f"training must be a dict or None, got {type(training).__name__}")
-    algo, layers, activation, output = _actor(model)
+    algo, layers, activation, output, odd = _actor(model)
     obs_space, act_space = model.observation_space, model.action_space
     if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
         raise ValueError(f"the observation space must be a flat Box, got {obs_space}")
@@ -195,6 +212,7 @@ def export_sb3(
         "env_id": env_id,
         "activation": activation,
         "output": output,
+        "odd": odd,
         "normalize_obs": False,
         "training": record,
     }

@@ -25,6 +25,9 @@ The metadata record:
 * ``activation`` (``"tanh"`` or ``"relu"``), ``output`` (``"clip"``: the
   action is the last layer clipped to [-1, 1], SB3 PPO; ``"tanh"``: squashed,
   SB3 SAC and TD3);
+* ``odd`` (optional, default false): the output transform is applied to
+  ``(a(o) − a(−o)) / 2``, the odd part of the last layer's output over the raw
+  observation and its mirror image (:mod:`oasmc_gym.agents.symmetric`);
 * ``normalize_obs``, ``clip_obs``, ``epsilon``: the frozen ``VecNormalize``
   transform ``clip((obs − mean)/sqrt(var + epsilon), −clip_obs, clip_obs)``;
 * ``training``: a free record of how the agent was made (seed, config, budget,
@@ -93,6 +96,8 @@ def _validate(where: str, layers: list[tuple[Any, Any]], meta: Any, mean: Any, v
         raise _fail(where, f"activation {meta['activation']!r} is not one of {', '.join(_ACTIVATIONS)}")
     if meta["output"] not in _OUTPUTS:
         raise _fail(where, f"output {meta['output']!r} is not one of {', '.join(_OUTPUTS)}")
+    if not isinstance(meta.get("odd", False), bool):
+        raise _fail(where, f"odd must be true or false, got {meta['odd']!r}")
     if not isinstance(meta["normalize_obs"], bool):
         raise _fail(where, f"normalize_obs must be true or false, got {meta['normalize_obs']!r}")
     if not layers:
@@ -175,7 +180,7 @@ def save_policy_file(
         arrays["obs_mean"], arrays["obs_var"] = pf.obs_mean, pf.obs_var
     p.parent.mkdir(parents=True, exist_ok=True)
     with open(p, "wb") as fh:  # a file handle: np.savez would append ".npz" to other suffixes
-        np.savez(fh, **arrays)
+        np.savez_compressed(fh, **arrays)
     return p
 
 

@@ -57,6 +57,8 @@ try:
     )
     from stable_baselines3.common.running_mean_std import RunningMeanStd
     from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+    from oasmc_gym.agents.symmetric import ODD_POLICIES, SymmetricRunningMeanStd
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("oasmc_gym.agents.train needs stable-baselines3 and torch: pip install 'oasmc-gym[rl]'") from exc
 
@@ -229,6 +231,10 @@ def _model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str,
         policy["activation_fn"] = _ACTIVATIONS[act]
     if isinstance(policy.get("net_arch"), Mapping):
         policy["net_arch"] = {k: list(v) for k, v in policy["net_arch"].items()}
+    odd = policy.pop("odd", False)
+    if not isinstance(odd, bool):
+        raise ValueError(f"policy.odd must be true or false, got {odd!r}")
+    kw["policy"] = ODD_POLICIES[algo] if odd else "MlpPolicy"
     kw["policy_kwargs"] = policy
     return kw
 
@@ -298,7 +304,13 @@ def make_training_env(hp: Mapping[str, Any], env_id: str, seed: int) -> VecNorma
     )
     vn = dict(hp.get("vecnormalize", {}))
     vn.setdefault("gamma", hp.get("algo", {}).get("gamma", 0.99))
-    return VecNormalize(venv, training=True, **vn)
+    norm = VecNormalize(venv, training=True, **vn)
+    if hp.get("policy", {}).get("odd", False) and norm.norm_obs:
+        # An odd policy mirrors the normalized observation: the statistics must have mean 0.
+        rms = norm.obs_rms
+        assert isinstance(rms, RunningMeanStd)  # a flat Box observation, not a dict
+        norm.obs_rms = SymmetricRunningMeanStd(shape=rms.mean.shape)
+    return norm
 
 
 # --------------------------------------------------------------------------
@@ -623,7 +635,7 @@ def train(
     try:
         cls = ALGOS[algo]
         kwargs = _model_kwargs(algo, hp, int(np.prod(venv.action_space.shape)))  # type: ignore[arg-type]
-        model = cls("MlpPolicy", venv, seed=int(seed), device="cpu", verbose=0, **kwargs)
+        model = cls(env=venv, seed=int(seed), device="cpu", verbose=0, **kwargs)
         curve = _CurveCallback(key, out, hp, t0, log, progress)
         log(f"training {total_timesteps} steps, {hp['n_envs']} sub-envs")
         model.learn(total_timesteps=int(total_timesteps), callback=CallbackList([curve]))

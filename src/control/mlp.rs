@@ -14,6 +14,13 @@
 //!    clipped to the action space by `BasePolicy.predict`) or `tanh(a)` for
 //!    SAC (the squashed mean) and TD3 (the actor ends in `nn.Tanh`).
 //!
+//! An *odd* policy ([`Mlp::with_odd`]) applies the output transform to
+//! `(a(o) − a(−o)) / 2` instead of `a(o)`, where `a` is steps 1-2 (the
+//! normalization of `−o` is that of the raw observation `−o`). Its action
+//! is an odd function of the observation, as every law of a plant that is
+//! symmetric under `(x, u) → (−x, −u)` can be, and it is exactly zero at the
+//! origin. This is the policy class `oasmc_gym.agents.symmetric` trains.
+//!
 //! A batch is evaluated layer by layer as matrix products (the `matrixmultiply`
 //! GEMM kernels, chosen at run time for the CPU). Every row of a batch is
 //! computed by the same kernel in the same order, so a row's action does not
@@ -139,6 +146,8 @@ pub struct Mlp {
     activation: Activation,
     output: OutputTransform,
     normalization: Option<ObsNormalization>,
+    /// Whether the pre-output is made odd (see the module documentation).
+    odd: bool,
 }
 
 /// Rows of a batch evaluated together (keeps the activations in cache).
@@ -244,7 +253,21 @@ impl Mlp {
             activation,
             output,
             normalization,
+            odd: false,
         })
+    }
+
+    /// This policy, made odd (`true`) or not: the output transform is applied
+    /// to `(a(o) − a(−o)) / 2` (see the module documentation).
+    #[must_use]
+    pub fn with_odd(mut self, odd: bool) -> Self {
+        self.odd = odd;
+        self
+    }
+
+    /// Whether the policy is odd ([`Mlp::with_odd`]).
+    pub fn odd(&self) -> bool {
+        self.odd
     }
 
     /// Re-validates (for deserialized data).
@@ -309,31 +332,50 @@ impl Mlp {
         let rows = n.min(CHUNK);
         let mut x = vec![0f32; rows * width];
         let mut y = vec![0f32; rows * width];
+        // The mirrored pass of an odd policy (empty otherwise).
+        let mirror = if self.odd { rows * width } else { 0 };
+        let (mut xm, mut ym) = (vec![0f32; mirror], vec![0f32; mirror]);
         for start in (0..n).step_by(CHUNK) {
             let r = (n - start).min(CHUNK);
-            self.normalize(&obs[start * d..(start + r) * d], &mut x[..r * d]);
-            for (li, l) in self.layers.iter().enumerate() {
-                dense(l, r, &x[..r * l.n_in], &mut y[..r * l.n_out]);
-                if li + 1 < self.layers.len() {
-                    self.activation.apply(&mut y[..r * l.n_out]);
-                }
-                std::mem::swap(&mut x, &mut y);
-            }
+            let rows_in = &obs[start * d..(start + r) * d];
+            self.pre_output(rows_in, 1.0, r, &mut x, &mut y);
             let out = &mut x[..r * m];
+            if self.odd {
+                self.pre_output(rows_in, -1.0, r, &mut xm, &mut ym);
+                for (a, b) in out.iter_mut().zip(&xm[..r * m]) {
+                    *a = 0.5 * (*a - *b);
+                }
+            }
             self.output.apply(out);
             actions[start * m..(start + r) * m].copy_from_slice(out);
         }
         Ok(())
     }
 
-    fn normalize(&self, obs: &[f64], out: &mut [f32]) {
+    /// Steps 1-2 of the forward pass for the `r` observations `sign · obs`
+    /// (`sign` is ±1): the last layer's output lands in `x[..r·act_dim]`.
+    fn pre_output(&self, obs: &[f64], sign: f64, r: usize, x: &mut Vec<f32>, y: &mut Vec<f32>) {
+        let d = self.obs_dim();
+        self.normalize(obs, sign, &mut x[..r * d]);
+        for (li, l) in self.layers.iter().enumerate() {
+            dense(l, r, &x[..r * l.n_in], &mut y[..r * l.n_out]);
+            if li + 1 < self.layers.len() {
+                self.activation.apply(&mut y[..r * l.n_out]);
+            }
+            std::mem::swap(x, y);
+        }
+    }
+
+    /// The network's input for the observations `sign · obs` (`sign` is ±1, so `sign · v` is
+    /// `v` or `−v` exactly).
+    fn normalize(&self, obs: &[f64], sign: f64, out: &mut [f32]) {
         match &self.normalization {
-            None => out.iter_mut().zip(obs).for_each(|(o, &v)| *o = v as f32),
+            None => out.iter_mut().zip(obs).for_each(|(o, &v)| *o = (sign * v) as f32),
             Some(n) => {
                 let d = n.mean.len();
                 for (row_out, row) in out.chunks_exact_mut(d).zip(obs.chunks_exact(d)) {
                     for j in 0..d {
-                        let z = (row[j] - n.mean[j]) / (n.var[j] + n.epsilon).sqrt();
+                        let z = (sign * row[j] - n.mean[j]) / (n.var[j] + n.epsilon).sqrt();
                         // numpy's clip: min(max(z, lo), hi); NaN propagates.
                         row_out[j] = z.max(-n.clip_obs).min(n.clip_obs) as f32;
                     }
@@ -442,6 +484,20 @@ mod tests {
 
     /// The forward pass written out naively in f64 (the definition).
     fn reference(m: &Mlp, o: &[f64]) -> f64 {
+        let a = if m.odd() {
+            let minus: Vec<f64> = o.iter().map(|v| -v).collect();
+            0.5 * (reference_pre(m, o) - reference_pre(m, &minus))
+        } else {
+            reference_pre(m, o)
+        };
+        match m.output() {
+            OutputTransform::Clip => a.clamp(-1.0, 1.0),
+            OutputTransform::Tanh => a.tanh(),
+        }
+    }
+
+    /// The last layer's output, naively in f64.
+    fn reference_pre(m: &Mlp, o: &[f64]) -> f64 {
         let n = m.normalization().unwrap();
         let mut h: Vec<f64> = o
             .iter()
@@ -467,17 +523,18 @@ mod tests {
             }
             h = y;
         }
-        match m.output() {
-            OutputTransform::Clip => h[0].clamp(-1.0, 1.0),
-            OutputTransform::Tanh => h[0].tanh(),
-        }
+        h[0]
     }
 
     #[test]
     fn forward_matches_the_definition_and_rows_are_batch_independent() {
         for act in [Activation::Tanh, Activation::Relu] {
-            for out in [OutputTransform::Clip, OutputTransform::Tanh] {
-                let m = net(act, out);
+            for (out, odd) in [OutputTransform::Clip, OutputTransform::Tanh]
+                .into_iter()
+                .flat_map(|o| [(o, false), (o, true)])
+            {
+                let m = net(act, out).with_odd(odd);
+                assert_eq!(m.odd(), odd);
                 let n = 1000;
                 let obs: Vec<f64> = (0..n * 4)
                     .map(|i| ((i * 7919) % 1000) as f64 / 100.0 - 5.0)
@@ -495,10 +552,34 @@ mod tests {
                     let r = reference(&m, row);
                     assert!(
                         (f64::from(batch[i]) - r).abs() < 1e-5,
-                        "{act:?} {out:?} row {i}: {} vs {r}",
+                        "{act:?} {out:?} odd {odd} row {i}: {} vs {r}",
                         batch[i]
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn an_odd_policy_is_odd_and_zero_at_the_origin() {
+        for out in [OutputTransform::Clip, OutputTransform::Tanh] {
+            let plain = net(Activation::Tanh, out);
+            let m = plain.clone().with_odd(true);
+            let mut zero = [1f32; 1];
+            m.forward(&[0.0; 4], &mut zero).unwrap();
+            assert_eq!(zero[0], 0.0);
+            let mut p0 = [0f32; 1];
+            plain.forward(&[0.0; 4], &mut p0).unwrap();
+            assert_ne!(p0[0], 0.0, "the plain network has a bias at the origin");
+            let obs: Vec<f64> = (0..400)
+                .map(|i| ((i * 7919) % 1000) as f64 / 200.0 - 2.5)
+                .collect();
+            let minus: Vec<f64> = obs.iter().map(|v| -v).collect();
+            let (mut a, mut b) = (vec![0f32; 100], vec![0f32; 100]);
+            m.forward(&obs, &mut a).unwrap();
+            m.forward(&minus, &mut b).unwrap();
+            for (i, (p, q)) in a.iter().zip(&b).enumerate() {
+                assert_eq!(p.to_bits(), (-q).to_bits(), "row {i}: {p} and {q}");
             }
         }
     }

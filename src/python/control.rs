@@ -267,7 +267,7 @@ impl PyControllerCore {
     /// statistics (`obs_mean`, `obs_var`, `epsilon`, `clip_obs`; none of them
     /// for a network that takes raw observations).
     #[staticmethod]
-    #[pyo3(signature = (env, layers, activation, output, *, obs_mean=None, obs_var=None, epsilon=1e-8, clip_obs=10.0))]
+    #[pyo3(signature = (env, layers, activation, output, *, obs_mean=None, obs_var=None, epsilon=1e-8, clip_obs=10.0, odd=false))]
     #[allow(clippy::too_many_arguments)]
     fn learned(
         env: PyRef<'_, PyEnvCore>,
@@ -278,6 +278,7 @@ impl PyControllerCore {
         obs_var: Option<Vec<f64>>,
         epsilon: f64,
         clip_obs: f64,
+        odd: bool,
     ) -> PyResult<Self> {
         let normalization = match (obs_mean, obs_var) {
             (Some(mean), Some(var)) => Some(ObsNormalization {
@@ -299,13 +300,14 @@ impl PyControllerCore {
             Activation::parse(activation)?,
             OutputTransform::parse(output)?,
             normalization,
-        )?;
+        )?
+        .with_odd(odd);
         let inner = map_plant!(&env.inner, AnyEnv => AnyCtrl, e => Box::new(Controller::learned(mlp, e)?));
         Ok(PyControllerCore::with_states(inner, 1))
     }
 
     /// The network of a learned controller: `layers` (weight, bias) pairs,
-    /// `activation`, `output`, and `obs_mean`, `obs_var`, `epsilon`,
+    /// `activation`, `output`, `odd`, and `obs_mean`, `obs_var`, `epsilon`,
     /// `clip_obs` when it normalizes its input; `None` for the other kinds.
     fn network<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
         let Some(m) = with_ctrl!(self, c => c.policy().cloned()) else {
@@ -321,6 +323,7 @@ impl PyControllerCore {
         d.set_item("layers", layers)?;
         d.set_item("activation", m.activation().name())?;
         d.set_item("output", m.output().name())?;
+        d.set_item("odd", m.odd())?;
         if let Some(n) = m.normalization() {
             d.set_item("obs_mean", PyArray1::from_slice(py, &n.mean))?;
             d.set_item("obs_var", PyArray1::from_slice(py, &n.var))?;
