@@ -9,6 +9,7 @@ import pickle
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -80,24 +81,36 @@ def test_evaluation_path_imports_no_torch():
 # --------------------------------------------------------------------------
 # Equality with stable-baselines3's deterministic predict
 # --------------------------------------------------------------------------
-def _sb3_model(algo: str, env_id: str, seed: int):
+def _sb3_model(algo: str, env_id: str, seed: int, odd: bool = False):
     th = pytest.importorskip("torch")
     sb3 = pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     venv = VecNormalize(DummyVecEnv([lambda: gym.make(env_id)]), clip_obs=4.0)
     rng = np.random.default_rng(seed)
-    venv.obs_rms.mean = rng.normal(0.0, 0.5, venv.observation_space.shape)
-    venv.obs_rms.var = rng.uniform(0.1, 5.0, venv.observation_space.shape)
+    # An odd policy trains under statistics of mean zero (SymmetricRunningMeanStd).
+    shape = venv.observation_space.shape
+    venv.obs_rms.mean = np.zeros(shape) if odd else rng.normal(0.0, 0.5, shape)
+    venv.obs_rms.var = rng.uniform(0.1, 5.0, shape)
     venv.training = False
     cls = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
-    model = cls("MlpPolicy", venv, seed=seed, device="cpu", policy_kwargs={"net_arch": [64, 64]})
+    policy: Any = "MlpPolicy"
+    if odd:
+        from oasmc_gym.agents.symmetric import ODD_POLICIES
+
+        policy = ODD_POLICIES[algo]
+    model = cls(policy, venv, seed=seed, device="cpu", policy_kwargs={"net_arch": [64, 64]})
     # Spread the weights (the initial action layers are nearly zero), then
     # scale the output layer until the actions cover [-1, 1] with 10-50 % of
     # them saturated, so that the comparison covers the clip and the squash.
     gen = th.Generator().manual_seed(seed)
     pol = model.policy
-    last = pol.action_net if algo == "ppo" else (pol.actor.mu if algo == "sac" else pol.actor.mu[-2])
+    if algo == "ppo":
+        last = pol.action_net.linear if odd else pol.action_net
+    elif algo == "sac":
+        last = pol.actor.mu.linear if odd else pol.actor.mu
+    else:
+        last = pol.actor.mu.net[-1] if odd else pol.actor.mu[-2]
     obs = venv.normalize_obs(_random_obs(gym.make(env_id), 2000, seed=seed))
     with th.no_grad():
         for p in pol.parameters():
@@ -133,6 +146,33 @@ def test_actions_equal_sb3_predict(tmp_path, env_id, algo):
     assert meta["activation"] == ("tanh" if algo == "ppo" else "relu")
     assert meta["output"] == ("clip" if algo == "ppo" else "tanh")
     assert "torch" in meta["training"]["versions"]
+    assert meta["odd"] is False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize("algo", ALGORITHMS)
+def test_an_odd_policy_equals_sb3_predict_and_is_odd(tmp_path, env_id, algo):
+    model, venv = _sb3_model(algo, env_id, seed=5, odd=True)
+    from oasmc_gym.agents.export import export_sb3
+
+    path = export_sb3(model, tmp_path / "odd.npz", vecnormalize=venv, env_id=env_id)
+    env = gym.make(env_id)
+    policy = LearnedPolicy.from_file(env, path)
+    assert policy.metadata["odd"] is True
+    obs = _random_obs(env, N_OBS, seed=12)
+    expected, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+    got, _ = policy.predict(obs)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-5)
+    assert 0.05 < (np.abs(got) > 0.999).mean() < 0.6 and (np.abs(got) < 0.9).mean() > 0.2
+    # Exactly odd, and exactly zero at the origin, although every layer has a bias.
+    np.testing.assert_array_equal(policy.predict(-obs)[0], -got)
+    assert policy.predict(np.zeros(obs.shape[1], np.float32))[0][0] == 0.0
+    assert all(np.abs(b).max() > 0 for _, b in load_policy_file(path).layers)
+    net = policy._core.network()
+    assert net is not None and net["odd"] is True
+    clone = pickle.loads(pickle.dumps(policy))
+    np.testing.assert_array_equal(clone.predict(obs)[0], got)
 
 
 def test_without_vecnormalize_the_raw_observation_is_the_input(tmp_path):
@@ -267,6 +307,7 @@ def test_bad_policy_files_are_value_errors_naming_the_file(tmp_path):
         _rewrite(good, tmp_path / "v2.npz", meta_update={"version": 2}): "version 2",
         _rewrite(good, tmp_path / "badjson.npz", replace={"metadata": np.array("{not json")}): "not valid JSON",
         _rewrite(good, tmp_path / "act.npz", meta_update={"activation": "gelu"}): "activation 'gelu'",
+        _rewrite(good, tmp_path / "odd.npz", meta_update={"odd": "yes"}): "odd must be true or false",
         _rewrite(
             good, tmp_path / "nan.npz", replace={"layer0.weight": np.full((16, 4), np.nan, np.float32)}
         ): "non-finite",
@@ -313,3 +354,51 @@ def test_save_refuses_inconsistent_networks(tmp_path):
     p = save_policy_file(tmp_path / "a.npz", [(w, np.zeros(1, np.float32))], meta)
     pf = load_policy_file(p)
     assert pf.metadata["format"] == FORMAT and pf.metadata["version"] == VERSION and pf.obs_dim == 2
+
+
+# --------------------------------------------------------------------------
+# The odd projection of a shipped group (torch-free)
+# --------------------------------------------------------------------------
+def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys):
+    from oasmc_gym.agents import ship
+
+    group = "ppo-OasmcPendulum-v0"
+    src = Path(shipped_agent("ppo", PENDULUM)).parent
+    for f in src.glob(f"{group}*"):
+        if "-odd" not in f.name:
+            (tmp_path / f.name).write_bytes(f.read_bytes())
+    assert ship.main(["--odd", group, "--dest", str(tmp_path), "--no-score"]) == 0
+    record = json.loads((tmp_path / f"{group}-odd.json").read_text())
+    seeds = record["seeds"]
+    assert record["variant"] == "odd" and record["projection_of"] == group and len(seeds) >= 3
+    assert record["selected_seed"] == min(seeds, key=lambda r: r["best_validation_cost"])["seed"]
+    env = gym.make(PENDULUM)
+    obs = _random_obs(env, 2000, seed=4)
+    for r in seeds:
+        plain = LearnedPolicy.from_file(env, tmp_path / f"{group}-seed{r['seed']}.npz")
+        odd = LearnedPolicy.from_file(env, tmp_path / f"{group}-odd-seed{r['seed']}.npz")
+        assert odd.metadata["odd"] is True and odd.metadata["training"]["odd_projection_of"].endswith(".npz")
+        a, b = odd.predict(obs)[0], plain.predict(obs)[0]
+        np.testing.assert_array_equal(odd.predict(-obs)[0], -a)
+        # Where the network's output is not clipped, the projection is its odd part.
+        bm = plain.predict(-obs)[0]
+        inside = (np.abs(b) < 0.99) & (np.abs(bm) < 0.99)
+        assert inside.mean() > 0.2
+        np.testing.assert_allclose(a[inside], ((b - bm) / 2)[inside], atol=1e-6)
+        assert r["network_validation_cost"] > 0 and r["best_validation_cost"] > 0
+    selected = LearnedPolicy.from_file(env, tmp_path / f"{group}-odd.npz")
+    np.testing.assert_array_equal(
+        selected.predict(obs)[0],
+        LearnedPolicy.from_file(env, tmp_path / f"{group}-odd-seed{record['selected_seed']}.npz").predict(obs)[0],
+    )
+    assert f"## {group}-odd" in (tmp_path / "training_summary.md").read_text()
+    capsys.readouterr()
+    # Bad input: an unknown group, a group that is odd already, --odd with a runs folder.
+    assert ship.main(["--odd", "ppo-Nope-v0", "--dest", str(tmp_path)]) == 2
+    assert "no shipped group 'ppo-Nope-v0'" in capsys.readouterr().err
+    (tmp_path / f"{group}-odd.json").write_text(
+        json.dumps({**record, "seeds": [{"seed": seeds[0]["seed"]}]}), encoding="utf-8"
+    )
+    assert ship.main(["--odd", f"{group}-odd", "--dest", str(tmp_path)]) == 2
+    assert "odd already" in capsys.readouterr().err
+    assert ship.main([str(tmp_path), "--odd", group]) == 2

@@ -192,5 +192,5 @@ def test_the_rl_suite_states_the_three_targets():
     assert targets["cartpole"][:2] == (1.1, 1) and len(suite.scenarios[2].seeds) >= 20
     for sc in suite.scenarios:
         if sc.agent_targets:
-            assert set(sc.seed_groups) == {"ppo", "sac", "td3", "ppo:robust"}
+            assert set(sc.seed_groups) == {"ppo", "sac", "td3", "ppo:odd", "sac:odd", "td3:odd", "ppo:robust"}
             assert all(len(v) >= 3 for v in sc.seed_groups.values())

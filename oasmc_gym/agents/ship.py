@@ -30,6 +30,12 @@ so one retrained group can be shipped on its own.
 With ``--extend``, a group shipped earlier gains the new runs' seeds (same configuration
 required) and the selection is over all of them: more seeds of a group cost only their own
 training.
+
+``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...]`` ships the **odd
+projection** of shipped groups (:func:`ship_odd`): every seed's network evaluated
+as its odd part ``(a(o) − a(−o)) / 2`` (:mod:`oasmc_gym.agents.policy_file`'s
+``odd``), as ``<group>-odd-seed<k>.npz``, the seed re-selected by the validation
+cost of the projections, as ``<group>-odd.npz``. Torch is not needed.
 """
 
 from __future__ import annotations
@@ -51,9 +57,11 @@ from oasmc_gym.agents.evaluate import (
     env_key,
     evaluate,
     summarize,
+    validation_episodes,
+    validation_score,
 )
 
-__all__ = ["main", "ship", "shipped_name"]
+__all__ = ["main", "ship", "ship_odd", "shipped_name"]
 
 SHIPPED_DIR = Path(__file__).with_name("shipped")
 
@@ -346,10 +354,105 @@ def _markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
+    """Ships the odd projection of the shipped group ``group`` (e.g. ``"ppo-OasmcCartPole-v0"``).
+
+    Each seed's file ``<group>-seed<k>.npz`` is written again with ``"odd": true`` as
+    ``<group>-odd-seed<k>.npz``: the same weights, evaluated as the odd part of the
+    network (both plants are mirror-symmetric, see :mod:`oasmc_gym.agents.symmetric`).
+    Every projection is scored on the group's validation episodes (its hyperparameters'
+    ``eval`` table, the seeds the checkpoint selection used) and the lowest validation
+    cost is shipped as ``<group>-odd.npz``. The record ``<group>-odd.json`` keeps, per
+    seed, the validation cost of the network and of its projection, and the projection's
+    test costs (``score``); ``training_summary.json`` / ``.md`` gain the group.
+
+    Raises:
+        ValueError: ``group`` is not shipped in ``dest``, has no per-seed files, or its
+            networks are odd already.
+    """
+    from oasmc_gym.agents.policy_file import load_policy_file, save_policy_file
+    from oasmc_gym.control import LQR, LearnedPolicy
+
+    dest = Path(dest) if dest is not None else SHIPPED_DIR
+    record_path = dest / f"{group}.json"
+    if not record_path.is_file():
+        have = ", ".join(sorted(p.stem for p in dest.glob("*.json") if not p.stem.startswith("training_summary")))
+        raise ValueError(f"no shipped group {group!r}: {record_path} does not exist (shipped: {have or 'none'})")
+    record = json.loads(record_path.read_text(encoding="utf-8"))
+    env_id, name = record["env_id"], f"{group}-odd"
+    variant = "odd" if record.get("variant", "default") == "default" else f"{record['variant']}-odd"
+    vset = ValidationSet.from_table(record["config"]["eval"])
+    episodes = validation_episodes(env_id, vset)
+    env = gym.make(env_id)
+    meta_keys = ("format", "version", "obs_dim", "act_dim", "n_layers")
+    seeds, files = [], {}
+    for row in record["seeds"]:
+        k = int(row["seed"])
+        src = dest / f"{group}-seed{k}.npz"
+        if not src.is_file():
+            raise ValueError(f"{group}: the file of seed {k}, {src}, is missing")
+        pf = load_policy_file(src)
+        if pf.metadata.get("odd", False):
+            raise ValueError(f"{src}: the network is odd already; its group needs no projection")
+        meta = {key: v for key, v in pf.metadata.items() if key not in meta_keys}
+        meta["odd"] = True
+        meta["training"] = {**meta.get("training", {}), "odd_projection_of": src.name}
+        path = save_policy_file(dest / f"{name}-seed{k}.npz", pf.layers, meta, obs_mean=pf.obs_mean, obs_var=pf.obs_var)
+        plain = validation_score(LearnedPolicy.from_file(env, src), env_id, vset, episodes)
+        odd = validation_score(LearnedPolicy.from_file(env, path), env_id, vset, episodes)
+        out = {
+            "seed": k,
+            "best_timesteps": row.get("best_timesteps"),
+            "network_validation_cost": plain["mean_cost"],
+            "best_validation_cost": odd["mean_cost"],
+            "validation_falls": odd["falls"],
+        }
+        if score:
+            out.update(_test_scores(LearnedPolicy.from_file(env, path), env_id, vset))
+        seeds.append(out)
+        files[k] = path
+    if not seeds:
+        raise ValueError(f"{group}: the record lists no seeds")
+    best = min(seeds, key=lambda r: r["best_validation_cost"])
+    shutil.copyfile(files[best["seed"]], dest / f"{name}.npz")
+    out_record = {
+        **{k: record[k] for k in ("algorithm", "env_id", "config", "versions", "machine") if k in record},
+        "variant": variant,
+        "projection_of": group,
+        "selected_seed": best["seed"],
+        "selection": "lowest validation cost of the odd projections over the seeds",
+        "file": f"{name}.npz",
+        "budget": record.get("budget"),
+        "command": f"python -m oasmc_gym.agents.ship --odd {group}",
+        "reproduce": f"{record.get('reproduce')}, then python -m oasmc_gym.agents.ship --odd {group}",
+        "seeds": seeds,
+        "learning_curves": record.get("learning_curves", []),
+    }
+    (dest / f"{name}.json").write_text(json.dumps(out_record, indent=1, default=str), encoding="utf-8")
+    summary: dict[str, Any] = {"test_seeds": list(TEST_SEEDS), "skipped": [], "lqr": {}}
+    summary["groups"] = {
+        name: {k: out_record[k] for k in ("algorithm", "env_id", "variant", "selected_seed", "file", "budget", "seeds")}
+        | {"command": out_record["command"], "reproduce": out_record["reproduce"]}
+    }
+    if score:
+        summary["lqr"][env_id] = _test_scores(LQR.from_env(env), env_id, vset)
+    summary = _merge_previous(dest / "training_summary.json", summary)
+    (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+    (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
+    return out_record
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``."""
+    """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``,
+    or ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``."""
     ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
-    ap.add_argument("root", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
+    ap.add_argument("root", nargs="?", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
+    ap.add_argument(
+        "--odd",
+        nargs="+",
+        metavar="GROUP",
+        help="ship the odd projection of these shipped groups (e.g. ppo-OasmcCartPole-v0) instead",
+    )
     ap.add_argument("--dest", default=None, help="where to write the agents (default: oasmc_gym/agents/shipped/)")
     ap.add_argument("--no-score", action="store_true", help="skip the test-episode scores")
     ap.add_argument(
@@ -358,6 +461,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="add the runs' seeds to a group already shipped with the same configuration (selection over all seeds)",
     )
     args = ap.parse_args(argv)
+    if args.odd:
+        if args.root is not None or args.extend:
+            print("error: --odd takes shipped group names, not a runs folder or --extend", file=sys.stderr)
+            return 2
+        try:
+            for group in args.odd:
+                ship_odd(group, args.dest, score=not args.no_score)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(
+            (Path(args.dest) if args.dest else SHIPPED_DIR).joinpath("training_summary.md").read_text(encoding="utf-8")
+        )
+        return 0
+    if args.root is None:
+        print("error: give a runs folder, or --odd GROUP ...", file=sys.stderr)
+        return 2
     if not Path(args.root).is_dir():
         print(f"error: {args.root} is not a folder", file=sys.stderr)
         return 2
