@@ -392,6 +392,14 @@ def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys
         LearnedPolicy.from_file(env, tmp_path / f"{group}-odd-seed{record['selected_seed']}.npz").predict(obs)[0],
     )
     assert f"## {group}-odd" in (tmp_path / "training_summary.md").read_text()
+    # Run again on a group that has lost a seed: the projection of that seed goes too.
+    plain_record = json.loads((tmp_path / f"{group}.json").read_text())
+    gone = plain_record["seeds"].pop()["seed"]
+    (tmp_path / f"{group}.json").write_text(json.dumps(plain_record), encoding="utf-8")
+    assert ship.main(["--odd", group, "--dest", str(tmp_path), "--no-score"]) == 0
+    assert not (tmp_path / f"{group}-odd-seed{gone}.npz").exists()
+    assert (tmp_path / f"{group}-odd-seed{plain_record['seeds'][0]['seed']}.npz").is_file()
+    record = json.loads((tmp_path / f"{group}-odd.json").read_text())
     capsys.readouterr()
     # Bad input: an unknown group, a group that is odd already, --odd with a runs folder.
     assert ship.main(["--odd", "ppo-Nope-v0", "--dest", str(tmp_path)]) == 2

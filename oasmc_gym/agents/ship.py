@@ -413,6 +413,9 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
         files[k] = path
     if not seeds:
         raise ValueError(f"{group}: the record lists no seeds")
+    for stale in dest.glob(f"{name}-seed*.npz"):  # seeds an earlier projection had and the group no longer has
+        if stale not in files.values():
+            stale.unlink()
     best = min(seeds, key=lambda r: r["best_validation_cost"])
     shutil.copyfile(files[best["seed"]], dest / f"{name}.npz")
     out_record = {
