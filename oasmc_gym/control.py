@@ -551,7 +551,11 @@ class LearnedPolicy(Controller):
     The network computes exactly SB3's deterministic ``predict`` (with the frozen
     ``VecNormalize`` observation statistics applied first): an MLP whose action
     ``a`` in [-1, 1] is the Gaussian mean clipped (PPO) or the tanh-squashed
-    output (SAC, TD3). The command is ``u = a · max_input``. Batched ``predict``
+    output (SAC, TD3). A file that says ``"odd": true`` (an odd policy or the odd
+    projection of a network, :mod:`oasmc_gym.agents.symmetric`) applies the clip or
+    the tanh to ``(z(o) − z(−o)) / 2``, ``z`` the network's last layer, so that its
+    action is an odd function of the observation. The command is
+    ``u = a · max_input``. Batched ``predict``
     evaluates the whole batch in one Rust call with the interpreter released;
     :func:`oasmc_gym.rollout` runs its episodes in Rust like every controller.
 
