@@ -270,6 +270,30 @@ def test_an_odd_policy_trains_under_mirrored_statistics_and_exports_an_odd_polic
 
 
 @pytest.mark.slow
+def test_the_untrained_network_is_scored_but_never_selected(tmp_path, monkeypatch):
+    """The curve starts with the untrained network (t = 0); the checkpoint is the best after it,
+    even when the untrained network scores lowest (made so here)."""
+    score = tr.validation_score
+    calls: list[int] = []
+
+    def untrained_scores_best(*args, **kwargs):
+        row = score(*args, **kwargs)
+        calls.append(1)
+        return {**row, "mean_cost": 1e-9} if len(calls) == 1 else row
+
+    monkeypatch.setattr(tr, "validation_score", untrained_scores_best)
+    res = tr.train("td3", "OasmcPendulum-v0", 0, 600, tmp_path / "run", overrides=tiny("td3", "OasmcPendulum-v0"))
+    curve = json.loads((tmp_path / "run" / "learning_curve.json").read_text())
+    rows = curve["rows"] if isinstance(curve, dict) else curve
+    assert rows[0]["timesteps"] == 0 and rows[0]["mean_cost"] == 1e-9 and len(rows) >= 2
+    later = [r for r in rows if r["timesteps"] > 0]
+    best = min(later, key=lambda r: r["mean_cost"])
+    info = json.loads((tmp_path / "run" / "train_info.json").read_text())
+    assert info["best_timesteps"] == best["timesteps"] > 0
+    assert res.best_validation_cost == pytest.approx(best["mean_cost"])
+
+
+@pytest.mark.slow
 def test_the_recorded_command_reproduces_the_run(tmp_path):
     """train_info.json's command (oasmc-bench train with the recorded seed, budget and overrides)
     gives the same learning curve and the same final policy; another seed does not."""

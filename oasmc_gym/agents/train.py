@@ -425,8 +425,10 @@ def load_sb3_policy(
 # --------------------------------------------------------------------------
 class _CurveCallback(BaseCallback):
     """Every ``eval.every`` timesteps: the validation row (frozen statistics) -> learning curve;
-    the lowest validation cost is saved as the best checkpoint. Stops training
-    (recording it) once ``max_wall_time_s`` has passed, if set."""
+    the lowest validation cost after the first step is saved as the best checkpoint (the
+    untrained network at t = 0 is scored for the curve but never selected: on the damped
+    pendulum a random initial network, or its odd part, can cost little without having
+    learned anything). Stops training (recording it) once ``max_wall_time_s`` has passed, if set."""
 
     def __init__(
         self,
@@ -491,7 +493,7 @@ class _CurveCallback(BaseCallback):
         row["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
         row["train_ep_len_mean"] = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
         self.rows.append(row)
-        if row["mean_cost"] < self.best_cost:
+        if row["timesteps"] > 0 and row["mean_cost"] < self.best_cost:
             self.best_cost = row["mean_cost"]
             self.best_timesteps = row["timesteps"]
             self.model.save(self.out_dir / "best_model.zip")
