@@ -513,11 +513,13 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     # Make a kept seed the best, so the shipped agent must stay as it is.
     for r in rec["seeds"]:
         r["best_validation_cost"] = -1.0 if r["seed"] == best else r["best_validation_cost"]
+    rec["config"]["seeds"] = [best]  # the run's own list; the record must list the group's seeds
     (dest / "ppo-OasmcPendulum-v0.json").write_text(json.dumps(rec))
     before = (dest / "ppo-OasmcPendulum-v0.npz").read_bytes()
     summary = ship.ship(more, dest, extend=True)
     rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
     assert [r["seed"] for r in rec["seeds"]] == [0, 1, 2] and rec["selected_seed"] == best
+    assert rec["config"]["seeds"] == [0, 1, 2]
     assert [r["seed"] for r in summary["groups"]["ppo-OasmcPendulum-v0"]["seeds"]] == [0, 1, 2]
     assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() == before
     assert (dest / "ppo-OasmcPendulum-v0-seed2.npz").is_file()
@@ -529,6 +531,7 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     ship.ship(more, dest, extend=True)
     rec = json.loads((dest / "ppo-OasmcPendulum-v0.json").read_text())
     assert rec["selected_seed"] == 2 and [r["seed"] for r in rec["seeds"]] == [0, 1, 2]
+    assert rec["config"]["seeds"] == [0, 1, 2]
     assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() != before
     # A reason written after the group was trained does not matter; another value does.
     rec["config"].setdefault("reason", {})["gamma"] = "a reason added later"

@@ -214,6 +214,9 @@ def ship(
             record["learning_curves"] = [f"{name}_seed{r['seed']}_learning_curve.csv" for r in seeds]
         else:
             record = _record(algo, env_id, variant, path.name, best_info, check, seeds, name)
+        if previous is not None:
+            # The group's seed list is every seed it holds, not the list of the run it was selected from.
+            record["config"] = {**record["config"], "seeds": [r["seed"] for r in seeds]}
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         summary["groups"][name] = {
             k: record[k]
