@@ -17,6 +17,7 @@ import pytest
 from conftest import CARTPOLE, ENV_IDS, PENDULUM
 
 from oasmc_gym.agents import ALGORITHMS, shipped_agent
+from oasmc_gym.agents.evaluate import ValidationSet, validation_score
 from oasmc_gym.agents.policy_file import FORMAT, VERSION, load_policy_file, save_policy_file
 from oasmc_gym.control import SMC, LearnedPolicy
 from oasmc_gym.rollout import rollout
@@ -370,6 +371,8 @@ def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys
     assert ship.main(["--odd", group, "--dest", str(tmp_path), "--no-score"]) == 0
     record = json.loads((tmp_path / f"{group}-odd.json").read_text())
     seeds = record["seeds"]
+    rows = {r["seed"]: r for r in json.loads((tmp_path / f"{group}.json").read_text())["seeds"]}
+    vset = ValidationSet.from_table(record["config"]["eval"])
     assert record["variant"] == "odd" and record["projection_of"] == group and len(seeds) >= 3
     assert record["selected_seed"] == min(seeds, key=lambda r: r["best_validation_cost"])["seed"]
     env = gym.make(PENDULUM)
@@ -385,7 +388,9 @@ def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys
         inside = (np.abs(b) < 0.99) & (np.abs(bm) < 0.99)
         assert inside.mean() > 0.2
         np.testing.assert_allclose(a[inside], ((b - bm) / 2)[inside], atol=1e-6)
-        assert r["network_validation_cost"] > 0 and r["best_validation_cost"] > 0
+        # The network's cost is the one its checkpoint was selected by; the projection's is its own.
+        assert r["network_validation_cost"] == rows[r["seed"]]["best_validation_cost"]
+        assert r["best_validation_cost"] == pytest.approx(validation_score(odd, PENDULUM, vset)["mean_cost"], rel=1e-12)
     selected = LearnedPolicy.from_file(env, tmp_path / f"{group}-odd.npz")
     np.testing.assert_array_equal(
         selected.predict(obs)[0],

@@ -15,7 +15,8 @@ TD3    ``actor.mu`` (ends in ``nn.Tanh``)                the policy's     ``tanh
 =====  ================================================  ===============  ==========
 
 An odd policy (:mod:`oasmc_gym.agents.symmetric`) is exported from the same
-layers inside its wrappers (PPO ``action_net.linear``; SAC ``latent_pi.net``
+layers inside its wrappers (PPO ``mlp_extractor.policy_net.net`` and
+``action_net.linear``; SAC ``latent_pi.net``
 and ``mu.linear``; TD3 ``mu.net``, the actor before its tanh) with
 ``"odd": true``.
 
@@ -128,8 +129,12 @@ def _actor(model: Any) -> tuple[str, list[tuple[Any, Any]], str, str, bool]:
             raise ValueError("PPO with gSDE (use_sde=True) is not supported")
         _check_extractor(pol.pi_features_extractor, "PPO")
         odd = isinstance(pol, OddActorCriticPolicy)
-        head = pol.action_net.linear if odd else pol.action_net
-        layers, act = trunk_and_head("PPO", pol.mlp_extractor.policy_net, "policy_net", head, "action_net")
+        trunk, head = (
+            (pol.mlp_extractor.policy_net.net, pol.action_net.linear)
+            if odd
+            else (pol.mlp_extractor.policy_net, pol.action_net)
+        )
+        layers, act = trunk_and_head("PPO", trunk, "policy_net", head, "action_net")
         return "ppo", layers, act, "clip", odd
     if isinstance(model, SAC):
         actor = model.policy.actor

@@ -401,17 +401,18 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
         meta["odd"] = True
         meta["training"] = {**meta.get("training", {}), "odd_projection_of": src.name}
         path = save_policy_file(dest / f"{name}-seed{k}.npz", pf.layers, meta, obs_mean=pf.obs_mean, obs_var=pf.obs_var)
-        plain = validation_score(LearnedPolicy.from_file(env, src), env_id, vset, episodes)
-        odd = validation_score(LearnedPolicy.from_file(env, path), env_id, vset, episodes)
+        projection = LearnedPolicy.from_file(env, path)
+        odd = validation_score(projection, env_id, vset, episodes)
         out = {
             "seed": k,
             "best_timesteps": row.get("best_timesteps"),
-            "network_validation_cost": plain["mean_cost"],
+            # The network's own cost on the same episodes, measured when its checkpoint was selected.
+            "network_validation_cost": row["best_validation_cost"],
             "best_validation_cost": odd["mean_cost"],
             "validation_falls": odd["falls"],
         }
         if score:
-            out.update(_test_scores(LearnedPolicy.from_file(env, path), env_id, vset))
+            out.update(_test_scores(projection, env_id, vset))
         seeds.append(out)
         files[k] = path
     if not seeds:

@@ -51,7 +51,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor, MlpExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
 from stable_baselines3.sac.policies import Actor as SACActor
 from stable_baselines3.sac.policies import SACPolicy
 from stable_baselines3.td3.policies import Actor as TD3Actor
@@ -64,7 +64,6 @@ __all__ = [
     "Mirrored",
     "OddActorCriticPolicy",
     "OddHead",
-    "OddMlpExtractor",
     "OddSACPolicy",
     "OddSquashed",
     "OddTD3Policy",
@@ -86,18 +85,8 @@ class SymmetricRunningMeanStd(RunningMeanStd):
         self.update_from_moments(np.zeros_like(self.mean), np.mean(arr * arr, axis=0), 2 * arr.shape[0])
 
 
-class OddMlpExtractor(MlpExtractor):
-    """SB3's ``MlpExtractor`` whose actor latent is the policy net at ``f`` and at ``−f``, side by side."""
-
-    def forward(self, features: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        return self.forward_actor(features), self.forward_critic(features)
-
-    def forward_actor(self, features: th.Tensor) -> th.Tensor:
-        return th.cat([self.policy_net(features), self.policy_net(-features)], dim=-1)
-
-
 class OddHead(nn.Module):
-    """The odd part of a linear head over :class:`OddMlpExtractor`'s doubled latent.
+    """The odd part of a linear head over :class:`Mirrored`'s doubled latent.
 
     ``forward([h(f), h(−f)]) = (linear(h(f)) − linear(h(−f))) / 2``; the bias cancels.
     """
@@ -164,9 +153,9 @@ class OddActorCriticPolicy(ActorCriticPolicy):
         super().__init__(*args, **kwargs)
 
     def _build_mlp_extractor(self) -> None:
-        self.mlp_extractor = OddMlpExtractor(
-            self.features_dim, net_arch=self.net_arch, activation_fn=self.activation_fn, device=self.device
-        )
+        super()._build_mlp_extractor()
+        # The actor's latent becomes [h(f), h(−f)]; the critic's is unchanged.
+        self.mlp_extractor.policy_net = Mirrored(self.mlp_extractor.policy_net)  # type: ignore[assignment]
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
