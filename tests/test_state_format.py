@@ -1,6 +1,7 @@
 """The stored state format (`to_bytes`, and so every pickle of an env, vector env or controller): an 8-byte
 tag naming what it holds and the format version; another version, another kind or a damaged tag is a
-ValueError that says so; untagged states (written before the tag) are read as version 1."""
+ValueError that says so; untagged states (written before the tag) are version 1, read for envs and vector
+envs (their layout is unchanged) and refused for controllers (version 2 changed theirs)."""
 
 from __future__ import annotations
 
@@ -44,7 +45,7 @@ def test_state_starts_with_the_tag_of_its_kind_and_version(kind):
     """The bytes start with OASMC, the kind's letter, the current version and 0xA5; a pickle carries them."""
     obj, core, letter, decode = objects()[kind]
     data = core.to_bytes()
-    assert _core.STATE_VERSION == 1
+    assert _core.STATE_VERSION == 2
     assert data[:TAG_LEN] == b"OASMC" + letter + bytes([_core.STATE_VERSION, 0xA5])
     assert data in pickle.dumps(obj)
     assert decode(data).to_bytes() == data
@@ -57,15 +58,16 @@ def test_a_newer_version_is_refused_naming_both_versions(kind):
     obj, core, _, decode = objects()[kind]
     data = core.to_bytes()
     newer = data[:6] + bytes([_core.STATE_VERSION + 1]) + data[7:]
+    reads = "version 2" if kind == "controller" else "versions 1 to 2"
     with pytest.raises(
-        ValueError, match=r"version 2 is not supported \(it was written by a newer oasmc-gym\).* reads version 1"
+        ValueError, match=rf"version 3 is not supported \(it was written by a newer oasmc-gym\).* reads {reads} of"
     ):
         decode(newer)
     with pytest.raises(ValueError, match="version 0 is not supported"):
         decode(data[:6] + b"\x00" + data[7:])
     pickled = pickle.dumps(obj)
     assert pickled.count(data) == 1
-    with pytest.raises(ValueError, match="version 2 is not supported"):
+    with pytest.raises(ValueError, match="version 3 is not supported"):
         pickle.loads(pickled.replace(data, newer))
 
 
@@ -89,7 +91,7 @@ def test_a_state_of_another_kind_or_a_damaged_tag_is_refused(kind):
         decode(data[:TAG_LEN] + b"\x07 not a state")
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", ["env", "batch"])
 def test_untagged_states_are_read_as_version_1(kind):
     """A state without the tag (what oasmc-gym wrote before it had one) decodes as version 1 and continues
     exactly like the tagged one."""
@@ -100,9 +102,18 @@ def test_untagged_states_are_read_as_version_1(kind):
     a, b = decode(data), copy.copy(old)
     if kind == "env":
         assert [a.step_input(0.7)[0].tobytes() for _ in range(3)] == [b.step_input(0.7)[0].tobytes() for _ in range(3)]
-    elif kind == "batch":
+    else:
         acts = np.full((3, 1), -0.4, dtype=np.float32)
         assert a.step(acts)[0].tobytes() == b.step(acts)[0].tobytes()
-    else:
-        x = [0.1, 0.0, 0.2, 0.0]
-        assert a.control(0.0, x) == b.control(0.0, x)
+
+
+def test_controllers_of_version_1_are_refused():
+    """Version 2 changed the controller's layout (a learned network's odd flag): a controller of version 1,
+    tagged or untagged, is refused rather than decoded into something else; envs of version 1 still load."""
+    _, core, _, decode = objects()["controller"]
+    data = core.to_bytes()
+    for old in (data[:6] + b"\x01" + data[7:], data[TAG_LEN:]):
+        with pytest.raises(ValueError, match=r"version 1 is not supported: .* reads version 2 of a controller"):
+            decode(old)
+    env_data = objects()["env"][1].to_bytes()
+    assert objects()["env"][3](env_data[:6] + b"\x01" + env_data[7:]).to_bytes() == env_data

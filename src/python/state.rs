@@ -18,8 +18,12 @@
 //! with a `ValueError` naming its version and the supported one, instead of
 //! decoding into something else.
 //!
+//! Version 2 changed only the controller's layout (a learned policy's network
+//! gained its `odd` flag), so envs and batches of version 1 are still read and
+//! controllers of version 1 are refused ([`Kind::oldest`]).
+//!
 //! States written before the tag existed (plain postcard) are version 1, and
-//! are still read: they cannot start with the tag. A batch's or controller's
+//! envs and batches among them are still read: they cannot start with the tag. A batch's or controller's
 //! encoding starts with an enum variant index (0 or 1, never `O`), an env's
 //! with the nominal plant's first parameter (`g >= 0` as 8 little-endian
 //! bytes), and the tag read as such an `f64` is negative (its last byte,
@@ -28,10 +32,7 @@
 use crate::error::{Error, Result};
 
 /// The version of the stored state format this build writes and reads.
-pub(crate) const STATE_VERSION: u8 = 1;
-
-/// The versions this build reads (the oldest first).
-const SUPPORTED: std::ops::RangeInclusive<u8> = 1..=STATE_VERSION;
+pub(crate) const STATE_VERSION: u8 = 2;
 
 const MAGIC: &[u8; 5] = b"OASMC";
 const MARK: u8 = 0xA5;
@@ -60,6 +61,15 @@ impl Kind {
             .find(|k| k.byte() == b)
     }
 
+    /// The oldest version of this kind this build reads: the last one whose layout
+    /// of it is the current one.
+    fn oldest(self) -> u8 {
+        match self {
+            Kind::Env | Kind::Batch => 1,
+            Kind::Controller => 2,
+        }
+    }
+
     fn name(self) -> &'static str {
         match self {
             Kind::Env => "an env (EnvCore)",
@@ -67,6 +77,26 @@ impl Kind {
             Kind::Controller => "a controller (ControllerCore)",
         }
     }
+}
+
+/// The error for a state of `kind` written in a `version` this build does not read.
+fn unsupported(kind: Kind, version: u8) -> Error {
+    let lo = kind.oldest();
+    let reads = if lo == STATE_VERSION {
+        format!("version {lo}")
+    } else {
+        format!("versions {lo} to {STATE_VERSION}")
+    };
+    let newer = if version > STATE_VERSION {
+        " (it was written by a newer oasmc-gym)"
+    } else {
+        ""
+    };
+    Error::State(format!(
+        "state format version {version} is not supported{newer}: oasmc-gym {} reads {reads} of {}",
+        env!("CARGO_PKG_VERSION"),
+        kind.name()
+    ))
 }
 
 /// `payload` (a postcard encoding of `kind`) with the tag of the current version.
@@ -83,7 +113,12 @@ pub(crate) fn tagged(kind: Kind, payload: &[u8]) -> Vec<u8> {
 /// version, of another kind or a damaged tag is an [`Error::State`].
 pub(crate) fn payload(kind: Kind, data: &[u8]) -> Result<&[u8]> {
     if !data.starts_with(MAGIC) {
-        return Ok(data); // untagged: version 1 (see the module's notes)
+        // Untagged: version 1 (see the module's notes).
+        return if kind.oldest() <= 1 {
+            Ok(data)
+        } else {
+            Err(unsupported(kind, 1))
+        };
     }
     let Some(&[k, version, mark]) = data.get(MAGIC.len()..TAG_LEN) else {
         return Err(Error::State("the state's tag is cut short".into()));
@@ -93,22 +128,8 @@ pub(crate) fn payload(kind: Kind, data: &[u8]) -> Result<&[u8]> {
             "the state's tag is damaged (not a state written by oasmc-gym)".into(),
         ));
     };
-    if !SUPPORTED.contains(&version) {
-        let (lo, hi) = (SUPPORTED.start(), SUPPORTED.end());
-        let reads = if lo == hi {
-            format!("version {lo}")
-        } else {
-            format!("versions {lo} to {hi}")
-        };
-        let newer = if version > STATE_VERSION {
-            " (it was written by a newer oasmc-gym)"
-        } else {
-            ""
-        };
-        return Err(Error::State(format!(
-            "state format version {version} is not supported{newer}: oasmc-gym {} reads {reads}",
-            env!("CARGO_PKG_VERSION")
-        )));
+    if !(found.oldest()..=STATE_VERSION).contains(&version) {
+        return Err(unsupported(found, version));
     }
     if found != kind {
         return Err(Error::State(format!(
