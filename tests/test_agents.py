@@ -415,3 +415,41 @@ def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys
     assert ship.main(["--odd", f"{group}-odd", "--dest", str(tmp_path)]) == 2
     assert "odd already" in capsys.readouterr().err
     assert ship.main([str(tmp_path), "--odd", group]) == 2
+
+
+# --------------------------------------------------------------------------
+# The README's table of shipped agents is generated from the summary
+# --------------------------------------------------------------------------
+def test_the_readme_table_of_shipped_agents_is_the_summary():
+    from oasmc_gym.agents import ship
+
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    summary = json.loads((ship.SHIPPED_DIR / "training_summary.json").read_text(encoding="utf-8"))
+    text = readme.read_text(encoding="utf-8")
+    table = text.split(ship.README_TABLE_BEGIN)[1].split(ship.README_TABLE_END)[0].strip()
+    assert table == ship.readme_table(summary), "README out of date: python -m oasmc_gym.agents.ship --readme README.md"
+    # Every shipped group has its row, and the shipped seed's numbers are in it.
+    for name, g in summary["groups"].items():
+        shipped = next(r for r in g["seeds"] if r["seed"] == g["selected_seed"])
+        rows = [line for line in table.splitlines() if f"{len(g['seeds'])} (shipped: {g['selected_seed']})" in line]
+        assert any(f"{shipped['paper_cost']:.4g} (" in line for line in rows), name
+
+
+def test_write_readme_table_rewrites_between_the_markers(tmp_path):
+    from oasmc_gym.agents import ship
+
+    summary = json.loads((ship.SHIPPED_DIR / "training_summary.json").read_text(encoding="utf-8"))
+    group = summary["groups"]["ppo-OasmcPendulum-v0"]
+    group["seeds"][0]["paper_cost"] = 12.5  # a changed seed changes its row
+    group["selected_seed"] = group["seeds"][0]["seed"]
+    (tmp_path / "s.json").write_text(json.dumps(summary), encoding="utf-8")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"head\n{ship.README_TABLE_BEGIN}\nold\n{ship.README_TABLE_END}\ntail\n", encoding="utf-8")
+    assert ship.write_readme_table(readme, tmp_path / "s.json") is True
+    text = readme.read_text(encoding="utf-8")
+    assert text.startswith("head\n") and text.endswith("tail\n") and "old" not in text
+    assert "| PPO | pendulum | 3 (shipped: 0) | 12.5 (1.33×) |" in text
+    assert ship.write_readme_table(readme, tmp_path / "s.json") is False
+    readme.write_text("no markers\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="marker"):
+        ship.write_readme_table(readme, tmp_path / "s.json")

@@ -36,6 +36,9 @@ projection** of shipped groups (:func:`ship_odd`): every seed's network evaluate
 as its odd part ``(a(o) − a(−o)) / 2`` (:mod:`oasmc_gym.agents.policy_file`'s
 ``odd``), as ``<group>-odd-seed<k>.npz``, the seed re-selected by the validation
 cost of the projections, as ``<group>-odd.npz``. Torch is not needed.
+
+``--readme README.md`` (alone, or after either of the above) rewrites the README's
+table of shipped agents from ``training_summary.json`` (:func:`readme_table`).
 """
 
 from __future__ import annotations
@@ -357,6 +360,105 @@ def _markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: The markers around the README's table of shipped agents (:func:`readme_table`).
+README_TABLE_BEGIN = "<!-- training-table: begin (python -m oasmc_gym.agents.ship --readme README.md) -->"
+README_TABLE_END = "<!-- training-table: end -->"
+
+_ALGO_NAMES = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
+_PLANT_NAMES = {"OasmcCartPole-v0": "cart-pole", "OasmcPendulum-v0": "pendulum"}
+
+
+def _cost(v: float, lqr: float) -> str:
+    return f"{v:.4g} ({v / lqr:.3g}×)"
+
+
+def _span(values: Sequence[float], scale: float, unit: str) -> str:
+    lo, hi = round(min(values) / scale), round(max(values) / scale)
+    return f"{lo} {unit}" if lo == hi else f"{lo}–{hi} {unit}"
+
+
+def readme_table(summary: dict[str, Any]) -> str:
+    """The README's table of shipped agents, computed from a training summary.
+
+    One row per shipped group (plain groups first, then their odd projections): the
+    number of seeds and the shipped one, the shipped seed's cost from the paper's start
+    and its ratio to LQR's, the best and the mean ± standard deviation over the seeds
+    there, the shipped seed's mean cost and falls over the wide test starts and over the
+    default box, and the steps and wall time per seed. Every number comes from
+    ``summary`` (``training_summary.json``), so the README cannot drift from it: a test
+    compares the two.
+    """
+    lines = [
+        "| agent | plant | seeds | paper start: shipped (×LQR) | paper start: best-of-n / mean ± sd over seeds "
+        "| wide starts: shipped mean cost (×LQR), falls | default box: shipped mean cost (×LQR) "
+        "| steps per seed, wall time per seed |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    groups = summary["groups"]
+    order = sorted(groups, key=lambda k: (k.endswith("-odd"), k))
+    for name in order:
+        g = groups[name]
+        lqr = summary["lqr"][g["env_id"]]
+        seeds = g["seeds"]
+        shipped = next(r for r in seeds if r["seed"] == g["selected_seed"])
+        paper = np.array([r["paper_cost"] for r in seeds], dtype=float)
+        sd = f" ± {paper.std(ddof=1):.2g}" if len(paper) > 1 else ""
+        label = _ALGO_NAMES[g["algorithm"]]
+        kind = "odd" if name.endswith("-odd") else g.get("variant", "default")
+        if kind != "default":
+            label += f" ({kind})"
+        wide = "–"
+        if "test_wide_mean_cost" in shipped:
+            wide = (
+                f"{_cost(shipped['test_wide_mean_cost'], lqr['test_wide_mean_cost'])}, "
+                f"{shipped['test_wide_falls']}/{shipped['test_wide_n']}"
+            )
+        if kind == "odd":
+            budget = "the plain group's networks"
+        else:
+            budget = (
+                f"{_span([r['total_timesteps'] for r in seeds], 1000, 'k')}, "
+                f"{_span([r['wall_time_s'] for r in seeds], 1, 's')}"
+            )
+        cells = [
+            label,
+            _PLANT_NAMES.get(g["env_id"], g["env_id"]),
+            f"{len(seeds)} (shipped: {g['selected_seed']})",
+            _cost(shipped["paper_cost"], lqr["paper_cost"]),
+            f"{paper.min():.4g} / {paper.mean():.4g}{sd}",
+            wide,
+            _cost(shipped["test_default_mean_cost"], lqr["test_default_mean_cost"]),
+            budget,
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    for env_id, row in summary["lqr"].items():
+        parts = [f"paper start {row['paper_cost']:.4g}"]
+        if "test_wide_mean_cost" in row:
+            falls = f"{row['test_wide_falls']}/{row['test_wide_n']} falls"
+            parts.append(f"wide starts {row['test_wide_mean_cost']:.4g} ({falls})")
+        parts.append(f"default box {row['test_default_mean_cost']:.4g}")
+        lines += [f"LQR on {env_id}: " + ", ".join(parts) + ".", ""]
+    return "\n".join(lines[:-1])
+
+
+def write_readme_table(readme: str | Path, summary_path: str | Path | None = None) -> bool:
+    """Replaces the table between the README's markers with :func:`readme_table` of the
+    shipped summary; returns whether the file changed. The markers must be there."""
+    readme = Path(readme)
+    summary_path = Path(summary_path) if summary_path is not None else SHIPPED_DIR / "training_summary.json"
+    text = readme.read_text(encoding="utf-8")
+    if text.count(README_TABLE_BEGIN) != 1 or text.count(README_TABLE_END) != 1:
+        raise ValueError(f"{readme}: expected one {README_TABLE_BEGIN!r} and one {README_TABLE_END!r} marker")
+    head, rest = text.split(README_TABLE_BEGIN)
+    _, tail = rest.split(README_TABLE_END)
+    table = readme_table(json.loads(summary_path.read_text(encoding="utf-8")))
+    new = f"{head}{README_TABLE_BEGIN}\n\n{table}\n\n{README_TABLE_END}{tail}"
+    if new != text:
+        readme.write_text(new, encoding="utf-8")
+    return new != text
+
+
 def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
     """Ships the odd projection of the shipped group ``group`` (e.g. ``"ppo-OasmcCartPole-v0"``).
 
@@ -451,7 +553,8 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``,
-    or ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``."""
+    or ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``;
+    ``--readme README`` (alone or with either) rewrites the README's table of shipped agents."""
     ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
     ap.add_argument("root", nargs="?", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
     ap.add_argument(
@@ -467,7 +570,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="add the runs' seeds to a group already shipped with the same configuration (selection over all seeds)",
     )
+    ap.add_argument(
+        "--readme",
+        metavar="README",
+        help="rewrite the table of shipped agents in this README from the summary (after shipping, if any)",
+    )
     args = ap.parse_args(argv)
+    code = _ship_main(args)
+    if code == 0 and args.readme:
+        summary_path = (Path(args.dest) if args.dest else SHIPPED_DIR) / "training_summary.json"
+        try:
+            changed = write_readme_table(args.readme, summary_path)
+        except (OSError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        print(f"{args.readme}: table of shipped agents {'rewritten' if changed else 'unchanged'}")
+    return code
+
+
+def _ship_main(args: argparse.Namespace) -> int:
     if args.odd:
         if args.root is not None or args.extend:
             print("error: --odd takes shipped group names, not a runs folder or --extend", file=sys.stderr)
@@ -483,7 +604,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 0
     if args.root is None:
-        print("error: give a runs folder, or --odd GROUP ...", file=sys.stderr)
+        if args.readme:
+            return 0
+        print("error: give a runs folder, or --odd GROUP ..., or --readme README", file=sys.stderr)
         return 2
     if not Path(args.root).is_dir():
         print(f"error: {args.root} is not a folder", file=sys.stderr)
