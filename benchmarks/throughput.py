@@ -657,72 +657,105 @@ def bench_controllers(seconds: float) -> None:
 
 
 # -- PPO -------------------------------------------------------------------------
-def bench_ppo(timesteps: int, pairs: int, quick: bool) -> None:
-    section(
-        f"PPO training, SB3 defaults{' (n_steps 64, 1 epoch: quick)' if quick else ''}, {timesteps} timesteps, "
-        f"8 envs, torch 1 thread; {pairs} alternating pair(s) (anchor, ours)"
-    )
+def bench_ppo(pairs: int, quick: bool) -> None:
+    """PPO end to end on our SB3 VecEnv against ``DummyVecEnv(Pendulum-v1)``, twice: with SB3's
+    defaults (8 envs, raw), and with our training hyperparameters (``ppo.toml``'s pendulum
+    table: its n_envs, n_steps, batch size, epochs, network and VecNormalize), the same on
+    both sides. The anchor and ours run in alternating pairs."""
     try:
         import torch
         from stable_baselines3 import PPO
         from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
+        from stable_baselines3.common.vec_env import VecNormalize
     except ImportError:
         print("  (stable-baselines3 is not installed: pip install 'oasmc-gym[rl]')")
         return
     import oasmc_gym.sb3
+    from oasmc_gym.agents.train import load_hyperparams, make_training_env, model_kwargs
 
     torch.set_num_threads(1)
-    extra = {"n_steps": 64, "batch_size": 64, "n_epochs": 1} if quick else {}
-
-    def train(venv: object) -> tuple[float, float, float]:
-        env_time = [0.0]
-        inner = venv
-        while hasattr(inner, "venv"):
-            inner = inner.venv
-        original = inner.step_wait
-
-        def timed() -> object:
-            t0 = time.perf_counter()
-            out = original()
-            env_time[0] += time.perf_counter() - t0
-            return out
-
-        inner.step_wait = timed  # type: ignore[attr-defined]
-        model = PPO("MlpPolicy", venv, seed=0, device="cpu", verbose=0, **extra)
-        c0, w0 = time.process_time(), time.perf_counter()
-        model.learn(timesteps)
-        cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-        return cpu, wall, env_time[0] / wall
-
-    res: dict[str, list[tuple[float, float, float]]] = {"anchor": [], "ours": []}
-    for _ in range(pairs):
-        res["anchor"].append(train(sb3_make_vec_env("Pendulum-v1", n_envs=8, seed=0)))
-        res["ours"].append(train(oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0)))
-    a, o = np.asarray(res["anchor"]), np.asarray(res["ours"])
-    r = Ratio(
-        float(np.median(a[:, 0])),
-        float(np.median(a[:, 1])),
-        float(np.median(o[:, 0])),
-        float(np.median(o[:, 1])),
-        _stats(a[:, 0] / o[:, 0]),
-        _stats(a[:, 1] / o[:, 1]),
-    )
-    ratio_header()
-    print(
-        ratio_row(
-            "PPO: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)",
-            f"{timesteps / r.wall:.0f} st/s",
-            f"{timesteps / r.anchor_wall:.0f} st/s",
-            r,
+    quick_kw = {"n_steps": 64, "batch_size": 64, "n_epochs": 1} if quick else {}
+    hp = load_hyperparams("ppo", "OasmcPendulum-v0")
+    n_hp = int(hp["n_envs"])
+    kw_hp = model_kwargs("ppo", hp, 1)
+    table = f"{n_hp} envs, n_steps {kw_hp['n_steps']}, batch {kw_hp['batch_size']}, {kw_hp['n_epochs']} epochs"
+    kw_hp.update(quick_kw)
+    vn = {**hp["vecnormalize"], "gamma": hp["algo"]["gamma"]}
+    configs = [
+        (
+            "SB3 defaults",
+            "PPO (SB3 defaults)",
+            8,
+            {"policy": "MlpPolicy", **quick_kw},
+            lambda: sb3_make_vec_env("Pendulum-v1", n_envs=8, seed=0),
+            lambda: oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0),
+        ),
+        (
+            f"our training hyperparameters (ppo.toml, pendulum: {table}, VecNormalize)",
+            "PPO (our training hyperparameters)",
+            n_hp,
+            kw_hp,
+            lambda: VecNormalize(sb3_make_vec_env("Pendulum-v1", n_envs=n_hp, seed=0), **vn),
+            lambda: make_training_env(hp, "OasmcPendulum-v0", 0),
+        ),
+    ]
+    for what, label, n_envs, kw, make_anchor, make_ours in configs:
+        # One rollout and its update per run.
+        timesteps = n_envs * int(kw.get("n_steps", 2048))
+        section(
+            f"PPO training, {what}{' (n_steps 64, 1 epoch: quick)' if quick else ''}, {timesteps} timesteps, "
+            f"{n_envs} envs, torch 1 thread; {pairs} alternating pair(s) (anchor, ours)"
         )
-    )
-    print(
-        plain_row(
-            "  env share of wall time, ours / anchor",
-            f"{np.median(o[:, 2]) * 100:.1f} / {np.median(a[:, 2]) * 100:.1f} %",
-            "(step_wait time / learn time, medians)",
+
+        def train(venv: object, kw: dict[str, object] = kw, timesteps: int = timesteps) -> tuple[float, float, float]:
+            env_time = [0.0]
+            inner = venv
+            while hasattr(inner, "venv"):
+                inner = inner.venv
+            original = inner.step_wait
+
+            def timed() -> object:
+                t0 = time.perf_counter()
+                out = original()
+                env_time[0] += time.perf_counter() - t0
+                return out
+
+            inner.step_wait = timed  # type: ignore[attr-defined]
+            model = PPO(env=venv, seed=0, device="cpu", verbose=0, **kw)  # type: ignore[arg-type]
+            c0, w0 = time.process_time(), time.perf_counter()
+            model.learn(timesteps)
+            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+            return cpu, wall, env_time[0] / wall
+
+        res: dict[str, list[tuple[float, float, float]]] = {"anchor": [], "ours": []}
+        for _ in range(pairs):
+            res["anchor"].append(train(make_anchor()))
+            res["ours"].append(train(make_ours()))
+        a, o = np.asarray(res["anchor"]), np.asarray(res["ours"])
+        r = Ratio(
+            float(np.median(a[:, 0])),
+            float(np.median(a[:, 1])),
+            float(np.median(o[:, 0])),
+            float(np.median(o[:, 1])),
+            _stats(a[:, 0] / o[:, 0]),
+            _stats(a[:, 1] / o[:, 1]),
         )
-    )
+        ratio_header()
+        print(
+            ratio_row(
+                f"{label}: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)",
+                f"{timesteps / r.wall:.0f} st/s",
+                f"{timesteps / r.anchor_wall:.0f} st/s",
+                r,
+            )
+        )
+        print(
+            plain_row(
+                "  env share of wall time, ours / anchor",
+                f"{np.median(o[:, 2]) * 100:.1f} / {np.median(a[:, 2]) * 100:.1f} %",
+                "(step_wait time / learn time, medians)",
+            )
+        )
 
 
 def main() -> None:
@@ -760,7 +793,7 @@ def main() -> None:
     if "controllers" in only:
         bench_controllers(seconds / 2)
     if "ppo" in only and not args.no_ppo:
-        bench_ppo(512 if args.quick else 16384, pairs=1 if args.quick else 3, quick=args.quick)
+        bench_ppo(pairs=1 if args.quick else 3, quick=args.quick)
     print(f"\nload average at the end {os.getloadavg()}")
 
 

@@ -188,7 +188,7 @@ def test_replay_buffer_bootstraps_through_timeouts_only():
     for k, v in over.items():
         tr._set_dotted(hp, k, v)
     venv = tr.make_training_env(hp, "OasmcPendulum-v0", 0)
-    model = SAC(env=venv, **tr._model_kwargs("sac", hp, 1), seed=0, device="cpu")
+    model = SAC(env=venv, **tr.model_kwargs("sac", hp, 1), seed=0, device="cpu")
     assert model.replay_buffer.handle_timeout_termination
     model.learn(300)
     n = model.replay_buffer.pos
@@ -266,7 +266,7 @@ def test_an_odd_policy_trains_under_mirrored_statistics_and_exports_an_odd_polic
     both = np.concatenate([a, b, -a, -b])
     np.testing.assert_allclose(rms.var, both.var(axis=0), rtol=0.0, atol=1e-3)  # RunningMeanStd's epsilon count
     with pytest.raises(ValueError, match=r"policy\.odd must be true or false"):
-        tr._model_kwargs("ppo", {"policy": {"odd": 1}}, 1)
+        tr.model_kwargs("ppo", {"policy": {"odd": 1}}, 1)
 
 
 @pytest.mark.slow

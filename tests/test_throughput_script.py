@@ -156,5 +156,6 @@ def test_quick_run_prints_every_row() -> None:
     assert any("LQR.predict on (4096, 4)" in line and "as fast as numpy" in line for line in lines), out
     ratio_line("LQR.predict vs numpy clip(obs @ -K.T / u_max), N=4096")
     assert "target >= 8x" in ratio_line("rollout vs Python predict/step loop")
-    ratio_line("PPO: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)")
-    assert any("env share of wall time" in line for line in lines), out
+    ratio_line("PPO (SB3 defaults): oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)")
+    ratio_line("PPO (our training hyperparameters): oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)")
+    assert sum("env share of wall time" in line for line in lines) == 2, out

@@ -89,6 +89,7 @@ __all__ = [
     "load_hyperparams",
     "load_sb3_policy",
     "make_training_env",
+    "model_kwargs",
     "reproduce_command",
     "toml_value",
     "train",
@@ -199,7 +200,10 @@ def _linear_schedule(start: float, end_fraction: float) -> Callable[[float], flo
     return schedule
 
 
-def _model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str, Any]:
+def model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str, Any]:
+    """The stable-baselines3 keyword arguments of ``algo`` for a hyperparameter table:
+    ``policy`` (``"MlpPolicy"`` or the odd policy class), ``policy_kwargs`` and the
+    ``algo`` table with its learning-rate schedule and action noise built."""
     kw = copy.deepcopy(dict(hp.get("algo", {})))
     lr = float(kw.pop("learning_rate", 3e-4 if algo != "td3" else 1e-3))
     schedule = kw.pop("lr_schedule", "constant")
@@ -636,7 +640,7 @@ def train(
     venv = make_training_env(hp, key, int(seed))
     try:
         cls = ALGOS[algo]
-        kwargs = _model_kwargs(algo, hp, int(np.prod(venv.action_space.shape)))  # type: ignore[arg-type]
+        kwargs = model_kwargs(algo, hp, int(np.prod(venv.action_space.shape)))  # type: ignore[arg-type]
         model = cls(env=venv, seed=int(seed), device="cpu", verbose=0, **kwargs)
         curve = _CurveCallback(key, out, hp, t0, log, progress)
         log(f"training {total_timesteps} steps, {hp['n_envs']} sub-envs")
