@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import stable_baselines3
 import torch
+from conftest import CARTPOLE
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.vec_env import VecNormalize
 
@@ -267,6 +268,47 @@ def test_an_odd_policy_trains_under_mirrored_statistics_and_exports_an_odd_polic
     np.testing.assert_allclose(rms.var, both.var(axis=0), rtol=0.0, atol=1e-3)  # RunningMeanStd's epsilon count
     with pytest.raises(ValueError, match=r"policy\.odd must be true or false"):
         tr.model_kwargs("ppo", {"policy": {"odd": 1}}, 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_a_mirrored_replay_buffer_holds_every_transition_and_its_mirror_image(algo):
+    """``algo.mirror_replay``: each env step fills two rows, the second the first negated (same
+    reward, done and timeout), under mirrored observation statistics; PPO has no replay buffer."""
+    from oasmc_gym.agents.symmetric import MirroredReplayBuffer, SymmetricRunningMeanStd
+
+    over = tiny(algo, CARTPOLE, **{"algo.mirror_replay": True, "env.max_episode_steps": 40})
+    hp = tr.load_hyperparams(algo, CARTPOLE)
+    for k, v in over.items():
+        tr._set_dotted(hp, k, v)
+    venv = tr.make_training_env(hp, CARTPOLE, 0)
+    assert isinstance(venv.obs_rms, SymmetricRunningMeanStd)
+    cls = tr.ALGOS[algo]
+    model = cls(env=venv, **tr.model_kwargs(algo, hp, 1), seed=0, device="cpu")
+    buf = model.replay_buffer
+    assert isinstance(buf, MirroredReplayBuffer)
+    model.learn(120)
+    n = buf.pos
+    assert n == 2 * 120 // venv.num_envs and n % 2 == 0
+    plain, mirror = slice(0, n, 2), slice(1, n, 2)
+    np.testing.assert_array_equal(buf.observations[mirror], -buf.observations[plain])
+    np.testing.assert_array_equal(buf.next_observations[mirror], -buf.next_observations[plain])
+    np.testing.assert_array_equal(buf.actions[mirror], -buf.actions[plain])
+    for name in ("rewards", "dones", "timeouts"):
+        np.testing.assert_array_equal(getattr(buf, name)[mirror], getattr(buf, name)[plain])
+    assert buf.dones[:n].sum() > 0  # episodes of 40 steps ended inside the run (falls or timeouts)
+    assert np.abs(buf.observations[plain]).max() > 0
+    venv.close()
+    # Without the flag: SB3's own buffer.
+    plain_kw = tr.model_kwargs(algo, {"algo": {"mirror_replay": False}}, 1)
+    assert "replay_buffer_class" not in plain_kw
+
+
+def test_mirror_replay_is_refused_where_it_cannot_apply():
+    with pytest.raises(ValueError, match=r"mirror_replay needs a replay buffer.*not ppo"):
+        tr.model_kwargs("ppo", {"algo": {"mirror_replay": True}}, 1)
+    with pytest.raises(ValueError, match=r"algo\.mirror_replay must be true or false"):
+        tr.model_kwargs("td3", {"algo": {"mirror_replay": "yes"}}, 1)
 
 
 @pytest.mark.slow

@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
@@ -62,6 +63,7 @@ __all__ = [
     "ODD_POLICIES",
     "EvenHead",
     "Mirrored",
+    "MirroredReplayBuffer",
     "OddActorCriticPolicy",
     "OddHead",
     "OddSACPolicy",
@@ -206,6 +208,37 @@ class OddTD3Policy(TD3Policy):
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> TD3Actor:
         actor_kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         return OddTD3Actor(**actor_kwargs).to(self.device)
+
+
+class MirroredReplayBuffer(ReplayBuffer):
+    """SB3's replay buffer that stores every transition together with its mirror image.
+
+    A step ``(o, a, r, o', done)`` is stored as itself and as ``(−o, −a, r, −o', done)``
+    (same timeout flags). Under the plants' mirror symmetry (module docstring) the
+    mirror image is a transition of the same training distribution: the mirrored
+    state under the mirrored input and the mirrored disturbance (a sine whose phase
+    is shifted by π, as likely as the original under the random phases), with the
+    same cost and the same termination. The off-policy learner (SAC, TD3) then sees
+    both halves of the state space equally often, and its critic and actor are
+    pushed towards the odd law without being constrained to one.
+
+    Each step fills two of the buffer's rows, so ``buffer_size`` counts the mirror
+    images too (twice the env steps it holds). Select it with
+    ``algo.mirror_replay = true`` in a SAC or TD3 hyperparameter table.
+    """
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Stores the transition of every sub-env, then its mirror image."""
+        super().add(obs, next_obs, action, reward, done, infos)
+        super().add(-np.asarray(obs), -np.asarray(next_obs), -np.asarray(action), reward, done, infos)
 
 
 #: The odd policy class of each algorithm (``policy.odd = true``).

@@ -58,7 +58,7 @@ try:
     from stable_baselines3.common.running_mean_std import RunningMeanStd
     from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-    from oasmc_gym.agents.symmetric import ODD_POLICIES, SymmetricRunningMeanStd
+    from oasmc_gym.agents.symmetric import ODD_POLICIES, MirroredReplayBuffer, SymmetricRunningMeanStd
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError("oasmc_gym.agents.train needs stable-baselines3 and torch: pip install 'oasmc-gym[rl]'") from exc
 
@@ -225,6 +225,13 @@ def model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str, 
             )
         else:
             raise ValueError(f"algo.action_noise.kind must be 'normal' or 'ornstein_uhlenbeck', got {kind!r}")
+    mirror = kw.pop("mirror_replay", False)
+    if not isinstance(mirror, bool):
+        raise ValueError(f"algo.mirror_replay must be true or false, got {mirror!r}")
+    if mirror:
+        if algo == "ppo":
+            raise ValueError("algo.mirror_replay needs a replay buffer: it applies to sac and td3, not ppo")
+        kw["replay_buffer_class"] = MirroredReplayBuffer
     if "train_freq" in kw and isinstance(kw["train_freq"], list):
         kw["train_freq"] = (int(kw["train_freq"][0]), str(kw["train_freq"][1]))
     policy = copy.deepcopy(dict(hp.get("policy", {})))
@@ -309,8 +316,9 @@ def make_training_env(hp: Mapping[str, Any], env_id: str, seed: int) -> VecNorma
     vn = dict(hp.get("vecnormalize", {}))
     vn.setdefault("gamma", hp.get("algo", {}).get("gamma", 0.99))
     norm = VecNormalize(venv, training=True, **vn)
-    if hp.get("policy", {}).get("odd", False) and norm.norm_obs:
-        # An odd policy mirrors the normalized observation: the statistics must have mean 0.
+    if (hp.get("policy", {}).get("odd", False) or hp.get("algo", {}).get("mirror_replay", False)) and norm.norm_obs:
+        # An odd policy mirrors the normalized observation, and a mirrored replay buffer holds
+        # both halves: the statistics must have mean 0, so that n(-o) = -n(o).
         rms = norm.obs_rms
         assert isinstance(rms, RunningMeanStd)  # a flat Box observation, not a dict
         norm.obs_rms = SymmetricRunningMeanStd(shape=rms.mean.shape)
