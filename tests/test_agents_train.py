@@ -514,7 +514,13 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     other = {"algorithm": "td3", "env_id": "OasmcCartPole-v0", "variant": "default", "selected_seed": 1, "seeds": seeds}
     earlier = {"test_seeds": [], "groups": {"td3-OasmcCartPole-v0": other}, "lqr": {"OasmcCartPole-v0": {"x": 1}}}
     (dest / "training_summary.json").write_text(json.dumps(earlier))
+    # Files of a seed the group held before it was replaced go; other groups' files stay.
+    stale = [dest / "ppo-OasmcPendulum-v0-seed9.npz", dest / "ppo-OasmcPendulum-v0_seed9_learning_curve.csv"]
+    others = [dest / "ppo-OasmcPendulum-v0-odd-seed9.npz", dest / "ppo-OasmcPendulum-v0-robust-seed9.npz"]
+    for f in stale + others:
+        f.write_bytes(b"x")
     summary = ship.ship(root, dest)
+    assert not any(f.exists() for f in stale) and all(f.exists() for f in others)
     assert summary["groups"]["td3-OasmcCartPole-v0"] == other
     assert set(summary["groups"]) == {"ppo-OasmcPendulum-v0", "td3-OasmcCartPole-v0"}
     assert set(summary["lqr"]) == {"OasmcCartPole-v0", "OasmcPendulum-v0"}

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import sys
 from collections.abc import Sequence
@@ -133,7 +134,9 @@ def ship(
     (every hyperparameter but the seed list; a ValueError names the first difference). Shipped
     seeds that ``root`` does not hold keep their rows, files and learning curves, and the
     selection is over all seeds: when a kept seed has the lowest validation cost, the shipped
-    agent and its record stay as they are and only the seed list grows.
+    agent and its record stay as they are and only the seed list grows. Without ``extend`` the
+    group is replaced: the per-seed files of seeds it no longer holds are deleted (ship the
+    group's odd projection again, ``--odd``, to replace that as well).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -221,6 +224,7 @@ def ship(
             # The group's seed list is every seed it holds, not the list of the run it was selected from.
             record["config"] = {**record["config"], "seeds": [r["seed"] for r in seeds]}
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
+        _remove_other_seeds(dest, name, {int(r["seed"]) for r in seeds})
         summary["groups"][name] = {
             k: record[k]
             for k in (
@@ -240,6 +244,17 @@ def ship(
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
     return summary
+
+
+def _remove_other_seeds(dest: Path, name: str, seeds: set[int]) -> None:
+    """Deletes the per-seed files of group ``name`` (``<name>-seed<k>.npz``, its learning
+    curves) whose seed the group's record no longer lists: a group shipped again without
+    ``--extend`` is replaced, and the benchmark's best-of-n must not find a stale seed."""
+    pattern = re.compile(rf"^{re.escape(name)}(?:-seed(\d+)\.npz|_seed(\d+)_learning_curve\.csv)$")
+    for f in dest.iterdir():
+        m = pattern.match(f.name)
+        if m and int(m.group(1) or m.group(2)) not in seeds:
+            f.unlink()
 
 
 def _record(
