@@ -41,6 +41,10 @@ PPO    ``OddActorCriticPolicy``  ``(action_net(h(f)) − action_net(h(−f))) / 
 SAC    ``OddSACPolicy``          ``(mu(h(f)) − mu(h(−f))) / 2``; ``log_std`` even
 TD3    ``OddTD3Policy``          ``tanh((a(f) − a(−f)) / 2)``, ``a`` the actor before its tanh
 =====  ========================  ===================================================
+
+The symmetry can also go into the data rather than the network:
+:class:`MirroredReplayBuffer` (``algo.mirror_replay = true``, SAC and TD3) stores
+every transition together with its mirror image.
 """
 
 from __future__ import annotations
