@@ -680,7 +680,8 @@ def bench_ppo(pairs: int, quick: bool) -> None:
     kw_hp = model_kwargs("ppo", hp, 1)
     table = f"{n_hp} envs, n_steps {kw_hp['n_steps']}, batch {kw_hp['batch_size']}, {kw_hp['n_epochs']} epochs"
     kw_hp.update(quick_kw)
-    vn = {**hp["vecnormalize"], "gamma": hp["algo"]["gamma"]}
+    vn = dict(hp["vecnormalize"])
+    vn.setdefault("gamma", hp["algo"].get("gamma", 0.99))  # as make_training_env does
     configs = [
         (
             "SB3 defaults",

@@ -453,3 +453,22 @@ def test_write_readme_table_rewrites_between_the_markers(tmp_path):
     readme.write_text("no markers\n", encoding="utf-8")
     with pytest.raises(ValueError, match="marker"):
         ship.write_readme_table(readme, tmp_path / "s.json")
+    readme.write_text(f"{ship.README_TABLE_END}\n{ship.README_TABLE_BEGIN}\n", encoding="utf-8")
+    with pytest.raises(ValueError, match="after it"):
+        ship.write_readme_table(readme, tmp_path / "s.json")
+    # The command line: the summary of --dest, and bad combinations.
+    readme.write_text(f"{ship.README_TABLE_BEGIN}\n{ship.README_TABLE_END}\n", encoding="utf-8")
+    (tmp_path / "training_summary.json").write_text(json.dumps(summary), encoding="utf-8")
+    assert ship.main(["--readme", str(readme), "--dest", str(tmp_path)]) == 0
+    assert "| PPO | pendulum | 3 (shipped: 0) | 12.5 (1.33×) |" in readme.read_text(encoding="utf-8")
+    assert ship.main(["--readme", str(readme), "--extend"]) == 2
+    # A summary without test scores (shipped with --no-score) cannot make the table.
+    for r in group["seeds"]:
+        del r["paper_cost"]
+    (tmp_path / "training_summary.json").write_text(json.dumps(summary), encoding="utf-8")
+    with pytest.raises(ValueError, match="no test scores"):
+        ship.readme_table(summary)
+    assert ship.main(["--readme", str(readme), "--dest", str(tmp_path)]) == 2
+    group["selected_seed"] = 99
+    with pytest.raises(ValueError, match="shipped seed 99 has no row"):
+        ship.readme_table(summary)

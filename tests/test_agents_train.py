@@ -299,6 +299,18 @@ def test_a_mirrored_replay_buffer_holds_every_transition_and_its_mirror_image(al
     assert buf.dones[:n].sum() > 0  # episodes of 40 steps ended inside the run (falls or timeouts)
     assert np.abs(buf.observations[plain]).max() > 0
     venv.close()
+    # The mirror image of a row's next observation would overwrite it under optimize_memory_usage.
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        MirroredReplayBuffer(
+            100,
+            venv.observation_space,
+            venv.action_space,
+            n_envs=2,
+            optimize_memory_usage=True,
+            handle_timeout_termination=False,
+        )
+    with pytest.raises(ValueError, match="symmetric about 0"):
+        MirroredReplayBuffer(100, venv.observation_space, gym.spaces.Box(0.0, 1.0, (1,)), n_envs=2)
     # Without the flag: SB3's own buffer.
     plain_kw = tr.model_kwargs(algo, {"algo": {"mirror_replay": False}}, 1)
     assert "replay_buffer_class" not in plain_kw
@@ -516,7 +528,12 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     (dest / "training_summary.json").write_text(json.dumps(earlier))
     # Files of a seed the group held before it was replaced go; other groups' files stay.
     stale = [dest / "ppo-OasmcPendulum-v0-seed9.npz", dest / "ppo-OasmcPendulum-v0_seed9_learning_curve.csv"]
-    others = [dest / "ppo-OasmcPendulum-v0-odd-seed9.npz", dest / "ppo-OasmcPendulum-v0-robust-seed9.npz"]
+    others = [
+        dest / "ppo-OasmcPendulum-v0-odd-seed9.npz",
+        dest / "ppo-OasmcPendulum-v0-robust-seed9.npz",
+        dest / "ppo-OasmcPendulum-v0-robust_seed9_learning_curve.csv",
+        dest / "ppo-OasmcPendulum-v0-odd.npz",
+    ]
     for f in stale + others:
         f.write_bytes(b"x")
     summary = ship.ship(root, dest)
@@ -570,7 +587,9 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
     assert rec["config"]["seeds"] == [0, 1, 2]
     assert [r["seed"] for r in summary["groups"]["ppo-OasmcPendulum-v0"]["seeds"]] == [0, 1, 2]
     assert (dest / "ppo-OasmcPendulum-v0.npz").read_bytes() == before
-    assert (dest / "ppo-OasmcPendulum-v0-seed2.npz").is_file()
+    for s in (0, 1, 2):  # the kept seeds' files stay beside the new seed's
+        assert (dest / f"ppo-OasmcPendulum-v0-seed{s}.npz").is_file()
+        assert (dest / f"ppo-OasmcPendulum-v0_seed{s}_learning_curve.csv").is_file()
     assert rec["learning_curves"][2] == "ppo-OasmcPendulum-v0_seed2_learning_curve.csv"
     # When the new seed is the best, it becomes the shipped agent.
     for r in rec["seeds"]:

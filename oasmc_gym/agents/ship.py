@@ -29,7 +29,8 @@ so one retrained group can be shipped on its own.
 
 With ``--extend``, a group shipped earlier gains the new runs' seeds (same configuration
 required) and the selection is over all of them: more seeds of a group cost only their own
-training.
+training. Without it a group shipped again is replaced: the per-seed files of seeds it no
+longer holds are deleted (and its odd projection is stale until ``--odd`` runs again).
 
 ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...]`` ships the **odd
 projection** of shipped groups (:func:`ship_odd`): every seed's network evaluated
@@ -65,7 +66,16 @@ from oasmc_gym.agents.evaluate import (
     validation_score,
 )
 
-__all__ = ["main", "ship", "ship_odd", "shipped_name"]
+__all__ = [
+    "README_TABLE_BEGIN",
+    "README_TABLE_END",
+    "main",
+    "readme_table",
+    "ship",
+    "ship_odd",
+    "shipped_name",
+    "write_readme_table",
+]
 
 SHIPPED_DIR = Path(__file__).with_name("shipped")
 
@@ -225,6 +235,8 @@ def ship(
             record["config"] = {**record["config"], "seeds": [r["seed"] for r in seeds]}
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         _remove_other_seeds(dest, name, {int(r["seed"]) for r in seeds})
+        if not extend and (dest / f"{name}-odd.json").is_file():
+            print(f"note: {name} was replaced; its odd projection is stale until `--odd {name}` runs again")
         summary["groups"][name] = {
             k: record[k]
             for k in (
@@ -402,6 +414,16 @@ def readme_table(summary: dict[str, Any]) -> str:
     default box, and the steps and wall time per seed. Every number comes from
     ``summary`` (``training_summary.json``), so the README cannot drift from it: a test
     compares the two.
+
+    Args:
+        summary: a training summary as ``ship`` writes it (with test scores).
+
+    Returns:
+        The Markdown table, then one line of LQR's costs per plant.
+
+    Raises:
+        ValueError: a group's seed rows or LQR's rows have no test scores (a summary
+            shipped with ``--no-score``), or a group's shipped seed has no row.
     """
     lines = [
         "| agent | plant | seeds | paper start: shipped (×LQR) | paper start: best-of-n / mean ± sd over seeds "
@@ -411,17 +433,26 @@ def readme_table(summary: dict[str, Any]) -> str:
     ]
     groups = summary["groups"]
     order = sorted(groups, key=lambda k: (k.endswith("-odd"), k))
+    needed = ("paper_cost", "test_default_mean_cost")
     for name in order:
         g = groups[name]
-        lqr = summary["lqr"][g["env_id"]]
+        lqr = summary.get("lqr", {}).get(g["env_id"], {})
         seeds = g["seeds"]
-        shipped = next(r for r in seeds if r["seed"] == g["selected_seed"])
+        shipped = next((r for r in seeds if r["seed"] == g["selected_seed"]), None)
+        if shipped is None:
+            raise ValueError(f"{name}: the shipped seed {g['selected_seed']} has no row in the summary")
+        if any(k not in r for r in seeds for k in needed) or any(k not in lqr for k in needed):
+            raise ValueError(
+                f"{name}: the summary has no test scores for its seeds or for LQR on {g['env_id']} "
+                "(shipped with --no-score?): ship again with scores"
+            )
         paper = np.array([r["paper_cost"] for r in seeds], dtype=float)
         sd = f" ± {paper.std(ddof=1):.2g}" if len(paper) > 1 else ""
         label = _ALGO_NAMES[g["algorithm"]]
-        kind = "odd" if name.endswith("-odd") else g.get("variant", "default")
-        if kind != "default":
-            label += f" ({kind})"
+        variant = g.get("variant", "default")
+        kind = "odd" if name.endswith("-odd") else variant
+        if variant != "default":
+            label += f" ({variant.replace('-odd', ', odd')})"
         wide = "–"
         if "test_wide_mean_cost" in shipped:
             wide = (
@@ -429,7 +460,7 @@ def readme_table(summary: dict[str, Any]) -> str:
                 f"{shipped['test_wide_falls']}/{shipped['test_wide_n']}"
             )
         if kind == "odd":
-            budget = "the plain group's networks"
+            budget = "the plain group's networks" if variant == "odd" else f"the {variant[:-4]} group's networks"
         else:
             budget = (
                 f"{_span([r['total_timesteps'] for r in seeds], 1000, 'k')}, "
@@ -458,13 +489,30 @@ def readme_table(summary: dict[str, Any]) -> str:
 
 
 def write_readme_table(readme: str | Path, summary_path: str | Path | None = None) -> bool:
-    """Replaces the table between the README's markers with :func:`readme_table` of the
-    shipped summary; returns whether the file changed. The markers must be there."""
+    """Replaces the table between the README's markers with :func:`readme_table` of a summary.
+
+    Args:
+        readme: the README to rewrite in place.
+        summary_path: the ``training_summary.json`` to read (default: the shipped one).
+
+    Returns:
+        Whether the file changed.
+
+    Raises:
+        ValueError: the README does not hold each marker once, begin before end, or the
+            summary cannot make the table (:func:`readme_table`).
+    """
     readme = Path(readme)
     summary_path = Path(summary_path) if summary_path is not None else SHIPPED_DIR / "training_summary.json"
     text = readme.read_text(encoding="utf-8")
-    if text.count(README_TABLE_BEGIN) != 1 or text.count(README_TABLE_END) != 1:
-        raise ValueError(f"{readme}: expected one {README_TABLE_BEGIN!r} and one {README_TABLE_END!r} marker")
+    if (
+        text.count(README_TABLE_BEGIN) != 1
+        or text.count(README_TABLE_END) != 1
+        or text.index(README_TABLE_BEGIN) > text.index(README_TABLE_END)
+    ):
+        raise ValueError(
+            f"{readme}: expected one {README_TABLE_BEGIN!r} marker and, after it, one {README_TABLE_END!r} marker"
+        )
     head, rest = text.split(README_TABLE_BEGIN)
     _, tail = rest.split(README_TABLE_END)
     table = readme_table(json.loads(summary_path.read_text(encoding="utf-8")))
@@ -591,7 +639,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="rewrite the table of shipped agents in this README from the summary (after shipping, if any)",
     )
     args = ap.parse_args(argv)
+    if args.readme and args.root is None and not args.odd and (args.extend or args.no_score):
+        print("error: --extend and --no-score need a runs folder (or --odd GROUP ...)", file=sys.stderr)
+        return 2
     code = _ship_main(args)
+    if code != 0 and args.readme:
+        print(f"{args.readme}: not rewritten (shipping failed, exit {code})", file=sys.stderr)
     if code == 0 and args.readme:
         summary_path = (Path(args.dest) if args.dest else SHIPPED_DIR) / "training_summary.json"
         try:

@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
@@ -229,7 +230,20 @@ class MirroredReplayBuffer(ReplayBuffer):
     Each step fills two of the buffer's rows, so ``buffer_size`` counts the mirror
     images too (twice the env steps it holds). Select it with
     ``algo.mirror_replay = true`` in a SAC or TD3 hyperparameter table.
+
+    Raises:
+        ValueError: ``optimize_memory_usage`` (the buffer keeps a row's next observation
+            in the next row, which the mirror image overwrites), or an action space that
+            is not symmetric about zero (the negated action would not be the mirror).
     """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if self.optimize_memory_usage:
+            raise ValueError("MirroredReplayBuffer does not support optimize_memory_usage=True")
+        space = self.action_space
+        if not (isinstance(space, spaces.Box) and np.array_equal(space.low, -space.high)):
+            raise ValueError(f"MirroredReplayBuffer needs a Box action space symmetric about 0, got {space}")
 
     def add(
         self,

@@ -203,7 +203,8 @@ def _linear_schedule(start: float, end_fraction: float) -> Callable[[float], flo
 def model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str, Any]:
     """The stable-baselines3 keyword arguments of ``algo`` for a hyperparameter table:
     ``policy`` (``"MlpPolicy"`` or the odd policy class), ``policy_kwargs`` and the
-    ``algo`` table with its learning-rate schedule and action noise built."""
+    ``algo`` table with its learning-rate schedule and action noise built, and
+    ``replay_buffer_class`` when ``algo.mirror_replay`` is set (SAC and TD3 only)."""
     kw = copy.deepcopy(dict(hp.get("algo", {})))
     lr = float(kw.pop("learning_rate", 3e-4 if algo != "td3" else 1e-3))
     schedule = kw.pop("lr_schedule", "constant")
