@@ -46,6 +46,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -657,14 +658,38 @@ def bench_controllers(seconds: float) -> None:
 
 
 # -- PPO -------------------------------------------------------------------------
+def _ppo_run(venv: Any, kw: dict[str, Any], timesteps: int) -> tuple[float, float, float]:
+    """One PPO run of ``timesteps`` on ``venv``: CPU seconds, wall seconds, and the share of the
+    wall time spent in the innermost VecEnv's ``step_wait``."""
+    from stable_baselines3 import PPO
+
+    env_time = [0.0]
+    inner = venv
+    while hasattr(inner, "venv"):
+        inner = inner.venv
+    original = inner.step_wait
+
+    def timed() -> object:
+        t0 = time.perf_counter()
+        out = original()
+        env_time[0] += time.perf_counter() - t0
+        return out
+
+    inner.step_wait = timed
+    model = PPO(env=venv, seed=0, device="cpu", verbose=0, **kw)
+    c0, w0 = time.process_time(), time.perf_counter()
+    model.learn(timesteps)
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return cpu, wall, env_time[0] / wall
+
+
 def bench_ppo(pairs: int, quick: bool) -> None:
     """PPO end to end on our SB3 VecEnv against ``DummyVecEnv(Pendulum-v1)``, twice: with SB3's
     defaults (8 envs, raw), and with our training hyperparameters (``ppo.toml``'s pendulum
     table: its n_envs, n_steps, batch size, epochs, network and VecNormalize), the same on
-    both sides. The anchor and ours run in alternating pairs."""
+    both sides. The anchor and ours run in alternating pairs, one rollout and its update each."""
     try:
         import torch
-        from stable_baselines3 import PPO
         from stable_baselines3.common.env_util import make_vec_env as sb3_make_vec_env
         from stable_baselines3.common.vec_env import VecNormalize
     except ImportError:
@@ -682,56 +707,35 @@ def bench_ppo(pairs: int, quick: bool) -> None:
     kw_hp.update(quick_kw)
     vn = dict(hp["vecnormalize"])
     vn.setdefault("gamma", hp["algo"].get("gamma", 0.99))  # as make_training_env does
-    configs = [
+    # (name, detail, n_envs, PPO keywords, anchor env, our env)
+    configs: list[tuple[str, str, int, dict[str, Any], Callable[[], Any], Callable[[], Any]]] = [
         (
             "SB3 defaults",
-            "PPO (SB3 defaults)",
+            "",
             8,
             {"policy": "MlpPolicy", **quick_kw},
             lambda: sb3_make_vec_env("Pendulum-v1", n_envs=8, seed=0),
             lambda: oasmc_gym.sb3.make_vec_env("OasmcPendulum-v0", n_envs=8, seed=0),
         ),
         (
-            f"our training hyperparameters (ppo.toml, pendulum: {table}, VecNormalize)",
-            "PPO (our training hyperparameters)",
+            "our training hyperparameters",
+            f" (ppo.toml, pendulum: {table}, VecNormalize)",
             n_hp,
             kw_hp,
             lambda: VecNormalize(sb3_make_vec_env("Pendulum-v1", n_envs=n_hp, seed=0), **vn),
             lambda: make_training_env(hp, "OasmcPendulum-v0", 0),
         ),
     ]
-    for what, label, n_envs, kw, make_anchor, make_ours in configs:
-        # One rollout and its update per run.
+    for name, detail, n_envs, kw, make_anchor, make_ours in configs:
         timesteps = n_envs * int(kw.get("n_steps", 2048))
         section(
-            f"PPO training, {what}{' (n_steps 64, 1 epoch: quick)' if quick else ''}, {timesteps} timesteps, "
+            f"PPO training, {name}{detail}{' (n_steps 64, 1 epoch: quick)' if quick else ''}, {timesteps} timesteps, "
             f"{n_envs} envs, torch 1 thread; {pairs} alternating pair(s) (anchor, ours)"
         )
-
-        def train(venv: object, kw: dict[str, object] = kw, timesteps: int = timesteps) -> tuple[float, float, float]:
-            env_time = [0.0]
-            inner = venv
-            while hasattr(inner, "venv"):
-                inner = inner.venv
-            original = inner.step_wait
-
-            def timed() -> object:
-                t0 = time.perf_counter()
-                out = original()
-                env_time[0] += time.perf_counter() - t0
-                return out
-
-            inner.step_wait = timed  # type: ignore[attr-defined]
-            model = PPO(env=venv, seed=0, device="cpu", verbose=0, **kw)  # type: ignore[arg-type]
-            c0, w0 = time.process_time(), time.perf_counter()
-            model.learn(timesteps)
-            cpu, wall = time.process_time() - c0, time.perf_counter() - w0
-            return cpu, wall, env_time[0] / wall
-
         res: dict[str, list[tuple[float, float, float]]] = {"anchor": [], "ours": []}
         for _ in range(pairs):
-            res["anchor"].append(train(make_anchor()))
-            res["ours"].append(train(make_ours()))
+            res["anchor"].append(_ppo_run(make_anchor(), kw, timesteps))
+            res["ours"].append(_ppo_run(make_ours(), kw, timesteps))
         a, o = np.asarray(res["anchor"]), np.asarray(res["ours"])
         r = Ratio(
             float(np.median(a[:, 0])),
@@ -744,7 +748,7 @@ def bench_ppo(pairs: int, quick: bool) -> None:
         ratio_header()
         print(
             ratio_row(
-                f"{label}: oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)",
+                f"PPO ({name}): oasmc_gym.sb3 OasmcPendulum-v0 vs DummyVecEnv(Pendulum-v1)",
                 f"{timesteps / r.wall:.0f} st/s",
                 f"{timesteps / r.anchor_wall:.0f} st/s",
                 r,

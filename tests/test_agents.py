@@ -462,6 +462,11 @@ def test_write_readme_table_rewrites_between_the_markers(tmp_path):
     assert ship.main(["--readme", str(readme), "--dest", str(tmp_path)]) == 0
     assert "| PPO | pendulum | 3 (shipped: 0) | 12.5 (1.33×) |" in readme.read_text(encoding="utf-8")
     assert ship.main(["--readme", str(readme), "--extend"]) == 2
+    assert ship.main([]) == 2  # nothing to do
+    # A projection of a non-default group names both.
+    robust_odd = {**summary["groups"]["ppo-OasmcCartPole-v0-robust"], "variant": "robust-odd"}
+    table = ship.readme_table({**summary, "groups": {"ppo-OasmcCartPole-v0-robust-odd": robust_odd}})
+    assert "| PPO (robust, odd) | cart-pole |" in table and "the robust group's networks |" in table
     # A summary without test scores (shipped with --no-score) cannot make the table.
     for r in group["seeds"]:
         del r["paper_cost"]

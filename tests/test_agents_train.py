@@ -510,7 +510,7 @@ def test_cli_help_names_the_output_folder_and_files(capsys):
 
 # -- shipping ----------------------------------------------------------------------
 @pytest.mark.slow
-def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
+def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path, capsys):
     over = tiny("ppo", "OasmcPendulum-v0")
     root = tmp_path / "runs"
     tr.train_seeds(
@@ -533,11 +533,14 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path):
         dest / "ppo-OasmcPendulum-v0-robust-seed9.npz",
         dest / "ppo-OasmcPendulum-v0-robust_seed9_learning_curve.csv",
         dest / "ppo-OasmcPendulum-v0-odd.npz",
+        dest / "ppo-OasmcPendulum-v0-odd.json",
     ]
     for f in stale + others:
         f.write_bytes(b"x")
     summary = ship.ship(root, dest)
     assert not any(f.exists() for f in stale) and all(f.exists() for f in others)
+    # The group was replaced while an odd projection of it exists: ship says it is stale.
+    assert "its odd projection is stale until `--odd ppo-OasmcPendulum-v0`" in capsys.readouterr().out
     assert summary["groups"]["td3-OasmcCartPole-v0"] == other
     assert set(summary["groups"]) == {"ppo-OasmcPendulum-v0", "td3-OasmcCartPole-v0"}
     assert set(summary["lqr"]) == {"OasmcCartPole-v0", "OasmcPendulum-v0"}

@@ -448,19 +448,17 @@ def readme_table(summary: dict[str, Any]) -> str:
             )
         paper = np.array([r["paper_cost"] for r in seeds], dtype=float)
         sd = f" ± {paper.std(ddof=1):.2g}" if len(paper) > 1 else ""
-        label = _ALGO_NAMES[g["algorithm"]]
+        # "default", "robust", "odd" (a projection of the default group) or "robust-odd".
         variant = g.get("variant", "default")
-        kind = "odd" if name.endswith("-odd") else variant
-        if variant != "default":
-            label += f" ({variant.replace('-odd', ', odd')})"
+        label = _ALGO_NAMES[g["algorithm"]] + ("" if variant == "default" else f" ({variant.replace('-', ', ')})")
         wide = "–"
         if "test_wide_mean_cost" in shipped:
             wide = (
                 f"{_cost(shipped['test_wide_mean_cost'], lqr['test_wide_mean_cost'])}, "
                 f"{shipped['test_wide_falls']}/{shipped['test_wide_n']}"
             )
-        if kind == "odd":
-            budget = "the plain group's networks" if variant == "odd" else f"the {variant[:-4]} group's networks"
+        if variant.endswith("odd"):
+            budget = f"the {variant.removesuffix('odd').rstrip('-') or 'plain'} group's networks"
         else:
             budget = (
                 f"{_span([r['total_timesteps'] for r in seeds], 1000, 'k')}, "
@@ -639,10 +637,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="rewrite the table of shipped agents in this README from the summary (after shipping, if any)",
     )
     args = ap.parse_args(argv)
-    if args.readme and args.root is None and not args.odd and (args.extend or args.no_score):
-        print("error: --extend and --no-score need a runs folder (or --odd GROUP ...)", file=sys.stderr)
-        return 2
-    code = _ship_main(args)
+    if args.root is None and not args.odd:
+        if not args.readme:
+            print("error: give a runs folder, or --odd GROUP ..., or --readme README", file=sys.stderr)
+            return 2
+        if args.extend or args.no_score:
+            print("error: --extend and --no-score need a runs folder (or --odd GROUP ...)", file=sys.stderr)
+            return 2
+        code = 0  # only the README's table
+    else:
+        code = _ship_main(args)
     if code != 0 and args.readme:
         print(f"{args.readme}: not rewritten (shipping failed, exit {code})", file=sys.stderr)
     if code == 0 and args.readme:
@@ -657,6 +661,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _ship_main(args: argparse.Namespace) -> int:
+    """Ships a runs folder (``args.root``) or odd projections (``args.odd``); the exit status."""
     if args.odd:
         if args.root is not None or args.extend:
             print("error: --odd takes shipped group names, not a runs folder or --extend", file=sys.stderr)
@@ -671,11 +676,6 @@ def _ship_main(args: argparse.Namespace) -> int:
             (Path(args.dest) if args.dest else SHIPPED_DIR).joinpath("training_summary.md").read_text(encoding="utf-8")
         )
         return 0
-    if args.root is None:
-        if args.readme:
-            return 0
-        print("error: give a runs folder, or --odd GROUP ..., or --readme README", file=sys.stderr)
-        return 2
     if not Path(args.root).is_dir():
         print(f"error: {args.root} is not a folder", file=sys.stderr)
         return 2
