@@ -11,7 +11,7 @@ import pytest
 from oasmc_gym.agents import seed_label, shipped_agent, shipped_seeds
 from oasmc_gym.bench.report import summary_table
 from oasmc_gym.bench.scenarios import Scenario, ScenarioError, load_suite
-from oasmc_gym.bench.targets import T975, agent_targets, t_interval, target_lines
+from oasmc_gym.bench.targets import T975, agent_targets, paired_ratio_interval, t_interval, target_lines
 
 
 def _rows(sc: str, controller: str, costs, falls=()):
@@ -19,6 +19,7 @@ def _rows(sc: str, controller: str, costs, falls=()):
         {
             "scenario": sc,
             "controller": controller,
+            "seed": 100 + i,
             "cost": float(c),
             "falls": float(i in falls),
             "duration": 10.0,
@@ -71,11 +72,57 @@ def test_best_of_n_mean_over_seeds_and_the_verdict():
     assert r.mean_cost == pytest.approx((15.0 + 12.0 + 11.5) / 3)
     assert r.mean_lo < r.mean_cost < r.mean_hi
     text = "\n".join(target_lines([r]))
-    assert "seed2 of 3: 1.150×, 0" in text and "**met**" in text and "(n = 3)" in text and " ± " in text
+    assert "seed2 of 3: 1.150× [" in text and "**met**" in text and "(n = 3)" in text and " ± " in text
+    # The shipped ratio is the same on both episodes: a zero-width interval over them.
+    assert r.shipped_ratio_ci == pytest.approx((1.2, 1.2)) and "| ppo | 1.200× [1.200–1.200×], 0 " in text
+    lo, hi = r.best_ratio_ci
+    assert lo < 1.15 < hi
     # A tighter target is missed, and the report says by how much.
     (miss,) = agent_targets(_scenario(agent_targets={"reference": "lqr", "cost_ratio": 1.1, "max_falls": 0}), groups)
     assert not miss.met and "1.150× against <= 1.1× (4.5 % over)" in miss.shortfall()
     assert "missed: cost 1.150×" in "\n".join(target_lines([miss]))
+
+
+def test_the_paired_ratio_interval_is_the_delta_method_and_covers():
+    """The interval of a ratio of paired means: its half-width from the sample covariance
+    (the delta method written out), exact when the agent's cost is a fixed multiple of the
+    reference's, and about 95 % coverage of the true ratio over simulated 20-episode draws."""
+    rng = np.random.default_rng(3)
+    b = rng.lognormal(4.0, 0.5, 20)
+    a = 1.1 * b * rng.lognormal(0.0, 0.1, 20)
+    r, lo, hi = paired_ratio_interval(list(a), list(b))
+    cov = np.cov(a, b)  # ddof = 1
+    var = (cov[0, 0] - 2 * r * cov[0, 1] + r * r * cov[1, 1]) / (len(a) * b.mean() ** 2)
+    half = T975[len(a) - 2] * math.sqrt(var)
+    assert r == pytest.approx(a.mean() / b.mean()) and (lo, hi) == pytest.approx((r - half, r + half), rel=1e-12)
+    assert paired_ratio_interval([3.0, 6.0, 9.0], [2.0, 4.0, 6.0]) == pytest.approx((1.5, 1.5, 1.5))
+    assert all(math.isnan(v) for v in paired_ratio_interval([3.0], [2.0])[1:])
+    assert all(math.isnan(v) for v in paired_ratio_interval([3.0, 1.0], [0.0, 0.0]))
+    with pytest.raises(ValueError, match="one length"):
+        paired_ratio_interval([1.0, 2.0], [1.0])
+    # Coverage: episodes whose true cost ratio is E[a] / E[b] = 1.1 (a = 1.1 b u, E[u] = 1, u independent of b).
+    hits, reps = 0, 2000
+    sigma = 0.2
+    for _ in range(reps):
+        bb = rng.lognormal(4.0, 0.6, 20)
+        aa = 1.1 * bb * rng.lognormal(-(sigma**2) / 2, sigma, 20)
+        _, lo, hi = paired_ratio_interval(list(aa), list(bb))
+        hits += lo <= 1.1 <= hi
+    assert 0.91 <= hits / reps <= 0.98, hits / reps
+
+
+def test_the_episode_interval_pairs_rows_by_seed():
+    sc = _scenario(controllers=("lqr", "ppo"), seed_groups={})
+    ref = _rows("p", "lqr", [10.0, 20.0, 30.0])
+    agent = _rows("p", "ppo", [11.0, 24.0, 30.0])
+    (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): agent[::-1]})
+    want = paired_ratio_interval([11.0, 24.0, 30.0], [10.0, 20.0, 30.0])
+    assert r.shipped_ratio_ci == pytest.approx(want[1:]) and r.best_ratio_ci == pytest.approx(want[1:])
+    # Rows that do not pair up (another set of seeds) get no interval rather than a wrong one.
+    other = [{**row, "seed": row["seed"] + 50} for row in agent]
+    (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): other})
+    assert all(math.isnan(v) for v in r.shipped_ratio_ci)
+    assert "| ppo | 1.083×, 0 " in "\n".join(target_lines([r]))
 
 
 def test_falls_count_against_the_target_and_break_cost_ties():

@@ -692,7 +692,9 @@ def markdown_report(
             "any benchmark episode), the best-of-n training seed in this scenario (optimistic: selected on "
             "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
             "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "
-            "of the reference's mean cost. Definitions: `oasmc_gym/bench/targets.py`.",
+            "of the reference's mean cost; the brackets are the 95 % interval of a ratio over the scenario's "
+            "episodes, paired with the reference's (how far it could move with another draw of as many "
+            "episodes). Definitions: `oasmc_gym/bench/targets.py`.",
         ]
         for sc, res in targeted:
             if res:

@@ -18,6 +18,14 @@ For each agent the table gives three numbers, because each answers another quest
   Student-t interval over the n training seeds (what a new training run can be expected to
   give; with n = 3 the interval is wide, t = 4.30).
 
+The shipped and best-of-n ratios also carry a **95 % interval over the scenario's
+episodes** (:func:`paired_ratio_interval`): each episode (a start and a disturbance
+phase) is run by the agent and by the reference, so the ratio of their mean costs is a
+paired estimate, and its interval says how far the ratio could move with another draw
+of the same number of episodes. Over 20 wide cart-pole starts it is several percent
+wide, so a ratio within a few percent of its target is a close call either way. It does
+not correct the best-of-n selection's optimism (the seed was picked on these episodes).
+
 Everything here is a pure function of the benchmark's rows.
 """
 
@@ -30,7 +38,7 @@ from typing import Any
 
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario
 
-__all__ = ["T975", "AgentTarget", "agent_targets", "t_interval", "target_lines"]
+__all__ = ["T975", "AgentTarget", "agent_targets", "paired_ratio_interval", "t_interval", "target_lines"]
 
 #: Two-sided 95 % quantiles of Student's t distribution, t_{0.975}(df), df = 1 ... 30.
 T975 = (
@@ -77,9 +85,40 @@ def t_interval(values: Sequence[float]) -> tuple[float, float, float]:
     if n < 2:
         return mean, math.nan, math.nan
     sd = math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (n - 1))
-    q = T975[n - 2] if n - 1 <= len(T975) else 1.959964
-    half = q * sd / math.sqrt(n)
+    half = _t975(n - 1) * sd / math.sqrt(n)
     return mean, mean - half, mean + half
+
+
+def _t975(df: int) -> float:
+    return T975[df - 1] if df <= len(T975) else 1.959964
+
+
+def paired_ratio_interval(costs: Sequence[float], ref_costs: Sequence[float]) -> tuple[float, float, float]:
+    """``(ratio, lo, hi)``: the ratio of mean costs ``mean(costs) / mean(ref_costs)`` of
+    paired episodes (``costs[i]`` and ``ref_costs[i]`` are the same start and disturbance)
+    and its 95 % interval, by the delta method: the residuals ``d_i = a_i - R b_i`` have
+    mean zero, and ``R``'s standard error is their standard error over ``mean(b)``, with
+    Student's t for n - 1 degrees of freedom (lo = hi = nan for fewer than two episodes or a
+    reference whose mean cost is not positive).
+
+    Raises:
+        ValueError: the two sequences differ in length or are empty.
+    """
+    n = len(costs)
+    if n != len(ref_costs) or n == 0:
+        raise ValueError(
+            f"paired_ratio_interval: expected two non-empty sequences of one length, got {n} and {len(ref_costs)}"
+        )
+    a_mean, b_mean = math.fsum(costs) / n, math.fsum(ref_costs) / n
+    if not b_mean > 0:
+        return math.nan, math.nan, math.nan
+    ratio = a_mean / b_mean
+    if n < 2:
+        return ratio, math.nan, math.nan
+    resid = [a - ratio * b for a, b in zip(costs, ref_costs, strict=True)]
+    se = math.sqrt(math.fsum(d * d for d in resid) / (n * (n - 1))) / b_mean
+    half = _t975(n - 1) * se
+    return ratio, ratio - half, ratio + half
 
 
 @dataclass(frozen=True)
@@ -104,6 +143,10 @@ class AgentTarget:
     mean_cost: float
     mean_lo: float
     mean_hi: float
+    #: 95 % intervals of the shipped and best-of-n cost ratios over the episodes, paired with
+    #: the reference's (:func:`paired_ratio_interval`; nan where there is one episode).
+    shipped_ratio_ci: tuple[float, float] = (math.nan, math.nan)
+    best_ratio_ci: tuple[float, float] = (math.nan, math.nan)
 
     @property
     def best_ratio(self) -> float:
@@ -128,6 +171,24 @@ class AgentTarget:
         return "; ".join(parts)
 
 
+def _ratio_ci(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]]) -> tuple[float, float]:
+    """The paired interval of ``rows``' cost ratio to ``ref_rows``', episodes matched by their
+    ``seed`` (by position where the rows carry none); nan when they do not pair up."""
+    if all("seed" in r for r in (*rows, *ref_rows)):
+        ref = {r["seed"]: float(r["cost"]) for r in ref_rows}
+        own = {r["seed"]: float(r["cost"]) for r in rows}
+        if len(ref) != len(ref_rows) or len(own) != len(rows) or own.keys() != ref.keys():
+            return math.nan, math.nan
+        keys = list(own)
+        pairs = ([own[k] for k in keys], [ref[k] for k in keys])
+    elif len(rows) == len(ref_rows):
+        pairs = ([float(r["cost"]) for r in rows], [float(r["cost"]) for r in ref_rows])
+    else:
+        return math.nan, math.nan
+    _, lo, hi = paired_ratio_interval(*pairs)
+    return lo, hi
+
+
 def _mean_cost(rows: Sequence[Mapping[str, Any]]) -> tuple[float, int]:
     costs = [float(r["cost"]) for r in rows]
     return math.fsum(costs) / len(costs), int(sum(float(r.get("falls", 0.0)) >= 1.0 for r in rows))
@@ -139,7 +200,8 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     tgt = sc.agent_targets
     if not tgt or not groups.get((sc.name, tgt["reference"])):
         return []
-    ref_cost, ref_falls = _mean_cost(groups[(sc.name, tgt["reference"])])
+    ref_rows = groups[(sc.name, tgt["reference"])]
+    ref_cost, ref_falls = _mean_cost(ref_rows)
     entries = list(sc.seed_groups) or [
         c for c in sc.controllers if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries
     ]
@@ -174,6 +236,8 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 mean_cost=mean,
                 mean_lo=lo,
                 mean_hi=hi,
+                shipped_ratio_ci=_ratio_ci(rows, ref_rows),
+                best_ratio_ci=_ratio_ci(groups[(sc.name, best[0])], ref_rows),
             )
         )
     return out
@@ -188,6 +252,14 @@ def _x(cost: float, ref: float) -> str:
     return _ratio(cost / ref)
 
 
+def _ci(ci: tuple[float, float]) -> str:
+    """`` [lo–hi]`` (``""`` where there is no interval)."""
+    lo, hi = ci
+    if math.isnan(lo):
+        return ""
+    return f" [{_ratio(lo)[:-1]}–{_ratio(hi)}]"
+
+
 def target_lines(results: Sequence[AgentTarget]) -> list[str]:
     """The Markdown table of one scenario's agents against its target, and one line per miss."""
     if not results:
@@ -199,7 +271,8 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
         f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
         f"episode{'s' if r0.episodes != 1 else ''}, for the best training seed.",
         "",
-        "| agent | shipped (by validation): cost, falls | best-of-n: seed, cost, falls "
+        "| agent | shipped (by validation): cost [95 % over episodes], falls "
+        "| best-of-n: seed, cost [95 % over episodes], falls "
         "| mean over n seeds ± 95 % t half-width | target |",
         "|---|---|---|---|---|",
     ]
@@ -212,8 +285,8 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
         best_seed = r.best_entry.split(":", 1)[1] if ":" in r.best_entry else r.best_entry
         verdict = "**met**" if r.met else "missed: " + r.shortfall()
         lines.append(
-            f"| {r.entry} | {_x(r.shipped_cost, r.reference_cost)}, {r.shipped_falls} "
-            f"| {best_seed} of {n}: {_x(r.best_cost, r.reference_cost)}, {r.best_falls} "
+            f"| {r.entry} | {_x(r.shipped_cost, r.reference_cost)}{_ci(r.shipped_ratio_ci)}, {r.shipped_falls} "
+            f"| {best_seed} of {n}: {_x(r.best_cost, r.reference_cost)}{_ci(r.best_ratio_ci)}, {r.best_falls} "
             f"| {mean} (n = {n}) | {verdict} |"
         )
     return lines
