@@ -101,6 +101,12 @@ def scenario(**fields: str) -> str:
         ({"seeds": "[0, 0]"}, ["seeds", "repeats the seed(s) [0]"]),
         ({"seeds": "[3, 1, 3]"}, ["seeds", "[3]"]),
         ({"seeds": "[-1]"}, ["seeds", "2**63 - 1"]),
+        ({"seeds": "{ start = 0 }"}, ["seeds", "exactly the keys 'start' and 'count'", "['start']"]),
+        ({"seeds": "{ start = 0, count = 5, step = 2 }"}, ["seeds", "exactly the keys"]),
+        ({"seeds": "{ start = -1, count = 5 }"}, ["seeds.start", "[0, 2**63 - 1]", "-1"]),
+        ({"seeds": "{ start = 0, count = 0 }"}, ["seeds.count", "[1, 100000]", "0"]),
+        ({"seeds": "{ start = 0, count = 1.5 }"}, ["seeds.count", "1.5"]),
+        ({"seeds": "{ start = 9223372036854775807, count = 2 }"}, ["seeds", "past the largest seed"]),
         ({"horizon": "inf"}, ["horizon", "finite", "1e+12", "inf"]),
         ({"horizon": "1e300"}, ["horizon", "finite", "1e+300"]),
         ({"horizon": "nan"}, ["horizon", "finite"]),
@@ -125,6 +131,13 @@ def test_bad_suite_values_are_refused_at_load_naming_the_key(tmp_path, fields, n
     assert str(path) in msg
     for n in needles:
         assert n in msg, (n, msg)
+
+
+def test_a_seed_range_is_its_seeds(tmp_path):
+    """``seeds = { start, count }`` is the list start, start + 1, ..., start + count - 1."""
+    listed = load_suite(write(tmp_path, scenario(seeds="[7, 8, 9]"))).scenarios[0]
+    ranged = load_suite(write(tmp_path, scenario(seeds="{ start = 7, count = 3 }"))).scenarios[0]
+    assert ranged.seeds == listed.seeds == (7, 8, 9)
 
 
 def test_allowed_names_load(tmp_path):

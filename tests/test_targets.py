@@ -125,6 +125,24 @@ def test_the_episode_interval_pairs_rows_by_seed():
     assert "| ppo | 1.083×, 0 " in "\n".join(target_lines([r]))
 
 
+def test_episodes_where_the_reference_falls_leave_every_cost_mean():
+    """LQR falls in one of three episodes (its fall penalty, 5e4): that episode leaves the cost
+    means of LQR and the agents alike, so the ratio compares the episodes LQR completes; the
+    agents' falls still count over all three."""
+    sc = _scenario(controllers=("lqr", "ppo"), seed_groups={}, seeds=(0, 1, 2))
+    ref = _rows("p", "lqr", [10.0, 20.0, 5.0e4], falls=(2,))
+    agent = _rows("p", "ppo", [11.0, 5.0e4, 30.0], falls=(1,))
+    (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): agent})
+    assert r.excluded == 1 and r.reference_cost == 15.0 and r.reference_falls == 1
+    assert r.shipped_cost == pytest.approx((11.0 + 5.0e4) / 2) and r.shipped_falls == 1
+    assert r.shipped_ratio_ci == pytest.approx(paired_ratio_interval([11.0, 5.0e4], [10.0, 20.0])[1:])
+    text = "\n".join(target_lines([r]))
+    assert "over the 2 episodes it completes (1 where it falls are left out" in text and "1/3 falls" in text
+    # Without a fall of the reference nothing is left out.
+    (r,) = agent_targets(sc, {("p", "lqr"): _rows("p", "lqr", [10.0, 20.0, 30.0]), ("p", "ppo"): agent})
+    assert r.excluded == 0 and r.reference_cost == 20.0 and "completes" not in "\n".join(target_lines([r]))
+
+
 def test_falls_count_against_the_target_and_break_cost_ties():
     sc = _scenario(agent_targets={"reference": "lqr", "cost_ratio": 2.0, "max_falls": 1})
     groups = {
@@ -151,6 +169,8 @@ def test_without_training_seeds_the_targets_apply_to_each_learned_entry():
     res = agent_targets(sc, groups)
     assert [(r.entry, r.met) for r in res] == [("ppo", True), ("sac", False)]
     assert all(math.isnan(r.mean_lo) for r in res)  # one seed: no interval
+    text = "\n".join(target_lines(res))
+    assert "for the shipped agent." in text and "| ppo | 1.100×, 0 | **met** |" in text and "best-of-n" not in text
     assert agent_targets(_scenario(agent_targets={}), groups) == []
     assert agent_targets(sc, {}) == []  # no reference rows yet
 
@@ -238,6 +258,11 @@ def test_the_rl_suite_states_the_three_targets():
     assert targets["cartpole-paper-start"][2] == pytest.approx((5.0, 0.0, -math.pi / 3, 0.0))
     assert targets["cartpole"][:2] == (1.1, 1) and len(suite.scenarios[2].seeds) >= 20
     for sc in suite.scenarios:
-        if sc.agent_targets:
+        if sc.agent_targets and sc.name != "cartpole-wide-200":
             assert set(sc.seed_groups) == {"ppo", "sac", "td3", "ppo:odd", "sac:odd", "td3:odd", "ppo:robust"}
             assert all(len(v) >= 3 for v in sc.seed_groups.values())
+    # The shipped agents from 200 starts of the wide box, at the same fall rate (1 in 20).
+    wide, wide200 = (next(sc for sc in suite.scenarios if sc.name == n) for n in ("cartpole", "cartpole-wide-200"))
+    assert wide200.seeds == tuple(range(1000, 1200)) and not wide200.seed_groups
+    assert (wide200.low, wide200.high) == (wide.low, wide.high)
+    assert wide200.agent_targets == {"reference": "lqr", "cost_ratio": 1.1, "max_falls": 10}

@@ -12,7 +12,7 @@ A suite file holds a ``[suite]`` table and any number of ``[[scenario]]`` tables
     dt = 0.001                 # control period (s)
     substeps = 1               # physics steps per control period
     horizon = 20.0             # episode length (s)
-    seeds = [0]                # one episode per seed
+    seeds = [0]                # one episode per seed (or a range: { start = 1000, count = 200 })
     state = [-1.0, 1.0]        # exact initial state (else drawn from the env's box)
     controllers = ["zero", "lqr", "smc", "osmc", "oasmc"]
 
@@ -58,6 +58,7 @@ import fnmatch
 import itertools
 import math
 import re
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from importlib import resources
@@ -82,7 +83,7 @@ SCENARIO_KEYS = {
     "dt": "number > 0 (control period, s)",
     "substeps": "integer >= 1",
     "horizon": "number > 0 (s); horizon / dt <= 10 000 000 control steps",
-    "seeds": "list of distinct integers in [0, 2**63 - 1]",
+    "seeds": "list of distinct integers in [0, 2**63 - 1], or a range { start = integer >= 0, count = 1 ... 100 000 }",
     "state": "list of numbers (exact initial state)",
     "low": "list of numbers (initial-state box)",
     "high": "list of numbers (initial-state box)",
@@ -252,15 +253,35 @@ def _check_name(source: str, where: str, name: Any, what: str) -> None:
         )
 
 
+#: Most seeds a range ``{ start, count }`` may give (one episode each).
+MAX_SEED_COUNT = 100_000
+
+
 def _check_seeds(source: str, where: str, seeds: Any) -> tuple[int, ...]:
-    """A non-empty list of distinct integers in [0, MAX_SEED] (a repeated seed would repeat a cell)."""
+    """A non-empty list of distinct integers in [0, MAX_SEED] (a repeated seed would repeat a cell),
+    or the range ``{ start = s, count = n }``: the seeds s, s + 1, ..., s + n - 1."""
+    if isinstance(seeds, dict):
+        if set(seeds) != {"start", "count"}:
+            raise _fail(source, where, f"a seed range needs exactly the keys 'start' and 'count', got {sorted(seeds)}")
+        start, count = seeds["start"], seeds["count"]
+        if isinstance(start, bool) or not isinstance(start, int) or not 0 <= start <= MAX_SEED:
+            raise _fail(source, f"{where}.start", f"must be an integer in [0, 2**63 - 1], got {start!r}")
+        if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_SEED_COUNT:
+            raise _fail(source, f"{where}.count", f"must be an integer in [1, {MAX_SEED_COUNT}], got {count!r}")
+        if start + count - 1 > MAX_SEED:
+            raise _fail(source, where, f"ends at {start + count - 1}, past the largest seed 2**63 - 1")
+        return tuple(range(start, start + count))
     if (
         not isinstance(seeds, list)
         or not seeds
         or any(isinstance(s, bool) or not isinstance(s, int) or not 0 <= s <= MAX_SEED for s in seeds)
     ):
-        raise _fail(source, where, f"must be a non-empty list of integers in [0, 2**63 - 1], got {seeds!r}")
-    dup = sorted({s for s in seeds if seeds.count(s) > 1})
+        raise _fail(
+            source,
+            where,
+            f"must be a non-empty list of integers in [0, 2**63 - 1] or {{ start, count }}, got {seeds!r}",
+        )
+    dup = sorted(s for s, c in Counter(seeds).items() if c > 1)
     if dup:
         raise _fail(source, where, f"repeats the seed(s) {dup}: every seed must be distinct")
     return tuple(seeds)

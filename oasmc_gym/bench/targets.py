@@ -26,6 +26,11 @@ of the same number of episodes. Over 20 wide cart-pole starts it is several perc
 wide, so a ratio within a few percent of its target is a close call either way. It does
 not correct the best-of-n selection's optimism (the seed was picked on these episodes).
 
+Where the reference falls in an episode, that episode's cost is its fall penalty, thousands of
+times a balanced episode's, and a ratio to a mean that contains it says nothing. Such episodes
+are left out of every cost mean, the reference's and the agents' alike (the table says how
+many); the agents' falls still count over every episode.
+
 Everything here is a pure function of the benchmark's rows.
 """
 
@@ -147,6 +152,9 @@ class AgentTarget:
     #: the reference's (:func:`paired_ratio_interval`; nan where there is one episode).
     shipped_ratio_ci: tuple[float, float] = (math.nan, math.nan)
     best_ratio_ci: tuple[float, float] = (math.nan, math.nan)
+    #: Episodes left out of every cost mean because the reference falls there (falls still
+    #: count over all ``episodes``).
+    excluded: int = 0
 
     @property
     def best_ratio(self) -> float:
@@ -171,9 +179,18 @@ class AgentTarget:
         return "; ".join(parts)
 
 
-def _ratio_ci(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]]) -> tuple[float, float]:
+def _fell(row: Mapping[str, Any]) -> bool:
+    return float(row.get("falls", 0.0)) >= 1.0
+
+
+def _ratio_ci(
+    rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]], skip: frozenset[Any] = frozenset()
+) -> tuple[float, float]:
     """The paired interval of ``rows``' cost ratio to ``ref_rows``', episodes matched by their
-    ``seed`` (by position where the rows carry none); nan when they do not pair up."""
+    ``seed`` (by position where the rows carry none) and those of ``skip`` left out; nan when
+    they do not pair up."""
+    rows = [r for r in rows if r.get("seed") not in skip]
+    ref_rows = [r for r in ref_rows if r.get("seed") not in skip]
     if all("seed" in r for r in (*rows, *ref_rows)):
         ref = {r["seed"]: float(r["cost"]) for r in ref_rows}
         own = {r["seed"]: float(r["cost"]) for r in rows}
@@ -189,9 +206,10 @@ def _ratio_ci(rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str,
     return lo, hi
 
 
-def _mean_cost(rows: Sequence[Mapping[str, Any]]) -> tuple[float, int]:
-    costs = [float(r["cost"]) for r in rows]
-    return math.fsum(costs) / len(costs), int(sum(float(r.get("falls", 0.0)) >= 1.0 for r in rows))
+def _mean_cost(rows: Sequence[Mapping[str, Any]], skip: frozenset[Any] = frozenset()) -> tuple[float, int]:
+    """The mean cost over the rows whose seed is not in ``skip``, and the falls over all rows."""
+    costs = [float(r["cost"]) for r in rows if r.get("seed") not in skip] or [float(r["cost"]) for r in rows]
+    return math.fsum(costs) / len(costs), int(sum(_fell(r) for r in rows))
 
 
 def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]]) -> list[AgentTarget]:
@@ -201,7 +219,13 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     if not tgt or not groups.get((sc.name, tgt["reference"])):
         return []
     ref_rows = groups[(sc.name, tgt["reference"])]
-    ref_cost, ref_falls = _mean_cost(ref_rows)
+    # Episodes where the reference falls carry its fall penalty (thousands of times a
+    # balanced episode's cost) and would make any ratio to its mean meaningless: the cost
+    # means leave them out on both sides (the falls still count, over every episode).
+    skip = frozenset(r["seed"] for r in ref_rows if _fell(r)) if all("seed" in r for r in ref_rows) else frozenset()
+    if len(skip) == len(ref_rows):
+        skip = frozenset()
+    ref_cost, ref_falls = _mean_cost(ref_rows, skip)
     entries = list(sc.seed_groups) or [
         c for c in sc.controllers if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries
     ]
@@ -210,9 +234,11 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         rows = groups.get((sc.name, entry))
         if not rows:
             continue
-        shipped_cost, shipped_falls = _mean_cost(rows)
+        shipped_cost, shipped_falls = _mean_cost(rows, skip)
         seeds = tuple(
-            (e, *_mean_cost(groups[(sc.name, e)])) for e in sc.seed_groups.get(entry, ()) if groups.get((sc.name, e))
+            (e, *_mean_cost(groups[(sc.name, e)], skip))
+            for e in sc.seed_groups.get(entry, ())
+            if groups.get((sc.name, e))
         )
         pool = seeds or ((entry, shipped_cost, shipped_falls),)
         best = min(pool, key=lambda s: (s[1], s[2]))
@@ -236,8 +262,9 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 mean_cost=mean,
                 mean_lo=lo,
                 mean_hi=hi,
-                shipped_ratio_ci=_ratio_ci(rows, ref_rows),
-                best_ratio_ci=_ratio_ci(groups[(sc.name, best[0])], ref_rows),
+                shipped_ratio_ci=_ratio_ci(rows, ref_rows, skip),
+                best_ratio_ci=_ratio_ci(groups[(sc.name, best[0])], ref_rows, skip),
+                excluded=len(skip),
             )
         )
     return out
@@ -257,35 +284,54 @@ def _ci(ci: tuple[float, float]) -> str:
     lo, hi = ci
     if math.isnan(lo):
         return ""
-    return f" [{_ratio(lo)[:-1]}–{_ratio(hi)}]"
+    digits = 3 if abs(hi) < 10 else 1
+    return f" [{lo:.{digits}f}–{hi:.{digits}f}×]"
 
 
 def target_lines(results: Sequence[AgentTarget]) -> list[str]:
-    """The Markdown table of one scenario's agents against its target, and one line per miss."""
+    """The Markdown table of one scenario's agents against its target, and one line per miss.
+    A scenario that runs the shipped agents only (no training seeds) gets a table without the
+    best-of-n and mean-over-seeds columns, and its target applies to the shipped agents."""
     if not results:
         return []
     r0 = results[0]
+    per_seed = any(r.seeds for r in results)
     falls = "no fall" if r0.max_falls == 0 else f"at most {r0.max_falls} fall(s)"
+    over = ""
+    if r0.excluded:
+        over = (
+            f" over the {r0.episodes - r0.excluded} episodes it completes ({r0.excluded} where it falls are "
+            "left out of every cost mean; falls count over all)"
+        )
     lines = [
-        f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}, "
+        f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}{over}, "
         f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
-        f"episode{'s' if r0.episodes != 1 else ''}, for the best training seed.",
+        f"episode{'s' if r0.episodes != 1 else ''}, for the {'best training seed' if per_seed else 'shipped agent'}.",
         "",
-        "| agent | shipped (by validation): cost [95 % over episodes], falls "
-        "| best-of-n: seed, cost [95 % over episodes], falls "
-        "| mean over n seeds ± 95 % t half-width | target |",
-        "|---|---|---|---|---|",
     ]
+    if per_seed:
+        lines += [
+            "| agent | shipped (by validation): cost [95 % over episodes], falls "
+            "| best-of-n: seed, cost [95 % over episodes], falls "
+            "| mean over n seeds ± 95 % t half-width | target |",
+            "|---|---|---|---|---|",
+        ]
+    else:
+        lines += ["| agent | shipped: cost [95 % over episodes], falls | target |", "|---|---|---|"]
     for r in results:
+        verdict = "**met**" if r.met else "missed: " + r.shortfall()
+        shipped = f"{_x(r.shipped_cost, r.reference_cost)}{_ci(r.shipped_ratio_ci)}, {r.shipped_falls}"
+        if not per_seed:
+            lines.append(f"| {r.entry} | {shipped} | {verdict} |")
+            continue
         n = len(r.seeds) or 1
         mean = _x(r.mean_cost, r.reference_cost)
         if not math.isnan(r.mean_lo):
             # ± the half-width: costs are positive, a symmetric interval's lower end may not be.
             mean += f" ± {_x(r.mean_hi - r.mean_cost, r.reference_cost)}"
         best_seed = r.best_entry.split(":", 1)[1] if ":" in r.best_entry else r.best_entry
-        verdict = "**met**" if r.met else "missed: " + r.shortfall()
         lines.append(
-            f"| {r.entry} | {_x(r.shipped_cost, r.reference_cost)}{_ci(r.shipped_ratio_ci)}, {r.shipped_falls} "
+            f"| {r.entry} | {shipped} "
             f"| {best_seed} of {n}: {_x(r.best_cost, r.reference_cost)}{_ci(r.best_ratio_ci)}, {r.best_falls} "
             f"| {mean} (n = {n}) | {verdict} |"
         )
