@@ -118,11 +118,13 @@ def test_the_episode_interval_pairs_rows_by_seed():
     (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): agent[::-1]})
     want = paired_ratio_interval([11.0, 24.0, 30.0], [10.0, 20.0, 30.0])
     assert r.shipped_ratio_ci == pytest.approx(want[1:]) and r.best_ratio_ci == pytest.approx(want[1:])
-    # Rows that do not pair up (another set of seeds) get no interval rather than a wrong one.
+    # Rows that do not pair up (other seeds, or no seeds) get no ratio rather than a wrong one.
     other = [{**row, "seed": row["seed"] + 50} for row in agent]
-    (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): other})
-    assert all(math.isnan(v) for v in r.shipped_ratio_ci)
-    assert "| ppo | 1.083×, 0 " in "\n".join(target_lines([r]))
+    unseeded = [{k: v for k, v in row.items() if k != "seed"} for row in agent]
+    for rows in (other, unseeded):
+        (r,) = agent_targets(sc, {("p", "lqr"): ref, ("p", "ppo"): rows})
+        assert math.isnan(r.shipped_cost) and all(math.isnan(v) for v in r.shipped_ratio_ci) and not r.met
+        assert "no cost ratio: its episodes are not lqr's" in "\n".join(target_lines([r]))
 
 
 def test_episodes_where_the_reference_falls_leave_every_cost_mean():
@@ -137,10 +139,33 @@ def test_episodes_where_the_reference_falls_leave_every_cost_mean():
     assert r.shipped_cost == pytest.approx((11.0 + 5.0e4) / 2) and r.shipped_falls == 1
     assert r.shipped_ratio_ci == pytest.approx(paired_ratio_interval([11.0, 5.0e4], [10.0, 20.0])[1:])
     text = "\n".join(target_lines([r]))
-    assert "over the 2 episodes it completes (1 where it falls are left out" in text and "1/3 falls" in text
+    assert (
+        "(15, 1/3 falls; every cost mean leaves out the 1 episode where lqr falls, and falls count over all 3)" in text
+    )
     # Without a fall of the reference nothing is left out.
     (r,) = agent_targets(sc, {("p", "lqr"): _rows("p", "lqr", [10.0, 20.0, 30.0]), ("p", "ppo"): agent})
-    assert r.excluded == 0 and r.reference_cost == 20.0 and "completes" not in "\n".join(target_lines([r]))
+    assert r.excluded == 0 and r.reference_cost == 20.0 and "leaves out" not in "\n".join(target_lines([r]))
+
+
+def test_best_of_n_is_chosen_within_the_fall_budget_first():
+    """A seed that falls only where the reference falls has that episode left out of its cost
+    but keeps the fall: the best-of-n is the cheapest seed within the fall budget."""
+    sc = _scenario(seeds=(0, 1, 2))
+    ref = _rows("p", "lqr", [10.0, 10.0, 5.0e4], falls=(2,))
+    groups = {
+        ("p", "lqr"): ref,
+        ("p", "ppo"): _rows("p", "ppo", [11.0, 11.0, 30.0]),
+        ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [10.0, 10.0, 5.0e4], falls=(2,)),  # 1.0x, 1 fall
+        ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [11.0, 11.0, 30.0]),  # 1.1x, no fall
+        ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [13.0, 13.0, 30.0]),  # 1.3x, no fall
+    }
+    (r,) = agent_targets(sc, groups)
+    assert r.excluded == 1 and r.best_entry == "ppo:seed1" and r.best_ratio == pytest.approx(1.1) and r.met
+    # With every seed over the budget the cheapest one is still the best-of-n (and misses).
+    groups[("p", "ppo:seed1")] = _rows("p", "ppo:seed1", [11.0, 5.0e4, 30.0], falls=(1,))
+    groups[("p", "ppo:seed2")] = _rows("p", "ppo:seed2", [13.0, 5.0e4, 30.0], falls=(1,))
+    (r,) = agent_targets(sc, groups)
+    assert r.best_entry == "ppo:seed0" and not r.met and "1 falls against <= 0" in r.shortfall()
 
 
 def test_falls_count_against_the_target_and_break_cost_ties():

@@ -103,8 +103,8 @@ def paired_ratio_interval(costs: Sequence[float], ref_costs: Sequence[float]) ->
     paired episodes (``costs[i]`` and ``ref_costs[i]`` are the same start and disturbance)
     and its 95 % interval, by the delta method: the residuals ``d_i = a_i - R b_i`` have
     mean zero, and ``R``'s standard error is their standard error over ``mean(b)``, with
-    Student's t for n - 1 degrees of freedom (lo = hi = nan for fewer than two episodes or a
-    reference whose mean cost is not positive).
+    Student's t for n - 1 degrees of freedom (lo = hi = nan for fewer than two episodes; all
+    three nan for a reference whose mean cost is not positive).
 
     Raises:
         ValueError: the two sequences differ in length or are empty.
@@ -169,7 +169,9 @@ class AgentTarget:
     def shortfall(self) -> str:
         """``""`` when met, else by how much the best-of-n seed misses each part of the target."""
         parts = []
-        if self.best_ratio > self.cost_ratio:
+        if math.isnan(self.best_ratio):
+            parts.append(f"no cost ratio: its episodes are not {self.reference}'s (they do not pair up by seed)")
+        elif self.best_ratio > self.cost_ratio:
             parts.append(
                 f"cost {_ratio(self.best_ratio)} against <= {self.cost_ratio:g}× "
                 f"({100 * (self.best_ratio / self.cost_ratio - 1):.1f} % over)"
@@ -187,7 +189,7 @@ def _ratio_ci(
     rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]], skip: frozenset[Any] = frozenset()
 ) -> tuple[float, float]:
     """The paired interval of ``rows``' cost ratio to ``ref_rows``', episodes matched by their
-    ``seed`` (by position where the rows carry none) and those of ``skip`` left out; nan when
+    ``seed`` (by position where no row carries one) and those of ``skip`` left out; nan when
     they do not pair up."""
     rows = [r for r in rows if r.get("seed") not in skip]
     ref_rows = [r for r in ref_rows if r.get("seed") not in skip]
@@ -198,7 +200,7 @@ def _ratio_ci(
             return math.nan, math.nan
         keys = list(own)
         pairs = ([own[k] for k in keys], [ref[k] for k in keys])
-    elif len(rows) == len(ref_rows):
+    elif len(rows) == len(ref_rows) and not any("seed" in r for r in (*rows, *ref_rows)):
         pairs = ([float(r["cost"]) for r in rows], [float(r["cost"]) for r in ref_rows])
     else:
         return math.nan, math.nan
@@ -206,10 +208,21 @@ def _ratio_ci(
     return lo, hi
 
 
-def _mean_cost(rows: Sequence[Mapping[str, Any]], skip: frozenset[Any] = frozenset()) -> tuple[float, int]:
-    """The mean cost over the rows whose seed is not in ``skip``, and the falls over all rows."""
-    costs = [float(r["cost"]) for r in rows if r.get("seed") not in skip] or [float(r["cost"]) for r in rows]
-    return math.fsum(costs) / len(costs), int(sum(_fell(r) for r in rows))
+def _mean_cost(rows: Sequence[Mapping[str, Any]], keys: frozenset[Any] | None = None) -> tuple[float, int]:
+    """The mean cost over the episodes ``keys`` (seeds; ``None``: every row) and the falls over
+    all rows. The mean is nan when the rows do not hold exactly one episode of each key: a
+    mean over other episodes than the reference's would not be a paired comparison."""
+    falls = int(sum(_fell(r) for r in rows))
+    if keys is None:
+        costs = [float(r["cost"]) for r in rows]
+    else:
+        if not all("seed" in r for r in rows):
+            return math.nan, falls
+        seeds = [r["seed"] for r in rows]
+        if len(set(seeds)) != len(seeds) or not keys <= set(seeds):
+            return math.nan, falls
+        costs = [float(r["cost"]) for r in rows if r["seed"] in keys]
+    return math.fsum(costs) / len(costs), falls
 
 
 def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]]) -> list[AgentTarget]:
@@ -222,10 +235,14 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     # Episodes where the reference falls carry its fall penalty (thousands of times a
     # balanced episode's cost) and would make any ratio to its mean meaningless: the cost
     # means leave them out on both sides (the falls still count, over every episode).
-    skip = frozenset(r["seed"] for r in ref_rows if _fell(r)) if all("seed" in r for r in ref_rows) else frozenset()
-    if len(skip) == len(ref_rows):
-        skip = frozenset()
-    ref_cost, ref_falls = _mean_cost(ref_rows, skip)
+    keys: frozenset[Any] | None = None
+    skip: frozenset[Any] = frozenset()
+    if all("seed" in r for r in ref_rows):
+        skip = frozenset(r["seed"] for r in ref_rows if _fell(r))
+        if len(skip) == len(ref_rows):
+            skip = frozenset()
+        keys = frozenset(r["seed"] for r in ref_rows) - skip
+    ref_cost, ref_falls = _mean_cost(ref_rows, keys)
     entries = list(sc.seed_groups) or [
         c for c in sc.controllers if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries
     ]
@@ -234,15 +251,18 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         rows = groups.get((sc.name, entry))
         if not rows:
             continue
-        shipped_cost, shipped_falls = _mean_cost(rows, skip)
+        shipped_cost, shipped_falls = _mean_cost(rows, keys)
         seeds = tuple(
-            (e, *_mean_cost(groups[(sc.name, e)], skip))
+            (e, *_mean_cost(groups[(sc.name, e)], keys))
             for e in sc.seed_groups.get(entry, ())
             if groups.get((sc.name, e))
         )
         pool = seeds or ((entry, shipped_cost, shipped_falls),)
-        best = min(pool, key=lambda s: (s[1], s[2]))
-        mean, lo, hi = t_interval([s[1] for s in pool])
+        # Within the fall budget first: with episodes left out of the cost means, a seed's
+        # cost no longer carries the penalty of a fall where the reference falls too.
+        max_falls = int(tgt["max_falls"])
+        best = min(pool, key=lambda s: (s[2] > max_falls, math.isnan(s[1]), s[1], s[2]))
+        mean, lo, hi = t_interval([s[1] for s in pool if not math.isnan(s[1])])
         out.append(
             AgentTarget(
                 scenario=sc.name,
@@ -251,7 +271,7 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 reference_cost=ref_cost,
                 reference_falls=ref_falls,
                 cost_ratio=float(tgt["cost_ratio"]),
-                max_falls=int(tgt["max_falls"]),
+                max_falls=max_falls,
                 episodes=len(rows),
                 shipped_cost=shipped_cost,
                 shipped_falls=shipped_falls,
@@ -300,12 +320,12 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
     over = ""
     if r0.excluded:
         over = (
-            f" over the {r0.episodes - r0.excluded} episodes it completes ({r0.excluded} where it falls are "
-            "left out of every cost mean; falls count over all)"
+            f"; every cost mean leaves out the {r0.excluded} episode{'s' if r0.excluded != 1 else ''} "
+            f"where {r0.reference} falls, and falls count over all {r0.episodes}"
         )
     lines = [
-        f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}{over}, "
-        f"{r0.reference_falls}/{r0.episodes} falls) and {falls} in {r0.episodes} "
+        f"Target: mean cost <= {r0.cost_ratio:g}× {r0.reference}'s ({r0.reference_cost:.4g}, "
+        f"{r0.reference_falls}/{r0.episodes} falls{over}) and {falls} in {r0.episodes} "
         f"episode{'s' if r0.episodes != 1 else ''}, for the {'best training seed' if per_seed else 'shipped agent'}.",
         "",
     ]
