@@ -185,44 +185,41 @@ def _fell(row: Mapping[str, Any]) -> bool:
     return float(row.get("falls", 0.0)) >= 1.0
 
 
-def _ratio_ci(
-    rows: Sequence[Mapping[str, Any]], ref_rows: Sequence[Mapping[str, Any]], skip: frozenset[Any] = frozenset()
-) -> tuple[float, float]:
-    """The paired interval of ``rows``' cost ratio to ``ref_rows``', episodes matched by their
-    ``seed`` (by position where no row carries one) and those of ``skip`` left out; nan when
-    they do not pair up."""
-    rows = [r for r in rows if r.get("seed") not in skip]
-    ref_rows = [r for r in ref_rows if r.get("seed") not in skip]
-    if all("seed" in r for r in (*rows, *ref_rows)):
-        ref = {r["seed"]: float(r["cost"]) for r in ref_rows}
-        own = {r["seed"]: float(r["cost"]) for r in rows}
-        if len(ref) != len(ref_rows) or len(own) != len(rows) or own.keys() != ref.keys():
-            return math.nan, math.nan
-        keys = list(own)
-        pairs = ([own[k] for k in keys], [ref[k] for k in keys])
-    elif len(rows) == len(ref_rows) and not any("seed" in r for r in (*rows, *ref_rows)):
-        pairs = ([float(r["cost"]) for r in rows], [float(r["cost"]) for r in ref_rows])
-    else:
-        return math.nan, math.nan
-    _, lo, hi = paired_ratio_interval(*pairs)
-    return lo, hi
+def _reference_episodes(ref_rows: Sequence[Mapping[str, Any]]) -> tuple[list[Any] | None, list[float]]:
+    """The episodes every cost mean runs over, and the reference's costs on them: the
+    reference's seeds where it does not fall (all of them if it falls everywhere), in its
+    order; ``None`` for the seeds where the rows carry none (episodes pair by position)."""
+    if not all("seed" in r for r in ref_rows):
+        return None, [float(r["cost"]) for r in ref_rows]
+    kept = [r for r in ref_rows if not _fell(r)] or list(ref_rows)
+    return [r["seed"] for r in kept], [float(r["cost"]) for r in kept]
 
 
-def _mean_cost(rows: Sequence[Mapping[str, Any]], keys: frozenset[Any] | None = None) -> tuple[float, int]:
-    """The mean cost over the episodes ``keys`` (seeds; ``None``: every row) and the falls over
-    all rows. The mean is nan when the rows do not hold exactly one episode of each key: a
-    mean over other episodes than the reference's would not be a paired comparison."""
-    falls = int(sum(_fell(r) for r in rows))
+def _paired_costs(rows: Sequence[Mapping[str, Any]], keys: list[Any] | None, n_ref: int) -> list[float] | None:
+    """``rows``' costs on the episodes ``keys`` in their order (by position when ``keys`` is
+    ``None``), or ``None`` when the rows do not hold exactly one episode of each: a mean over
+    other episodes than the reference's would not be a paired comparison."""
     if keys is None:
-        costs = [float(r["cost"]) for r in rows]
-    else:
-        if not all("seed" in r for r in rows):
-            return math.nan, falls
-        seeds = [r["seed"] for r in rows]
-        if len(set(seeds)) != len(seeds) or not keys <= set(seeds):
-            return math.nan, falls
-        costs = [float(r["cost"]) for r in rows if r["seed"] in keys]
-    return math.fsum(costs) / len(costs), falls
+        if len(rows) != n_ref or any("seed" in r for r in rows):
+            return None
+        return [float(r["cost"]) for r in rows]
+    by_seed = {r["seed"]: float(r["cost"]) for r in rows if "seed" in r}
+    if len(by_seed) != len(rows) or not by_seed.keys() >= set(keys):
+        return None
+    return [by_seed[k] for k in keys]
+
+
+def _score(
+    rows: Sequence[Mapping[str, Any]], keys: list[Any] | None, ref_costs: list[float]
+) -> tuple[float, int, tuple[float, float]]:
+    """``(mean cost over the episodes, falls over all rows, 95 % interval of the ratio)``;
+    the cost and the interval are nan where the rows do not pair with the reference's."""
+    falls = int(sum(_fell(r) for r in rows))
+    costs = _paired_costs(rows, keys, len(ref_costs))
+    if costs is None:
+        return math.nan, falls, (math.nan, math.nan)
+    _, lo, hi = paired_ratio_interval(costs, ref_costs)
+    return math.fsum(costs) / len(costs), falls, (lo, hi)
 
 
 def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mapping[str, Any]]]) -> list[AgentTarget]:
@@ -235,14 +232,9 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
     # Episodes where the reference falls carry its fall penalty (thousands of times a
     # balanced episode's cost) and would make any ratio to its mean meaningless: the cost
     # means leave them out on both sides (the falls still count, over every episode).
-    keys: frozenset[Any] | None = None
-    skip: frozenset[Any] = frozenset()
-    if all("seed" in r for r in ref_rows):
-        skip = frozenset(r["seed"] for r in ref_rows if _fell(r))
-        if len(skip) == len(ref_rows):
-            skip = frozenset()
-        keys = frozenset(r["seed"] for r in ref_rows) - skip
-    ref_cost, ref_falls = _mean_cost(ref_rows, keys)
+    keys, ref_costs = _reference_episodes(ref_rows)
+    ref_cost, ref_falls = math.fsum(ref_costs) / len(ref_costs), int(sum(_fell(r) for r in ref_rows))
+    max_falls = int(tgt["max_falls"])
     entries = list(sc.seed_groups) or [
         c for c in sc.controllers if sc.controller_kind(c) in LEARNED_KINDS and c not in sc.seed_entries
     ]
@@ -251,18 +243,17 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
         rows = groups.get((sc.name, entry))
         if not rows:
             continue
-        shipped_cost, shipped_falls = _mean_cost(rows, keys)
-        seeds = tuple(
-            (e, *_mean_cost(groups[(sc.name, e)], keys))
+        shipped = _score(rows, keys, ref_costs)
+        scored = {
+            e: _score(groups[(sc.name, e)], keys, ref_costs)
             for e in sc.seed_groups.get(entry, ())
             if groups.get((sc.name, e))
-        )
-        pool = seeds or ((entry, shipped_cost, shipped_falls),)
+        }
+        pool = scored or {entry: shipped}
         # Within the fall budget first: with episodes left out of the cost means, a seed's
         # cost no longer carries the penalty of a fall where the reference falls too.
-        max_falls = int(tgt["max_falls"])
-        best = min(pool, key=lambda s: (s[2] > max_falls, math.isnan(s[1]), s[1], s[2]))
-        mean, lo, hi = t_interval([s[1] for s in pool if not math.isnan(s[1])])
+        best = min(pool, key=lambda e: (pool[e][1] > max_falls, math.isnan(pool[e][0]), pool[e][0], pool[e][1]))
+        mean, lo, hi = t_interval([c for c, _, _ in pool.values() if not math.isnan(c)])
         out.append(
             AgentTarget(
                 scenario=sc.name,
@@ -273,18 +264,18 @@ def agent_targets(sc: Scenario, groups: Mapping[tuple[str, str], Sequence[Mappin
                 cost_ratio=float(tgt["cost_ratio"]),
                 max_falls=max_falls,
                 episodes=len(rows),
-                shipped_cost=shipped_cost,
-                shipped_falls=shipped_falls,
-                seeds=seeds,
-                best_entry=best[0],
-                best_cost=best[1],
-                best_falls=best[2],
+                shipped_cost=shipped[0],
+                shipped_falls=shipped[1],
+                seeds=tuple((e, c, f) for e, (c, f, _) in scored.items()),
+                best_entry=best,
+                best_cost=pool[best][0],
+                best_falls=pool[best][1],
                 mean_cost=mean,
                 mean_lo=lo,
                 mean_hi=hi,
-                shipped_ratio_ci=_ratio_ci(rows, ref_rows, skip),
-                best_ratio_ci=_ratio_ci(groups[(sc.name, best[0])], ref_rows, skip),
-                excluded=len(skip),
+                shipped_ratio_ci=shipped[2],
+                best_ratio_ci=pool[best][2],
+                excluded=len(ref_rows) - len(ref_costs),
             )
         )
     return out
