@@ -418,6 +418,152 @@ def test_ship_odd_projects_every_seed_and_selects_by_validation(tmp_path, capsys
 
 
 # --------------------------------------------------------------------------
+# The shipped seed re-selected on a larger validation set (torch-free)
+# --------------------------------------------------------------------------
+def _copy_group(group: str, dest: Path, *, odd: bool = False) -> None:
+    src = Path(shipped_agent("ppo", PENDULUM)).parent
+    for f in src.glob(f"{group}*"):
+        if odd or "-odd" not in f.name:
+            (dest / f.name).write_bytes(f.read_bytes())
+    (dest / "training_summary.json").write_bytes((src / "training_summary.json").read_bytes())
+
+
+def test_select_ships_the_cheapest_seed_on_the_selection_set(tmp_path, monkeypatch, capsys):
+    from oasmc_gym.agents import ship
+
+    group = "ppo-OasmcPendulum-v0"
+    _copy_group(group, tmp_path)
+    monkeypatch.setattr(ship, "selection_table", lambda algo, env_id, variant="default": {"default": 24})
+    record = json.loads((tmp_path / f"{group}.json").read_text())
+    table = copy.deepcopy(record["config"]["eval"])
+    table["boxes"]["default"]["n_episodes"] = 24
+    vset = ValidationSet.from_table(table)
+    env = gym.make(PENDULUM)
+    costs = {
+        r["seed"]: validation_score(
+            LearnedPolicy.from_file(env, tmp_path / f"{group}-seed{r['seed']}.npz"), PENDULUM, vset
+        )
+        for r in record["seeds"]
+    }
+    best = min(costs, key=lambda k: costs[k]["mean_cost"])
+    # Pretend the small validation set chose another seed: select must move the record to `best`.
+    record["selected_seed"] = next(k for k in costs if k != best)
+    (tmp_path / f"{group}.json").write_text(json.dumps(record), encoding="utf-8")
+    assert ship.main(["--select", group, "--dest", str(tmp_path)]) == 0
+    assert f"{group}: seed {best} (" in capsys.readouterr().out
+    rec = json.loads((tmp_path / f"{group}.json").read_text())
+    assert rec["selected_seed"] == best
+    assert rec["selection_set"] == {"n_episodes": {"default": 24}, "seed_start": vset.seed_start, "episodes": 25}
+    assert "24 default starts" in rec["selection"] and rec["select_command"].endswith(f"--select {group}")
+    for r in rec["seeds"]:
+        assert r["selection_cost"] == pytest.approx(costs[r["seed"]]["mean_cost"], rel=1e-12)
+        assert r["selection_falls"] == costs[r["seed"]]["falls"]
+    # The shipped file is the selected seed's network; the record describes that seed's run.
+    seed_file = load_policy_file(tmp_path / f"{group}-seed{best}.npz")
+    shipped = load_policy_file(tmp_path / f"{group}.npz")
+    for (wa, ba), (wb, bb) in zip(shipped.layers, seed_file.layers, strict=True):
+        np.testing.assert_array_equal(wa, wb)
+        np.testing.assert_array_equal(ba, bb)
+    np.testing.assert_array_equal(shipped.obs_mean, seed_file.obs_mean)
+    assert shipped.metadata["training"]["selection"] == rec["selection"]
+    training = seed_file.metadata["training"]
+    assert rec["command"] == training["command"] and rec["reproduce"] == ship.reproduce_command(training)
+    assert rec["budget"]["total_timesteps"] == training["total_timesteps"]
+    assert rec["export_check"]["max_abs_action_difference"] is None  # checked when the seed shipped
+    summary = json.loads((tmp_path / "training_summary.json").read_text())
+    assert summary["groups"][group]["selected_seed"] == best
+    assert all("selection_cost" in r for r in summary["groups"][group]["seeds"])
+    md = (tmp_path / "training_summary.md").read_text()
+    assert "selection_cost" in md and f"| {best}* |" in md
+    # Running it again changes nothing.
+    before = (tmp_path / f"{group}.json").read_text()
+    assert ship.main(["--select", group, "--dest", str(tmp_path)]) == 0
+    assert (tmp_path / f"{group}.json").read_text() == before
+
+
+def test_select_bad_input(tmp_path, monkeypatch, capsys):
+    from oasmc_gym.agents import ship
+
+    group = "ppo-OasmcPendulum-v0"
+    _copy_group(group, tmp_path)
+    # The pendulum tables have no selection set: the validation set's choice stays.
+    with pytest.raises(ValueError, match="has no selection table for OasmcPendulum-v0"):
+        ship.select(group, tmp_path)
+    assert ship.main(["--select", "ppo-Nope-v0", "--dest", str(tmp_path)]) == 2
+    assert "no shipped group 'ppo-Nope-v0'" in capsys.readouterr().err
+    assert ship.main(["--select", group, "--odd", group, "--dest", str(tmp_path)]) == 2
+    assert "--select takes shipped group names alone" in capsys.readouterr().err
+    monkeypatch.setattr(ship, "selection_table", lambda algo, env_id, variant="default": {"wide": 8})
+    with pytest.raises(ValueError, match=r"names boxes \['wide'\] that the validation set does not have"):
+        ship.select(group, tmp_path)
+    monkeypatch.setattr(ship, "selection_table", lambda algo, env_id, variant="default": {"default": 4})
+    record = json.loads((tmp_path / f"{group}.json").read_text())
+    (tmp_path / f"{group}-seed{record['seeds'][-1]['seed']}.npz").unlink()
+    with pytest.raises(ValueError, match=r"the file of seed \d+, .* is missing"):
+        ship.select(group, tmp_path)
+    monkeypatch.undo()
+    # The selection table's counts: integers in 1..1000 (a box's block of validation seeds).
+    hp = tmp_path / "hp"
+    hp.mkdir()
+    monkeypatch.setattr(ship, "_HYPERPARAMS_DIR", hp)
+    for bad in ("0", "1001", "true", '"many"', "2.5"):
+        (hp / "ppo.toml").write_text(f'["OasmcCartPole-v0".selection]\nn_episodes = {{ wide = {bad} }}\n')
+        with pytest.raises(ValueError, match=r"n_episodes.wide = .*: expected an integer in 1\.\.1000"):
+            ship.selection_table("ppo", CARTPOLE)
+    (hp / "ppo.toml").write_text(
+        '["OasmcCartPole-v0".selection]\nn_episodes = { wide = 5 }\n'
+        '["OasmcCartPole-v0".variants.robust.selection]\nn_episodes = { wide = 7 }\n'
+    )
+    assert ship.selection_table("ppo", CARTPOLE) == {"wide": 5} == ship.selection_table("ppo", CARTPOLE, "odd")
+    assert (
+        ship.selection_table("ppo", CARTPOLE, "robust")
+        == {"wide": 7}
+        == ship.selection_table("ppo", CARTPOLE, "robust-odd")
+    )
+    assert ship.selection_table("ppo", PENDULUM) is None
+    with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
+        ship.selection_table("a2c", CARTPOLE)
+
+
+def test_ship_odd_selects_on_the_selection_set_when_the_table_has_one(tmp_path, monkeypatch):
+    from oasmc_gym.agents import ship
+
+    group = "ppo-OasmcPendulum-v0"
+    _copy_group(group, tmp_path)
+    monkeypatch.setattr(ship, "selection_table", lambda algo, env_id, variant="default": {"default": 12})
+    record = ship.ship_odd(group, tmp_path, score=False)
+    assert record["selection_set"]["n_episodes"] == {"default": 12}
+    assert record["selected_seed"] == min(record["seeds"], key=lambda r: r["selection_cost"])["seed"]
+    assert json.loads((tmp_path / f"{group}-odd.json").read_text())["selected_seed"] == record["selected_seed"]
+
+
+def test_shipped_cartpole_agents_are_the_cheapest_seed_of_their_selection_set():
+    """Every shipped group whose hyperparameter table has a selection set was re-selected on
+    it (``ship --select``) after its last change: its record names the set and ships the seed
+    with the lowest selection cost, whose file it is."""
+    from oasmc_gym.agents import ship
+
+    checked = 0
+    for path in sorted(ship.SHIPPED_DIR.glob("*.json")):
+        if path.name.startswith("training_summary"):
+            continue
+        rec = json.loads(path.read_text())
+        table = ship.selection_table(rec["algorithm"], rec["env_id"], rec.get("variant", "default"))
+        if table is None:
+            assert "selection_set" not in rec, path.name
+            continue
+        assert rec["selection_set"]["n_episodes"] == table, path.name
+        assert all("selection_cost" in r for r in rec["seeds"]), path.name
+        assert rec["selected_seed"] == min(rec["seeds"], key=lambda r: r["selection_cost"])["seed"], path.name
+        shipped = load_policy_file(path.with_suffix(".npz"))
+        seed = load_policy_file(path.with_name(f"{path.stem}-seed{rec['selected_seed']}.npz"))
+        for (wa, _), (wb, _) in zip(shipped.layers, seed.layers, strict=True):
+            np.testing.assert_array_equal(wa, wb)
+        checked += 1
+    assert checked >= 7  # PPO, SAC, TD3 and their odd projections on the cart-pole, robust PPO
+
+
+# --------------------------------------------------------------------------
 # The README's table of shipped agents is generated from the summary
 # --------------------------------------------------------------------------
 def test_the_readme_table_of_shipped_agents_is_the_summary():

@@ -38,7 +38,15 @@ as its odd part ``(a(o) − a(−o)) / 2`` (:mod:`oasmc_gym.agents.policy_file`'
 ``odd``), as ``<group>-odd-seed<k>.npz``, the seed re-selected by the validation
 cost of the projections, as ``<group>-odd.npz``. Torch is not needed.
 
-``--readme README.md`` (alone, or after either of the above) rewrites the README's
+``python -m oasmc_gym.agents.ship --select GROUP [GROUP ...]`` re-selects the shipped
+seed of shipped groups on their hyperparameter file's **selection set** (:func:`select`):
+the validation set with many more starts per box (1000 wide starts on the cart-pole), so
+that a fall from one start in a hundred shows. Each seed's file is scored as shipped (no
+torch); the cheapest seed becomes ``<group>.npz``. ``ship`` and ``--odd`` run it
+themselves for a group whose table has one; the checkpoint of each seed stays the one its
+training selected on the small validation set.
+
+``--readme README.md`` (alone, or after any of the above) rewrites the README's
 table of shipped agents from ``training_summary.json`` (:func:`readme_table`).
 """
 
@@ -49,13 +57,14 @@ import json
 import re
 import shutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from oasmc_gym._compat import tomllib
 from oasmc_gym.agents.evaluate import (
     TEST_SEEDS,
     ValidationSet,
@@ -71,6 +80,9 @@ __all__ = [
     "README_TABLE_END",
     "main",
     "readme_table",
+    "reproduce_command",
+    "select",
+    "selection_table",
     "ship",
     "ship_odd",
     "shipped_name",
@@ -160,6 +172,7 @@ def ship(
     dest.mkdir(parents=True, exist_ok=True)
     summary: dict[str, Any] = {"test_seeds": list(TEST_SEEDS), "groups": {}, "skipped": []}
     lqr_cache: dict[str, dict[str, Any]] = {}
+    shipped_now: set[str] = set()
     for group in sorted(p for p in root.iterdir() if p.is_dir() and (p.name.count("-") >= 2)):
         runs, problems = _runs(group)
         summary["skipped"] += problems
@@ -237,6 +250,7 @@ def ship(
         _remove_other_seeds(dest, name, {int(r["seed"]) for r in seeds})
         if not extend and (dest / f"{name}-odd.json").is_file():
             print(f"note: {name} was replaced; its odd projection is stale until `--odd {name}` runs again")
+        shipped_now.add(name)
         summary["groups"][name] = {
             k: record[k]
             for k in (
@@ -255,7 +269,17 @@ def ship(
     summary = _merge_previous(dest / "training_summary.json", summary)
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
+    # A group whose hyperparameter table has a selection set takes its seed from there.
+    reselect = [n for n in sorted(shipped_now) if selection_table(*_group_key(summary["groups"][n])) is not None]
+    for name in reselect:
+        select(name, dest)
+    if reselect:
+        summary = json.loads((dest / "training_summary.json").read_text(encoding="utf-8"))
     return summary
+
+
+def _group_key(g: Mapping[str, Any]) -> tuple[str, str, str]:
+    return str(g["algorithm"]), str(g["env_id"]), str(g.get("variant", "default"))
 
 
 def _remove_other_seeds(dest: Path, name: str, seeds: set[int]) -> None:
@@ -280,8 +304,6 @@ def _record(
     name: str,
 ) -> dict[str, Any]:
     """The shipped agent's record: what it is, how it was trained and every seed's summary."""
-    from oasmc_gym.agents.train import reproduce_command
-
     return {
         "algorithm": algo,
         "env_id": env_id,
@@ -304,14 +326,32 @@ def _record(
     }
 
 
+def reproduce_command(info: Mapping[str, Any]) -> str | None:
+    """The ``oasmc-bench train`` command that reproduces a run's selected checkpoint, from its
+    ``train_info.json``: the run's own command, or, for a run stopped by ``max_wall_time_s``
+    with a constant learning rate, a run without the guard up to the selected checkpoint's step
+    (the steps before it do not depend on the budget). ``None`` for a guarded run whose learning
+    rate follows a schedule: the schedule depends on the budget the guard cut, so no command
+    reproduces it."""
+    command = str(info["command"])
+    if not info.get("stopped_by_wall_time"):
+        return command
+    if info.get("hyperparams", {}).get("algo", {}).get("lr_schedule", "constant") != "constant":
+        return None
+    steps = int(info["best_timesteps"]) or 1
+    command = command.replace(f"--timesteps {info['requested_timesteps']}", f"--timesteps {steps}")
+    return command + " --set 'max_wall_time_s=0'"
+
+
 def _training_config(config: dict[str, Any]) -> dict[str, Any]:
-    """What a run's training depends on: its hyperparameters without the seed list and the
-    ``reason`` tables (documentation, which may grow after a group was trained)."""
+    """What a run's training depends on: its hyperparameters without the seed list, the
+    ``reason`` tables (documentation, which may grow after a group was trained) and the
+    ``selection`` table (used when shipping, after training)."""
 
     def strip(v: Any) -> Any:
         return {k: strip(x) for k, x in v.items() if k != "reason"} if isinstance(v, dict) else v
 
-    return {k: strip(v) for k, v in config.items() if k not in ("seeds", "reason")}
+    return {k: strip(v) for k, v in config.items() if k not in ("seeds", "reason", "selection")}
 
 
 def _previous_record(path: Path, config: dict[str, Any]) -> dict[str, Any] | None:
@@ -609,12 +649,157 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
     summary = _merge_previous(dest / "training_summary.json", summary)
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
+    if selection_table(out_record["algorithm"], env_id, variant) is not None:
+        return select(name, dest)
     return out_record
+
+
+#: The hyperparameter files (read here without torch).
+_HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
+
+#: Validation seeds per box: box ``k`` of a validation set starts at ``seed_start + 1000·k``.
+_MAX_SELECTION_EPISODES = 1000
+
+
+def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[str, int] | None:
+    """The selection set of ``algo`` on ``env_id``: ``{box: n_episodes}`` from the hyperparameter
+    file's ``selection.n_episodes`` table (the ``robust`` variant's own if it has one), or None.
+
+    ``variant`` may be a projection's (``"odd"``, ``"robust-odd"``): it selects on its group's table.
+
+    Raises:
+        ValueError: an unknown algorithm, or an episode count that is not an integer in
+            1..1000 (box ``k``'s validation seeds are ``seed_start + 1000·k`` onwards).
+    """
+    if algo not in _ALGO_NAMES:
+        raise ValueError(f"unknown algorithm {algo!r}: expected one of {sorted(_ALGO_NAMES)}")
+    table = tomllib.loads((_HYPERPARAMS_DIR / f"{algo}.toml").read_text("utf-8")).get(env_key(env_id), {})
+    base = variant.removesuffix("odd").rstrip("-") or "default"
+    chosen = table.get("variants", {}).get(base, {}).get("selection", table.get("selection"))
+    if chosen is None:
+        return None
+    counts = dict(chosen.get("n_episodes", {}))
+    for box, n in counts.items():
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= _MAX_SELECTION_EPISODES:
+            raise ValueError(
+                f"hyperparams/{algo}.toml [{env_key(env_id)}.selection] n_episodes.{box} = {n!r}: "
+                f"expected an integer in 1..{_MAX_SELECTION_EPISODES}"
+            )
+    return counts or None
+
+
+def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
+    """Re-selects the shipped seed of ``group`` on its selection set (torch-free).
+
+    The selection set is the group's validation set (its record's ``eval`` table: the same
+    boxes, seeds from the same ``seed_start``, the same exact start states) with the
+    episode counts of :func:`selection_table`. Every seed's file ``<group>-seed<k>.npz``
+    is scored there (:func:`~oasmc_gym.agents.evaluate.validation_score`, the env's own
+    fall penalty); the cheapest becomes ``<group>.npz``. The record gains, per seed,
+    ``selection_cost`` and ``selection_falls``, and ``selection_set``; for a trained
+    group (not a projection) its budget, versions, command and reproduce command become
+    the selected seed's. ``training_summary.json`` / ``.md`` follow.
+
+    Each seed's checkpoint is still the one its training selected on the small
+    validation set; only the choice among seeds moves to the larger set, where a
+    fall from one start in a hundred costs its penalty instead of going unseen.
+
+    Raises:
+        ValueError: ``group`` is not shipped in ``dest``, a seed's file is missing, or the
+            group's hyperparameter table has no selection set.
+    """
+    from oasmc_gym.agents.policy_file import load_policy_file, save_policy_file
+    from oasmc_gym.control import LearnedPolicy
+
+    dest = Path(dest) if dest is not None else SHIPPED_DIR
+    record_path = dest / f"{group}.json"
+    if not record_path.is_file():
+        have = ", ".join(sorted(p.stem for p in dest.glob("*.json") if not p.stem.startswith("training_summary")))
+        raise ValueError(f"no shipped group {group!r}: {record_path} does not exist (shipped: {have or 'none'})")
+    record = json.loads(record_path.read_text(encoding="utf-8"))
+    algo, env_id, variant = record["algorithm"], record["env_id"], record.get("variant", "default")
+    counts = selection_table(algo, env_id, variant)
+    if counts is None:
+        raise ValueError(
+            f"{group}: hyperparams/{algo}.toml has no selection table for {env_id}; "
+            "the group's seed stays the one selected on its validation set"
+        )
+    table = json.loads(json.dumps(record["config"]["eval"]))
+    unknown = sorted(set(counts) - set(table.get("boxes", {})))
+    if unknown:
+        raise ValueError(
+            f"{group}: the selection table names boxes {unknown} that the validation set does not have "
+            f"(boxes: {sorted(table.get('boxes', {}))})"
+        )
+    for box, n in counts.items():
+        table["boxes"][box]["n_episodes"] = n
+    vset = ValidationSet.from_table(table)
+    episodes = validation_episodes(env_id, vset)
+    env = gym.make(env_id)
+    files: dict[int, Path] = {}
+    for row in record["seeds"]:
+        k = int(row["seed"])
+        files[k] = dest / f"{group}-seed{k}.npz"
+        if not files[k].is_file():
+            raise ValueError(f"{group}: the file of seed {k}, {files[k]}, is missing")
+        score = validation_score(LearnedPolicy.from_file(env, files[k]), env_id, vset, episodes)
+        row["selection_cost"] = score["mean_cost"]
+        row["selection_falls"] = score["falls"]
+    best = min(record["seeds"], key=lambda r: r["selection_cost"])
+    k = int(best["seed"])
+    description = (
+        "lowest mean cost over the seeds on the selection set (the validation set with "
+        + ", ".join(f"{n} {box} starts" for box, n in counts.items())
+        + f"; {len(episodes[0])} episodes)"
+    )
+    pf = load_policy_file(files[k])
+    meta = {
+        key: v for key, v in pf.metadata.items() if key not in ("format", "version", "obs_dim", "act_dim", "n_layers")
+    }
+    training = dict(meta.get("training", {}))
+    meta["training"] = {**training, "selection": description, "selected_from": files[k].name}
+    save_policy_file(dest / f"{group}.npz", pf.layers, meta, obs_mean=pf.obs_mean, obs_var=pf.obs_var)
+    command = f"python -m oasmc_gym.agents.ship --select {group}"
+    if "projection_of" not in record and "command" in training:
+        # A trained group: what is shipped is now this seed's run.
+        record["budget"] = {key: training[key] for key in ("total_timesteps", "best_timesteps", "wall_time_s")}
+        record["versions"] = training.get("versions", record.get("versions"))
+        record["machine"] = training.get("machine", record.get("machine"))
+        record["command"] = training["command"]
+        record["reproduce"] = reproduce_command(training)
+        if record["selected_seed"] != k:
+            record["export_check"] = {
+                "n_observations": 10_000,
+                "max_abs_action_difference": None,
+                "checked": "when the seed's file was shipped (ship fails on a difference above 1e-5)",
+            }
+    record["selected_seed"] = k
+    record["selection"] = description
+    record["selection_set"] = {"n_episodes": counts, "seed_start": vset.seed_start, "episodes": len(episodes[0])}
+    record["select_command"] = command
+    record_path.write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
+    summary_path = dest / "training_summary.json"
+    if summary_path.is_file():
+        summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        if group in summary.get("groups", {}):
+            entry = summary["groups"][group]
+            scored = {int(r["seed"]): r for r in record["seeds"]}
+            for r in entry["seeds"]:
+                if int(r["seed"]) in scored:
+                    r["selection_cost"] = scored[int(r["seed"])]["selection_cost"]
+                    r["selection_falls"] = scored[int(r["seed"])]["selection_falls"]
+            entry.update(
+                {key: record[key] for key in ("selected_seed", "budget", "command", "reproduce") if key in record}
+            )
+            summary_path.write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+            (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
+    return record
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``,
-    or ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``;
+    ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``, or
+    ``python -m oasmc_gym.agents.ship --select GROUP [GROUP ...] [--dest DIR]``;
     ``--readme README`` (alone or with either) rewrites the README's table of shipped agents."""
     ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
     ap.add_argument("root", nargs="?", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
@@ -623,6 +808,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         nargs="+",
         metavar="GROUP",
         help="ship the odd projection of these shipped groups (e.g. ppo-OasmcCartPole-v0) instead",
+    )
+    ap.add_argument(
+        "--select",
+        nargs="+",
+        metavar="GROUP",
+        help="re-select the shipped seed of these shipped groups on their selection set (no torch)",
     )
     ap.add_argument("--dest", default=None, help="where to write the agents (default: oasmc_gym/agents/shipped/)")
     ap.add_argument("--no-score", action="store_true", help="skip the test-episode scores")
@@ -637,9 +828,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="rewrite the table of shipped agents in this README from the summary (after shipping, if any)",
     )
     args = ap.parse_args(argv)
-    if args.root is None and not args.odd:
+    if args.root is None and not args.odd and not args.select:
         if not args.readme:
-            print("error: give a runs folder, or --odd GROUP ..., or --readme README", file=sys.stderr)
+            print(
+                "error: give a runs folder, or --odd GROUP ..., --select GROUP ... or --readme README", file=sys.stderr
+            )
             return 2
         if args.extend or args.no_score:
             print("error: --extend and --no-score need a runs folder (or --odd GROUP ...)", file=sys.stderr)
@@ -661,7 +854,28 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _ship_main(args: argparse.Namespace) -> int:
-    """Ships a runs folder (``args.root``) or odd projections (``args.odd``); the exit status."""
+    """Ships a runs folder (``args.root``), odd projections (``args.odd``) or re-selects
+    shipped groups' seeds (``args.select``); the exit status."""
+    if args.select:
+        if args.root is not None or args.odd or args.extend or args.no_score:
+            print(
+                "error: --select takes shipped group names alone (no runs folder, --odd, --extend or --no-score)",
+                file=sys.stderr,
+            )
+            return 2
+        try:
+            for group in args.select:
+                record = select(group, args.dest)
+                falls = {int(r["seed"]): r["selection_falls"] for r in record["seeds"]}
+                print(
+                    f"{group}: seed {record['selected_seed']} ({record['selection']}; "
+                    f"cost {min(r['selection_cost'] for r in record['seeds']):.4g}, "
+                    f"falls {falls[record['selected_seed']]})"
+                )
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if args.odd:
         if args.root is not None or args.extend:
             print("error: --odd takes shipped group names, not a runs folder or --extend", file=sys.stderr)

@@ -71,6 +71,7 @@ from oasmc_gym.agents.evaluate import (
     validation_episodes,
     validation_score,
 )
+from oasmc_gym.agents.ship import reproduce_command  # torch-free; re-exported here
 from oasmc_gym.sb3 import make_vec_env
 
 __all__ = [
@@ -712,23 +713,6 @@ def train(
         exported=exported,
         learning_curve=curve.rows,
     )
-
-
-def reproduce_command(info: Mapping[str, Any]) -> str | None:
-    """The ``oasmc-bench train`` command that reproduces a run's selected checkpoint, from its
-    ``train_info.json``: the run's own command, or, for a run stopped by ``max_wall_time_s``
-    with a constant learning rate, a run without the guard up to the selected checkpoint's step
-    (the steps before it do not depend on the budget). ``None`` for a guarded run whose learning
-    rate follows a schedule: the schedule depends on the budget the guard cut, so no command
-    reproduces it."""
-    command = str(info["command"])
-    if not info.get("stopped_by_wall_time"):
-        return command
-    if info.get("hyperparams", {}).get("algo", {}).get("lr_schedule", "constant") != "constant":
-        return None
-    steps = int(info["best_timesteps"]) or 1
-    command = command.replace(f"--timesteps {info['requested_timesteps']}", f"--timesteps {steps}")
-    return command + " --set 'max_wall_time_s=0'"
 
 
 def default_run_dir(algo: str, env_id: str, variant: str, root: str | os.PathLike[str]) -> Path:
