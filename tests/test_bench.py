@@ -799,3 +799,47 @@ def test_summary_names_a_fall_with_its_time_and_never_marks_it_best():
     lines, _ = summary_table(sc, {("c", r["controller"]): [r] for r in rows})
     assert "**2000**" not in next(x for x in lines if x.startswith("| lqr |"))
     assert "**1.00e+04**" in next(x for x in lines if x.startswith("| oasmc |"))
+
+
+TARGETED = """
+[suite]
+name = "targeted"
+description = "a learned agent against a target"
+
+[[scenario]]
+name = "pend-t"
+env = "OasmcPendulum-v0"
+dt = 0.01
+substeps = 10
+horizon = 1.0
+seeds = [0, 1]
+disturbance_phase = "random"
+controllers = ["lqr", "ppo"]
+agent_targets = { reference = "lqr", cost_ratio = 1.5, max_falls = 0 }
+"""
+
+
+def test_a_run_keeps_its_targets_as_targets_json(tmp_path):
+    """A suite with agent targets leaves targets.json in its run folder: the targets table's
+    numbers, computed from the run's rows, with the suite's hash and the agents' digest; the
+    README's table of verdicts is made from it. A suite without targets writes none."""
+    from oasmc_gym.bench.report import suite_config, suite_hash
+    from oasmc_gym.bench.targets import agents_digest, readme_table, targets_document
+
+    suite = write(tmp_path, TARGETED)
+    out = tmp_path / "runs"
+    assert cli.main(["run", str(suite), "--out", str(out), "--workers", "1", "--no-figures"]) == 0
+    (run,) = run_dirs(out)
+    doc = json.loads((run / "targets.json").read_text(encoding="utf-8"))
+    data = json.loads((run / "results.json").read_text(encoding="utf-8"))
+    loaded = load_suite(suite)
+    assert doc == json.loads(json.dumps(targets_document(loaded, data["results"], data["config"])))
+    assert doc["suite_hash"] == suite_hash(suite_config(loaded)) and doc["agents_digest"] == agents_digest()
+    (sc,) = doc["scenarios"]
+    (t,) = sc["targets"]
+    assert sc["scenario"] == "pend-t" and t["entry"] == "ppo" and t["episodes"] == 2
+    assert "`targeted`: `pend-t` (2): ≤ 0 falls, ≤ 1.5× lqr (shipped)" in readme_table([doc])
+    plain = tmp_path / "plain"
+    assert cli.main(["run", str(write(tmp_path, TINY, "tiny.toml")), "--out", str(plain), "--no-figures"]) == 0
+    (run,) = run_dirs(plain)
+    assert (run / "report.md").is_file() and not (run / "targets.json").exists()

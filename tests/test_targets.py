@@ -291,3 +291,118 @@ def test_the_rl_suite_states_the_three_targets():
     assert wide200.seeds == tuple(range(1000, 1200)) and not wide200.seed_groups
     assert (wide200.low, wide200.high) == (wide.low, wide.high)
     assert wide200.agent_targets == {"reference": "lqr", "cost_ratio": 1.1, "max_falls": 10}
+
+
+# --------------------------------------------------------------------------
+# targets.json and the README's table of verdicts
+# --------------------------------------------------------------------------
+def _document(sc: Scenario, groups) -> dict:
+    import json as _json
+    from types import SimpleNamespace
+
+    from oasmc_gym.bench.targets import targets_document
+
+    rows = [r for g in groups.values() for r in g]
+    config = {"suite_hash": "h", "started": "2026-01-01T00:00:00Z", "versions": {"oasmc-gym": "0.1.0", "numpy": "2"}}
+    doc = targets_document(SimpleNamespace(name="tiny", scenarios=[sc]), rows, config)
+    # Plain JSON (NaN written as null), as targets.json stores it.
+    return _json.loads(_json.dumps(doc, allow_nan=False))
+
+
+def test_targets_document_round_trips_and_the_readme_table_says_met_or_by_how_much():
+    from oasmc_gym.bench.targets import _target_from, agents_digest, readme_table
+
+    sc = _scenario(seeds=(0, 1))
+    groups = {
+        ("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]),
+        ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0]),
+        ("p", "ppo:seed0"): _rows("p", "ppo:seed0", [14.0, 16.0]),
+        ("p", "ppo:seed1"): _rows("p", "ppo:seed1", [12.0, 12.0]),
+        ("p", "ppo:seed2"): _rows("p", "ppo:seed2", [11.0, 12.0]),
+    }
+    doc = _document(sc, groups)
+    assert doc["suite"] == "tiny" and doc["suite_hash"] == "h" and doc["agents_digest"] == agents_digest()
+    (s,) = doc["scenarios"]
+    (want,) = agent_targets(sc, groups)
+    got = _target_from(s["targets"][0])
+    for f in ("entry", "best_entry", "best_falls", "episodes", "max_falls", "seeds"):
+        assert getattr(got, f) == getattr(want, f)
+    assert got.best_ratio == pytest.approx(want.best_ratio, rel=1e-15) and got.met == want.met
+    table = readme_table([doc])
+    assert "| `ppo` |" in table.splitlines()[0]
+    assert "`tiny`: `p` (2): ≤ 0 falls, ≤ 1.2× lqr (best-of-n) | **1.150×, 0 falls, met** |" in table
+    assert "`tiny`: run started 2026-01-01T00:00:00Z, oasmc-gym 0.1.0, numpy 2; agents digest" in table
+    # A missed cost target says by how much; falls over the budget say how many; an agent a
+    # scenario does not run gets a dash.
+    q = {("q", k[1]): [{**r, "scenario": "q"} for r in v] for k, v in groups.items()}
+    q[("q", "ppo:seed2")] = _rows("q", "ppo:seed2", [11.0, 12.0], falls=(1,))
+    q[("q", "sac")] = _rows("q", "sac", [30.0, 30.0], falls=(0, 1))
+    q[("q", "sac:seed0")] = _rows("q", "sac:seed0", [30.0, 30.0], falls=(0, 1))
+    tight = _scenario(
+        name="q",
+        seeds=(0, 1),
+        controllers=("lqr", "ppo", "ppo:seed0", "ppo:seed1", "ppo:seed2", "sac", "sac:seed0"),
+        seed_groups={"ppo": ("ppo:seed0", "ppo:seed1", "ppo:seed2"), "sac": ("sac:seed0",)},
+        agent_targets={"reference": "lqr", "cost_ratio": 1.1, "max_falls": 0},
+    )
+    table = readme_table([doc, _document(tight, q)])
+    lines = table.splitlines()
+    assert lines[0] == "| suite: scenario (episodes): target | `ppo` | `sac` |"
+    assert "| **1.150×, 0 falls, met** | – |" in lines[2]
+    # ppo: seed1 (1.2x, no fall) is the cheapest within the fall budget; sac falls twice.
+    assert "| 1.200×, 0 falls (9.1 % over) | 3.000×, 2 falls (172.7 % over; 2 falls against ≤ 0) |" in lines[3]
+    with pytest.raises(ValueError, match="hold no scenario with agent targets"):
+        readme_table([{**doc, "scenarios": []}])
+
+
+def test_write_readme_table_and_its_command_line(tmp_path, capsys):
+    import json as _json
+
+    from oasmc_gym.bench import targets
+
+    groups = {("p", "lqr"): _rows("p", "lqr", [10.0, 10.0]), ("p", "ppo"): _rows("p", "ppo", [12.0, 12.0])}
+    sc = _scenario(controllers=("lqr", "ppo"), seed_groups={})
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "targets.json").write_text(_json.dumps(_document(sc, groups)), encoding="utf-8")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"head\n{targets.README_BEGIN}\nold\n{targets.README_END}\ntail\n", encoding="utf-8")
+    assert targets.main(["--readme", str(readme), str(run)]) == 0  # a run folder: its targets.json
+    text = readme.read_text(encoding="utf-8")
+    assert text.startswith("head\n") and text.endswith("tail\n") and "old" not in text
+    assert "(shipped) | **1.2000×, 0 falls, met** |" in text  # at the target: one digit more
+    assert "rewritten" in capsys.readouterr().out
+    assert targets.main(["--readme", str(readme), str(run / "targets.json")]) == 0
+    assert "unchanged" in capsys.readouterr().out
+    # Bad input: a missing file, a README without the markers.
+    assert targets.main(["--readme", str(readme), str(tmp_path / "nope.json")]) == 2
+    assert "nope.json: cannot read the targets" in capsys.readouterr().err
+    readme.write_text("no markers\n", encoding="utf-8")
+    assert targets.main(["--readme", str(readme), str(run)]) == 2
+    assert "expected one" in capsys.readouterr().err
+
+
+def test_the_readme_table_of_verdicts_is_the_committed_runs_of_the_current_suites_and_agents():
+    """The README's verdicts come from the run results in docs/targets/ (targets.json of a
+    `paper` and an `rl-vs-control` run), which were measured on the suites and the shipped
+    agents as they are: a change to either makes this fail until the runs are redone."""
+    import json as _json
+
+    from oasmc_gym.bench import targets
+    from oasmc_gym.bench.report import suite_config, suite_hash
+
+    root = Path(__file__).resolve().parents[1]
+    paths = [root / "docs" / "targets" / f"{name}.json" for name in ("paper", "rl-vs-control")]
+    docs = [_json.loads(p.read_text(encoding="utf-8")) for p in paths]
+    redo = (
+        "rerun: oasmc-bench run paper --no-figures; oasmc-bench run rl-vs-control --no-figures; copy their "
+        "targets.json to docs/targets/<suite>.json; python -m oasmc_gym.bench.targets --readme README.md "
+        "docs/targets/paper.json docs/targets/rl-vs-control.json"
+    )
+    for p, doc in zip(paths, docs, strict=True):
+        assert doc["suite"] == p.stem
+        assert doc["suite_hash"] == suite_hash(suite_config(load_suite(p.stem))), f"{p.name}: the suite changed; {redo}"
+        assert doc["agents_digest"] == targets.agents_digest(), f"{p.name}: the shipped agents changed; {redo}"
+    text = (root / "README.md").read_text(encoding="utf-8")
+    table = text.split(targets.README_BEGIN)[1].split(targets.README_END)[0].strip()
+    assert table == targets.readme_table(docs), f"README out of date; {redo}"

@@ -3,7 +3,8 @@
 ``oasmc-bench`` with no arguments runs the built-in ``paper`` suite: the paper's
 two scenarios with every controller at 1 kHz, and at 100 Hz with PPO, writing a
 fresh run folder under ``runs/`` with ``report.md``, ``results.csv``,
-``results.json``, ``results.jsonl`` and ``figures/``.
+``results.json``, ``results.jsonl`` and ``figures/`` (and ``targets.json``, the learned
+agents against their targets, for a suite that states targets).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from oasmc_gym.bench.runner import (
     run_cells,
 )
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
+from oasmc_gym.bench.targets import targets_document
 
 __all__ = ["main"]
 
@@ -106,6 +108,9 @@ def _finish(
     rows = list(finished.values())
     missing = [c.key for c in all_cells if c.key not in finished]
     write_tables(run_dir, rows, config)
+    targets = targets_document(suite, rows, config)
+    if targets["scenarios"]:
+        atomic_write(run_dir / "targets.json", json.dumps(targets, indent=1))
     fig_files: list[str] = []
     if figures and rows:
         from oasmc_gym.bench.figures import make_figures

@@ -9,8 +9,9 @@ scenario lists none.
 
 For each agent the table gives three numbers, because each answers another question:
 
-* **shipped**: the agent a user gets (``ppo``): the training seed with the lowest
-  *validation* cost, chosen before any benchmark episode was run;
+* **shipped**: the agent a user gets (``ppo``): the training seed with the lowest cost on
+  held-out *validation* episodes (2001 of them on the cart-pole), chosen before any
+  benchmark episode was run;
 * **best-of-n**: the training seed with the lowest mean cost *in this scenario*. It is
   an optimistic number (the best of n draws, selected on the episodes it is scored on),
   labelled as such; the targets are stated for it;
@@ -31,19 +32,41 @@ times a balanced episode's, and a ratio to a mean that contains it says nothing.
 are left out of every cost mean, the reference's and the agents' alike (the table says how
 many); the agents' falls still count over every episode.
 
-Everything here is a pure function of the benchmark's rows.
+Everything here is a pure function of the benchmark's rows. A run folder keeps the results
+as ``targets.json`` (:func:`targets_document`), and ``python -m oasmc_gym.bench.targets
+--readme README.md RUN.json ...`` writes the README's table of verdicts from such files
+(:func:`readme_table`), so that the README cannot say what no run measured.
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+import hashlib
+import json
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario
+from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, Suite
 
-__all__ = ["T975", "AgentTarget", "agent_targets", "paired_ratio_interval", "t_interval", "target_lines"]
+__all__ = [
+    "README_BEGIN",
+    "README_END",
+    "T975",
+    "AgentTarget",
+    "agent_targets",
+    "agents_digest",
+    "paired_ratio_interval",
+    "readme_table",
+    "t_interval",
+    "target_lines",
+    "targets_document",
+    "write_readme_table",
+]
 
 #: Two-sided 95 % quantiles of Student's t distribution, t_{0.975}(df), df = 1 ... 30.
 T975 = (
@@ -347,3 +370,191 @@ def target_lines(results: Sequence[AgentTarget]) -> list[str]:
             f"| {mean} (n = {n}) | {verdict} |"
         )
     return lines
+
+
+# --------------------------------------------------------------------------
+# The results as a file, and the README's table of verdicts from such files
+# --------------------------------------------------------------------------
+def agents_digest() -> str:
+    """SHA-256 over the names and bytes of every shipped policy file: which agents a run scored."""
+    from oasmc_gym.agents import shipped_agents
+
+    h = hashlib.sha256()
+    for path in shipped_agents():
+        h.update(path.name.encode("utf-8") + b"\0" + hashlib.sha256(path.read_bytes()).digest())
+    return h.hexdigest()
+
+
+def _plain(v: Any) -> Any:
+    """JSON without NaN: NaN as null, tuples as lists."""
+    if isinstance(v, float) and math.isnan(v):
+        return None
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _nan(v: Any) -> Any:
+    return math.nan if v is None else v
+
+
+def _target_from(d: Mapping[str, Any]) -> AgentTarget:
+    kw = {f.name: d[f.name] for f in dataclasses.fields(AgentTarget) if f.name in d}
+    for k in ("shipped_cost", "best_cost", "mean_cost", "mean_lo", "mean_hi", "reference_cost"):
+        kw[k] = _nan(kw[k])
+    for k in ("shipped_ratio_ci", "best_ratio_ci"):
+        kw[k] = tuple(_nan(x) for x in kw.get(k, (None, None)))
+    kw["seeds"] = tuple((str(e), _nan(c), int(f)) for e, c, f in kw["seeds"])
+    return AgentTarget(**kw)
+
+
+def targets_document(suite: Suite, rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's agents against their targets, as ``targets.json`` stores them: per scenario with
+    ``agent_targets``, every :class:`AgentTarget` (NaN as null), and what the run was: the suite
+    and its hash, the versions, when it started, the machine and :func:`agents_digest`."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["controller"]), []).append(r)
+    scenarios = []
+    for sc in suite.scenarios:
+        res = agent_targets(sc, groups) if sc.agent_targets else []
+        if res:
+            scenarios.append(
+                {
+                    "scenario": sc.name,
+                    "targets": [{k: _plain(v) for k, v in dataclasses.asdict(t).items()} for t in res],
+                }
+            )
+    versions = dict(config.get("versions", {}))
+    return {
+        "suite": suite.name,
+        "suite_hash": config.get("suite_hash"),
+        "started": config.get("started"),
+        "versions": versions,
+        "agents_digest": agents_digest(),
+        "scenarios": scenarios,
+    }
+
+
+#: The markers around the README's table of verdicts (:func:`write_readme_table`).
+README_BEGIN = (
+    "<!-- targets-table: begin (python -m oasmc_gym.bench.targets --readme README.md RUN/targets.json ...) -->"
+)
+README_END = "<!-- targets-table: end -->"
+
+
+def _cell(t: AgentTarget) -> str:
+    """One agent's verdict: the best-of-n ratio (the shipped one where there are no seeds),
+    its falls, and met or by how much it is missed."""
+    ratio = "no ratio" if math.isnan(t.best_ratio) else _ratio(t.best_ratio)
+    if f"{t.best_ratio:.3f}" == f"{t.cost_ratio:.3f}":  # a hair either side of the target: one digit more
+        ratio = f"{t.best_ratio:.4f}×"
+    text = f"{ratio}, {t.best_falls} fall{'s' if t.best_falls != 1 else ''}"
+    if t.met:
+        return f"**{text}, met**"
+    why = []
+    if math.isnan(t.best_ratio):
+        why.append("episodes not paired with the reference's")
+    elif t.best_ratio > t.cost_ratio:
+        why.append(f"{100 * (t.best_ratio / t.cost_ratio - 1):.1f} % over")
+    if t.best_falls > t.max_falls:
+        why.append(f"{t.best_falls} falls against ≤ {t.max_falls}")
+    return f"{text} ({'; '.join(why)})"
+
+
+def readme_table(documents: Sequence[Mapping[str, Any]]) -> str:
+    """The README's table of verdicts from ``targets.json`` documents (:func:`targets_document`).
+
+    One row per scenario with targets, in the documents' order; one column per agent, in the
+    order the agents first appear. A cell is the best-of-n seed's cost ratio and falls (the
+    shipped agent's in a scenario that runs no training seeds), and **met** or by how much
+    the target is missed. Below it, one line per run: suite, date, versions, agents digest.
+
+    Raises:
+        ValueError: a document holds no scenario with targets.
+    """
+    rows: list[tuple[str, str, list[AgentTarget]]] = []
+    for doc in documents:
+        if not doc.get("scenarios"):
+            raise ValueError(f"the targets of suite {doc.get('suite')!r} hold no scenario with agent targets")
+        for s in doc["scenarios"]:
+            rows.append((str(doc["suite"]), str(s["scenario"]), [_target_from(t) for t in s["targets"]]))
+    entries: list[str] = []
+    for _, _, ts in rows:
+        entries += [t.entry for t in ts if t.entry not in entries]
+    lines = [
+        "| suite: scenario (episodes): target | " + " | ".join(f"`{e}`" for e in entries) + " |",
+        "|---|" + "---|" * len(entries),
+    ]
+    for suite, scenario, ts in rows:
+        t0 = ts[0]
+        who = "best-of-n" if any(t.seeds for t in ts) else "shipped"
+        label = (
+            f"`{suite}`: `{scenario}` ({t0.episodes}): ≤ {t0.max_falls} fall{'s' if t0.max_falls != 1 else ''}, "
+            f"≤ {t0.cost_ratio:g}× {t0.reference} ({who})"
+        )
+        by = {t.entry: t for t in ts}
+        lines.append(f"| {label} | " + " | ".join(_cell(by[e]) if e in by else "–" for e in entries) + " |")
+    lines.append("")
+    for doc in documents:
+        v = doc.get("versions", {})
+        lib = ", ".join(f"{k} {v[k]}" for k in ("oasmc-gym", "numpy", "gymnasium") if k in v)
+        lines.append(
+            f"`{doc['suite']}`: run started {doc.get('started')}, {lib}; "
+            f"agents digest `{str(doc.get('agents_digest'))[:12]}`."
+        )
+        lines.append("")
+    return "\n".join(lines[:-1])
+
+
+def write_readme_table(readme: str | Path, documents: Sequence[str | Path]) -> bool:
+    """Replaces the table between :data:`README_BEGIN` and :data:`README_END` in ``readme`` with
+    :func:`readme_table` of the ``targets.json`` files ``documents``; whether the file changed.
+
+    Raises:
+        ValueError: the README does not hold each marker once (begin before end), or a
+            document cannot be read or holds no targets (the message names the file).
+    """
+    docs = []
+    for d in documents:
+        path = Path(d)
+        if path.is_dir():
+            path = path / "targets.json"
+        try:
+            docs.append(json.loads(path.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{path}: cannot read the targets ({exc})") from exc
+    readme = Path(readme)
+    text = readme.read_text(encoding="utf-8")
+    if (
+        text.count(README_BEGIN) != 1
+        or text.count(README_END) != 1
+        or text.index(README_BEGIN) > text.index(README_END)
+    ):
+        raise ValueError(f"{readme}: expected one {README_BEGIN!r} marker and, after it, one {README_END!r} marker")
+    head, rest = text.split(README_BEGIN)
+    _, tail = rest.split(README_END)
+    new = f"{head}{README_BEGIN}\n\n{readme_table(docs)}\n\n{README_END}{tail}"
+    if new != text:
+        readme.write_text(new, encoding="utf-8")
+    return new != text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m oasmc_gym.bench.targets --readme README.md RUN [RUN ...]``: RUN is a run
+    folder or its ``targets.json``."""
+    ap = argparse.ArgumentParser(prog="python -m oasmc_gym.bench.targets", description=main.__doc__)
+    ap.add_argument("runs", nargs="+", help="run folders (or their targets.json), in the table's order")
+    ap.add_argument("--readme", required=True, help="the README whose table of verdicts to rewrite")
+    args = ap.parse_args(argv)
+    try:
+        changed = write_readme_table(args.readme, args.runs)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.readme}: table of verdicts {'rewritten' if changed else 'unchanged'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
