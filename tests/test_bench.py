@@ -843,3 +843,53 @@ def test_a_run_keeps_its_targets_as_targets_json(tmp_path):
     assert cli.main(["run", str(write(tmp_path, TINY, "tiny.toml")), "--out", str(plain), "--no-figures"]) == 0
     (run,) = run_dirs(plain)
     assert (run / "report.md").is_file() and not (run / "targets.json").exists()
+
+
+EXTENDS = """
+[suite]
+name = "ext"
+
+[[scenario]]
+name = "base"
+description = "the base"
+env = "OasmcPendulum-v0"
+dt = 0.01
+horizon = 2.0
+seeds = [0, 1]
+disturbance_phase = "random"
+controllers = ["zero", "lqr", "oasmc"]
+[scenario.params.oasmc]
+psi1 = 0.5
+
+[[scenario]]
+name = "more-seeds"
+extends = "base"
+seeds = { start = 100, count = 5 }
+
+[[scenario]]
+name = "chained"
+extends = "more-seeds"
+horizon = 1.0
+params = {}
+sweep = { key = "dt", values = [0.01, 0.02] }
+"""
+
+
+def test_a_scenario_extends_an_earlier_one_key_by_key(tmp_path):
+    suite = load_suite(write(tmp_path, EXTENDS))
+    by = {sc.name: sc for sc in suite.scenarios}
+    base, more = by["base"], by["more-seeds"]
+    assert more.seeds == tuple(range(100, 105)) and more.description == "" and base.description == "the base"
+    for f in ("env", "dt", "horizon", "controllers", "params", "disturbance_phase", "substeps"):
+        assert getattr(more, f) == getattr(base, f), f
+    chained = [sc for sc in suite.scenarios if sc.base_name == "chained"]
+    assert [sc.dt for sc in chained] == [0.01, 0.02]
+    assert all(sc.seeds == more.seeds and sc.horizon == 1.0 and "psi1" not in str(sc.params) for sc in chained)
+    # Only an earlier scenario can be extended; the error names the key and what exists.
+    later = EXTENDS.replace('extends = "base"', 'extends = "chained"')
+    with pytest.raises(
+        ScenarioError, match=r"scenario\[1\]\.extends: must name an earlier scenario \(defined above it: 'base'\)"
+    ):
+        load_suite(write(tmp_path, later, "later.toml"))
+    with pytest.raises(ScenarioError, match=r"scenario\[1\]\.extends: .*got 3"):
+        load_suite(write(tmp_path, EXTENDS.replace('extends = "base"', "extends = 3"), "bad.toml"))

@@ -41,6 +41,16 @@ shell pattern such as ``oasmc*`` for every OASMC entry). Several keys at once:
 (every combination) or ``sweep = { settings = [{ "params.smc.lam" = 1.5 }, ...] }``
 (each table one setting), or both (the grid's combinations, then the settings).
 
+``extends = "<name>"`` starts a scenario from an earlier one of the same file: it takes
+every key of that scenario (after that one's own ``extends``) except ``name`` and
+``description``, and each key it sets replaces the inherited one whole (a ``params`` table
+replaces all of ``params``; ``training_seeds = []`` drops the inherited list)::
+
+    [[scenario]]
+    name = "cartpole-wide-200"
+    extends = "cartpole"
+    seeds = { start = 1000, count = 200 }
+
 Reaching bands and the success tolerance are per scenario::
 
     bands = { s_rel = 0.02, s_abs = 0.001, x_rel = 0.02, x_abs = 0.001 }
@@ -99,6 +109,7 @@ SCENARIO_KEYS = {
     "claims": "table {lqr, smc, paper, corrected} naming controller entries of this scenario",
     "training_seeds": "list of learned entries (e.g. ['ppo', 'ppo:robust']) to run once per shipped training seed too",
     "agent_targets": "table {reference, cost_ratio, max_falls}: the learned agents' targets against a reference entry",
+    "extends": "string: an earlier scenario's name; this one takes each of its keys that it does not set itself",
 }
 #: Roles of the ``claims`` table.
 CLAIM_ROLES = ("lqr", "smc", "paper", "corrected")
@@ -310,6 +321,21 @@ def _numbers(source: str, where: str, v: Any) -> tuple[float, ...]:
     if not isinstance(v, list) or not v:
         raise _fail(source, where, f"must be a non-empty list of numbers, got {v!r}")
     return tuple(_number(source, f"{where}[{i}]", x) for i, x in enumerate(v))
+
+
+def _extended(source: str, idx: int, raw: Any, earlier: Mapping[str, Mapping[str, Any]]) -> Any:
+    """``raw`` with ``extends = "<name>"`` resolved: the earlier scenario's keys (its own
+    ``extends`` resolved already), each replaced whole by this table's where it sets it.
+    ``name`` and ``description`` are never taken over."""
+    if not isinstance(raw, Mapping) or "extends" not in raw:
+        return raw
+    where = f"scenario[{idx}].extends"
+    base = raw["extends"]
+    if not isinstance(base, str) or base not in earlier:
+        known = ", ".join(repr(n) for n in earlier) or "none"
+        raise _fail(source, where, f"must name an earlier scenario (defined above it: {known}), got {base!r}")
+    inherited = {k: copy.deepcopy(v) for k, v in earlier[base].items() if k not in ("name", "description")}
+    return {**inherited, **{k: v for k, v in raw.items() if k != "extends"}}
 
 
 def _parse_scenario(source: str, idx: int, raw: Mapping[str, Any]) -> list[Scenario]:
@@ -761,8 +787,11 @@ def load_suite(path: str | Path) -> Suite:
     if not isinstance(raw_scenarios, list) or not raw_scenarios:
         raise _fail(source, "scenario", "at least one [[scenario]] table is required")
     scenarios: list[Scenario] = []
+    resolved: dict[str, Mapping[str, Any]] = {}  # each scenario's table, its `extends` resolved
     for i, raw in enumerate(raw_scenarios):
+        raw = _extended(source, i, raw, resolved)
         scenarios.extend(_parse_scenario(source, i, raw))
+        resolved.setdefault(str(raw["name"]), raw)
     suite_name = suite.get("name", p.stem)
     _check_name(source, "suite.name", suite_name, "the suite name")
     names = [s.name for s in scenarios]
