@@ -446,8 +446,10 @@ def test_select_ships_the_cheapest_seed_on_the_selection_set(tmp_path, monkeypat
         for r in record["seeds"]
     }
     best = min(costs, key=lambda k: costs[k]["mean_cost"])
-    # Pretend the small validation set chose another seed: select must move the record to `best`.
+    # Pretend the small validation set chose another seed: select must move the record to `best`,
+    # with that seed's run (budget, command, reproduce command).
     record["selected_seed"] = next(k for k in costs if k != best)
+    record.update(command="stale", reproduce="stale", budget={"total_timesteps": -1})
     (tmp_path / f"{group}.json").write_text(json.dumps(record), encoding="utf-8")
     assert ship.main(["--select", group, "--dest", str(tmp_path)]) == 0
     assert f"{group}: seed {best} (" in capsys.readouterr().out
@@ -468,7 +470,7 @@ def test_select_ships_the_cheapest_seed_on_the_selection_set(tmp_path, monkeypat
     assert shipped.metadata["training"]["selection"] == rec["selection"]
     training = seed_file.metadata["training"]
     assert rec["command"] == training["command"] and rec["reproduce"] == ship.reproduce_command(training)
-    assert rec["budget"]["total_timesteps"] == training["total_timesteps"]
+    assert rec["budget"] == {k: training[k] for k in ("total_timesteps", "best_timesteps", "wall_time_s")}
     assert rec["export_check"]["max_abs_action_difference"] is None  # checked when the seed shipped
     summary = json.loads((tmp_path / "training_summary.json").read_text())
     assert summary["groups"][group]["selected_seed"] == best
@@ -502,6 +504,12 @@ def test_select_bad_input(tmp_path, monkeypatch, capsys):
     with pytest.raises(ValueError, match=r"the file of seed \d+, .* is missing"):
         ship.select(group, tmp_path)
     monkeypatch.undo()
+    monkeypatch.setattr(ship, "selection_table", lambda algo, env_id, variant="default": {"default": 4})
+    empty = {**json.loads((tmp_path / f"{group}.json").read_text()), "seeds": []}
+    (tmp_path / "empty.json").write_text(json.dumps(empty), encoding="utf-8")
+    with pytest.raises(ValueError, match="empty: the record lists no seeds"):
+        ship.select("empty", tmp_path)
+    monkeypatch.undo()
     # The selection table's counts: integers in 1..1000 (a box's block of validation seeds).
     hp = tmp_path / "hp"
     hp.mkdir()
@@ -521,6 +529,10 @@ def test_select_bad_input(tmp_path, monkeypatch, capsys):
         == ship.selection_table("ppo", CARTPOLE, "robust-odd")
     )
     assert ship.selection_table("ppo", PENDULUM) is None
+    for bad in ("n_episode = { wide = 5 }", "n_episodes = 5", "n_episodes = { wide = 5 }\nextra = 1"):
+        (hp / "ppo.toml").write_text(f'["OasmcCartPole-v0".selection]\n{bad}\n')
+        with pytest.raises(ValueError, match=r"\.selection\]: expected exactly one key, n_episodes"):
+            ship.selection_table("ppo", CARTPOLE)
     with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
         ship.selection_table("a2c", CARTPOLE)
 
@@ -535,6 +547,10 @@ def test_ship_odd_selects_on_the_selection_set_when_the_table_has_one(tmp_path, 
     assert record["selection_set"]["n_episodes"] == {"default": 12}
     assert record["selected_seed"] == min(record["seeds"], key=lambda r: r["selection_cost"])["seed"]
     assert json.loads((tmp_path / f"{group}-odd.json").read_text())["selected_seed"] == record["selected_seed"]
+    # The projection's record describes the selected seed's run, then the projection.
+    seed = load_policy_file(tmp_path / f"{group}-seed{record['selected_seed']}.npz").metadata["training"]
+    assert record["reproduce"] == f"{ship.reproduce_command(seed)}, then python -m oasmc_gym.agents.ship --odd {group}"
+    assert record["budget"]["total_timesteps"] == seed["total_timesteps"]
 
 
 def test_shipped_cartpole_agents_are_the_cheapest_seed_of_their_selection_set():
@@ -557,10 +573,30 @@ def test_shipped_cartpole_agents_are_the_cheapest_seed_of_their_selection_set():
         assert rec["selected_seed"] == min(rec["seeds"], key=lambda r: r["selection_cost"])["seed"], path.name
         shipped = load_policy_file(path.with_suffix(".npz"))
         seed = load_policy_file(path.with_name(f"{path.stem}-seed{rec['selected_seed']}.npz"))
-        for (wa, _), (wb, _) in zip(shipped.layers, seed.layers, strict=True):
+        for (wa, ba), (wb, bb) in zip(shipped.layers, seed.layers, strict=True):
             np.testing.assert_array_equal(wa, wb)
+            np.testing.assert_array_equal(ba, bb)
+        np.testing.assert_array_equal(shipped.obs_mean, seed.obs_mean)
+        np.testing.assert_array_equal(shipped.obs_var, seed.obs_var)
+        assert shipped.metadata.get("odd", False) == seed.metadata.get("odd", False), path.name
         checked += 1
     assert checked >= 7  # PPO, SAC, TD3 and their odd projections on the cart-pole, robust PPO
+
+
+def test_every_shipped_record_reproduces_its_selected_seed():
+    """A record's budget and reproduce command are those of the seed it ships (for a projection:
+    of the network it projects), whatever chose the seed."""
+    from oasmc_gym.agents import ship
+
+    for path in sorted(ship.SHIPPED_DIR.glob("*.json")):
+        if path.name.startswith("training_summary"):
+            continue
+        rec = json.loads(path.read_text())
+        if rec.get("reproduce") is None:
+            continue
+        assert f"--seeds {rec['selected_seed']} " in rec["reproduce"], path.name
+        training = load_policy_file(path.with_name(f"{path.stem}-seed{rec['selected_seed']}.npz")).metadata["training"]
+        assert rec["budget"]["total_timesteps"] == training["total_timesteps"], path.name
 
 
 # --------------------------------------------------------------------------
@@ -623,3 +659,18 @@ def test_write_readme_table_rewrites_between_the_markers(tmp_path):
     group["selected_seed"] = 99
     with pytest.raises(ValueError, match="shipped seed 99 has no row"):
         ship.readme_table(summary)
+
+
+def test_training_summary_markdown_takes_the_union_of_the_seed_rows_keys():
+    """Seeds shipped at different times may carry different scores (a kept seed has a
+    selection cost, a new one not yet): the table has every column and blanks where a row
+    has no value."""
+    from oasmc_gym.agents import ship
+
+    group = {
+        "selected_seed": 1,
+        "seeds": [{"seed": 0, "best_validation_cost": 2.0}, {"seed": 1, "selection_cost": 3.0}],
+    }
+    md = ship._markdown({"groups": {"g": group}, "skipped": []})
+    assert "| seed | best_validation_cost | selection_cost |" in md
+    assert "| 0 | 2 |  |" in md and "| 1* |  | 3 |" in md

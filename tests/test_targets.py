@@ -353,6 +353,8 @@ def test_targets_document_round_trips_and_the_readme_table_says_met_or_by_how_mu
     assert "| 1.200×, 0 falls (9.1 % over) | 3.000×, 2 falls (172.7 % over; 2 falls against ≤ 0) |" in lines[3]
     with pytest.raises(ValueError, match="hold no scenario with agent targets"):
         readme_table([{**doc, "scenarios": []}])
+    with pytest.raises(ValueError, match=r"incomplete \(3 cells did not finish\)"):
+        readme_table([{**doc, "missing_cells": 3}])
 
 
 def test_write_readme_table_and_its_command_line(tmp_path, capsys):

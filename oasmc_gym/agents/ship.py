@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import shutil
 import sys
@@ -159,6 +160,9 @@ def ship(
     agent and its record stay as they are and only the seed list grows. Without ``extend`` the
     group is replaced: the per-seed files of seeds it no longer holds are deleted (ship the
     group's odd projection again, ``--odd``, to replace that as well).
+
+    A group whose hyperparameter table has a ``selection`` set then takes its shipped seed
+    from :func:`select` (the cheapest seed on the larger set) instead.
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -343,6 +347,25 @@ def reproduce_command(info: Mapping[str, Any]) -> str | None:
     return command + " --set 'max_wall_time_s=0'"
 
 
+def _run_of(training: Mapping[str, Any]) -> dict[str, Any] | None:
+    """What a record says about the run of its shipped seed, from that seed's training record
+    (a policy file's ``training`` metadata or a ``train_info.json``): None without a command."""
+    if "command" not in training:
+        return None
+    return {
+        "budget": {k: training.get(k) for k in ("total_timesteps", "best_timesteps", "wall_time_s")},
+        "versions": training.get("versions"),
+        "machine": training.get("machine"),
+        "command": training["command"],
+        "reproduce": reproduce_command(training),
+    }
+
+
+def _then(reproduce: str | None, step: str) -> str | None:
+    """``reproduce`` followed by a shipping step (None stays None: nothing reproduces the run)."""
+    return None if reproduce is None else f"{reproduce}, then {step}"
+
+
 def _training_config(config: dict[str, Any]) -> dict[str, Any]:
     """What a run's training depends on: its hyperparameters without the seed list, the
     ``reason`` tables (documentation, which may grow after a group was trained) and the
@@ -413,11 +436,15 @@ def _markdown(summary: dict[str, Any]) -> str:
     ]
     for name, g in summary["groups"].items():
         lines += [f"## {name}", ""]
-        keys = list(g["seeds"][0].keys())
+        # The union of the rows' keys: seeds shipped at different times may carry different scores.
+        keys = list(dict.fromkeys(k for r in g["seeds"] for k in r))
         lines.append("| " + " | ".join(keys) + " |")
         lines.append("|" + "---|" * len(keys))
         for r in g["seeds"]:
-            cells = [_fmt(r[k], k) + ("*" if k == "seed" and r["seed"] == g["selected_seed"] else "") for k in keys]
+            cells = [
+                (_fmt(r[k], k) if k in r else "") + ("*" if k == "seed" and r["seed"] == g["selected_seed"] else "")
+                for k in keys
+            ]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
     for env_id, row in summary.get("lqr", {}).items():
@@ -568,7 +595,8 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
     network (both plants are mirror-symmetric, see :mod:`oasmc_gym.agents.symmetric`).
     Every projection is scored on the group's validation episodes (its hyperparameters'
     ``eval`` table, the seeds the checkpoint selection used) and the lowest validation
-    cost is shipped as ``<group>-odd.npz``. The record ``<group>-odd.json`` keeps, per
+    cost is shipped as ``<group>-odd.npz`` (or, where the group's hyperparameter table has a
+    selection set, the cheapest projection there: :func:`select`). The record ``<group>-odd.json`` keeps, per
     seed, the validation cost of the network and of its projection, and the projection's
     test costs (``score``); ``training_summary.json`` / ``.md`` gain the group.
 
@@ -625,16 +653,22 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
             stale.unlink()
     best = min(seeds, key=lambda r: r["best_validation_cost"])
     shutil.copyfile(files[best["seed"]], dest / f"{name}.npz")
+    # The budget, versions and reproduce command are those of the selected seed's run.
+    run = _run_of(load_policy_file(files[best["seed"]]).metadata.get("training", {})) or {
+        k: record.get(k) for k in ("budget", "versions", "machine", "reproduce")
+    }
     out_record = {
-        **{k: record[k] for k in ("algorithm", "env_id", "config", "versions", "machine") if k in record},
+        **{k: record[k] for k in ("algorithm", "env_id", "config") if k in record},
+        "versions": run.get("versions", record.get("versions")),
+        "machine": run.get("machine", record.get("machine")),
         "variant": variant,
         "projection_of": group,
         "selected_seed": best["seed"],
         "selection": "lowest validation cost of the odd projections over the seeds",
         "file": f"{name}.npz",
-        "budget": record.get("budget"),
+        "budget": run.get("budget"),
         "command": f"python -m oasmc_gym.agents.ship --odd {group}",
-        "reproduce": f"{record.get('reproduce')}, then python -m oasmc_gym.agents.ship --odd {group}",
+        "reproduce": _then(run.get("reproduce"), f"python -m oasmc_gym.agents.ship --odd {group}"),
         "seeds": seeds,
         "learning_curves": record.get("learning_curves", []),
     }
@@ -668,8 +702,11 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
     ``variant`` may be a projection's (``"odd"``, ``"robust-odd"``): it selects on its group's table.
 
     Raises:
-        ValueError: an unknown algorithm, or an episode count that is not an integer in
-            1..1000 (box ``k``'s validation seeds are ``seed_start + 1000·k`` onwards).
+        ValueError: an unknown algorithm, a table other than ``n_episodes = { box = count }``,
+            or an episode count that is not an integer in 1..1000 (box ``k``'s validation seeds
+            are ``seed_start + 1000·k`` onwards; the exact start states take the top seeds of
+            the first box's block, ``seed_start + 999 - j``, which set nothing but their
+            episodes' noise and disturbance draws: none on the registered envs).
     """
     if algo not in _ALGO_NAMES:
         raise ValueError(f"unknown algorithm {algo!r}: expected one of {sorted(_ALGO_NAMES)}")
@@ -678,13 +715,18 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
     chosen = table.get("variants", {}).get(base, {}).get("selection", table.get("selection"))
     if chosen is None:
         return None
-    counts = dict(chosen.get("n_episodes", {}))
+    where = f"hyperparams/{algo}.toml [{env_key(env_id)}.selection]"
+    if (
+        not isinstance(chosen, Mapping)
+        or set(chosen) != {"n_episodes"}
+        or not isinstance(chosen["n_episodes"], Mapping)
+    ):
+        got = sorted(chosen) if isinstance(chosen, Mapping) else chosen
+        raise ValueError(f"{where}: expected exactly one key, n_episodes = {{ <box> = <count>, ... }}, got {got!r}")
+    counts = dict(chosen["n_episodes"])
     for box, n in counts.items():
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= _MAX_SELECTION_EPISODES:
-            raise ValueError(
-                f"hyperparams/{algo}.toml [{env_key(env_id)}.selection] n_episodes.{box} = {n!r}: "
-                f"expected an integer in 1..{_MAX_SELECTION_EPISODES}"
-            )
+            raise ValueError(f"{where} n_episodes.{box} = {n!r}: expected an integer in 1..{_MAX_SELECTION_EPISODES}")
     return counts or None
 
 
@@ -724,6 +766,8 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
             f"{group}: hyperparams/{algo}.toml has no selection table for {env_id}; "
             "the group's seed stays the one selected on its validation set"
         )
+    if not record.get("seeds"):
+        raise ValueError(f"{group}: the record lists no seeds")
     table = json.loads(json.dumps(record["config"]["eval"]))
     unknown = sorted(set(counts) - set(table.get("boxes", {})))
     if unknown:
@@ -745,7 +789,8 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
         score = validation_score(LearnedPolicy.from_file(env, files[k]), env_id, vset, episodes)
         row["selection_cost"] = score["mean_cost"]
         row["selection_falls"] = score["falls"]
-    best = min(record["seeds"], key=lambda r: r["selection_cost"])
+    # A non-finite cost (a diverged episode) never wins; ties go to the first seed listed.
+    best = min(record["seeds"], key=lambda r: r["selection_cost"] if math.isfinite(r["selection_cost"]) else math.inf)
     k = int(best["seed"])
     description = (
         "lowest mean cost over the seeds on the selection set (the validation set with "
@@ -760,19 +805,22 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
     meta["training"] = {**training, "selection": description, "selected_from": files[k].name}
     save_policy_file(dest / f"{group}.npz", pf.layers, meta, obs_mean=pf.obs_mean, obs_var=pf.obs_var)
     command = f"python -m oasmc_gym.agents.ship --select {group}"
-    if "projection_of" not in record and "command" in training:
-        # A trained group: what is shipped is now this seed's run.
-        record["budget"] = {key: training[key] for key in ("total_timesteps", "best_timesteps", "wall_time_s")}
-        record["versions"] = training.get("versions", record.get("versions"))
-        record["machine"] = training.get("machine", record.get("machine"))
-        record["command"] = training["command"]
-        record["reproduce"] = reproduce_command(training)
-        if record["selected_seed"] != k:
-            record["export_check"] = {
-                "n_observations": 10_000,
-                "max_abs_action_difference": None,
-                "checked": "when the seed's file was shipped (ship fails on a difference above 1e-5)",
-            }
+    run = _run_of(training)
+    if run is not None:
+        # What is shipped is now this seed's run: its budget, versions and reproduce command.
+        record["budget"], record["versions"], record["machine"] = run["budget"], run["versions"], run["machine"]
+        if "projection_of" in record:
+            record["reproduce"] = _then(
+                run["reproduce"], f"python -m oasmc_gym.agents.ship --odd {record['projection_of']}"
+            )
+        else:
+            record["command"], record["reproduce"] = run["command"], run["reproduce"]
+    if "projection_of" not in record and run is not None and record["selected_seed"] != k:
+        record["export_check"] = {
+            "n_observations": 10_000,
+            "max_abs_action_difference": None,
+            "checked": "when the seed's file was shipped (ship fails on a difference above 1e-5)",
+        }
     record["selected_seed"] = k
     record["selection"] = description
     record["selection_set"] = {"n_episodes": counts, "seed_start": vset.seed_start, "episodes": len(episodes[0])}
@@ -800,7 +848,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Command line: ``python -m oasmc_gym.agents.ship RUNS_ROOT [--dest DIR] [--no-score] [--extend]``,
     ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...] [--dest DIR] [--no-score]``, or
     ``python -m oasmc_gym.agents.ship --select GROUP [GROUP ...] [--dest DIR]``;
-    ``--readme README`` (alone or with either) rewrites the README's table of shipped agents."""
+    ``--readme README`` (alone or with any of them) rewrites the README's table of shipped agents."""
     ap = argparse.ArgumentParser(prog="python -m oasmc_gym.agents.ship", description=__doc__.split("\n\n")[0])
     ap.add_argument("root", nargs="?", help="the folder holding <algo>-<env>-<variant>/seed<k>/ run folders")
     ap.add_argument(

@@ -108,9 +108,9 @@ def _finish(
     rows = list(finished.values())
     missing = [c.key for c in all_cells if c.key not in finished]
     write_tables(run_dir, rows, config)
-    targets = targets_document(suite, rows, config)
+    targets = targets_document(suite, rows, config, missing_cells=len(missing))
     if targets["scenarios"]:
-        atomic_write(run_dir / "targets.json", json.dumps(targets, indent=1))
+        atomic_write(run_dir / "targets.json", json.dumps(targets, indent=1, allow_nan=False))
     fig_files: list[str] = []
     if figures and rows:
         from oasmc_gym.bench.figures import make_figures

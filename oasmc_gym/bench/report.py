@@ -689,7 +689,7 @@ def markdown_report(
             "## Learned agents against their targets",
             "",
             "Per agent: the shipped agent (the training seed with the lowest cost on held-out validation "
-            "episodes, 2001 of them on the cart-pole, chosen before any benchmark episode), the best-of-n "
+            "episodes (on the cart-pole a larger selection set), chosen before any benchmark episode), the best-of-n "
             "training seed in this scenario (optimistic: selected on "
             "the episodes it is scored on; the targets are stated for it) and the mean over the n training "
             "seeds of their mean costs, ± the half-width of its 95 % Student-t interval. Costs as multiples "

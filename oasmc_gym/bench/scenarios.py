@@ -44,7 +44,8 @@ shell pattern such as ``oasmc*`` for every OASMC entry). Several keys at once:
 ``extends = "<name>"`` starts a scenario from an earlier one of the same file: it takes
 every key of that scenario (after that one's own ``extends``) except ``name`` and
 ``description``, and each key it sets replaces the inherited one whole (a ``params`` table
-replaces all of ``params``; ``training_seeds = []`` drops the inherited list)::
+replaces all of ``params``; ``training_seeds = []`` drops the inherited list; a key such
+as ``state`` or ``sweep`` cannot be removed, only replaced)::
 
     [[scenario]]
     name = "cartpole-wide-200"

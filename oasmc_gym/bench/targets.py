@@ -10,8 +10,8 @@ scenario lists none.
 For each agent the table gives three numbers, because each answers another question:
 
 * **shipped**: the agent a user gets (``ppo``): the training seed with the lowest cost on
-  held-out *validation* episodes (2001 of them on the cart-pole), chosen before any
-  benchmark episode was run;
+  held-out *validation* episodes (on the cart-pole a larger selection set, see
+  :func:`oasmc_gym.agents.ship.select`), chosen before any benchmark episode was run;
 * **best-of-n**: the training seed with the lowest mean cost *in this scenario*. It is
   an optimistic number (the best of n draws, selected on the episodes it is scored on),
   labelled as such; the targets are stated for it;
@@ -408,10 +408,13 @@ def _target_from(d: Mapping[str, Any]) -> AgentTarget:
     return AgentTarget(**kw)
 
 
-def targets_document(suite: Suite, rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any]) -> dict[str, Any]:
+def targets_document(
+    suite: Suite, rows: Sequence[Mapping[str, Any]], config: Mapping[str, Any], *, missing_cells: int = 0
+) -> dict[str, Any]:
     """A run's agents against their targets, as ``targets.json`` stores them: per scenario with
     ``agent_targets``, every :class:`AgentTarget` (NaN as null), and what the run was: the suite
-    and its hash, the versions, when it started, the machine and :func:`agents_digest`."""
+    and its hash, the versions, when it started, :func:`agents_digest`, and how many of its
+    cells had not finished (``missing_cells``; :func:`readme_table` takes complete runs only)."""
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["scenario"], r["controller"]), []).append(r)
@@ -432,6 +435,7 @@ def targets_document(suite: Suite, rows: Sequence[Mapping[str, Any]], config: Ma
         "started": config.get("started"),
         "versions": versions,
         "agents_digest": agents_digest(),
+        "missing_cells": int(missing_cells),
         "scenarios": scenarios,
     }
 
@@ -471,10 +475,15 @@ def readme_table(documents: Sequence[Mapping[str, Any]]) -> str:
     the target is missed. Below it, one line per run: suite, date, versions, agents digest.
 
     Raises:
-        ValueError: a document holds no scenario with targets.
+        ValueError: a document holds no scenario with targets, or is of an incomplete run.
     """
     rows: list[tuple[str, str, list[AgentTarget]]] = []
     for doc in documents:
+        if doc.get("missing_cells"):
+            raise ValueError(
+                f"the run of suite {doc.get('suite')!r} is incomplete ({doc['missing_cells']} cells did not "
+                "finish): finish it with oasmc-bench run --resume first"
+            )
         if not doc.get("scenarios"):
             raise ValueError(f"the targets of suite {doc.get('suite')!r} hold no scenario with agent targets")
         for s in doc["scenarios"]:
