@@ -587,6 +587,18 @@ def write_readme_table(readme: str | Path, summary_path: str | Path | None = Non
     return new != text
 
 
+def _shipped_record(group: str, dest: str | Path | None) -> tuple[Path, Path, dict[str, Any]]:
+    """``(dest, the record's path, the record)`` of the shipped group ``group``; a ValueError
+    naming the groups that are shipped if it is not."""
+    dest = Path(dest) if dest is not None else SHIPPED_DIR
+    record_path = dest / f"{group}.json"
+    if not record_path.is_file():
+        have = ", ".join(sorted(p.stem for p in dest.glob("*.json") if not p.stem.startswith("training_summary")))
+        raise ValueError(f"no shipped group {group!r}: {record_path} does not exist (shipped: {have or 'none'})")
+    record: dict[str, Any] = json.loads(record_path.read_text(encoding="utf-8"))
+    return dest, record_path, record
+
+
 def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) -> dict[str, Any]:
     """Ships the odd projection of the shipped group ``group`` (e.g. ``"ppo-OasmcCartPole-v0"``).
 
@@ -607,12 +619,7 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
     from oasmc_gym.agents.policy_file import load_policy_file, save_policy_file
     from oasmc_gym.control import LQR, LearnedPolicy
 
-    dest = Path(dest) if dest is not None else SHIPPED_DIR
-    record_path = dest / f"{group}.json"
-    if not record_path.is_file():
-        have = ", ".join(sorted(p.stem for p in dest.glob("*.json") if not p.stem.startswith("training_summary")))
-        raise ValueError(f"no shipped group {group!r}: {record_path} does not exist (shipped: {have or 'none'})")
-    record = json.loads(record_path.read_text(encoding="utf-8"))
+    dest, _, record = _shipped_record(group, dest)
     env_id, name = record["env_id"], f"{group}-odd"
     variant = "odd" if record.get("variant", "default") == "default" else f"{record['variant']}-odd"
     vset = ValidationSet.from_table(record["config"]["eval"])
@@ -753,12 +760,7 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
     from oasmc_gym.agents.policy_file import load_policy_file, save_policy_file
     from oasmc_gym.control import LearnedPolicy
 
-    dest = Path(dest) if dest is not None else SHIPPED_DIR
-    record_path = dest / f"{group}.json"
-    if not record_path.is_file():
-        have = ", ".join(sorted(p.stem for p in dest.glob("*.json") if not p.stem.startswith("training_summary")))
-        raise ValueError(f"no shipped group {group!r}: {record_path} does not exist (shipped: {have or 'none'})")
-    record = json.loads(record_path.read_text(encoding="utf-8"))
+    dest, record_path, record = _shipped_record(group, dest)
     algo, env_id, variant = record["algorithm"], record["env_id"], record.get("variant", "default")
     counts = selection_table(algo, env_id, variant)
     if counts is None:
