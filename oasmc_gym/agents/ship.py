@@ -664,7 +664,7 @@ def ship_odd(group: str, dest: str | Path | None = None, *, score: bool = True) 
     run = _run_of(load_policy_file(files[best["seed"]]).metadata.get("training", {})) or {
         k: record.get(k) for k in ("budget", "versions", "machine", "reproduce")
     }
-    out_record = {
+    out_record: dict[str, Any] = {
         **{k: record[k] for k in ("algorithm", "env_id", "config") if k in record},
         "versions": run.get("versions", record.get("versions")),
         "machine": run.get("machine", record.get("machine")),
