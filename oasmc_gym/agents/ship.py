@@ -66,6 +66,7 @@ import gymnasium as gym
 import numpy as np
 
 from oasmc_gym._compat import tomllib
+from oasmc_gym._sections import replace_section
 from oasmc_gym.agents.evaluate import (
     TEST_SEEDS,
     ValidationSet,
@@ -567,24 +568,9 @@ def write_readme_table(readme: str | Path, summary_path: str | Path | None = Non
         ValueError: the README does not hold each marker once, begin before end, or the
             summary cannot make the table (:func:`readme_table`).
     """
-    readme = Path(readme)
     summary_path = Path(summary_path) if summary_path is not None else SHIPPED_DIR / "training_summary.json"
-    text = readme.read_text(encoding="utf-8")
-    if (
-        text.count(README_TABLE_BEGIN) != 1
-        or text.count(README_TABLE_END) != 1
-        or text.index(README_TABLE_BEGIN) > text.index(README_TABLE_END)
-    ):
-        raise ValueError(
-            f"{readme}: expected one {README_TABLE_BEGIN!r} marker and, after it, one {README_TABLE_END!r} marker"
-        )
-    head, rest = text.split(README_TABLE_BEGIN)
-    _, tail = rest.split(README_TABLE_END)
     table = readme_table(json.loads(summary_path.read_text(encoding="utf-8")))
-    new = f"{head}{README_TABLE_BEGIN}\n\n{table}\n\n{README_TABLE_END}{tail}"
-    if new != text:
-        readme.write_text(new, encoding="utf-8")
-    return new != text
+    return replace_section(readme, README_TABLE_BEGIN, README_TABLE_END, table)
 
 
 def _shipped_record(group: str, dest: str | Path | None) -> tuple[Path, Path, dict[str, Any]]:

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from oasmc_gym._sections import replace_section
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Scenario, Suite
 
 __all__ = [
@@ -189,6 +190,11 @@ class AgentTarget:
         """The best-of-n seed meets both parts of the target."""
         return self.best_falls <= self.max_falls and self.best_ratio <= self.cost_ratio
 
+    @property
+    def percent_over(self) -> float:
+        """By how many percent the best-of-n ratio exceeds the target ratio (≤ 0 within it; nan without a ratio)."""
+        return 100 * (self.best_ratio / self.cost_ratio - 1)
+
     def shortfall(self) -> str:
         """``""`` when met, else by how much the best-of-n seed misses each part of the target."""
         parts = []
@@ -196,8 +202,7 @@ class AgentTarget:
             parts.append(f"no cost ratio: its episodes are not {self.reference}'s (they do not pair up by seed)")
         elif self.best_ratio > self.cost_ratio:
             parts.append(
-                f"cost {_ratio(self.best_ratio)} against <= {self.cost_ratio:g}× "
-                f"({100 * (self.best_ratio / self.cost_ratio - 1):.1f} % over)"
+                f"cost {_ratio(self.best_ratio)} against <= {self.cost_ratio:g}× ({self.percent_over:.1f} % over)"
             )
         if self.best_falls > self.max_falls:
             parts.append(f"{self.best_falls} falls against <= {self.max_falls}")
@@ -460,7 +465,7 @@ def _cell(t: AgentTarget) -> str:
     if math.isnan(t.best_ratio):
         why.append("episodes not paired with the reference's")
     elif t.best_ratio > t.cost_ratio:
-        why.append(f"{100 * (t.best_ratio / t.cost_ratio - 1):.1f} % over")
+        why.append(f"{t.percent_over:.1f} % over")
     if t.best_falls > t.max_falls:
         why.append(f"{t.best_falls} falls against ≤ {t.max_falls}")
     return f"{text} ({'; '.join(why)})"
@@ -533,20 +538,7 @@ def write_readme_table(readme: str | Path, documents: Sequence[str | Path]) -> b
             docs.append(json.loads(path.read_text(encoding="utf-8")))
         except (OSError, ValueError) as exc:
             raise ValueError(f"{path}: cannot read the targets ({exc})") from exc
-    readme = Path(readme)
-    text = readme.read_text(encoding="utf-8")
-    if (
-        text.count(README_BEGIN) != 1
-        or text.count(README_END) != 1
-        or text.index(README_BEGIN) > text.index(README_END)
-    ):
-        raise ValueError(f"{readme}: expected one {README_BEGIN!r} marker and, after it, one {README_END!r} marker")
-    head, rest = text.split(README_BEGIN)
-    _, tail = rest.split(README_END)
-    new = f"{head}{README_BEGIN}\n\n{readme_table(docs)}\n\n{README_END}{tail}"
-    if new != text:
-        readme.write_text(new, encoding="utf-8")
-    return new != text
+    return replace_section(readme, README_BEGIN, README_END, readme_table(docs))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
