@@ -1760,6 +1760,28 @@ mod tests {
         };
         let c = rk4.clone();
         assert_batch_matches_single(move |s| Env::new(c.clone(), s).unwrap(), n, 120, 40, "rk4");
+        // A random sine beside a fixed one: each episode draws its own, the lanes redo it env by env.
+        let random_sine = EnvConfig {
+            disturbance: vec![
+                DisturbanceSpec::RandomSine {
+                    amplitude_low: 0.0,
+                    amplitude_high: 2.0,
+                    frequency_low: 0.3,
+                    frequency_high: 5.0,
+                    phase_low: 0.0,
+                    phase_high: 6.0,
+                },
+                rk4.disturbance[0],
+            ],
+            ..rk4.clone()
+        };
+        assert_batch_matches_single(
+            move |s| Env::new(random_sine.clone(), s).unwrap(),
+            n,
+            120,
+            40,
+            "random sine",
+        );
         // Angles crossing the polynomial's range, and far beyond it (where it
         // is wrong): the exact fallback (no limits).
         for (lo, hi) in [(9.99e4, 1.0001e5), (1e12, 1e12 + 10.0)] {

@@ -62,6 +62,27 @@ pub enum DisturbanceSpec {
         /// Correlation time (s), `> 0`.
         tau: f64,
     },
+    /// `a · sin(ω t + φ)` with `a`, `ω` and `φ` drawn afresh at every reset
+    /// from the episode's seeded RNG (in that order): `a` uniform in
+    /// `[amplitude_low, amplitude_high]`, `ω` log-uniform in
+    /// `[frequency_low, frequency_high]` (`frequency_low > 0`), `φ` uniform in
+    /// `[phase_low, phase_high]`. Domain randomization of the disturbance, one
+    /// sine per episode. (Last of the variants: the stored form of the others
+    /// is unchanged.)
+    RandomSine {
+        /// Lowest peak value.
+        amplitude_low: f64,
+        /// Highest peak value.
+        amplitude_high: f64,
+        /// Lowest angular frequency (rad/s), `> 0`.
+        frequency_low: f64,
+        /// Highest angular frequency (rad/s).
+        frequency_high: f64,
+        /// Lowest phase (rad).
+        phase_low: f64,
+        /// Highest phase (rad).
+        phase_high: f64,
+    },
 }
 
 /// The largest disturbance scale: the sum over the terms of each term's
@@ -76,7 +97,15 @@ pub enum DisturbanceSpec {
 pub const MAX_DISTURBANCE: f64 = 1e38;
 
 /// The kind names [`DisturbanceSpec::from_params`] accepts.
-pub const DISTURBANCE_KINDS: &[&str] = &["sine", "constant", "step", "impulse", "white_noise", "ou"];
+pub const DISTURBANCE_KINDS: &[&str] = &[
+    "sine",
+    "constant",
+    "step",
+    "impulse",
+    "white_noise",
+    "ou",
+    "random_sine",
+];
 
 /// Looks up `key` in `params`, with an optional default.
 fn get(label: &str, kind: &str, params: &[(String, f64)], key: &str, default: Option<f64>) -> Result<f64> {
@@ -145,6 +174,43 @@ impl DisturbanceSpec {
                     )?,
                 },
             ),
+            "random_sine" => {
+                let range = |key: &str, lo: Option<f64>, hi: Option<f64>| -> Result<(f64, f64)> {
+                    let (kl, kh) = (format!("{key}_low"), format!("{key}_high"));
+                    let l = get(label, kind, params, &kl, lo)?;
+                    let h = get(label, kind, params, &kh, hi)?;
+                    if l > h {
+                        return Err(Error::param(
+                            format!("{label}.{kl}"),
+                            l,
+                            format!("must be <= {kh} = {h}"),
+                        ));
+                    }
+                    Ok((l, h))
+                };
+                let (amplitude_low, amplitude_high) = range("amplitude", None, None)?;
+                let (frequency_low, frequency_high) = range("frequency", Some(1.0), Some(1.0))?;
+                positive(&format!("{label}.frequency_low"), frequency_low)?;
+                let (phase_low, phase_high) = range("phase", Some(0.0), Some(std::f64::consts::TAU))?;
+                (
+                    &[
+                        "amplitude_low",
+                        "amplitude_high",
+                        "frequency_low",
+                        "frequency_high",
+                        "phase_low",
+                        "phase_high",
+                    ],
+                    DisturbanceSpec::RandomSine {
+                        amplitude_low,
+                        amplitude_high,
+                        frequency_low,
+                        frequency_high,
+                        phase_low,
+                        phase_high,
+                    },
+                )
+            }
             _ => {
                 return Err(Error::Unknown {
                     what: format!("{label} kind"),
@@ -182,6 +248,17 @@ impl DisturbanceSpec {
             DisturbanceSpec::WhiteNoise { std } | DisturbanceSpec::OrnsteinUhlenbeck { std, .. } => {
                 ("std", std)
             }
+            DisturbanceSpec::RandomSine {
+                amplitude_low,
+                amplitude_high,
+                ..
+            } => {
+                if amplitude_low.abs() > amplitude_high.abs() {
+                    ("amplitude_low", amplitude_low.abs())
+                } else {
+                    ("amplitude_high", amplitude_high.abs())
+                }
+            }
         }
     }
 
@@ -194,6 +271,7 @@ impl DisturbanceSpec {
             DisturbanceSpec::Impulse { .. } => "impulse",
             DisturbanceSpec::WhiteNoise { .. } => "white_noise",
             DisturbanceSpec::OrnsteinUhlenbeck { .. } => "ou",
+            DisturbanceSpec::RandomSine { .. } => "random_sine",
         }
     }
 
@@ -229,6 +307,21 @@ impl DisturbanceSpec {
             } => vec![("amplitude", amplitude), ("time", time), ("duration", duration)],
             DisturbanceSpec::WhiteNoise { std } => vec![("std", std)],
             DisturbanceSpec::OrnsteinUhlenbeck { std, tau } => vec![("std", std), ("tau", tau)],
+            DisturbanceSpec::RandomSine {
+                amplitude_low,
+                amplitude_high,
+                frequency_low,
+                frequency_high,
+                phase_low,
+                phase_high,
+            } => vec![
+                ("amplitude_low", amplitude_low),
+                ("amplitude_high", amplitude_high),
+                ("frequency_low", frequency_low),
+                ("frequency_high", frequency_high),
+                ("phase_low", phase_low),
+                ("phase_high", phase_high),
+            ],
         }
     }
 
@@ -236,11 +329,24 @@ impl DisturbanceSpec {
     pub fn is_random(&self) -> bool {
         matches!(
             self,
-            DisturbanceSpec::WhiteNoise { .. } | DisturbanceSpec::OrnsteinUhlenbeck { .. }
+            DisturbanceSpec::WhiteNoise { .. }
+                | DisturbanceSpec::OrnsteinUhlenbeck { .. }
+                | DisturbanceSpec::RandomSine { .. }
         )
     }
 
-    /// The deterministic part at time `t` (0 for random kinds).
+    /// How many values of a [`Disturbance`]'s `held` the term owns: its
+    /// sample (noise; 0 for a deterministic term), or the episode's
+    /// amplitude, frequency and phase (a random sine).
+    fn slots(&self) -> usize {
+        match self {
+            DisturbanceSpec::RandomSine { .. } => 3,
+            _ => 1,
+        }
+    }
+
+    /// The deterministic part at time `t` (0 for random kinds; a random sine's
+    /// value is its episode's, [`Disturbance::eval`]).
     #[inline]
     pub(crate) fn at(&self, t: f64) -> f64 {
         match *self {
@@ -268,7 +374,9 @@ impl DisturbanceSpec {
                     0.0
                 }
             }
-            DisturbanceSpec::WhiteNoise { .. } | DisturbanceSpec::OrnsteinUhlenbeck { .. } => 0.0,
+            DisturbanceSpec::WhiteNoise { .. }
+            | DisturbanceSpec::OrnsteinUhlenbeck { .. }
+            | DisturbanceSpec::RandomSine { .. } => 0.0,
         }
     }
 
@@ -282,6 +390,7 @@ impl DisturbanceSpec {
             DisturbanceSpec::WhiteNoise { std } | DisturbanceSpec::OrnsteinUhlenbeck { std, .. } => {
                 (std == 0.0).then_some(0.0)
             }
+            DisturbanceSpec::RandomSine { .. } => Some(self.scale().1),
         }
     }
 }
@@ -305,21 +414,40 @@ pub fn check_total(specs: &[DisturbanceSpec]) -> Result<()> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct Disturbance {
     specs: Vec<DisturbanceSpec>,
-    /// The current sample of each random term (0 for deterministic ones).
+    /// What each term holds, in the terms' order ([`DisturbanceSpec::slots`]):
+    /// a noise term its current sample, a deterministic term 0, a random sine
+    /// its episode's amplitude, frequency and phase.
     held: Vec<f64>,
-    /// Sum of `held`: the random part of `d` over the current control period.
+    /// Sum of the noise terms' samples (and of the deterministic terms' 0s):
+    /// the random part of `d` held over the current control period.
     held_sum: f64,
 }
 
 impl Disturbance {
-    /// A disturbance from its terms (none: `d ≡ 0`).
+    /// A disturbance from its terms (none: `d ≡ 0`). Until the first
+    /// [`Disturbance::reset`] the noise terms hold 0 and a random sine is the
+    /// one at its ranges' lower ends.
     pub fn new(specs: Vec<DisturbanceSpec>) -> Self {
-        let held = vec![0.0; specs.len()];
-        Disturbance {
+        let mut held = Vec::with_capacity(specs.len());
+        for s in &specs {
+            match *s {
+                DisturbanceSpec::RandomSine {
+                    amplitude_low,
+                    frequency_low,
+                    phase_low,
+                    ..
+                } => held.extend([amplitude_low, frequency_low, phase_low]),
+                _ => held.push(0.0),
+            }
+        }
+        let mut d = Disturbance {
             specs,
             held,
             held_sum: 0.0,
-        }
+        };
+        // (0 with noise or deterministic terms; -0, the empty sum, with random sines alone)
+        d.held_sum = d.noise_sum();
+        d
     }
 
     /// The terms.
@@ -327,43 +455,85 @@ impl Disturbance {
         &self.specs
     }
 
-    /// Starts an episode: draws the first sample of each random term.
+    /// Starts an episode: draws the first sample of each noise term and each
+    /// random sine's amplitude, frequency and phase, term by term.
     pub fn reset<R: Rng + ?Sized>(&mut self, rng: &mut R) {
-        for (spec, h) in self.specs.iter().zip(self.held.iter_mut()) {
-            *h = match *spec {
+        let mut j = 0;
+        for spec in &self.specs {
+            match *spec {
                 DisturbanceSpec::WhiteNoise { std } | DisturbanceSpec::OrnsteinUhlenbeck { std, .. } => {
-                    std * rng.sample::<f64, _>(StandardNormal)
+                    self.held[j] = std * rng.sample::<f64, _>(StandardNormal);
                 }
-                _ => 0.0,
-            };
+                DisturbanceSpec::RandomSine {
+                    amplitude_low,
+                    amplitude_high,
+                    frequency_low,
+                    frequency_high,
+                    phase_low,
+                    phase_high,
+                } => {
+                    let mut uniform = |lo: f64, hi: f64| {
+                        let w = rng.random::<f64>();
+                        (lo * (1.0 - w) + hi * w).clamp(lo, hi) // (as param_ranges draws)
+                    };
+                    self.held[j] = uniform(amplitude_low, amplitude_high);
+                    let lf = uniform(frequency_low.ln(), frequency_high.ln());
+                    self.held[j + 1] = if frequency_low == frequency_high {
+                        frequency_low
+                    } else {
+                        lf.exp().clamp(frequency_low, frequency_high)
+                    };
+                    self.held[j + 2] = uniform(phase_low, phase_high);
+                }
+                _ => self.held[j] = 0.0,
+            }
+            j += spec.slots();
         }
-        self.held_sum = self.held.iter().sum();
+        self.held_sum = self.noise_sum();
+    }
+
+    /// The sum of the noise terms' samples and the deterministic terms' 0s, in
+    /// the terms' order (without random sines: the sum of `held`).
+    fn noise_sum(&self) -> f64 {
+        let mut j = 0;
+        self.specs
+            .iter()
+            .filter_map(|s| {
+                let at = j;
+                j += s.slots();
+                (s.slots() == 1).then(|| self.held[at])
+            })
+            .sum()
     }
 
     /// Moves the random terms on by one control period `dt`. Ornstein–Uhlenbeck
     /// uses its exact discretization `x ← a·x + std·√(1 − a²)·ξ`, `a = e^{−dt/τ}`.
+    /// A random sine keeps its episode's draw.
     #[inline]
     pub fn advance<R: Rng + ?Sized>(&mut self, rng: &mut R, dt: f64) {
         if self.specs.is_empty() {
             return;
         }
         let mut any = false;
-        for (spec, h) in self.specs.iter().zip(self.held.iter_mut()) {
+        let mut j = 0;
+        for spec in &self.specs {
             match *spec {
                 DisturbanceSpec::WhiteNoise { std } => {
-                    *h = std * rng.sample::<f64, _>(StandardNormal);
+                    self.held[j] = std * rng.sample::<f64, _>(StandardNormal);
                     any = true;
                 }
                 DisturbanceSpec::OrnsteinUhlenbeck { std, tau } => {
                     let a = (-dt / tau).exp();
+                    let h = &mut self.held[j];
                     *h = a * *h + std * (1.0 - a * a).sqrt() * rng.sample::<f64, _>(StandardNormal);
                     any = true;
                 }
                 _ => {}
             }
+            j += spec.slots();
         }
         if any {
-            self.held_sum = self.held.iter().sum();
+            self.held_sum = self.noise_sum();
         }
     }
 
@@ -375,8 +545,15 @@ impl Disturbance {
         }
         // Written out (what `sum` does), as `eval_lanes` repeats it.
         let mut acc = -0.0;
+        let mut j = 0;
         for s in &self.specs {
-            acc += s.at(t);
+            if let DisturbanceSpec::RandomSine { .. } = s {
+                let (a, w, p) = (self.held[j], self.held[j + 1], self.held[j + 2]);
+                acc += a * crate::trig::sin_cos(w * t + p).0;
+            } else {
+                acc += s.at(t);
+            }
+            j += s.slots();
         }
         acc + self.held_sum
     }
@@ -388,10 +565,35 @@ impl Disturbance {
     }
 
     /// Whether the held values fit the terms (what decoded data may break):
-    /// one per term, and `held_sum` their sum, bit for bit.
+    /// as many as the terms own, `held_sum` their noise sum, bit for bit, and
+    /// each random sine's draw within its ranges.
     pub(crate) fn is_consistent(&self) -> bool {
-        self.held.len() == self.specs.len()
-            && (self.specs.is_empty() || self.held.iter().sum::<f64>().to_bits() == self.held_sum.to_bits())
+        if self.held.len() != self.specs.iter().map(DisturbanceSpec::slots).sum::<usize>() {
+            return false;
+        }
+        let mut j = 0;
+        for s in &self.specs {
+            if let DisturbanceSpec::RandomSine {
+                amplitude_low,
+                amplitude_high,
+                frequency_low,
+                frequency_high,
+                phase_low,
+                phase_high,
+            } = *s
+            {
+                let h = &self.held[j..j + 3];
+                let within = |v: f64, lo: f64, hi: f64| (lo..=hi).contains(&v);
+                if !(within(h[0], amplitude_low, amplitude_high)
+                    && within(h[1], frequency_low, frequency_high)
+                    && within(h[2], phase_low, phase_high))
+                {
+                    return false;
+                }
+            }
+            j += s.slots();
+        }
+        self.specs.is_empty() || self.noise_sum().to_bits() == self.held_sum.to_bits()
     }
 
     /// `γ` with `|d(t)| <= γ`, or `None` when a Gaussian term makes it unbounded.
@@ -405,6 +607,7 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::TAU;
 
     fn kv(pairs: &[(&str, f64)]) -> Vec<(String, f64)> {
         pairs.iter().map(|(k, v)| (k.to_string(), *v)).collect()
@@ -522,6 +725,7 @@ mod tests {
                 "constant" => kv(&[("value", 0.3)]),
                 "white_noise" => kv(&[("std", 0.3)]),
                 "ou" => kv(&[("std", 0.3), ("tau", 0.2)]),
+                "random_sine" => kv(&[("amplitude_low", 0.1), ("amplitude_high", 0.3)]),
                 _ => kv(&[("amplitude", 0.3)]),
             };
             let s = DisturbanceSpec::from_params(kind, &base, "d").unwrap();
@@ -529,6 +733,109 @@ mod tests {
             let again = kv(&s.params());
             assert_eq!(DisturbanceSpec::from_params(s.kind(), &again, "d").unwrap(), s);
         }
+    }
+
+    #[test]
+    fn random_sines_draw_per_episode_within_their_ranges() {
+        let spec = DisturbanceSpec::from_params(
+            "random_sine",
+            &kv(&[
+                ("amplitude_low", 0.5),
+                ("amplitude_high", 1.5),
+                ("frequency_low", 0.3),
+                ("frequency_high", 5.0),
+            ]),
+            "d",
+        )
+        .unwrap();
+        assert_eq!(spec.bound(), Some(1.5));
+        let mut d = Disturbance::new(vec![spec, DisturbanceSpec::Constant { value: 0.25 }]);
+        assert!(d.is_consistent(), "before the first reset too");
+        let alone = Disturbance::new(vec![spec]);
+        assert!(
+            alone.is_consistent(),
+            "a random sine alone (its noise sum is the empty sum)"
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut draws = Vec::new();
+        for _ in 0..2000 {
+            d.reset(&mut rng);
+            assert!(d.is_consistent());
+            let (a, w, p) = (d.held[0], d.held[1], d.held[2]);
+            assert!((0.5..=1.5).contains(&a) && (0.3..=5.0).contains(&w) && (0.0..=TAU).contains(&p));
+            // The episode's sine plus the constant, held over the episode.
+            d.advance(&mut rng, 0.01);
+            for t in [0.0, 0.37, 4.2] {
+                assert!((d.eval(t) - (a * (w * t + p).sin() + 0.25)).abs() < 1e-12);
+            }
+            draws.push((a, w, p));
+        }
+        // Log-uniform frequencies: the median is the geometric mean of the range.
+        let mut ws: Vec<f64> = draws.iter().map(|d| d.1).collect();
+        ws.sort_by(f64::total_cmp);
+        assert!(
+            (ws[1000] / (0.3f64 * 5.0).sqrt() - 1.0).abs() < 0.1,
+            "median {}",
+            ws[1000]
+        );
+        let mean_a = draws.iter().map(|d| d.0).sum::<f64>() / 2000.0;
+        assert!((mean_a - 1.0).abs() < 0.03, "mean amplitude {mean_a}");
+        // The same seed, the same draws.
+        let mut again = Disturbance::new(d.specs().to_vec());
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        again.reset(&mut rng);
+        assert_eq!(&again.held[..3], &[draws[0].0, draws[0].1, draws[0].2]);
+        // A fixed range draws its one value, bit for bit.
+        let fixed = DisturbanceSpec::RandomSine {
+            amplitude_low: 0.2,
+            amplitude_high: 0.2,
+            frequency_low: 0.3,
+            frequency_high: 0.3,
+            phase_low: 1.0,
+            phase_high: 1.0,
+        };
+        let mut f = Disturbance::new(vec![fixed]);
+        f.reset(&mut rng);
+        assert_eq!(f.held, vec![0.2, 0.3, 1.0]);
+        // A draw outside the ranges (decoded data) is not consistent.
+        f.held[1] = 0.31;
+        assert!(!f.is_consistent());
+    }
+
+    #[test]
+    fn bad_random_sines_are_errors() {
+        let err = |pairs: &[(&str, f64)]| {
+            DisturbanceSpec::from_params("random_sine", &kv(pairs), "disturbance[0]")
+                .unwrap_err()
+                .to_string()
+        };
+        let e = err(&[("amplitude_low", 1.0)]);
+        assert!(
+            e.contains("disturbance[0].amplitude_high") && e.contains("missing"),
+            "{e}"
+        );
+        let e = err(&[("amplitude_low", 1.0), ("amplitude_high", 0.5)]);
+        assert!(
+            e.contains("amplitude_low = 1") && e.contains("<= amplitude_high = 0.5"),
+            "{e}"
+        );
+        let e = err(&[
+            ("amplitude_low", 0.0),
+            ("amplitude_high", 1.0),
+            ("frequency_low", 0.0),
+        ]);
+        assert!(e.contains("frequency_low"), "{e}");
+        let e = err(&[
+            ("amplitude_low", 0.0),
+            ("amplitude_high", 1.0),
+            ("amplitude", 1.0),
+        ]);
+        assert!(
+            e.contains("amplitude") && e.contains("amplitude_low, amplitude_high"),
+            "{e}"
+        );
+        let e = err(&[("amplitude_low", 0.0), ("amplitude_high", 1e39)]);
+        assert!(e.contains("amplitude_high"), "{e}");
     }
 
     #[test]

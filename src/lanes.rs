@@ -84,7 +84,8 @@ pub(crate) fn lane<const M: usize>(v: &[Lane; M], i: usize) -> [f64; M] {
 /// terms `specs` (shared by the lanes) plus lane `i`'s held random part, by
 /// the same operations as `eval`, with the portable sine in SIMD lanes.
 /// Lanes where a sine's argument left the polynomial's range get 0 in
-/// `exact` (their value must be redone with `eval`).
+/// `exact` (their value must be redone with `eval`), as do all lanes under a
+/// random sine (each env has its own).
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
 pub(crate) fn eval_lanes(
@@ -107,6 +108,10 @@ pub(crate) fn eval_lanes(
                     exact[i] &= crate::trig::in_poly_range(a) as u64;
                     out[i] += amplitude * crate::trig::sin_cos_poly(a).0;
                 }
+            }
+            DisturbanceSpec::RandomSine { .. } => {
+                // Each env's own draw: redone env by env, with `eval`.
+                *exact = [0; LANES];
             }
             _ => {
                 for i in 0..LANES {

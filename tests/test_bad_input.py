@@ -16,7 +16,7 @@ from oasmc_gym import OasmcCartPoleEnv, OasmcPendulumEnv, gym_to_paper_order, pa
 
 ENV_CLASS = {PENDULUM: OasmcPendulumEnv, CARTPOLE: OasmcCartPoleEnv}
 #: The disturbance kinds the docstrings document.
-DOCUMENTED_KINDS = ("sine", "constant", "step", "impulse", "white_noise", "ou")
+DOCUMENTED_KINDS = ("sine", "constant", "step", "impulse", "white_noise", "ou", "random_sine")
 
 
 def mentions(message: str, name: str) -> bool:
@@ -64,6 +64,22 @@ COMMON_CASES = [
     ({"disturbance": {"kind": "white_noise", "std": -1.0}}, ValueError, ["disturbance", "std"]),
     ({"disturbance": {"kind": "ou", "std": -0.5, "tau": 0.2}}, ValueError, ["disturbance", "std"]),
     ({"disturbance": {"kind": "ou", "std": 0.5, "tau": 0.0}}, ValueError, ["disturbance", "tau"]),
+    ({"disturbance": {"kind": "random_sine", "amplitude_low": 0.0}}, ValueError, ["disturbance", "amplitude_high"]),
+    (
+        {"disturbance": {"kind": "random_sine", "amplitude_low": 2.0, "amplitude_high": 1.0}},
+        ValueError,
+        ["disturbance", "amplitude_low", "amplitude_high"],
+    ),
+    (
+        {"disturbance": {"kind": "random_sine", "amplitude_low": 0.0, "amplitude_high": 1.0, "frequency_low": 0.0}},
+        ValueError,
+        ["disturbance", "frequency_low"],
+    ),
+    (
+        {"disturbance": {"kind": "random_sine", "amplitude_low": 0.0, "amplitude_high": 1.0, "amplitude": 1.0}},
+        ValueError,
+        ["disturbance", "amplitude"],
+    ),
     ({"disturbance": 42}, TypeError, ["disturbance"]),
     ({"disturbance": {"amplitude": 1.0}}, ValueError, ["disturbance", "kind"]),
     ({"disturbance": [{"kind": "constant", "value": 1.0}, {"kind": "sin"}]}, ValueError, ["disturbance", "sin"]),

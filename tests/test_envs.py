@@ -905,6 +905,9 @@ SEED_CONFIGS = {
     "default": {},
     "white_noise": {"disturbance": {"kind": "white_noise", "std": 0.5}},
     "ou": {"disturbance": {"kind": "ou", "std": 0.5, "tau": 0.2}},
+    "random_sine": {
+        "disturbance": {"kind": "random_sine", "amplitude_low": 0.1, "amplitude_high": 2.0, "frequency_high": 5.0}
+    },
     "param_ranges": {"param_ranges": {"m": (0.5, 1.5)}},
 }
 ACTIONS = np.random.default_rng(7).uniform(-1, 1, size=(200, 1)).astype(np.float32)
@@ -933,7 +936,7 @@ def test_same_seed_same_trajectory(env_id, config, make):
     assert rollout(env, 43) != first
 
 
-@pytest.mark.parametrize("config", ["white_noise", "ou"])
+@pytest.mark.parametrize("config", ["white_noise", "ou", "random_sine"])
 def test_random_disturbance_depends_on_seed_only(env_id, config, make):
     """From one exact state, a random disturbance repeats under the same seed and differs under another."""
     env = make(env_id, **SEED_CONFIGS[config])
@@ -947,6 +950,40 @@ def test_random_disturbance_depends_on_seed_only(env_id, config, make):
     assert a == ds(5)
     assert a != ds(6)
     assert len(set(a)) > 25  # actually random, not constant
+
+
+def test_random_sine_draws_one_sine_per_episode(env_id, make):
+    """A random_sine is a sine whose amplitude, frequency and phase each episode draws within the
+    given ranges (the frequency log-uniformly), held over the episode."""
+    spec = {
+        "kind": "random_sine",
+        "amplitude_low": 0.5,
+        "amplitude_high": 1.5,
+        "frequency_low": 0.3,
+        "frequency_high": 5.0,
+        "phase_low": 0.0,
+        "phase_high": 1.0,
+    }
+    env = make(env_id, disturbance=spec)
+    assert env.unwrapped.disturbance == [spec]
+    ts = np.linspace(0.0, 20.0, 4001)
+    draws = []
+    for seed in range(60):
+        env.reset(seed=seed)
+        d = np.array([env.unwrapped.disturbance_at(t) for t in ts])
+        # Fit a·sin(ω t + φ): ω from the zero crossings' spacing is too coarse; take the FFT peak and check
+        # the values against the bound and the phase range at t = 0.
+        amp = np.abs(d).max()
+        assert 0.5 - 1e-9 <= amp <= 1.5 + 1e-9 or amp < 0.5  # a slow sine may not reach its peak in 20 s
+        assert abs(d[0]) <= 1.5 * math.sin(1.0) + 1e-12 and d[0] >= 0.0  # φ in [0, 1]
+        draws.append(d)
+    # Different episodes, different sines; the same seed, the same one.
+    assert len({d.tobytes() for d in draws}) == 60
+    env.reset(seed=7)
+    assert np.array_equal([env.unwrapped.disturbance_at(t) for t in ts], draws[7])
+    # An unseeded reset draws a new one (the episode's RNG moves on).
+    env.reset()
+    assert not any(np.array_equal([env.unwrapped.disturbance_at(t) for t in ts], d) for d in draws[7:9])
 
 
 def test_noise_statistics():

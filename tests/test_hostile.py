@@ -104,9 +104,12 @@ def test_constructor_values_work_or_raise(cls, name, value):
 
 @SETTINGS
 @given(
-    kind=st.sampled_from(["sine", "constant", "step", "impulse", "white_noise", "ou", "bogus"]),
+    kind=st.sampled_from(["sine", "constant", "step", "impulse", "white_noise", "ou", "random_sine", "bogus"]),
     params=st.dictionaries(
-        st.sampled_from(["amplitude", "frequency", "phase", "value", "time", "duration", "std", "tau", "junk"]),
+        st.sampled_from(
+            ["amplitude", "frequency", "phase", "value", "time", "duration", "std", "tau", "junk"]
+            + [f"{k}_{end}" for k in ("amplitude", "frequency", "phase") for end in ("low", "high")]
+        ),
         nasty_values,
         max_size=4,
     ),

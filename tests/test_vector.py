@@ -35,6 +35,10 @@ from oasmc_gym.vector import OasmcCartPoleVectorEnv, OasmcPendulumVectorEnv, Oas
 
 VECTOR_CLS = {PENDULUM: OasmcPendulumVectorEnv, CARTPOLE: OasmcCartPoleVectorEnv}
 OU = {"kind": "ou", "std": 0.3, "tau": 0.5}
+RANDOM_SINE = {
+    PENDULUM: {"kind": "random_sine", "amplitude_low": 0.0, "amplitude_high": 10.0, "frequency_high": 20.0},
+    CARTPOLE: {"kind": "random_sine", "amplitude_low": 0.0, "amplitude_high": 1.0, "frequency_low": 0.3},
+}
 RANGES = {PENDULUM: {"m": (0.5, 1.5), "b": (1.0, 3.0)}, CARTPOLE: {"m": (0.05, 0.2), "M": (0.8, 1.2)}}
 #: Measurement noise (std per observed coordinate).
 NOISE = {PENDULUM: [0.02, 0.1], CARTPOLE: [0.01, 0.05, 0.01, 0.05]}
@@ -312,6 +316,12 @@ EQUIV_CASES = {
         PENDULUM,
         50,
         dict(disturbance=OU, param_ranges=RANGES[PENDULUM], obs_noise_std=NOISE[PENDULUM]),
+    ),
+    # a sine drawn per episode (the robust agents' domain randomization) beside the masses.
+    "cartpole-random-sine": (
+        CARTPOLE,
+        40,
+        dict(disturbance=RANDOM_SINE[CARTPOLE], param_ranges=RANGES[CARTPOLE], horizon_steps=40),
     ),
 }
 
@@ -965,12 +975,14 @@ def test_bad_autoreset_mode(bad):
 
 
 # -- pickling ------------------------------------------------------------------------------
+@pytest.mark.parametrize("disturbance", ["ou", "random_sine"])
 @pytest.mark.parametrize("mode", list(AutoresetMode))
 @pytest.mark.parametrize("how", ["pickle", "deepcopy"])
-def test_pickle_and_deepcopy_mid_episode(how, mode):
+def test_pickle_and_deepcopy_mid_episode(how, mode, disturbance):
     """A pickled / deep-copied vector env (mid-episode, with autoresets pending) continues identically, threads kept."""
     n = 5
-    kw = dict(disturbance=OU, param_ranges=RANGES[CARTPOLE], max_episode_steps=30, autoreset_mode=mode, num_threads=2)
+    d = {"ou": OU, "random_sine": RANDOM_SINE[CARTPOLE]}[disturbance]
+    kw = dict(disturbance=d, param_ranges=RANGES[CARTPOLE], max_episode_steps=30, autoreset_mode=mode, num_threads=2)
     vec = gym.make_vec(CARTPOLE, num_envs=n, **kw)
     vec.reset(seed=0)
     rng = np.random.default_rng(0)

@@ -96,7 +96,11 @@ class OasmcPendulumEnv(OasmcEnv):
     * `disturbance`: `None`, a spec dict or a list of them (summed). Kinds:
       `sine` (amplitude, frequency [rad/s], phase), `constant` (value),
       `step` (amplitude, time), `impulse` (amplitude, time, duration),
-      `white_noise` (std), `ou` (std, tau). Random kinds draw from the seeded RNG.
+      `white_noise` (std), `ou` (std, tau), `random_sine` (`amplitude_low`,
+      `amplitude_high`, `frequency_low` > 0 and `frequency_high`, default 1,
+      `phase_low` and `phase_high`, default 0 and 2π: a sine whose amplitude,
+      frequency (log-uniform) and phase every reset draws within these ranges).
+      Random kinds draw from the seeded RNG.
       Each term's scale (amplitude, |value| or std) and their sum over the
       terms are at most 1e38, so that `d(t)` and its noise stay finite.
     * `reference`: `None` (regulation to 0), or spec dicts `constant` (value),
