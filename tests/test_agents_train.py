@@ -81,7 +81,7 @@ def test_every_non_default_value_has_a_reason(algo, env_id, variant):
         key = "init_box" if k in ("init_low", "init_high") else k
         if not reasons.get(key, "").strip():
             missing.append(f"env.{k}")
-    for k in hp.get("randomize", {}).get("disturbance", {}):
+    for k in hp.get("randomize", {}).get("disturbance") or {}:
         if not k.endswith("_log") and not reasons.get(k if variant == "default" else "disturbance", "").strip():
             missing.append(f"randomize.disturbance.{k}")
     for k in ("n_envs", "total_timesteps", "seeds", "eval", "torch_threads"):
@@ -123,30 +123,36 @@ def test_cartpole_fall_penalty_exceeds_what_lqr_pays_for_staying_up():
         assert max(r.cost for r in res) < hp["env"]["fall_penalty"]
 
 
-def test_robust_variant_randomizes_masses_and_disturbances():
-    hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0", "robust")
-    venv = tr.make_training_env(hp, "OasmcCartPole-v0", seed=3)
-    try:
-        specs = (
-            [venv.venv.venv.vec.per_env_kwargs[i]["disturbance"] for i in range(hp["n_envs"])]
-            if hasattr(venv.venv.venv.vec, "per_env_kwargs")
-            else None
-        )
-    finally:
-        venv.close()
-    per = tr._per_env_kwargs(hp, hp["n_envs"], np.random.default_rng(tr.TRAIN_SEED_BASE + 3000))
-    assert per is not None
-    amps = [p["disturbance"]["amplitude"] for p in per]
-    freqs = [p["disturbance"]["frequency"] for p in per]
-    assert len(set(amps)) == len(amps) and min(amps) >= 0.0 and max(amps) <= 1.0
-    assert min(freqs) >= 0.3 and max(freqs) <= 5.0
-    assert specs is None or [s["amplitude"] for s in specs] == amps
-    env = gym.make("OasmcCartPole-v0", **tr._env_kwargs(hp["env"]))
-    masses = set()
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_robust_variant_randomizes_masses_and_disturbances_per_episode(algo, env_id):
+    """The robust variant's training env draws the true masses and a sine disturbance (amplitude,
+    frequency, phase) afresh at every reset, in every sub-env; no per-run draw on top of it."""
+    hp = tr.load_hyperparams(algo, env_id, "robust")
+    (spec,) = hp["env"]["disturbance"]
+    assert spec["kind"] == "random_sine" and hp["randomize"]["disturbance"] is False
+    per = tr._per_env_kwargs(hp, hp["n_envs"], np.random.default_rng(0))
+    assert per is None or all("disturbance" not in p for p in per)
+    env = gym.make(env_id, **tr._env_kwargs(hp["env"]))
+    mass = "M" if env_id == "OasmcCartPole-v0" else "m"
+    lo, hi = hp["env"]["param_ranges"][mass]
+    masses, sines = set(), set()
+    ts = np.linspace(0.0, 10.0, 201)
     for s in range(5):
         env.reset(seed=s)
-        masses.add(env.unwrapped.true_params["M"])
-    assert len(masses) == 5 and all(0.5 <= m <= 1.5 for m in masses)
+        masses.add(env.unwrapped.true_params[mass])
+        d = np.array([env.unwrapped.disturbance_at(t) for t in ts])
+        assert np.abs(d).max() <= spec["amplitude_high"]
+        sines.add(d.tobytes())
+    assert len(masses) == 5 and all(lo <= m <= hi for m in masses)
+    assert len(sines) == 5
+
+
+def test_randomize_must_be_a_table_or_false():
+    hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0")
+    hp["randomize"]["disturbance"] = 3
+    with pytest.raises(ValueError, match=r"randomize\.disturbance must be a table or false"):
+        tr._per_env_kwargs(hp, 4, np.random.default_rng(0))
 
 
 # -- the training env: time-limit truncations -------------------------------------

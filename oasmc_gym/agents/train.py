@@ -258,9 +258,14 @@ def model_kwargs(algo: str, hp: Mapping[str, Any], n_actions: int) -> dict[str, 
 def _per_env_kwargs(hp: Mapping[str, Any], n_envs: int, rng: np.random.Generator) -> list[dict[str, Any]] | None:
     """Per-sub-env keyword arguments: the last sub-envs take the ``env_groups``
     overrides; ``randomize.disturbance`` draws each sub-env's sine amplitude,
-    frequency and phase from the given ranges (a fresh draw per sub-env)."""
+    frequency and phase from the given ranges (one draw per sub-env for the
+    whole run; ``false`` turns it off, e.g. in a variant whose env draws a
+    ``random_sine`` per episode instead)."""
     groups = hp.get("env_groups") or []
-    rand = dict(hp.get("randomize", {}).get("disturbance", {}))
+    rand_table = hp.get("randomize", {}).get("disturbance") or {}
+    if not isinstance(rand_table, Mapping):
+        raise ValueError(f"randomize.disturbance must be a table or false, got {rand_table!r}")
+    rand = dict(rand_table)
     if not groups and not rand:
         return None
     per: list[dict[str, Any]] = [{} for _ in range(n_envs)]

@@ -46,6 +46,7 @@ from oasmc_gym.bench.runner import (
     run_cells,
 )
 from oasmc_gym.bench.scenarios import ScenarioError, builtin_suites, load_suite
+from oasmc_gym.bench.sweeps import sweeps_document
 from oasmc_gym.bench.targets import targets_document
 
 __all__ = ["main"]
@@ -111,6 +112,9 @@ def _finish(
     targets = targets_document(suite, rows, config, missing_cells=len(missing))
     if targets["scenarios"]:
         atomic_write(run_dir / "targets.json", json.dumps(targets, indent=1, allow_nan=False))
+    sweeps = sweeps_document(suite, rows, config, missing_cells=len(missing))
+    if sweeps["scenarios"]:
+        atomic_write(run_dir / "sweeps.json", json.dumps(sweeps, indent=1, allow_nan=False))
     fig_files: list[str] = []
     if figures and rows:
         from oasmc_gym.bench.figures import make_figures
