@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from oasmc_gym._sections import replace_section
+from oasmc_gym.bench.report import fmt
 from oasmc_gym.bench.scenarios import LEARNED_KINDS, Suite
 from oasmc_gym.bench.targets import agents_digest
 
@@ -101,16 +102,12 @@ README_BEGIN = "<!-- sweeps-table: begin (python -m oasmc_gym.bench.sweeps --rea
 README_END = "<!-- sweeps-table: end -->"
 
 
-def _num(v: float) -> str:
-    return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.2e}"
-
-
 def _cell(cell: Mapping[str, Any], ref: Mapping[str, Any] | None) -> str:
     if not cell["episodes"]:
         return "–"
     if cell["cost"] is None:
         return f"no finite cost, {cell['falls']}/{cell['episodes']} fell"
-    text = _num(cell["cost"])
+    text = fmt(cell["cost"])
     if ref is not None and ref.get("cost") and cell["controller"] != REFERENCE and not cell["falls"]:
         text += f" ({cell['cost'] / ref['cost']:.3g}×)"
     if cell["falls"]:
