@@ -180,10 +180,12 @@ impl DisturbanceSpec {
                     let l = get(label, kind, params, &kl, lo)?;
                     let h = get(label, kind, params, &kh, hi)?;
                     if l > h {
+                        let given = params.iter().any(|(p, _)| *p == kh);
+                        let default = if given { "" } else { " (its default; set it too)" };
                         return Err(Error::param(
                             format!("{label}.{kl}"),
                             l,
-                            format!("must be <= {kh} = {h}"),
+                            format!("must be <= {kh} = {h}{default}"),
                         ));
                     }
                     Ok((l, h))
@@ -443,10 +445,12 @@ impl Disturbance {
         let mut d = Disturbance {
             specs,
             held,
-            held_sum: 0.0,
+            held_sum: 0.0, // (as without random sines: no terms, or noise terms' zeros)
         };
-        // (0 with noise or deterministic terms; -0, the empty sum, with random sines alone)
-        d.held_sum = d.noise_sum();
+        if d.specs.iter().any(|s| s.slots() != 1) {
+            // The empty sum, -0, where random sines are the only terms: what `reset` gives.
+            d.held_sum = d.noise_sum();
+        }
         d
     }
 
@@ -751,6 +755,12 @@ mod tests {
         assert_eq!(spec.bound(), Some(1.5));
         let mut d = Disturbance::new(vec![spec, DisturbanceSpec::Constant { value: 0.25 }]);
         assert!(d.is_consistent(), "before the first reset too");
+        // Without random sines the stored form is as it was: held_sum +0, not the empty sum -0.
+        for specs in [vec![], vec![DisturbanceSpec::WhiteNoise { std: 1.0 }]] {
+            let plain = Disturbance::new(specs);
+            assert_eq!(plain.held_sum.to_bits(), 0.0f64.to_bits());
+            assert!(plain.is_consistent());
+        }
         let alone = Disturbance::new(vec![spec]);
         assert!(
             alone.is_consistent(),
@@ -819,6 +829,13 @@ mod tests {
             e.contains("amplitude_low = 1") && e.contains("<= amplitude_high = 0.5"),
             "{e}"
         );
+        assert!(!e.contains("default"), "{e}");
+        let e = err(&[
+            ("amplitude_low", 0.0),
+            ("amplitude_high", 1.0),
+            ("frequency_low", 2.0),
+        ]);
+        assert!(e.contains("frequency_high = 1 (its default; set it too)"), "{e}");
         let e = err(&[
             ("amplitude_low", 0.0),
             ("amplitude_high", 1.0),

@@ -150,9 +150,15 @@ def test_robust_variant_randomizes_masses_and_disturbances_per_episode(algo, env
 
 def test_randomize_must_be_a_table_or_false():
     hp = tr.load_hyperparams("ppo", "OasmcCartPole-v0")
-    hp["randomize"]["disturbance"] = 3
-    with pytest.raises(ValueError, match=r"randomize\.disturbance must be a table or false"):
-        tr._per_env_kwargs(hp, 4, np.random.default_rng(0))
+    for bad in (3, 0, "", []):
+        hp["randomize"]["disturbance"] = bad
+        with pytest.raises(ValueError, match=r"randomize\.disturbance must be a table or false"):
+            tr._per_env_kwargs(hp, 4, np.random.default_rng(0))
+    # Per-run draws need one sine spec to draw into, not a list of terms.
+    robust = tr.load_hyperparams("ppo", "OasmcCartPole-v0", "robust")
+    robust["randomize"]["disturbance"] = {"phase": [0.0, 1.0]}
+    with pytest.raises(ValueError, match=r"needs env\.disturbance = a sine spec"):
+        tr._per_env_kwargs(robust, 4, np.random.default_rng(0))
 
 
 # -- the training env: time-limit truncations -------------------------------------

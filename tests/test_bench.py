@@ -893,3 +893,14 @@ def test_a_scenario_extends_an_earlier_one_key_by_key(tmp_path):
         load_suite(write(tmp_path, later, "later.toml"))
     with pytest.raises(ScenarioError, match=r"scenario\[1\]\.extends: .*got 3"):
         load_suite(write(tmp_path, EXTENDS.replace('extends = "base"', "extends = 3"), "bad.toml"))
+
+
+def test_disturbance_bound_of_each_kind():
+    """The gain check's |d| bound: sums of the bounded terms; a random sine counts its largest
+    amplitude; noise has none."""
+    from oasmc_gym.bench.scenarios import disturbance_bound
+
+    assert disturbance_bound({"kind": "sine", "amplitude": -2.0}) == 2.0
+    rs = {"kind": "random_sine", "amplitude_low": -0.5, "amplitude_high": 0.3}
+    assert disturbance_bound([rs, {"kind": "constant", "value": 1.0}]) == 1.5
+    assert disturbance_bound([rs, {"kind": "ou", "std": 0.1}]) is None

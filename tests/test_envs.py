@@ -971,10 +971,9 @@ def test_random_sine_draws_one_sine_per_episode(env_id, make):
     for seed in range(60):
         env.reset(seed=seed)
         d = np.array([env.unwrapped.disturbance_at(t) for t in ts])
-        # Fit a·sin(ω t + φ): ω from the zero crossings' spacing is too coarse; take the FFT peak and check
-        # the values against the bound and the phase range at t = 0.
+        # ω ≥ 0.3 rad/s turns the sine through more than π in 20 s: its peak, the amplitude, is in d.
         amp = np.abs(d).max()
-        assert 0.5 - 1e-9 <= amp <= 1.5 + 1e-9 or amp < 0.5  # a slow sine may not reach its peak in 20 s
+        assert 0.5 - 1e-4 <= amp <= 1.5 + 1e-9
         assert abs(d[0]) <= 1.5 * math.sin(1.0) + 1e-12 and d[0] >= 0.0  # φ in [0, 1]
         draws.append(d)
     # Different episodes, different sines; the same seed, the same one.

@@ -116,7 +116,24 @@ def test_missing_and_non_finite_cells(tmp_path):
             r["cost"] = math.nan
     doc = json.loads(json.dumps(sweeps.sweeps_document(suite, rows, CONFIG), allow_nan=False))
     table = sweeps.readme_table(doc)
-    assert "| `ppo` | – | no finite cost, 1/2 fell |" in table
+    assert "| `ppo` | – | mean cost not finite, 1/2 fell |" in table
+
+
+def test_no_ratio_where_the_reference_fell_and_labels_as_column_heads(tmp_path):
+    suite = _suite(tmp_path)
+    rows = _rows(suite, lambda *a: 5.0)
+    for r in rows:
+        if r["controller"] == "lqr" and r["scenario"].endswith("=1.0]"):
+            r["falls"] = 1.0
+    doc = sweeps.sweeps_document(suite, rows, CONFIG)
+    table = sweeps.readme_table(doc)
+    assert "| `ppo` | 5 | 5, 1/2 fell |" in table and "| `lqr` | 5, 2/2 fell | 5 |" in table
+    # A settings sweep's points are labels, not numbers.
+    doc["scenarios"][0]["values"] = ["psi1=1, psi2=2", 2.0]
+    for c in doc["scenarios"][0]["cells"]:
+        if c["value"] == 1.0:
+            c["value"] = "psi1=1, psi2=2"
+    assert "| controller | psi1=1, psi2=2 | 2 |" in sweeps.readme_table(doc)
 
 
 def test_incomplete_or_empty_runs_are_refused(tmp_path):

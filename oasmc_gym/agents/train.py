@@ -262,7 +262,9 @@ def _per_env_kwargs(hp: Mapping[str, Any], n_envs: int, rng: np.random.Generator
     whole run; ``false`` turns it off, e.g. in a variant whose env draws a
     ``random_sine`` per episode instead)."""
     groups = hp.get("env_groups") or []
-    rand_table = hp.get("randomize", {}).get("disturbance") or {}
+    rand_table = hp.get("randomize", {}).get("disturbance", {})
+    if rand_table is False:
+        rand_table = {}
     if not isinstance(rand_table, Mapping):
         raise ValueError(f"randomize.disturbance must be a table or false, got {rand_table!r}")
     rand = dict(rand_table)
@@ -280,7 +282,8 @@ def _per_env_kwargs(hp: Mapping[str, Any], n_envs: int, rng: np.random.Generator
         for j in range(i, i + k):
             per[j] = dict(g)
     if rand:
-        base = dict(hp.get("env", {}).get("disturbance") or {})
+        spec = hp.get("env", {}).get("disturbance") or {}
+        base = dict(spec) if isinstance(spec, Mapping) else {}
         if base.get("kind") != "sine":
             raise ValueError("randomize.disturbance needs env.disturbance = a sine spec to start from")
         for j in range(n_envs):

@@ -658,8 +658,9 @@ def _short(key: str) -> str:
 
 
 def disturbance_bound(spec: Any) -> float | None:
-    """An upper bound of |d(t)| from a disturbance spec (the sum over its terms), or None
-    when a term is random (white noise, Ornstein–Uhlenbeck) and has no bound."""
+    """An upper bound of |d(t)| from a disturbance spec (the sum over its terms; a random
+    sine's largest amplitude), or None when a term is noise (white noise, Ornstein–Uhlenbeck)
+    and has no bound."""
     terms = [spec] if isinstance(spec, Mapping) else list(spec or [])
     total = 0.0
     for term in terms:
@@ -670,6 +671,8 @@ def disturbance_bound(spec: Any) -> float | None:
             total += abs(float(term.get("value", 0.0)))
         elif kind in ("step", "impulse"):
             total += abs(float(term.get("amplitude", 0.0)))
+        elif kind == "random_sine":
+            total += max(abs(float(term.get("amplitude_low", 0.0))), abs(float(term.get("amplitude_high", 0.0))))
         else:
             return None
     return total

@@ -68,11 +68,12 @@ def sweeps_document(
                 "description": sc.description,
                 "key": key,
                 "values": [],
-                "controllers": list(sc.controllers),
+                "controllers": [],
                 "cells": [],
             },
         )
         s["values"].append(value)
+        s["controllers"] += [c for c in sc.controllers if c not in s["controllers"]]
         for c in sc.controllers:
             rs = by.get((sc.name, c), [])
             n = len(rs)
@@ -82,8 +83,8 @@ def sweeps_document(
                     "value": value,
                     "episodes": n,
                     "cost": _mean([r["cost"] for r in rs]),
-                    "falls": int(sum(float(r["falls"]) for r in rs)),
-                    "ultimate_bound": _mean([r["ultimate_bound"] for r in rs]),
+                    "falls": int(sum(float(r.get("falls", 0.0)) for r in rs)),
+                    "ultimate_bound": _mean([r.get("ultimate_bound", math.nan) for r in rs]),
                 }
             )
     return {
@@ -102,13 +103,24 @@ README_BEGIN = "<!-- sweeps-table: begin (python -m oasmc_gym.bench.sweeps --rea
 README_END = "<!-- sweeps-table: end -->"
 
 
+def _value(v: Any) -> str:
+    """A swept value as a column head (numbers as ``:g``; a settings point's label as it is)."""
+    return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
+
+
 def _cell(cell: Mapping[str, Any], ref: Mapping[str, Any] | None) -> str:
     if not cell["episodes"]:
         return "–"
     if cell["cost"] is None:
-        return f"no finite cost, {cell['falls']}/{cell['episodes']} fell"
+        return f"mean cost not finite, {cell['falls']}/{cell['episodes']} fell"
     text = fmt(cell["cost"])
-    if ref is not None and ref.get("cost") and cell["controller"] != REFERENCE and not cell["falls"]:
+    if (
+        ref is not None
+        and ref.get("cost")
+        and not ref.get("falls")
+        and cell["controller"] != REFERENCE
+        and not cell["falls"]
+    ):
         text += f" ({cell['cost'] / ref['cost']:.3g}×)"
     if cell["falls"]:
         text += f", {cell['falls']}/{cell['episodes']} fell"
@@ -119,7 +131,8 @@ def readme_table(doc: Mapping[str, Any]) -> str:
     """The README's section on the sweeps from a ``sweeps.json`` document: one table per
     scenario, a row per controller and a column per swept value; a cell is the mean cost over
     the scenario's episodes, its ratio to LQR's (where the controller did not fall) and the
-    falls. Below, the run: suite, date, versions, agents digest.
+    falls (no ratio where either fell: a fall's penalty swamps a mean). Below, the run: suite,
+    date, versions, agents digest.
 
     Raises:
         ValueError: the run is incomplete or holds no swept scenario with a learned agent.
@@ -139,13 +152,14 @@ def readme_table(doc: Mapping[str, Any]) -> str:
         if s.get("description"):
             head += f": {s['description']}"
         out += [head, ""]
-        out.append("| controller | " + " | ".join(f"{v:g}" for v in s["values"]) + " |")
+        out.append("| controller | " + " | ".join(_value(v) for v in s["values"]) + " |")
         out.append("|---|" + "---|" * len(s["values"]))
         for c in s["controllers"]:
             row = []
             for v in s["values"]:
                 ref = cells.get((REFERENCE, json.dumps(v)))
-                row.append(_cell(cells[(c, json.dumps(v))], ref))
+                cell = cells.get((c, json.dumps(v)))
+                row.append(_cell(cell, ref) if cell is not None else "–")
             out.append(f"| `{c}` | " + " | ".join(row) + " |")
         out.append("")
     v = doc.get("versions", {})
