@@ -11,6 +11,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{finite, non_negative, positive, Error, Result};
+use crate::rng::uniform;
 
 /// One disturbance term. Frequencies are in rad/s, times in s.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -412,6 +413,16 @@ pub fn check_total(specs: &[DisturbanceSpec]) -> Result<()> {
     Ok(())
 }
 
+/// Each term with the index of its first value in a [`Disturbance`]'s `held`
+/// (a term owns [`DisturbanceSpec::slots`] values).
+fn with_starts(specs: &[DisturbanceSpec]) -> impl Iterator<Item = (&DisturbanceSpec, usize)> {
+    specs.iter().scan(0, |next, s| {
+        let at = *next;
+        *next += s.slots();
+        Some((s, at))
+    })
+}
+
 /// A sum of disturbance terms with the held values of its random terms.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 pub struct Disturbance {
@@ -462,8 +473,7 @@ impl Disturbance {
     /// Starts an episode: draws the first sample of each noise term and each
     /// random sine's amplitude, frequency and phase, term by term.
     pub fn reset<R: Rng + ?Sized>(&mut self, rng: &mut R) {
-        let mut j = 0;
-        for spec in &self.specs {
+        for (spec, j) in with_starts(&self.specs) {
             match *spec {
                 DisturbanceSpec::WhiteNoise { std } | DisturbanceSpec::OrnsteinUhlenbeck { std, .. } => {
                     self.held[j] = std * rng.sample::<f64, _>(StandardNormal);
@@ -476,22 +486,20 @@ impl Disturbance {
                     phase_low,
                     phase_high,
                 } => {
-                    let mut uniform = |lo: f64, hi: f64| {
-                        let w = rng.random::<f64>();
-                        (lo * (1.0 - w) + hi * w).clamp(lo, hi) // (as param_ranges draws)
-                    };
-                    self.held[j] = uniform(amplitude_low, amplitude_high);
-                    let lf = uniform(frequency_low.ln(), frequency_high.ln());
-                    self.held[j + 1] = if frequency_low == frequency_high {
+                    // Clamped: `lo == hi` may round to a neighbour, which the decode check refuses.
+                    let mut draw = |lo: f64, hi: f64| uniform(rng, lo, hi).clamp(lo, hi);
+                    let h = &mut self.held[j..j + 3];
+                    h[0] = draw(amplitude_low, amplitude_high);
+                    let lf = draw(frequency_low.ln(), frequency_high.ln());
+                    h[1] = if frequency_low == frequency_high {
                         frequency_low
                     } else {
                         lf.exp().clamp(frequency_low, frequency_high)
                     };
-                    self.held[j + 2] = uniform(phase_low, phase_high);
+                    h[2] = draw(phase_low, phase_high);
                 }
                 _ => self.held[j] = 0.0,
             }
-            j += spec.slots();
         }
         self.held_sum = self.noise_sum();
     }
@@ -499,14 +507,9 @@ impl Disturbance {
     /// The sum of the noise terms' samples and the deterministic terms' 0s, in
     /// the terms' order (without random sines: the sum of `held`).
     fn noise_sum(&self) -> f64 {
-        let mut j = 0;
-        self.specs
-            .iter()
-            .filter_map(|s| {
-                let at = j;
-                j += s.slots();
-                (s.slots() == 1).then(|| self.held[at])
-            })
+        with_starts(&self.specs)
+            .filter(|(s, _)| s.slots() == 1)
+            .map(|(_, j)| self.held[j])
             .sum()
     }
 
@@ -519,8 +522,7 @@ impl Disturbance {
             return;
         }
         let mut any = false;
-        let mut j = 0;
-        for spec in &self.specs {
+        for (spec, j) in with_starts(&self.specs) {
             match *spec {
                 DisturbanceSpec::WhiteNoise { std } => {
                     self.held[j] = std * rng.sample::<f64, _>(StandardNormal);
@@ -534,7 +536,6 @@ impl Disturbance {
                 }
                 _ => {}
             }
-            j += spec.slots();
         }
         if any {
             self.held_sum = self.noise_sum();
@@ -549,15 +550,13 @@ impl Disturbance {
         }
         // Written out (what `sum` does), as `eval_lanes` repeats it.
         let mut acc = -0.0;
-        let mut j = 0;
-        for s in &self.specs {
+        for (s, j) in with_starts(&self.specs) {
             if let DisturbanceSpec::RandomSine { .. } = s {
                 let (a, w, p) = (self.held[j], self.held[j + 1], self.held[j + 2]);
                 acc += a * crate::trig::sin_cos(w * t + p).0;
             } else {
                 acc += s.at(t);
             }
-            j += s.slots();
         }
         acc + self.held_sum
     }
@@ -575,8 +574,7 @@ impl Disturbance {
         if self.held.len() != self.specs.iter().map(DisturbanceSpec::slots).sum::<usize>() {
             return false;
         }
-        let mut j = 0;
-        for s in &self.specs {
+        for (s, j) in with_starts(&self.specs) {
             if let DisturbanceSpec::RandomSine {
                 amplitude_low,
                 amplitude_high,
@@ -595,7 +593,6 @@ impl Disturbance {
                     return false;
                 }
             }
-            j += s.slots();
         }
         self.specs.is_empty() || self.noise_sum().to_bits() == self.held_sum.to_bits()
     }

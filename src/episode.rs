@@ -14,7 +14,7 @@
 
 use std::sync::Arc;
 
-use crate::rng::{ChaCha8, LazyStream};
+use crate::rng::{uniform, ChaCha8, LazyStream};
 use nalgebra::{SMatrix, SVector};
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
@@ -514,16 +514,11 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
         }
         let mut plant = self.cfg.nominal.clone();
         for (name, lo, hi) in &self.cfg.param_ranges {
-            let w = self.rng.random::<f64>();
-            let v = lo * (1.0 - w) + hi * w; // no overflow for extreme (finite) ranges
-            plant.set_param(name, v)?;
+            plant.set_param(name, uniform(&mut self.rng, *lo, *hi))?;
         }
         let x = match state {
             Some(s) => s,
-            None => SVector::from_fn(|i, _| {
-                let w = self.rng.random::<f64>();
-                low[i] * (1.0 - w) + high[i] * w
-            }),
+            None => SVector::from_fn(|i, _| uniform(&mut self.rng, low[i], high[i])),
         };
         self.plant = plant;
         if !self.cfg.disturbance.is_empty() {

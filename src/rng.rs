@@ -17,6 +17,15 @@ use serde::{Deserialize, Deserializer, Serialize, Serializer};
 const BLOCK_WORDS: usize = 16;
 const CONSTANTS: [u32; 4] = [0x6170_7865, 0x3320_646e, 0x7962_2d32, 0x6b20_6574];
 
+/// A draw uniform in `[lo, hi]`: `lo·(1 − w) + hi·w` with `w` uniform in `[0, 1)`,
+/// which cannot overflow for any finite range (the reset's one formula for the
+/// initial state, the randomized parameters and a random sine's draws).
+#[inline]
+pub(crate) fn uniform<R: rand::Rng + ?Sized>(rng: &mut R, lo: f64, hi: f64) -> f64 {
+    let w = rand::RngExt::random::<f64>(rng);
+    lo * (1.0 - w) + hi * w
+}
+
 /// ChaCha8 with a one-block buffer; the stream of `rand_chacha::ChaCha8Rng` (module docs).
 #[derive(Clone)]
 pub struct ChaCha8 {
