@@ -25,8 +25,8 @@ from typing import Any
 
 from oasmc_gym._sections import replace_section
 from oasmc_gym.bench.report import fmt
-from oasmc_gym.bench.scenarios import LEARNED_KINDS, Suite
-from oasmc_gym.bench.targets import agents_digest
+from oasmc_gym.bench.scenarios import LEARNED_KINDS, Suite, _fmt_value
+from oasmc_gym.bench.targets import agents_digest, read_document, require_complete, run_line
 
 __all__ = ["README_BEGIN", "README_END", "main", "readme_table", "sweeps_document", "write_readme_table"]
 
@@ -92,7 +92,7 @@ def sweeps_document(
         "suite_hash": config.get("suite_hash"),
         "started": config.get("started"),
         "versions": dict(config.get("versions", {})),
-        "agents_digest": agents_digest(),
+        "agents_digest": agents_digest() if scenarios else None,  # (a run without sweeps writes none)
         "missing_cells": int(missing_cells),
         "scenarios": list(scenarios.values()),
     }
@@ -101,11 +101,6 @@ def sweeps_document(
 #: The markers around the README's table (:func:`write_readme_table`).
 README_BEGIN = "<!-- sweeps-table: begin (python -m oasmc_gym.bench.sweeps --readme README.md RUN/sweeps.json) -->"
 README_END = "<!-- sweeps-table: end -->"
-
-
-def _value(v: Any) -> str:
-    """A swept value as a column head (numbers as ``:g``; a settings point's label as it is)."""
-    return f"{v:g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else str(v)
 
 
 def _cell(cell: Mapping[str, Any], ref: Mapping[str, Any] | None) -> str:
@@ -137,11 +132,7 @@ def readme_table(doc: Mapping[str, Any]) -> str:
     Raises:
         ValueError: the run is incomplete or holds no swept scenario with a learned agent.
     """
-    if doc.get("missing_cells"):
-        raise ValueError(
-            f"the run of suite {doc.get('suite')!r} is incomplete ({doc['missing_cells']} cells did not "
-            "finish): finish it with oasmc-bench run --resume first"
-        )
+    require_complete(doc)
     if not doc.get("scenarios"):
         raise ValueError(f"the run of suite {doc.get('suite')!r} holds no swept scenario with a learned agent")
     out: list[str] = []
@@ -152,7 +143,7 @@ def readme_table(doc: Mapping[str, Any]) -> str:
         if s.get("description"):
             head += f": {s['description']}"
         out += [head, ""]
-        out.append("| controller | " + " | ".join(_value(v) for v in s["values"]) + " |")
+        out.append("| controller | " + " | ".join(_fmt_value(v) for v in s["values"]) + " |")
         out.append("|---|" + "---|" * len(s["values"]))
         for c in s["controllers"]:
             row = []
@@ -162,10 +153,7 @@ def readme_table(doc: Mapping[str, Any]) -> str:
                 row.append(_cell(cell, ref) if cell is not None else "–")
             out.append(f"| `{c}` | " + " | ".join(row) + " |")
         out.append("")
-    v = doc.get("versions", {})
-    lib = ", ".join(f"{k} {v[k]}" for k in ("oasmc-gym", "numpy", "gymnasium") if k in v)
-    digest = str(doc.get("agents_digest"))[:12]
-    out.append(f"`{doc['suite']}`: run started {doc.get('started')}, {lib}; agents digest `{digest}`.")
+    out.append(run_line(doc))
     return "\n".join(out)
 
 
@@ -178,13 +166,7 @@ def write_readme_table(readme: str | Path, document: str | Path) -> bool:
         ValueError: the README does not hold each marker once, or the document cannot be read
             or holds no sweeps (the message names the file).
     """
-    path = Path(document)
-    if path.is_dir():
-        path = path / "sweeps.json"
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: cannot read the sweeps ({exc})") from exc
+    doc = read_document(document, "sweeps.json")
     return replace_section(readme, README_BEGIN, README_END, readme_table(doc))
 
 

@@ -390,6 +390,44 @@ def agents_digest() -> str:
     return h.hexdigest()
 
 
+def require_complete(doc: Mapping[str, Any]) -> None:
+    """Refuses a run document (``targets.json``, ``sweeps.json``) of a run with unfinished cells.
+
+    Raises:
+        ValueError: naming the suite and how many cells did not finish.
+    """
+    if doc.get("missing_cells"):
+        raise ValueError(
+            f"the run of suite {doc.get('suite')!r} is incomplete ({doc['missing_cells']} cells did not "
+            "finish): finish it with oasmc-bench run --resume first"
+        )
+
+
+def run_line(doc: Mapping[str, Any]) -> str:
+    """The line under a generated README table that says which run it is: suite, start, versions,
+    agents digest."""
+    v = doc.get("versions", {})
+    lib = ", ".join(f"{k} {v[k]}" for k in ("oasmc-gym", "numpy", "gymnasium") if k in v)
+    digest = str(doc.get("agents_digest"))[:12]
+    return f"`{doc['suite']}`: run started {doc.get('started')}, {lib}; agents digest `{digest}`."
+
+
+def read_document(path: str | Path, filename: str) -> dict[str, Any]:
+    """A run document: ``path`` itself, or ``path/filename`` when ``path`` is a run folder.
+
+    Raises:
+        ValueError: it cannot be read or parsed (the message names the file).
+    """
+    p = Path(path)
+    if p.is_dir():
+        p = p / filename
+    try:
+        doc: dict[str, Any] = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{p}: cannot read the {Path(filename).stem} ({exc})") from exc
+    return doc
+
+
 def _plain(v: Any) -> Any:
     """JSON without NaN: NaN as null, tuples as lists."""
     if isinstance(v, float) and math.isnan(v):
@@ -439,7 +477,7 @@ def targets_document(
         "suite_hash": config.get("suite_hash"),
         "started": config.get("started"),
         "versions": versions,
-        "agents_digest": agents_digest(),
+        "agents_digest": agents_digest() if scenarios else None,  # (a run without targets writes none)
         "missing_cells": int(missing_cells),
         "scenarios": scenarios,
     }
@@ -484,11 +522,7 @@ def readme_table(documents: Sequence[Mapping[str, Any]]) -> str:
     """
     rows: list[tuple[str, str, list[AgentTarget]]] = []
     for doc in documents:
-        if doc.get("missing_cells"):
-            raise ValueError(
-                f"the run of suite {doc.get('suite')!r} is incomplete ({doc['missing_cells']} cells did not "
-                "finish): finish it with oasmc-bench run --resume first"
-            )
+        require_complete(doc)
         if not doc.get("scenarios"):
             raise ValueError(f"the targets of suite {doc.get('suite')!r} hold no scenario with agent targets")
         for s in doc["scenarios"]:
@@ -511,12 +545,7 @@ def readme_table(documents: Sequence[Mapping[str, Any]]) -> str:
         lines.append(f"| {label} | " + " | ".join(_cell(by[e]) if e in by else "–" for e in entries) + " |")
     lines.append("")
     for doc in documents:
-        v = doc.get("versions", {})
-        lib = ", ".join(f"{k} {v[k]}" for k in ("oasmc-gym", "numpy", "gymnasium") if k in v)
-        lines.append(
-            f"`{doc['suite']}`: run started {doc.get('started')}, {lib}; "
-            f"agents digest `{str(doc.get('agents_digest'))[:12]}`."
-        )
+        lines.append(run_line(doc))
         lines.append("")
     return "\n".join(lines[:-1])
 
@@ -529,15 +558,7 @@ def write_readme_table(readme: str | Path, documents: Sequence[str | Path]) -> b
         ValueError: the README does not hold each marker once (begin before end), or a
             document cannot be read or holds no targets (the message names the file).
     """
-    docs = []
-    for d in documents:
-        path = Path(d)
-        if path.is_dir():
-            path = path / "targets.json"
-        try:
-            docs.append(json.loads(path.read_text(encoding="utf-8")))
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"{path}: cannot read the targets ({exc})") from exc
+    docs = [read_document(d, "targets.json") for d in documents]
     return replace_section(readme, README_BEGIN, README_END, readme_table(docs))
 
 
