@@ -1760,7 +1760,7 @@ mod tests {
         };
         let c = rk4.clone();
         assert_batch_matches_single(move |s| Env::new(c.clone(), s).unwrap(), n, 120, 40, "rk4");
-        // A random sine beside a fixed one: each episode draws its own, the lanes redo it env by env.
+        // A random sine beside a fixed one: each episode draws its own, each lane steps with its env's.
         let random_sine = EnvConfig {
             disturbance: vec![
                 DisturbanceSpec::RandomSine {
@@ -1782,6 +1782,36 @@ mod tests {
             40,
             "random sine",
         );
+        // Two random sines around a fixed one, with phases that leave the polynomial's range
+        // (the lanes' exact fallback) and white noise (the slow lanes).
+        let two = |noise: bool| {
+            let wide = DisturbanceSpec::RandomSine {
+                amplitude_low: -1.0,
+                amplitude_high: 1.0,
+                frequency_low: 0.5,
+                frequency_high: 2.0,
+                phase_low: 9.99e4,
+                phase_high: 1.0001e5,
+            };
+            let mut d = vec![wide, rk4.disturbance[0], wide];
+            if noise {
+                d.push(DisturbanceSpec::WhiteNoise { std: 0.1 });
+            }
+            EnvConfig {
+                disturbance: d,
+                ..rk4.clone()
+            }
+        };
+        for noise in [false, true] {
+            let c = two(noise);
+            assert_batch_matches_single(
+                move |s| Env::new(c.clone(), s).unwrap(),
+                n,
+                60,
+                30,
+                "two random sines",
+            );
+        }
         // Angles crossing the polynomial's range, and far beyond it (where it
         // is wrong): the exact fallback (no limits).
         for (lo, hi) in [(9.99e4, 1.0001e5), (1e12, 1e12 + 10.0)] {
@@ -2057,6 +2087,42 @@ mod tests {
         let envs = b.envs();
         assert!(!envs[1].shares_config_with(&envs[0]));
         b.check().unwrap();
+    }
+
+    #[test]
+    fn random_sines_step_in_lanes() {
+        // Each lane evaluates its env's own draw: a plain step commits every sub-env to the
+        // columns and leaves its `Env` as it was (a step finished env by env moves it on).
+        let cfg = EnvConfig {
+            disturbance: vec![DisturbanceSpec::RandomSine {
+                amplitude_low: 0.0,
+                amplitude_high: 1.0,
+                frequency_low: 0.3,
+                frequency_high: 5.0,
+                phase_low: 0.0,
+                phase_high: 6.0,
+            }],
+            init_low: SVector::from([-0.1; 4]),
+            init_high: SVector::from([0.1; 4]),
+            ..cartpole_cfg()
+        };
+        let envs = (0..64).map(|s| Env::new(cfg.clone(), s).unwrap()).collect();
+        let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, None)
+            .unwrap()
+            .with_lanes();
+        b.reset(None, None).unwrap();
+        b.step(&[0.1; 64]).unwrap();
+        assert!(b.k.iter().all(|&k| k == 1));
+        assert!(
+            b.envs.iter().all(|e| e.steps() == 0),
+            "a sub-env was stepped env by env"
+        );
+        // and the columns hold what single envs compute
+        for i in [0, 17, 63] {
+            let mut e = Env::new(cfg.clone(), i as u64).unwrap();
+            e.reset(None, None).unwrap();
+            assert_eq!(b.state(i), Some(e.step(0.1).unwrap().state));
+        }
     }
 
     #[test]

@@ -328,6 +328,15 @@ impl DisturbanceSpec {
         }
     }
 
+    /// Whether the term draws from the RNG at every control period (a noise
+    /// term; a random sine draws only at a reset).
+    pub(crate) fn draws_each_step(&self) -> bool {
+        matches!(
+            self,
+            DisturbanceSpec::WhiteNoise { .. } | DisturbanceSpec::OrnsteinUhlenbeck { .. }
+        )
+    }
+
     /// Whether the term draws from the RNG.
     pub fn is_random(&self) -> bool {
         matches!(
@@ -565,6 +574,15 @@ impl Disturbance {
     #[inline]
     pub(crate) fn held_sum(&self) -> f64 {
         self.held_sum
+    }
+
+    /// Each random sine's episode draw `[amplitude, frequency, phase]`, in the
+    /// terms' order (what [`Disturbance::eval`] reads).
+    #[inline]
+    pub(crate) fn random_sines(&self) -> impl Iterator<Item = [f64; 3]> + '_ {
+        with_starts(&self.specs)
+            .filter(|(s, _)| matches!(s, DisturbanceSpec::RandomSine { .. }))
+            .map(|(_, j)| [self.held[j], self.held[j + 1], self.held[j + 2]])
     }
 
     /// Whether the held values fit the terms (what decoded data may break):

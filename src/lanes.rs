@@ -80,23 +80,29 @@ pub(crate) fn lane<const M: usize>(v: &[Lane; M], i: usize) -> [f64; M] {
     std::array::from_fn(|c| v[c][i])
 }
 
+/// A chunk's disturbance in lanes: the terms every lane shares, each lane's
+/// held random part (`Disturbance::held_sum`) and each random sine's episode
+/// draw per lane (amplitude, frequency, phase; `Disturbance::random_sines`),
+/// in the terms' order.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LaneDist<'a> {
+    pub specs: &'a [DisturbanceSpec],
+    pub held_sum: &'a Lane,
+    pub sines: &'a [[Lane; 3]],
+}
+
 /// [`Disturbance::eval`] in a batch's lanes: `out[i]` is `d(t[i])` of the
-/// terms `specs` (shared by the lanes) plus lane `i`'s held random part, by
-/// the same operations as `eval`, with the portable sine in SIMD lanes.
-/// Lanes where a sine's argument left the polynomial's range get 0 in
-/// `exact` (their value must be redone with `eval`), as do all lanes under a
-/// random sine (each env has its own).
+/// terms `d.specs` (shared by the lanes, each random sine with lane `i`'s own
+/// draw) plus lane `i`'s held random part, by the same operations as `eval`,
+/// with the portable sine in SIMD lanes. Lanes where a sine's argument left
+/// the polynomial's range get 0 in `exact` (their value must be redone with
+/// `eval`).
 #[allow(clippy::needless_range_loop)]
 #[inline(always)]
-pub(crate) fn eval_lanes(
-    specs: &[DisturbanceSpec],
-    held_sum: &Lane,
-    t: &Lane,
-    out: &mut Lane,
-    exact: &mut [u64; LANES],
-) {
+pub(crate) fn eval_lanes(d: LaneDist<'_>, t: &Lane, out: &mut Lane, exact: &mut [u64; LANES]) {
     *out = [-0.0; LANES];
-    for spec in specs {
+    let mut sines = d.sines.iter();
+    for spec in d.specs {
         match *spec {
             DisturbanceSpec::Sine {
                 amplitude,
@@ -110,8 +116,16 @@ pub(crate) fn eval_lanes(
                 }
             }
             DisturbanceSpec::RandomSine { .. } => {
-                // Each env's own draw: redone env by env, with `eval`.
-                *exact = [0; LANES];
+                // Each lane's own draw; a chunk without them (no `sines`) is redone env by env.
+                let Some([amplitude, frequency, phase]) = sines.next() else {
+                    *exact = [0; LANES];
+                    continue;
+                };
+                for i in 0..LANES {
+                    let a = frequency[i] * t[i] + phase[i];
+                    exact[i] &= crate::trig::in_poly_range(a) as u64;
+                    out[i] += amplitude[i] * crate::trig::sin_cos_poly(a).0;
+                }
             }
             _ => {
                 for i in 0..LANES {
@@ -121,7 +135,7 @@ pub(crate) fn eval_lanes(
         }
     }
     for i in 0..LANES {
-        out[i] += held_sum[i];
+        out[i] += d.held_sum[i];
     }
 }
 
@@ -129,8 +143,7 @@ impl Integrator {
     /// [`Integrator::advance`] of the first `len` lanes at once, in place:
     /// lane `i` has the plant constants `k[·][i]` ([`LanePlant::lane_consts`]),
     /// the state `x[·][i]`, the input `u[i]` and the start time `t0[i]`;
-    /// `d` is the disturbance: the terms every lane shares and each lane's
-    /// held random part (`None`: no terms).
+    /// `d` is the disturbance (`None`: no terms).
     ///
     /// The loops over lanes compile to SIMD instructions and perform, lane by
     /// lane, exactly the operations of `advance`, so each lane equals
@@ -151,7 +164,7 @@ impl Integrator {
         len: usize,
         dt: f64,
         substeps: u32,
-        d: Option<(&[DisturbanceSpec], &Lane)>,
+        d: Option<LaneDist<'_>>,
         exact: &mut [u64; LANES],
     ) {
         let integ = self;
@@ -164,7 +177,7 @@ impl Integrator {
             len: usize,
             dt: f64,
             substeps: u32,
-            d: Option<(&[DisturbanceSpec], &Lane)>,
+            d: Option<LaneDist<'_>>,
             exact: &mut [u64; LANES],
         ) => integ.advance_lanes_impl::<P, N>(k, x, u, t0, len, dt, substeps, d, exact))
     }
@@ -180,7 +193,7 @@ impl Integrator {
         len: usize,
         dt: f64,
         substeps: u32,
-        d: Option<(&[DisturbanceSpec], &Lane)>,
+        d: Option<LaneDist<'_>>,
         exact: &mut [u64; LANES],
     ) {
         let len = len.min(LANES);
@@ -190,15 +203,15 @@ impl Integrator {
         let (mut da, mut db, mut dc) = ([0.0; LANES], [0.0; LANES], [0.0; LANES]);
         for j in 0..substeps {
             let s = f64::from(j) * h;
-            if let Some((specs, held)) = d {
+            if let Some(d) = d {
                 // The stage times of `advance`: t = t0 + j·h, then t + h/2, t + h.
                 let ta: Lane = std::array::from_fn(|i| t0[i] + s);
-                eval_lanes(specs, held, &ta, &mut da, exact);
+                eval_lanes(d, &ta, &mut da, exact);
                 if self == Integrator::Rk4 {
                     let tb: Lane = std::array::from_fn(|i| ta[i] + half);
                     let tc: Lane = std::array::from_fn(|i| ta[i] + h);
-                    eval_lanes(specs, held, &tb, &mut db, exact);
-                    eval_lanes(specs, held, &tc, &mut dc, exact);
+                    eval_lanes(d, &tb, &mut db, exact);
+                    eval_lanes(d, &tc, &mut dc, exact);
                 }
             }
             match self {
@@ -267,6 +280,8 @@ pub(crate) struct LaneStep<const N: usize> {
     pub d0: Lane,
     /// The envs' held random disturbances.
     held: Lane,
+    /// The envs' random sines (amplitude, frequency, phase), one per term.
+    sines: Vec<[Lane; 3]>,
     /// Rewards of the plain lanes.
     pub reward: Lane,
     /// Times after the step.
@@ -298,6 +313,7 @@ impl<const N: usize> Default for LaneStep<N> {
             u: [0.0; LANES],
             d0: [0.0; LANES],
             held: [0.0; LANES],
+            sines: Vec::new(),
             reward: [0.0; LANES],
             t: [0.0; LANES],
             obs: [[0.0; N]; LANES],
@@ -321,8 +337,8 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
     /// env, exactly the operations of `step`, so that each env ends
     /// bit-identical to a `step` of its own. A lane whose step is plain (the
     /// state stays finite, within its limits and its angle range, and the
-    /// configuration has no random disturbance, measurement noise or
-    /// reference) is complete in `ls`, and the batch stores its new state and
+    /// configuration has no noise disturbance, measurement noise or
+    /// reference; a random sine runs in lanes, each with its env's draw) is complete in `ls`, and the batch stores its new state and
     /// step count in its columns. Any other lane is marked `ls.slow` and must be finished with
     /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
     /// may also be left alone (neither committed nor finished): a batch does
@@ -427,12 +443,32 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
             for (i, e) in envs[..len].iter().enumerate() {
                 ls.held[i] = e.disturbance.held_sum();
             }
-            eval_lanes(&cfg.disturbance, &ls.held, &ls.t0, &mut ls.d0, &mut ls.exact);
-        } else {
-            ls.d0 = [0.0; LANES]; // eval of no terms
+            let n_sines = cfg
+                .disturbance
+                .iter()
+                .filter(|s| matches!(s, DisturbanceSpec::RandomSine { .. }))
+                .count();
+            ls.sines.resize(n_sines, [[0.0; LANES]; 3]);
+            if n_sines > 0 {
+                for (i, e) in envs[..len].iter().enumerate() {
+                    for (lanes, draw) in ls.sines.iter_mut().zip(e.disturbance.random_sines()) {
+                        for (c, v) in draw.into_iter().enumerate() {
+                            lanes[c][i] = v;
+                        }
+                    }
+                }
+            }
+        }
+        let d = has_dist.then_some(LaneDist {
+            specs: &cfg.disturbance,
+            held_sum: &ls.held,
+            sines: &ls.sines,
+        });
+        match d {
+            Some(d) => eval_lanes(d, &ls.t0, &mut ls.d0, &mut ls.exact),
+            None => ls.d0 = [0.0; LANES], // eval of no terms
         }
         // The physics.
-        let d = has_dist.then_some((cfg.disturbance.as_slice(), &ls.held));
         cfg.integrator.advance_lanes::<P, N>(
             &ls.k,
             &mut ls.x,
@@ -447,7 +483,7 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
         // post_step and observation(), for plain lanes: simple loops over all
         // the lanes (unused ones hold stale values) with 64-bit flags, so
         // that they vectorize.
-        let cfg_slow = cfg.disturbance.iter().any(DisturbanceSpec::is_random)
+        let cfg_slow = cfg.disturbance.iter().any(DisturbanceSpec::draws_each_step)
             || !cfg.reference.is_empty()
             || cfg.obs_noise_std.iter().any(|&s| s > 0.0);
         // `ok`: exact, finite and (an angle) in range; `inside`: within the limits.
