@@ -106,6 +106,15 @@ def test_the_document_holds_the_swept_scenarios_with_learned_agents_and_their_me
     assert "agents digest `" + agents_digest()[:12] + "`" in table
 
 
+def test_a_mean_does_not_depend_on_the_order_of_the_rows():
+    # Parallel cells finish in any order; a plain left-to-right sum of these rows differs in
+    # the last bit between orders (0.1 + 0.2 + 0.3 != 0.3 + 0.2 + 0.1).
+    rows = [0.1, 0.2, 0.3]
+    assert sum(rows) != sum(reversed(rows))
+    means = {sweeps._mean(order) for order in (rows, rows[::-1], sorted(rows), rows[2:] + rows[:2])}
+    assert len(means) == 1
+
+
 def test_missing_and_non_finite_cells(tmp_path):
     suite = _suite(tmp_path)
     rows = [

@@ -35,11 +35,13 @@ REFERENCE = "lqr"
 
 
 def _mean(values: Sequence[Any]) -> float | None:
-    """The mean, or None (JSON null) for no values or a value that is not finite."""
+    """The mean, or None (JSON null) for no values or a value that is not finite. The sum is
+    ``math.fsum``'s, exact before its one rounding, so the mean does not depend on the order
+    in which the episodes' rows arrived (parallel cells finish in any order)."""
     xs = [float(v) for v in values]
     if not xs or not all(math.isfinite(x) for x in xs):
         return None
-    return sum(xs) / len(xs)
+    return math.fsum(xs) / len(xs)
 
 
 def sweeps_document(
