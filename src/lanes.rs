@@ -116,7 +116,8 @@ pub(crate) fn eval_lanes(d: LaneDist<'_>, t: &Lane, out: &mut Lane, exact: &mut 
                 }
             }
             DisturbanceSpec::RandomSine { .. } => {
-                // Each lane's own draw; a chunk without them (no `sines`) is redone env by env.
+                // Each lane's own draw (`step_lanes` gathers one per random sine; were one
+                // missing, the lanes would be marked inexact and redone env by env).
                 let Some([amplitude, frequency, phase]) = sines.next() else {
                     *exact = [0; LANES];
                     continue;
@@ -338,9 +339,10 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
     /// bit-identical to a `step` of its own. A lane whose step is plain (the
     /// state stays finite, within its limits and its angle range, and the
     /// configuration has no noise disturbance, measurement noise or
-    /// reference; a random sine runs in lanes, each with its env's draw) is complete in `ls`, and the batch stores its new state and
-    /// step count in its columns. Any other lane is marked `ls.slow` and must be finished with
-    /// [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
+    /// reference; a random sine is plain, each lane with its env's draw) is
+    /// complete in `ls`, and the batch stores its new state and step count in
+    /// its columns. Any other lane is marked `ls.slow` and must be finished
+    /// with [`Env::finish_lane`], which runs the rest of `step` env by env. A lane
     /// may also be left alone (neither committed nor finished): a batch does
     /// that with the sub-envs it resets instead of stepping.
     ///
