@@ -531,10 +531,41 @@ def test_select_bad_input(tmp_path, monkeypatch, capsys):
     assert ship.selection_table("ppo", PENDULUM) is None
     for bad in ("n_episode = { wide = 5 }", "n_episodes = 5", "n_episodes = { wide = 5 }\nextra = 1"):
         (hp / "ppo.toml").write_text(f'["OasmcCartPole-v0".selection]\n{bad}\n')
-        with pytest.raises(ValueError, match=r"\.selection\]: expected exactly one key, n_episodes"):
+        with pytest.raises(ValueError, match=r"\.selection\]: expected n_episodes = .* optionally checkpoints"):
             ship.selection_table("ppo", CARTPOLE)
+    # How many checkpoints training keeps for the selection set: an integer in 1..100.
+    for bad in ("0", "101", "true", "2.5", '"all"'):
+        (hp / "ppo.toml").write_text(
+            f'["OasmcCartPole-v0".selection]\nn_episodes = {{ wide = 5 }}\ncheckpoints = {bad}\n'
+        )
+        with pytest.raises(ValueError, match=r"checkpoints = .*: expected an integer in 1\.\.100"):
+            ship.selection_table("ppo", CARTPOLE)
+    (hp / "ppo.toml").write_text('["OasmcCartPole-v0".selection]\nn_episodes = { wide = 5 }\ncheckpoints = 8\n')
+    assert ship.selection_table("ppo", CARTPOLE) == {"wide": 5}
+    assert ship.parse_selection({"n_episodes": {"wide": 5}, "checkpoints": 8}) == ({"wide": 5}, 8)
+    assert ship.parse_selection({"n_episodes": {"wide": 5}}) == ({"wide": 5}, 1)
     with pytest.raises(ValueError, match="unknown algorithm 'a2c'"):
         ship.selection_table("a2c", CARTPOLE)
+
+
+def test_a_guarded_run_with_kept_checkpoints_is_reproduced_up_to_the_last_kept_one():
+    """Up to the last kept checkpoint the same checkpoints are the lowest so far, so the rerun
+    keeps and selects the same ones; up to the selected step alone it might not."""
+    from oasmc_gym.agents import ship
+
+    info = {
+        "command": "oasmc-bench train td3 OasmcCartPole-v0 --seeds 0 --timesteps 100000 --variant default",
+        "requested_timesteps": 100000,
+        "stopped_by_wall_time": True,
+        "best_timesteps": 40000,
+        "hyperparams": {"algo": {}},
+        "checkpoint_selection": {"checkpoints": [{"timesteps": t} for t in (55000, 40000, 70000)]},
+    }
+    assert ship.reproduce_command(info) == (
+        "oasmc-bench train td3 OasmcCartPole-v0 --seeds 0 --timesteps 70000 --variant default --set 'max_wall_time_s=0'"
+    )
+    assert "--timesteps 40000 " in str(ship.reproduce_command({**info, "checkpoint_selection": None}))
+    assert ship.reproduce_command({**info, "stopped_by_wall_time": False}) == info["command"]
 
 
 def test_ship_odd_selects_on_the_selection_set_when_the_table_has_one(tmp_path, monkeypatch):

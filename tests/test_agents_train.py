@@ -360,6 +360,59 @@ def test_the_untrained_network_is_scored_but_never_selected(tmp_path, monkeypatc
 
 
 @pytest.mark.slow
+def test_kept_checkpoints_are_scored_on_the_selection_set_and_the_cheapest_is_selected(tmp_path, monkeypatch):
+    """With selection.checkpoints = 3 the run keeps the 3 checkpoints of lowest validation cost,
+    scores each on the selection set and selects the cheapest there, here made the one with the
+    highest validation cost of the three (the selection set's scores are rigged in that order)."""
+    from oasmc_gym.agents import ship
+
+    env_id = "OasmcPendulum-v0"
+    over = tiny("td3", env_id, **{"eval.every": 100})
+    boxes = over["eval.boxes"]
+    assert isinstance(boxes, dict)
+    over["selection"] = {"n_episodes": {box: 3 for box in boxes}, "checkpoints": 3}
+    score = tr.validation_score
+    rigged: list[float] = []
+
+    def selection_prefers_the_last_kept(policy, env, vset, episodes):
+        row = score(policy, env, vset, episodes)
+        if all(n == 3 for *_, n in vset.boxes.values()):  # the selection set, not validation
+            rigged.append(100.0 - len(rigged))
+            return {**row, "mean_cost": rigged[-1]}
+        return row
+
+    monkeypatch.setattr(tr, "validation_score", selection_prefers_the_last_kept)
+    res = tr.train("td3", env_id, 0, 700, tmp_path / "run", overrides=over)
+    info = json.loads((tmp_path / "run" / "train_info.json").read_text())
+    rows = [r for r in res.learning_curve if r["timesteps"] > 0]
+    lowest = sorted(rows, key=lambda r: (r["mean_cost"], r["timesteps"]))[:3]
+    cs = info["checkpoint_selection"]
+    assert len(rows) >= 5 and len(rigged) == 3 and cs["kept"] == 3
+    assert [c["timesteps"] for c in cs["checkpoints"]] == [r["timesteps"] for r in lowest]
+    assert sorted(f.name for f in (tmp_path / "run" / "checkpoints").iterdir()) == sorted(
+        f.name for r in lowest for f in tr.checkpoint_files(tmp_path / "run", r["timesteps"])
+    )
+    # The cheapest on the selection set is selected: the third-lowest validation cost.
+    assert cs["selected_timesteps"] == info["best_timesteps"] == res.best_timesteps == lowest[2]["timesteps"]
+    assert res.best_validation_cost == pytest.approx(lowest[2]["mean_cost"])
+    assert info["lowest_validation"] == {"timesteps": lowest[0]["timesteps"], "cost": lowest[0]["mean_cost"]}
+    model, stats = tr.checkpoint_files(tmp_path / "run", lowest[2]["timesteps"])
+    assert (tmp_path / "run" / "best_model.zip").read_bytes() == model.read_bytes()
+    assert (tmp_path / "run" / "best_vecnormalize.pkl").read_bytes() == stats.read_bytes()
+    # The recorded selection set is the validation set with the selection's counts.
+    vset = ship.selection_set(info["hyperparams"]["eval"], {box: 3 for box in boxes})
+    assert cs["selection_set"]["episodes"] == len(ev.validation_episodes(env_id, vset)[0])
+    monkeypatch.undo()
+    # Unrigged, the recorded selection costs are the kept checkpoints' own scores there.
+    first = cs["checkpoints"][0]
+    policy = tr.load_sb3_policy("td3", env_id, *tr.checkpoint_files(tmp_path / "run", first["timesteps"]))
+    assert (
+        ev.validation_score(policy, env_id, vset, ev.validation_episodes(env_id, vset))["falls"]
+        == (first["selection_falls"])
+    )
+
+
+@pytest.mark.slow
 def test_the_recorded_command_reproduces_the_run(tmp_path):
     """train_info.json's command (oasmc-bench train with the recorded seed, budget and overrides)
     gives the same learning curve and the same final policy; another seed does not."""

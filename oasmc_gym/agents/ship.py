@@ -43,8 +43,9 @@ seed of shipped groups on their hyperparameter file's **selection set** (:func:`
 the validation set with many more starts per box (1000 wide starts on the cart-pole), so
 that a fall from one start in a hundred shows. Each seed's file is scored as shipped (no
 torch); the cheapest seed becomes ``<group>.npz``. ``ship`` and ``--odd`` run it
-themselves for a group whose table has one; the checkpoint of each seed stays the one its
-training selected on the small validation set.
+themselves for a group whose table has one. The checkpoint of each seed stays the one its
+training selected: on the small validation set, or, where the table sets
+``selection.checkpoints``, among that many kept checkpoints on this same selection set.
 
 ``--readme README.md`` (alone, or after any of the above) rewrites the README's
 table of shipped agents from ``training_summary.json`` (:func:`readme_table`).
@@ -81,9 +82,11 @@ __all__ = [
     "README_TABLE_BEGIN",
     "README_TABLE_END",
     "main",
+    "parse_selection",
     "readme_table",
     "reproduce_command",
     "select",
+    "selection_set",
     "selection_table",
     "ship",
     "ship_odd",
@@ -335,15 +338,17 @@ def reproduce_command(info: Mapping[str, Any]) -> str | None:
     """The ``oasmc-bench train`` command that reproduces a run's selected checkpoint, from its
     ``train_info.json``: the run's own command, or, for a run stopped by ``max_wall_time_s``
     with a constant learning rate, a run without the guard up to the selected checkpoint's step
-    (the steps before it do not depend on the budget). ``None`` for a guarded run whose learning
-    rate follows a schedule: the schedule depends on the budget the guard cut, so no command
-    reproduces it."""
+    (the steps before it do not depend on the budget; with kept checkpoints, up to the last
+    kept one: the same checkpoints are then the lowest so far, so the same one is selected).
+    ``None`` for a guarded run whose learning rate follows a schedule: the schedule depends on
+    the budget the guard cut, so no command reproduces it."""
     command = str(info["command"])
     if not info.get("stopped_by_wall_time"):
         return command
     if info.get("hyperparams", {}).get("algo", {}).get("lr_schedule", "constant") != "constant":
         return None
-    steps = int(info["best_timesteps"]) or 1
+    kept = (info.get("checkpoint_selection") or {}).get("checkpoints") or []
+    steps = max([int(info["best_timesteps"])] + [int(c["timesteps"]) for c in kept]) or 1
     command = command.replace(f"--timesteps {info['requested_timesteps']}", f"--timesteps {steps}")
     return command + " --set 'max_wall_time_s=0'"
 
@@ -686,6 +691,7 @@ _HYPERPARAMS_DIR = Path(__file__).with_name("hyperparams")
 
 #: Validation seeds per box: box ``k`` of a validation set starts at ``seed_start + 1000·k``.
 _MAX_SELECTION_EPISODES = 1000
+_MAX_KEPT_CHECKPOINTS = 100
 
 
 def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[str, int] | None:
@@ -695,11 +701,7 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
     ``variant`` may be a projection's (``"odd"``, ``"robust-odd"``): it selects on its group's table.
 
     Raises:
-        ValueError: an unknown algorithm, a table other than ``n_episodes = { box = count }``,
-            or an episode count that is not an integer in 1..1000 (box ``k``'s validation seeds
-            are ``seed_start + 1000·k`` onwards; the exact start states take the top seeds of
-            the first box's block, ``seed_start + 999 - j``, which set nothing but their
-            episodes' noise and disturbance draws: none on the registered envs).
+        ValueError: an unknown algorithm, or a table that :func:`parse_selection` refuses.
     """
     if algo not in _ALGO_NAMES:
         raise ValueError(f"unknown algorithm {algo!r}: expected one of {sorted(_ALGO_NAMES)}")
@@ -708,19 +710,64 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
     chosen = table.get("variants", {}).get(base, {}).get("selection", table.get("selection"))
     if chosen is None:
         return None
-    where = f"hyperparams/{algo}.toml [{env_key(env_id)}.selection]"
+    counts, _ = parse_selection(chosen, f"hyperparams/{algo}.toml [{env_key(env_id)}.selection]")
+    return counts or None
+
+
+def parse_selection(chosen: Any, where: str = "the selection table") -> tuple[dict[str, int], int]:
+    """A hyperparameter table's ``selection`` table: ``(n_episodes, checkpoints)``.
+
+    ``n_episodes = { <box> = <count>, ... }`` is the selection set's episode count per
+    validation box; ``checkpoints`` (default 1) is how many of a run's checkpoints with
+    the lowest validation costs training keeps and scores on the selection set, the
+    cheapest there becoming the run's selected checkpoint (1: the lowest validation cost
+    alone decides, as without the key).
+
+    Raises:
+        ValueError: keys other than those two, an episode count that is not an integer in
+            1..1000 (box ``k``'s validation seeds are ``seed_start + 1000·k`` onwards; the
+            exact start states take the top seeds of the first box's block,
+            ``seed_start + 999 - j``, which set nothing but their episodes' noise and
+            disturbance draws: none on the registered envs), or ``checkpoints`` not an
+            integer in 1..100.
+    """
     if (
         not isinstance(chosen, Mapping)
-        or set(chosen) != {"n_episodes"}
+        or "n_episodes" not in chosen
+        or not set(chosen) <= {"n_episodes", "checkpoints"}
         or not isinstance(chosen["n_episodes"], Mapping)
     ):
         got = sorted(chosen) if isinstance(chosen, Mapping) else chosen
-        raise ValueError(f"{where}: expected exactly one key, n_episodes = {{ <box> = <count>, ... }}, got {got!r}")
+        raise ValueError(
+            f"{where}: expected n_episodes = {{ <box> = <count>, ... }} and optionally checkpoints = <k>, got {got!r}"
+        )
     counts = dict(chosen["n_episodes"])
     for box, n in counts.items():
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= _MAX_SELECTION_EPISODES:
             raise ValueError(f"{where} n_episodes.{box} = {n!r}: expected an integer in 1..{_MAX_SELECTION_EPISODES}")
-    return counts or None
+    k = chosen.get("checkpoints", 1)
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= _MAX_KEPT_CHECKPOINTS:
+        raise ValueError(f"{where} checkpoints = {k!r}: expected an integer in 1..{_MAX_KEPT_CHECKPOINTS}")
+    return counts, k
+
+
+def selection_set(eval_table: Mapping[str, Any], counts: Mapping[str, int], where: str = "") -> ValidationSet:
+    """The selection set: the validation set of ``eval_table`` (its boxes, seeds from its
+    ``seed_start``, its exact start states) with the episode counts ``counts`` per box.
+
+    Raises:
+        ValueError: ``counts`` names a box the validation set does not have.
+    """
+    table = json.loads(json.dumps(dict(eval_table)))
+    unknown = sorted(set(counts) - set(table.get("boxes", {})))
+    if unknown:
+        raise ValueError(
+            f"{where}the selection table names boxes {unknown} that the validation set does not have "
+            f"(boxes: {sorted(table.get('boxes', {}))})"
+        )
+    for box, n in counts.items():
+        table["boxes"][box]["n_episodes"] = n
+    return ValidationSet.from_table(table)
 
 
 def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
@@ -735,9 +782,10 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
     group (not a projection) its budget, versions, command and reproduce command become
     the selected seed's. ``training_summary.json`` / ``.md`` follow.
 
-    Each seed's checkpoint is still the one its training selected on the small
-    validation set; only the choice among seeds moves to the larger set, where a
-    fall from one start in a hundred costs its penalty instead of going unseen.
+    Each seed's checkpoint is still the one its training selected (on the small
+    validation set, or with ``selection.checkpoints`` among its kept checkpoints on this
+    set); here the choice among seeds moves to the larger set, where a fall from one start
+    in a hundred costs its penalty instead of going unseen.
 
     Raises:
         ValueError: ``group`` is not shipped in ``dest``, a seed's file is missing, or the
@@ -756,16 +804,7 @@ def select(group: str, dest: str | Path | None = None) -> dict[str, Any]:
         )
     if not record.get("seeds"):
         raise ValueError(f"{group}: the record lists no seeds")
-    table = json.loads(json.dumps(record["config"]["eval"]))
-    unknown = sorted(set(counts) - set(table.get("boxes", {})))
-    if unknown:
-        raise ValueError(
-            f"{group}: the selection table names boxes {unknown} that the validation set does not have "
-            f"(boxes: {sorted(table.get('boxes', {}))})"
-        )
-    for box, n in counts.items():
-        table["boxes"][box]["n_episodes"] = n
-    vset = ValidationSet.from_table(table)
+    vset = selection_set(record["config"]["eval"], counts, f"{group}: ")
     episodes = validation_episodes(env_id, vset)
     env = gym.make(env_id)
     files: dict[int, Path] = {}

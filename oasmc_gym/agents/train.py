@@ -15,6 +15,11 @@ Files of a run folder (``out_dir``):
 
 * ``model.zip``, ``vecnormalize.pkl``: the final model and its statistics;
 * ``best_model.zip``, ``best_vecnormalize.pkl``: the selected checkpoint;
+* ``checkpoints/t<steps>_model.zip`` / ``_vecnormalize.pkl``: with ``selection.checkpoints = k``
+  in the hyperparameter table, the ``k`` checkpoints of lowest validation cost. At the end of
+  the run each is scored on the selection set (the validation set with ``selection.n_episodes``
+  starts per box) and the cheapest there becomes the selected checkpoint: 25 validation
+  episodes rank checkpoints whose costs differ by a few percent mostly by chance;
 * ``learning_curve.csv`` / ``.json``: one row per validation point;
 * ``train_info.json``: algorithm, env, variant, seed, the full configuration,
   budget, wall time, library versions, best point, the command that reproduces it;
@@ -32,6 +37,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import sys
 import time
 import traceback
@@ -71,7 +77,7 @@ from oasmc_gym.agents.evaluate import (
     validation_episodes,
     validation_score,
 )
-from oasmc_gym.agents.ship import reproduce_command  # torch-free; re-exported here
+from oasmc_gym.agents.ship import parse_selection, reproduce_command, selection_set  # torch-free; the 2nd re-exported
 from oasmc_gym.sb3 import make_vec_env
 
 __all__ = [
@@ -450,7 +456,10 @@ class _CurveCallback(BaseCallback):
     the lowest validation cost after the first step is saved as the best checkpoint (the
     untrained network at t = 0 is scored for the curve but never selected: on the damped
     pendulum a random initial network, or its odd part, can cost little without having
-    learned anything). Stops training (recording it) once ``max_wall_time_s`` has passed, if set."""
+    learned anything). With ``selection.checkpoints = k > 1`` it also keeps the ``k`` lowest
+    validation costs' checkpoints in ``checkpoints/`` (:func:`_reselect_checkpoint` chooses
+    among them after training). Stops training (recording it) once ``max_wall_time_s`` has
+    passed, if set."""
 
     def __init__(
         self,
@@ -475,6 +484,8 @@ class _CurveCallback(BaseCallback):
         self.rows: list[dict[str, Any]] = []
         self.best_cost = math.inf
         self.best_timesteps = -1
+        self.keep = parse_selection(hp["selection"], "selection")[1] if "selection" in hp else 1
+        self.kept: dict[int, float] = {}  # timesteps -> validation cost of the kept checkpoints
         self.stopped_by_wall_time = False
         self._next_eval = 0
         self._last_t = 0
@@ -520,12 +531,32 @@ class _CurveCallback(BaseCallback):
             self.best_timesteps = row["timesteps"]
             self.model.save(self.out_dir / "best_model.zip")
             self._venv().save(str(self.out_dir / "best_vecnormalize.pkl"))
+        if self.keep > 1 and row["timesteps"] > 0:
+            self._keep(row["timesteps"], row["mean_cost"])
         self._write()
         extra = " ".join(f"{k[:-5]}={v:.4g}" for k, v in row.items() if k.endswith("_cost") and k != "mean_cost")
         self.log(
             f"t={row['timesteps']:>9d} {row['wall_time_s']:8.1f}s val cost {row['mean_cost']:10.4g} "
             f"falls {row['falls']}/{row['n_episodes']} {extra} train_ret {row['train_ep_return_mean']:.4g}"
         )
+
+    def _keep(self, t: int, cost: float) -> None:
+        """Keeps this checkpoint in ``checkpoints/`` if it is among the ``keep`` lowest
+        validation costs so far (a non-finite cost never is), dropping the one it displaces."""
+        if not math.isfinite(cost):
+            return
+        if len(self.kept) >= self.keep:
+            worst = max(self.kept, key=lambda k: (self.kept[k], k))
+            if cost >= self.kept[worst]:
+                return
+            del self.kept[worst]
+            for f in checkpoint_files(self.out_dir, worst):
+                f.unlink(missing_ok=True)
+        model, stats = checkpoint_files(self.out_dir, t)
+        model.parent.mkdir(exist_ok=True)
+        self.model.save(model)
+        self._venv().save(str(stats))
+        self.kept[t] = cost
 
     def _write(self) -> None:
         keys: list[str] = []
@@ -539,6 +570,58 @@ class _CurveCallback(BaseCallback):
             json.dump(
                 {"env_id": self.env_id, "validation": _jsonable(self.vset.__dict__), "rows": self.rows}, f, indent=1
             )
+
+
+def checkpoint_files(out_dir: Path, timesteps: int) -> tuple[Path, Path]:
+    """The model and statistics files of a kept checkpoint: ``checkpoints/t<steps>_model.zip``
+    and ``checkpoints/t<steps>_vecnormalize.pkl``."""
+    base = Path(out_dir) / "checkpoints" / f"t{int(timesteps)}"
+    return base.with_name(base.name + "_model.zip"), base.with_name(base.name + "_vecnormalize.pkl")
+
+
+def _reselect_checkpoint(
+    algo: str, env_id: str, hp: Mapping[str, Any], out: Path, curve: _CurveCallback, log: Callable[[str], None]
+) -> dict[str, Any] | None:
+    """Scores the kept checkpoints on the selection set and makes the cheapest the run's
+    selected checkpoint (``best_model.zip`` / ``best_vecnormalize.pkl``, ``curve.best_*``).
+
+    The record it returns (``train_info.json``'s ``checkpoint_selection``): the selection
+    set, and per kept checkpoint its step, validation cost, selection cost and falls. None
+    when fewer than two checkpoints were kept (the lowest validation cost then decides).
+    Ties and non-finite costs go to the lower validation cost."""
+    if len(curve.kept) < 2:
+        return None
+    counts, k = parse_selection(hp["selection"], "selection")
+    vset = selection_set(hp.get("eval", {}), counts)
+    episodes = validation_episodes(env_id, vset)
+    rows = []
+    for t in sorted(curve.kept, key=lambda t: (curve.kept[t], t)):
+        model, stats = checkpoint_files(out, t)
+        score = validation_score(load_sb3_policy(algo, env_id, model, stats), env_id, vset, episodes)
+        rows.append(
+            {
+                "timesteps": t,
+                "validation_cost": curve.kept[t],
+                "selection_cost": score["mean_cost"],
+                "selection_falls": score["falls"],
+            }
+        )
+        cost, falls = score["mean_cost"], score["falls"]
+        log(f"checkpoint t={t}: validation {curve.kept[t]:.4g}, selection {cost:.4g}, {falls} falls")
+    finite = [r for r in rows if math.isfinite(r["selection_cost"])] or rows[:1]
+    best = min(finite, key=lambda r: (r["selection_cost"], r["validation_cost"]))
+    model, stats = checkpoint_files(out, best["timesteps"])
+    shutil.copyfile(model, out / "best_model.zip")
+    shutil.copyfile(stats, out / "best_vecnormalize.pkl")
+    curve.best_timesteps, curve.best_cost = int(best["timesteps"]), float(best["validation_cost"])
+    log(f"selected checkpoint t={best['timesteps']} on the selection set ({len(episodes[0])} episodes)")
+    return {
+        "kept": k,
+        "selection_set": {"n_episodes": counts, "seed_start": vset.seed_start, "episodes": len(episodes[0])},
+        "rule": "the kept checkpoints (lowest validation costs) scored on the selection set; the cheapest is selected",
+        "selected_timesteps": int(best["timesteps"]),
+        "checkpoints": rows,
+    }
 
 
 def _jsonable(obj: Any) -> Any:
@@ -669,6 +752,8 @@ def train(
         venv.close()
         if progress is not None:
             progress.close()
+    lowest_validation = (curve.best_timesteps, curve.best_cost)
+    checkpoint_selection = _reselect_checkpoint(algo, key, hp, out, curve, log)
     wall = time.time() - t0
     training = {
         "algo": algo,
@@ -682,6 +767,8 @@ def train(
         "best_timesteps": curve.best_timesteps,
         "best_validation_cost": curve.best_cost,
         "final_validation_cost": curve.rows[-1]["mean_cost"],
+        "lowest_validation": {"timesteps": lowest_validation[0], "cost": lowest_validation[1]},
+        "checkpoint_selection": checkpoint_selection,
         "hyperparams": hp,
         "versions": library_versions(),
         "machine": {
