@@ -484,6 +484,16 @@ def test_mean_ci_contains_mean_and_is_deterministic(rng):
     assert M.mean_ci(list(v), n_boot=500, seed=3) == M.mean_ci(v, n_boot=500, seed=3)
 
 
+def test_mean_ci_depends_on_the_values_not_their_order(rng):
+    """Rows of a benchmark arrive in the order parallel cells finish: the same values in another
+    order give the same bits (the bootstrap would otherwise resample other values by index)."""
+    v = rng.lognormal(0.0, 2.0, size=40)
+    shuffled = rng.permutation(v)
+    assert not np.array_equal(v, shuffled)
+    assert M.mean_ci(shuffled) == M.mean_ci(v) == M.mean_ci(v[::-1])
+    assert M.mean_ci(np.append(shuffled, np.nan)) == M.mean_ci(v)
+
+
 def test_mean_ci_width_matches_the_normal_theory_and_shrinks_with_n(rng):
     widths = {}
     for n in (25, 400):

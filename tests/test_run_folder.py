@@ -275,6 +275,21 @@ def test_resume_quarantines_a_corrupted_line_and_reruns_its_cell(finished_run, t
     assert "warning: " + str(log) not in err and "0 to run" in err
 
 
+def test_the_tables_do_not_depend_on_the_order_cells_finished_in(finished_run, tmp_path):
+    """Parallel cells finish in any order; the log in reverse gives the same results, report and
+    target documents, byte for byte (rows in the suite's cell order, order-free summaries)."""
+    suite, run = copy_run(finished_run, tmp_path)
+    log = run / "results.jsonl"
+    lines = log.read_bytes().splitlines()
+    names = ("results.csv", "results.json", "report.md", "targets.json")
+    assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    before = {n: (run / n).read_bytes() for n in names if (run / n).is_file()}
+    log.write_bytes(b"\n".join(lines[::-1]) + b"\n")
+    assert cli.main(["run", str(suite), "--resume", str(run), "--workers", "1", "--no-figures"]) == 0
+    assert {"results.csv", "report.md"} <= set(before)
+    assert {n: (run / n).read_bytes() for n in before} == before
+
+
 def test_resume_keeps_one_row_of_a_duplicated_cell_and_drops_unknown_cells(finished_run, tmp_path, capsys):
     """A duplicated line is kept once (the first), a row of a cell that is not in the suite is dropped;
     both with a warning, both kept aside in the quarantine file, so the tables count every cell once."""

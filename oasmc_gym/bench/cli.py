@@ -106,7 +106,9 @@ def _finish(
     finished, failed, warnings = log.load(by_key)
     for w in warnings:
         print(f"warning: {w}", file=sys.stderr)
-    rows = list(finished.values())
+    # The suite's cell order, not the log's: parallel cells finish in any order, and the tables,
+    # summaries and documents must be the same for the same cells.
+    rows = [finished[c.key] for c in all_cells if c.key in finished]
     missing = [c.key for c in all_cells if c.key not in finished]
     write_tables(run_dir, rows, config)
     targets = targets_document(suite, rows, config, missing_cells=len(missing))

@@ -703,8 +703,10 @@ def mean_ci(values: ArrayLike, level: float = 0.95, n_boot: int = 2000, seed: in
     the others); ±inf are kept. The interval is the ``(1 − level)/2`` and
     ``(1 + level)/2`` percentiles of the means of ``n_boot`` resamples with
     replacement, drawn by ``numpy.random.default_rng(seed)``: deterministic
-    given the seed. With one value, ``lo = hi = mean``; with only nan values,
-    ``(nan, nan, nan)``.
+    given the seed. The values are sorted first and the mean is ``math.fsum``'s,
+    so the result depends on the values alone, not on the order they come in
+    (a benchmark's rows arrive in the order parallel cells finish). With one
+    value, ``lo = hi = mean``; with only nan values, ``(nan, nan, nan)``.
 
     Raises ValueError for an empty or non-1-D ``values``, ``level`` outside
     (0, 1) or ``n_boot < 1``.
@@ -718,11 +720,14 @@ def mean_ci(values: ArrayLike, level: float = 0.95, n_boot: int = 2000, seed: in
         raise ValueError(f"level must be in (0, 1), got {level!r}")
     if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
         raise ValueError(f"n_boot must be an integer >= 1, got {n_boot!r}")
-    v = v[~np.isnan(v)]
+    v = np.sort(v[~np.isnan(v)])
     n = v.shape[0]
     if n == 0:
         return math.nan, math.nan, math.nan
-    mean = float(np.mean(v))
+    try:
+        mean = math.fsum(v) / n
+    except (OverflowError, ValueError):  # ±inf among the values, or a sum beyond the doubles' range
+        mean = float(np.mean(v))
     if n == 1:
         return mean, mean, mean
     rng = np.random.default_rng(seed)
