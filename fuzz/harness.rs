@@ -208,13 +208,36 @@ pub enum Name {
     Known(u8),
     /// Any string (at most 24 characters are used).
     Other(String),
+    /// Index `i % n` of the table followed by [`LATER_NAMES`] (`n` names in all): names
+    /// added after regressions were stored, so that `Known` keeps its meaning in every
+    /// stored `.case` (a variant appended to the enum leaves their encoding valid).
+    Later(u8),
 }
+
+/// Names the tables gained later (the random sine's kind and its keys); see [`Name::Later`].
+const LATER_NAMES: &[&str] = &[
+    "random_sine",
+    "amplitude_low",
+    "amplitude_high",
+    "frequency_low",
+    "frequency_high",
+    "phase_low",
+    "phase_high",
+];
 
 impl Name {
     fn resolve(&self, table: &[&str]) -> String {
         match self {
             Name::Known(i) => table[usize::from(*i) % table.len()].to_string(),
             Name::Other(s) => s.chars().take(24).collect(),
+            Name::Later(i) => {
+                let j = usize::from(*i) % (table.len() + LATER_NAMES.len());
+                table
+                    .get(j)
+                    .copied()
+                    .unwrap_or_else(|| LATER_NAMES[j - table.len()])
+                    .to_string()
+            }
         }
     }
 }
@@ -665,6 +688,39 @@ pub fn baseline_cases() -> Vec<Case> {
             }));
         }
     }
+    // Random sines (a draw per sub-env and episode, stepped in the lanes), one with phases
+    // beyond the lanes' polynomial range, beside a fixed sine; names through `Name::Later`.
+    for (cartpole, mode) in [(false, 0), (true, 1), (true, 0)] {
+        let mut ops = vec![reset.clone()];
+        ops.extend((0..8).map(|k| {
+            let a = 0.8 - 0.2 * f64::from(k);
+            if k % 2 == 0 {
+                step(a)
+            } else {
+                step_into(a, None)
+            }
+        }));
+        ops.extend([BatchOp::RoundTrip, step(0.2)]);
+        out.push(Case::Batch(BatchCase {
+            cartpole,
+            envs: vec![
+                SubEnvInput {
+                    cfg: random_sine_config(0.1, 0.3, 0.5, 2.0, 0.0, 6.0),
+                    seed: 3,
+                },
+                SubEnvInput {
+                    cfg: random_sine_config(0.2, 0.2, 1.0, 1.0, 1e5, 2e5),
+                    seed: 4,
+                },
+                SubEnvInput::default(),
+            ],
+            mode,
+            max_episode_steps: Some(5),
+            ops,
+            copies: 20,
+            ..BatchCase::default()
+        }));
+    }
     out.push(Case::Lqr(LqrCase {
         n: 1,
         m: 0,
@@ -765,6 +821,35 @@ impl FuzzPlant<4> for CartPole {
 
     fn set_alternative(&mut self) {
         self.model = CartPoleModel::PointMass;
+    }
+}
+
+/// A config whose only disturbance is a random sine with these ranges (amplitude, frequency,
+/// phase), named through [`Name::Later`].
+pub fn random_sine_config(a_lo: f64, a_hi: f64, w_lo: f64, w_hi: f64, p_lo: f64, p_hi: f64) -> ConfigInput {
+    let later = |table: &[&str], name: &str| {
+        let j = LATER_NAMES.iter().position(|n| *n == name).expect("a later name");
+        Name::Later(u8::try_from(table.len() + j).expect("small tables"))
+    };
+    let keys = [
+        "amplitude_low",
+        "amplitude_high",
+        "frequency_low",
+        "frequency_high",
+        "phase_low",
+        "phase_high",
+    ];
+    let values = [a_lo, a_hi, w_lo, w_hi, p_lo, p_hi];
+    ConfigInput {
+        disturbance: vec![DistInput {
+            kind: later(DIST_KINDS, "random_sine"),
+            params: keys
+                .iter()
+                .zip(values)
+                .map(|(k, v)| (later(KEYS, k), F(v)))
+                .collect(),
+        }],
+        ..ConfigInput::default()
     }
 }
 

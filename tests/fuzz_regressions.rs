@@ -98,3 +98,39 @@ fn fuzz_harness_passes_on_ordinary_inputs() {
         assert_eq!(harness::run(&case), Ok(()), "{case:?}");
     }
 }
+
+/// The random sine reaches the harness through `Name::Later` (so that the stored cases'
+/// `Name::Known` indices keep their meaning): the names resolve to that disturbance, with the
+/// ranges given, and the ordinary batch cases that use it build it.
+#[test]
+fn random_sines_reach_the_harness_through_later_names() {
+    use oasmc::disturbance::DisturbanceSpec;
+    use oasmc::plant::CartPole;
+    let cfg = harness::random_sine_config(0.1, 0.3, 0.5, 2.0, 0.0, 6.0);
+    let built = harness::build_config::<CartPole, 4>(&cfg).unwrap_or_else(|_| panic!("builds"));
+    assert_eq!(
+        built.disturbance,
+        vec![DisturbanceSpec::RandomSine {
+            amplitude_low: 0.1,
+            amplitude_high: 0.3,
+            frequency_low: 0.5,
+            frequency_high: 2.0,
+            phase_low: 0.0,
+            phase_high: 6.0,
+        }]
+    );
+    let with_sines = harness::baseline_cases()
+        .iter()
+        .filter(|c| match c {
+            harness::Case::Batch(b) => b.envs.iter().any(|e| {
+                harness::build_config::<CartPole, 4>(&e.cfg)
+                    .is_ok_and(|c| c.disturbance.iter().any(|d| d.kind() == "random_sine"))
+            }),
+            _ => false,
+        })
+        .count();
+    assert!(
+        with_sines >= 3,
+        "{with_sines} ordinary batch cases with random sines"
+    );
+}
