@@ -395,7 +395,12 @@ def test_kept_checkpoints_are_scored_on_the_selection_set_and_the_cheapest_is_se
     # The cheapest on the selection set is selected: the third-lowest validation cost.
     assert cs["selected_timesteps"] == info["best_timesteps"] == res.best_timesteps == lowest[2]["timesteps"]
     assert res.best_validation_cost == pytest.approx(lowest[2]["mean_cost"])
-    assert info["lowest_validation"] == {"timesteps": lowest[0]["timesteps"], "cost": lowest[0]["mean_cost"]}
+    assert info["lowest_validation"] == {
+        "timesteps": lowest[0]["timesteps"],
+        "cost": lowest[0]["mean_cost"],
+        "averaged": False,
+    }
+    assert info["best_averaged"] is False
     model, stats = tr.checkpoint_files(tmp_path / "run", lowest[2]["timesteps"])
     assert (tmp_path / "run" / "best_model.zip").read_bytes() == model.read_bytes()
     assert (tmp_path / "run" / "best_vecnormalize.pkl").read_bytes() == stats.read_bytes()
@@ -410,6 +415,49 @@ def test_kept_checkpoints_are_scored_on_the_selection_set_and_the_cheapest_is_se
         ev.validation_score(policy, env_id, vset, ev.validation_episodes(env_id, vset))["falls"]
         == (first["selection_falls"])
     )
+
+
+@pytest.mark.slow
+def test_an_averaged_policy_is_a_candidate_that_leaves_training_unchanged(tmp_path):
+    """eval.average_steps adds the running average of the policy's parameters as a candidate at
+    every validation point: the training (the plain curve, the final model) is the same bits as
+    without it, the average starts as the network, and whichever candidate is selected, the
+    saved best_model is the one whose validation cost is recorded."""
+    env_id = "OasmcPendulum-v0"
+    over = tiny("td3", env_id, **{"eval.every": 100})
+    boxes = over["eval.boxes"]
+    assert isinstance(boxes, dict)
+    plain = tr.train("td3", env_id, 1, 700, tmp_path / "plain", overrides=over)
+    over = {
+        **over,
+        "eval.average_steps": 200,
+        "selection": {"n_episodes": {box: 3 for box in boxes}, "checkpoints": 20},
+    }
+    avg = tr.train("td3", env_id, 1, 700, tmp_path / "avg", overrides=over)
+    assert [r["mean_cost"] for r in avg.learning_curve] == [r["mean_cost"] for r in plain.learning_curve]
+    a = tr.load_sb3_policy("td3", env_id, tmp_path / "plain" / "model.zip").model.policy.state_dict()
+    b = tr.load_sb3_policy("td3", env_id, tmp_path / "avg" / "model.zip").model.policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rows = avg.learning_curve
+    assert rows[0]["averaged_mean_cost"] == rows[0]["mean_cost"]
+    assert any(r["averaged_mean_cost"] != r["mean_cost"] for r in rows[1:])
+    info = json.loads((tmp_path / "avg" / "train_info.json").read_text())
+    kept = info["checkpoint_selection"]["checkpoints"]
+    assert {c["averaged"] for c in kept} == {False, True} and len(kept) == 2 * (len(rows) - 1)
+    for c in kept:
+        assert c["validation_cost"] == next(
+            r["averaged_mean_cost" if c["averaged"] else "mean_cost"] for r in rows if r["timesteps"] == c["timesteps"]
+        )
+    chosen = next(
+        c for c in kept if c["timesteps"] == info["best_timesteps"] and c["averaged"] == info["best_averaged"]
+    )
+    assert chosen["selection_cost"] == min(c["selection_cost"] for c in kept)
+    best = tr.load_sb3_policy("td3", env_id, tmp_path / "avg" / "best_model.zip")
+    vset = ev.ValidationSet.from_table(info["hyperparams"]["eval"])
+    rescored = ev.validation_score(best, env_id, vset, ev.validation_episodes(env_id, vset))
+    assert rescored["mean_cost"] == pytest.approx(info["best_validation_cost"], rel=1e-12)
+    with pytest.raises(ValueError, match=r"eval.average_steps = -1 is invalid: must be an integer >= 0"):
+        tr.train("td3", env_id, 1, 100, tmp_path / "bad", overrides={**over, "eval.average_steps": -1})
 
 
 @pytest.mark.slow

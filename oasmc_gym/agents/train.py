@@ -15,7 +15,12 @@ Files of a run folder (``out_dir``):
 
 * ``model.zip``, ``vecnormalize.pkl``: the final model and its statistics;
 * ``best_model.zip``, ``best_vecnormalize.pkl``: the selected checkpoint;
-* ``checkpoints/t<steps>_model.zip`` / ``_vecnormalize.pkl``: with ``selection.checkpoints = k``
+* with ``eval.average_steps = n``, every validation point also scores the exponential
+  average of the policy's parameters over about ``n`` env steps (its own columns
+  ``averaged_*`` in the curve), a candidate beside the network itself; the training does
+  not change (an off-policy actor's validation cost can swing several-fold between
+  points 5 000 steps apart, and an average of the iterates is steadier);
+* ``checkpoints/t<steps>[_averaged]_model.zip`` / ``_vecnormalize.pkl``: with ``selection.checkpoints = k``
   in the hyperparameter table, the ``k`` checkpoints of lowest validation cost. At the end of
   the run each is scored on the selection set (the validation set with ``selection.n_episodes``
   starts per box) and the cheapest there becomes the selected checkpoint: 25 validation
@@ -31,6 +36,7 @@ Command line: ``oasmc-bench train ALGO ENV --seeds 0-2`` (see ``oasmc-bench trai
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import json
@@ -41,7 +47,7 @@ import shutil
 import sys
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -484,8 +490,12 @@ class _CurveCallback(BaseCallback):
         self.rows: list[dict[str, Any]] = []
         self.best_cost = math.inf
         self.best_timesteps = -1
+        self.best_averaged = False
         self.keep = parse_selection(hp["selection"], "selection")[1] if "selection" in hp else 1
-        self.kept: dict[int, float] = {}  # timesteps -> validation cost of the kept checkpoints
+        # (timesteps, averaged) -> validation cost of the kept checkpoints
+        self.kept: dict[tuple[int, bool], float] = {}
+        self.average_steps = _average_steps(ev)
+        self._average: list[torch.Tensor] | None = None
         self.stopped_by_wall_time = False
         self._next_eval = 0
         self._last_t = 0
@@ -496,11 +506,19 @@ class _CurveCallback(BaseCallback):
         return venv
 
     def _on_training_start(self) -> None:
+        if self.average_steps:
+            self._average = [p.detach().clone() for p in self.model.policy.parameters()]
         self._evaluate()
         self._next_eval = self.eval_every
 
     def _on_step(self) -> bool:
         t = self.num_timesteps
+        if self._average is not None:
+            # An exponential average over about `average_steps` env steps (a vector step is n_envs).
+            w = min(1.0, (t - self._last_t) / self.average_steps)
+            with torch.no_grad():
+                for a, p in zip(self._average, self.model.policy.parameters(), strict=True):
+                    a.lerp_(p.detach(), w)
         if self.progress is not None:
             self.progress.update(t - self._last_t)
         self._last_t = t
@@ -525,22 +543,55 @@ class _CurveCallback(BaseCallback):
         buf = self.model.ep_info_buffer
         row["train_ep_return_mean"] = float(np.mean([e["r"] for e in buf])) if buf else float("nan")
         row["train_ep_len_mean"] = float(np.mean([e["l"] for e in buf])) if buf else float("nan")
+        candidates = [(False, row["mean_cost"])]
+        if self._average is not None:
+            with self._averaged():
+                averaged = validation_score(policy, self.env_id, self.vset, self.episodes)
+            row.update({f"averaged_{k}": v for k, v in averaged.items() if k.endswith(("cost", "falls"))})
+            candidates.append((True, averaged["mean_cost"]))
         self.rows.append(row)
-        if row["timesteps"] > 0 and row["mean_cost"] < self.best_cost:
-            self.best_cost = row["mean_cost"]
-            self.best_timesteps = row["timesteps"]
-            self.model.save(self.out_dir / "best_model.zip")
-            self._venv().save(str(self.out_dir / "best_vecnormalize.pkl"))
-        if self.keep > 1 and row["timesteps"] > 0:
-            self._keep(row["timesteps"], row["mean_cost"])
+        for is_averaged, cost in candidates if row["timesteps"] > 0 else ():
+            if cost < self.best_cost:
+                self.best_cost, self.best_timesteps, self.best_averaged = cost, row["timesteps"], is_averaged
+                self._save(self.out_dir / "best_model.zip", self.out_dir / "best_vecnormalize.pkl", is_averaged)
+            if self.keep > 1:
+                self._keep(row["timesteps"], is_averaged, cost)
         self._write()
-        extra = " ".join(f"{k[:-5]}={v:.4g}" for k, v in row.items() if k.endswith("_cost") and k != "mean_cost")
+        extra = " ".join(
+            f"{k[:-5]}={v:.4g}"
+            for k, v in row.items()
+            if k.endswith("_cost") and k != "mean_cost" and not k.startswith("averaged_")
+        )
+        if "averaged_mean_cost" in row:
+            extra += f" averaged={row['averaged_mean_cost']:.4g}"
         self.log(
             f"t={row['timesteps']:>9d} {row['wall_time_s']:8.1f}s val cost {row['mean_cost']:10.4g} "
             f"falls {row['falls']}/{row['n_episodes']} {extra} train_ret {row['train_ep_return_mean']:.4g}"
         )
 
-    def _keep(self, t: int, cost: float) -> None:
+    @contextlib.contextmanager
+    def _averaged(self) -> Iterator[None]:
+        """The policy's parameters replaced by their running average, and restored after."""
+        assert self._average is not None
+        params = list(self.model.policy.parameters())
+        saved = [p.detach().clone() for p in params]
+        with torch.no_grad():
+            for p, a in zip(params, self._average, strict=True):
+                p.copy_(a)
+        try:
+            yield
+        finally:
+            with torch.no_grad():
+                for p, v in zip(params, saved, strict=True):
+                    p.copy_(v)
+
+    def _save(self, model: Path, stats: Path, averaged: bool) -> None:
+        """The model (its averaged parameters if ``averaged``) and the statistics."""
+        with self._averaged() if averaged else contextlib.nullcontext():
+            self.model.save(model)
+        self._venv().save(str(stats))
+
+    def _keep(self, t: int, averaged: bool, cost: float) -> None:
         """Keeps this checkpoint in ``checkpoints/`` if it is among the ``keep`` lowest
         validation costs so far (a non-finite cost never is), dropping the one it displaces."""
         if not math.isfinite(cost):
@@ -550,13 +601,12 @@ class _CurveCallback(BaseCallback):
             if cost >= self.kept[worst]:
                 return
             del self.kept[worst]
-            for f in checkpoint_files(self.out_dir, worst):
+            for f in checkpoint_files(self.out_dir, *worst):
                 f.unlink(missing_ok=True)
-        model, stats = checkpoint_files(self.out_dir, t)
+        model, stats = checkpoint_files(self.out_dir, t, averaged)
         model.parent.mkdir(exist_ok=True)
-        self.model.save(model)
-        self._venv().save(str(stats))
-        self.kept[t] = cost
+        self._save(model, stats, averaged)
+        self.kept[(t, averaged)] = cost
 
     def _write(self) -> None:
         keys: list[str] = []
@@ -572,11 +622,20 @@ class _CurveCallback(BaseCallback):
             )
 
 
-def checkpoint_files(out_dir: Path, timesteps: int) -> tuple[Path, Path]:
+def checkpoint_files(out_dir: Path, timesteps: int, averaged: bool = False) -> tuple[Path, Path]:
     """The model and statistics files of a kept checkpoint: ``checkpoints/t<steps>_model.zip``
-    and ``checkpoints/t<steps>_vecnormalize.pkl``."""
-    base = Path(out_dir) / "checkpoints" / f"t{int(timesteps)}"
+    and ``checkpoints/t<steps>_vecnormalize.pkl`` (``t<steps>_averaged_...`` for the averaged
+    policy of that step)."""
+    base = Path(out_dir) / "checkpoints" / (f"t{int(timesteps)}" + ("_averaged" if averaged else ""))
     return base.with_name(base.name + "_model.zip"), base.with_name(base.name + "_vecnormalize.pkl")
+
+
+def _average_steps(ev: Mapping[str, Any]) -> int:
+    """``eval.average_steps``: 0 (no averaged policy) or the average's span in env steps."""
+    n = ev.get("average_steps", 0)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"eval.average_steps = {n!r} is invalid: must be an integer >= 0 (0: off)")
+    return n
 
 
 def _reselect_checkpoint(
@@ -595,25 +654,28 @@ def _reselect_checkpoint(
     vset = selection_set(hp.get("eval", {}), counts)
     episodes = validation_episodes(env_id, vset)
     rows = []
-    for t in sorted(curve.kept, key=lambda t: (curve.kept[t], t)):
-        model, stats = checkpoint_files(out, t)
+    for t, averaged in sorted(curve.kept, key=lambda k: (curve.kept[k], k)):
+        model, stats = checkpoint_files(out, t, averaged)
         score = validation_score(load_sb3_policy(algo, env_id, model, stats), env_id, vset, episodes)
         rows.append(
             {
                 "timesteps": t,
-                "validation_cost": curve.kept[t],
+                "averaged": averaged,
+                "validation_cost": curve.kept[(t, averaged)],
                 "selection_cost": score["mean_cost"],
                 "selection_falls": score["falls"],
             }
         )
         cost, falls = score["mean_cost"], score["falls"]
-        log(f"checkpoint t={t}: validation {curve.kept[t]:.4g}, selection {cost:.4g}, {falls} falls")
+        what = f"t={t}" + (" (averaged)" if averaged else "")
+        log(f"checkpoint {what}: validation {curve.kept[(t, averaged)]:.4g}, selection {cost:.4g}, {falls} falls")
     finite = [r for r in rows if math.isfinite(r["selection_cost"])] or rows[:1]
     best = min(finite, key=lambda r: (r["selection_cost"], r["validation_cost"]))
-    model, stats = checkpoint_files(out, best["timesteps"])
+    model, stats = checkpoint_files(out, best["timesteps"], best["averaged"])
     shutil.copyfile(model, out / "best_model.zip")
     shutil.copyfile(stats, out / "best_vecnormalize.pkl")
     curve.best_timesteps, curve.best_cost = int(best["timesteps"]), float(best["validation_cost"])
+    curve.best_averaged = bool(best["averaged"])
     log(f"selected checkpoint t={best['timesteps']} on the selection set ({len(episodes[0])} episodes)")
     return {
         "kept": k,
@@ -752,7 +814,7 @@ def train(
         venv.close()
         if progress is not None:
             progress.close()
-    lowest_validation = (curve.best_timesteps, curve.best_cost)
+    lowest_validation = {"timesteps": curve.best_timesteps, "cost": curve.best_cost, "averaged": curve.best_averaged}
     checkpoint_selection = _reselect_checkpoint(algo, key, hp, out, curve, log)
     wall = time.time() - t0
     training = {
@@ -767,7 +829,8 @@ def train(
         "best_timesteps": curve.best_timesteps,
         "best_validation_cost": curve.best_cost,
         "final_validation_cost": curve.rows[-1]["mean_cost"],
-        "lowest_validation": {"timesteps": lowest_validation[0], "cost": lowest_validation[1]},
+        "best_averaged": curve.best_averaged,
+        "lowest_validation": lowest_validation,
         "checkpoint_selection": checkpoint_selection,
         "hyperparams": hp,
         "versions": library_versions(),
