@@ -83,7 +83,11 @@ from oasmc_gym.agents.evaluate import (
     validation_episodes,
     validation_score,
 )
-from oasmc_gym.agents.ship import parse_selection, reproduce_command, selection_set  # torch-free; the 2nd re-exported
+from oasmc_gym.agents.ship import (  # torch-free; reproduce_command is re-exported here
+    parse_selection,
+    reproduce_command,
+    selection_set,
+)
 from oasmc_gym.sb3 import make_vec_env
 
 __all__ = [
@@ -462,10 +466,11 @@ class _CurveCallback(BaseCallback):
     the lowest validation cost after the first step is saved as the best checkpoint (the
     untrained network at t = 0 is scored for the curve but never selected: on the damped
     pendulum a random initial network, or its odd part, can cost little without having
-    learned anything). With ``selection.checkpoints = k > 1`` it also keeps the ``k`` lowest
-    validation costs' checkpoints in ``checkpoints/`` (:func:`_reselect_checkpoint` chooses
-    among them after training). Stops training (recording it) once ``max_wall_time_s`` has
-    passed, if set."""
+    learned anything). With ``eval.average_steps = n`` the running average of the policy's
+    parameters is a second candidate at every point. With ``selection.checkpoints = k > 1``
+    it also keeps the ``k`` candidates of lowest validation cost in ``checkpoints/``
+    (:func:`_reselect_checkpoint` chooses among them after training). Stops training
+    (recording it) once ``max_wall_time_s`` has passed, if set."""
 
     def __init__(
         self,
@@ -682,6 +687,7 @@ def _reselect_checkpoint(
         "selection_set": {"n_episodes": counts, "seed_start": vset.seed_start, "episodes": len(episodes[0])},
         "rule": "the kept checkpoints (lowest validation costs) scored on the selection set; the cheapest is selected",
         "selected_timesteps": int(best["timesteps"]),
+        "selected_averaged": bool(best["averaged"]),
         "checkpoints": rows,
     }
 
