@@ -831,14 +831,7 @@ pub fn random_sine_config(a_lo: f64, a_hi: f64, w_lo: f64, w_hi: f64, p_lo: f64,
         let j = LATER_NAMES.iter().position(|n| *n == name).expect("a later name");
         Name::Later(u8::try_from(table.len() + j).expect("small tables"))
     };
-    let keys = [
-        "amplitude_low",
-        "amplitude_high",
-        "frequency_low",
-        "frequency_high",
-        "phase_low",
-        "phase_high",
-    ];
+    let keys = &LATER_NAMES[1..]; // the random sine's range keys, in its parameters' order
     let values = [a_lo, a_hi, w_lo, w_hi, p_lo, p_hi];
     ConfigInput {
         disturbance: vec![DistInput {
