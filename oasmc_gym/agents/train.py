@@ -655,7 +655,7 @@ def _reselect_checkpoint(
     Ties and non-finite costs go to the lower validation cost."""
     if len(curve.kept) < 2:
         return None
-    counts, k = parse_selection(hp["selection"], "selection")
+    counts, _ = parse_selection(hp["selection"], "selection")  # (the count kept: curve.keep)
     vset = selection_set(hp.get("eval", {}), counts)
     episodes = validation_episodes(env_id, vset)
     rows = []
@@ -683,7 +683,7 @@ def _reselect_checkpoint(
     curve.best_averaged = bool(best["averaged"])
     log(f"selected checkpoint t={best['timesteps']} on the selection set ({len(episodes[0])} episodes)")
     return {
-        "kept": k,
+        "kept": curve.keep,
         "selection_set": {"n_episodes": counts, "seed_start": vset.seed_start, "episodes": len(episodes[0])},
         "rule": "the kept checkpoints (lowest validation costs) scored on the selection set; the cheapest is selected",
         "selected_timesteps": int(best["timesteps"]),

@@ -467,10 +467,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         description="Train one algorithm on one env, one run per seed, with the hyperparameters of "
         "oasmc_gym/agents/hyperparams/<algo>.toml.",
         epilog="Each seed writes OUT/<algo>-<env>-<variant>/seed<k>/: model.zip and vecnormalize.pkl (final),\n"
-        "best_model.zip and best_vecnormalize.pkl (the checkpoint with the lowest validation cost, or\n"
-        "with selection.checkpoints = k in the table the cheapest on the selection set of the k kept\n"
-        "in checkpoints/), learning_curve.csv/.json, train_info.json (config, budget, wall time,\n"
-        "versions), train.log, and policy.npz (the exported best checkpoint) when the exporter is installed.\n"
+        "best_model.zip and best_vecnormalize.pkl (the checkpoint with the lowest validation cost, the\n"
+        "averaged policy's among the candidates with eval.average_steps; with selection.checkpoints = k\n"
+        "the cheapest on the selection set of the k kept in checkpoints/), learning_curve.csv/.json,\n"
+        "train_info.json (config, budget, wall time, versions), train.log, and policy.npz (the exported\n"
+        "best checkpoint) when the exporter is installed.\n"
         "A seed that fails writes error.txt there; the others still run (exit status 1).\n"
         "Needs the [rl] extra (torch, stable-baselines3); --ray needs the [ray] extra.",
     )
