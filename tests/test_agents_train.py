@@ -727,6 +727,34 @@ def test_ship_selects_the_lowest_validation_cost_and_exports(tmp_path, capsys):
         ship.ship(more, dest, extend=True)
 
 
+@pytest.mark.slow
+def test_shipping_odd_networks_removes_the_groups_stale_projection(tmp_path, capsys):
+    """A group replaced by networks trained odd (policy.odd = true) is its own projection: the
+    old projection's files and summary entry go, other groups' files stay."""
+    from oasmc_gym.agents import ship
+
+    group = "ppo-OasmcPendulum-v0"
+    over = tiny("ppo", "OasmcPendulum-v0", **{"policy.odd": True})
+    root = tmp_path / "runs"
+    tr.train_seeds("ppo", "OasmcPendulum-v0", [0], root / f"{group}-default", total_timesteps=128, overrides=over)
+    dest = tmp_path / "shipped"
+    dest.mkdir()
+    stale = [dest / f"{group}-odd{tail}" for tail in (".npz", ".json", "-seed3.npz", "_seed3_learning_curve.csv")]
+    others = [dest / f"{group}-robust.npz", dest / f"{group}-robust-odd.npz", dest / "sac-OasmcPendulum-v0-odd.npz"]
+    for f in stale + others:
+        f.write_bytes(b"x")
+    row = {"algorithm": "ppo", "env_id": "OasmcPendulum-v0", "variant": "odd", "selected_seed": 3, "seeds": []}
+    earlier = {"test_seeds": [], "groups": {f"{group}-odd": row, "sac-OasmcPendulum-v0-odd": row}, "lqr": {}}
+    (dest / "training_summary.json").write_text(json.dumps(earlier))
+    summary = ship.ship(root, dest, score=False)
+    assert not any(f.exists() for f in stale) and all(f.exists() for f in others)
+    assert f"its stale odd projection {group}-odd was removed" in capsys.readouterr().out
+    assert set(summary["groups"]) == {group, "sac-OasmcPendulum-v0-odd"}
+    assert set(json.loads((dest / "training_summary.json").read_text())["groups"]) == set(summary["groups"])
+    with pytest.raises(ValueError, match="odd already"):
+        ship.ship_odd(group, dest)
+
+
 def test_learning_curve_figure_draws_every_shipped_curve(tmp_path):
     pytest.importorskip("matplotlib")
     from oasmc_gym.bench.figures import learning_curves

@@ -30,7 +30,9 @@ so one retrained group can be shipped on its own.
 With ``--extend``, a group shipped earlier gains the new runs' seeds (same configuration
 required) and the selection is over all of them: more seeds of a group cost only their own
 training. Without it a group shipped again is replaced: the per-seed files of seeds it no
-longer holds are deleted (and its odd projection is stale until ``--odd`` runs again).
+longer holds are deleted (and its odd projection is stale until ``--odd`` runs again; a
+group whose new networks are odd by construction, ``policy.odd = true``, is its own
+projection, so the old one is deleted).
 
 ``python -m oasmc_gym.agents.ship --odd GROUP [GROUP ...]`` ships the **odd
 projection** of shipped groups (:func:`ship_odd`): every seed's network evaluated
@@ -163,7 +165,9 @@ def ship(
     selection is over all seeds: when a kept seed has the lowest validation cost, the shipped
     agent and its record stay as they are and only the seed list grows. Without ``extend`` the
     group is replaced: the per-seed files of seeds it no longer holds are deleted (ship the
-    group's odd projection again, ``--odd``, to replace that as well).
+    group's odd projection again, ``--odd``, to replace that as well; where the new networks
+    are odd by construction, ``policy.odd = true``, they are their own projection, and the
+    old projection's files and summary entry are deleted).
 
     A group whose hyperparameter table has a ``selection`` set then takes its shipped seed
     from :func:`select` (the cheapest seed on the larger set) instead.
@@ -181,6 +185,7 @@ def ship(
     summary: dict[str, Any] = {"test_seeds": list(TEST_SEEDS), "groups": {}, "skipped": []}
     lqr_cache: dict[str, dict[str, Any]] = {}
     shipped_now: set[str] = set()
+    dropped: set[str] = set()
     for group in sorted(p for p in root.iterdir() if p.is_dir() and (p.name.count("-") >= 2)):
         runs, problems = _runs(group)
         summary["skipped"] += problems
@@ -257,7 +262,14 @@ def ship(
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         _remove_other_seeds(dest, name, {int(r["seed"]) for r in seeds})
         if not extend and (dest / f"{name}-odd.json").is_file():
-            print(f"note: {name} was replaced; its odd projection is stale until `--odd {name}` runs again")
+            if _networks_are_odd(dest, name):
+                # An odd network is its own projection: the old projection can never be
+                # shipped again, and the benchmark must not find it.
+                _remove_group(dest, f"{name}-odd")
+                dropped.add(f"{name}-odd")
+                print(f"note: {name}'s networks are odd; its stale odd projection {name}-odd was removed")
+            else:
+                print(f"note: {name} was replaced; its odd projection is stale until `--odd {name}` runs again")
         shipped_now.add(name)
         summary["groups"][name] = {
             k: record[k]
@@ -275,6 +287,7 @@ def ship(
         }
     summary["lqr"] = lqr_cache
     summary = _merge_previous(dest / "training_summary.json", summary)
+    summary["groups"] = {k: v for k, v in summary["groups"].items() if k not in dropped}
     (dest / "training_summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     (dest / "training_summary.md").write_text(_markdown(summary), encoding="utf-8")
     # A group whose hyperparameter table has a selection set takes its seed from there.
@@ -288,6 +301,23 @@ def ship(
 
 def _group_key(g: Mapping[str, Any]) -> tuple[str, str, str]:
     return str(g["algorithm"]), str(g["env_id"]), str(g.get("variant", "default"))
+
+
+def _networks_are_odd(dest: Path, name: str) -> bool:
+    """Whether group ``name``'s shipped network is odd by construction (trained with
+    ``policy.odd = true``)."""
+    from oasmc_gym.agents.policy_file import load_policy_file
+
+    return bool(load_policy_file(dest / f"{name}.npz").metadata.get("odd", False))
+
+
+def _remove_group(dest: Path, name: str) -> None:
+    """Deletes every file of shipped group ``name``: ``<name>.npz`` / ``.json`` and its
+    per-seed files and learning curves."""
+    pattern = re.compile(rf"^{re.escape(name)}(?:\.npz|\.json|-seed\d+\.npz|_seed\d+_learning_curve\.csv)$")
+    for f in dest.iterdir():
+        if pattern.match(f.name):
+            f.unlink()
 
 
 def _remove_other_seeds(dest: Path, name: str, seeds: set[int]) -> None:
