@@ -20,9 +20,11 @@ What a student should see:
 * A learned agent can beat LQR in one window and lose in another, because it
   optimizes the whole nonlinear, saturated problem while LQR is optimal only for
   the linearization. The windows show *which* part of the task a learner has
-  not learned: the catch (SAC, TD3) or bringing the cart home and keeping it
-  there (PPO), where the cost per step is a thousandth of the catch's and the
-  learning signal is as small.
+  not learned: the catch (SAC) or bringing the cart home and keeping it there
+  (PPO), where the cost per step is a thousandth of the catch's and the
+  learning signal is as small. The shipped TD3, an odd network (it cannot push
+  at the centre), is within a few percent of LQR in the catch and cheaper
+  after it.
 
 Run: ``python examples/cost_over_time.py --out figures/`` (``--all-seeds``: every
 training seed, about a minute).
