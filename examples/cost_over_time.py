@@ -23,8 +23,9 @@ What a student should see:
   not learned: the catch (SAC) or bringing the cart home and keeping it there
   (PPO), where the cost per step is a thousandth of the catch's and the
   learning signal is as small. The shipped TD3, an odd network (it cannot push
-  at the centre), is within a few percent of LQR in the catch and cheaper
-  after it.
+  at the centre, so it does not park the cart off it), is within a few percent
+  of LQR in the catch and cheaper in the steady state, but still brings the
+  cart home more slowly.
 
 Run: ``python examples/cost_over_time.py --out figures/`` (``--all-seeds``: every
 training seed, about a minute).

@@ -262,7 +262,7 @@ def ship(
         (dest / f"{name}.json").write_text(json.dumps(record, indent=1, default=str), encoding="utf-8")
         _remove_other_seeds(dest, name, {int(r["seed"]) for r in seeds})
         if not extend and (dest / f"{name}-odd.json").is_file():
-            if _networks_are_odd(dest, name):
+            if record["config"].get("policy", {}).get("odd", False):
                 # An odd network is its own projection: the old projection can never be
                 # shipped again, and the benchmark must not find it.
                 _remove_group(dest, f"{name}-odd")
@@ -303,21 +303,12 @@ def _group_key(g: Mapping[str, Any]) -> tuple[str, str, str]:
     return str(g["algorithm"]), str(g["env_id"]), str(g.get("variant", "default"))
 
 
-def _networks_are_odd(dest: Path, name: str) -> bool:
-    """Whether group ``name``'s shipped network is odd by construction (trained with
-    ``policy.odd = true``)."""
-    from oasmc_gym.agents.policy_file import load_policy_file
-
-    return bool(load_policy_file(dest / f"{name}.npz").metadata.get("odd", False))
-
-
 def _remove_group(dest: Path, name: str) -> None:
     """Deletes every file of shipped group ``name``: ``<name>.npz`` / ``.json`` and its
     per-seed files and learning curves."""
-    pattern = re.compile(rf"^{re.escape(name)}(?:\.npz|\.json|-seed\d+\.npz|_seed\d+_learning_curve\.csv)$")
-    for f in dest.iterdir():
-        if pattern.match(f.name):
-            f.unlink()
+    _remove_other_seeds(dest, name, set())
+    for f in (dest / f"{name}.npz", dest / f"{name}.json"):
+        f.unlink(missing_ok=True)
 
 
 def _remove_other_seeds(dest: Path, name: str, seeds: set[int]) -> None:
