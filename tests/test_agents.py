@@ -528,6 +528,12 @@ def test_select_bad_input(tmp_path, monkeypatch, capsys):
         == {"wide": 7}
         == ship.selection_table("ppo", CARTPOLE, "robust-odd")
     )
+    # A variant's selection table merges over the top table's, as load_hyperparams merges it.
+    (hp / "ppo.toml").write_text(
+        '["OasmcCartPole-v0".selection]\nn_episodes = { wide = 5 }\ncheckpoints = 8\n'
+        '["OasmcCartPole-v0".variants.robust.selection]\ncheckpoints = 1\n'
+    )
+    assert ship.selection_table("ppo", CARTPOLE, "robust") == {"wide": 5}
     assert ship.selection_table("ppo", PENDULUM) is None
     for bad in ("n_episode = { wide = 5 }", "n_episodes = 5", "n_episodes = { wide = 5 }\nextra = 1"):
         (hp / "ppo.toml").write_text(f'["OasmcCartPole-v0".selection]\n{bad}\n')
@@ -611,7 +617,7 @@ def test_shipped_cartpole_agents_are_the_cheapest_seed_of_their_selection_set():
         np.testing.assert_array_equal(shipped.obs_var, seed.obs_var)
         assert shipped.metadata.get("odd", False) == seed.metadata.get("odd", False), path.name
         checked += 1
-    assert checked >= 7  # PPO, SAC, TD3 and their odd projections on the cart-pole, robust PPO
+    assert checked >= 6  # PPO, SAC, its odd projection and TD3 on the cart-pole; the robust PPO and SAC
 
 
 def test_every_shipped_record_reproduces_its_selected_seed():

@@ -56,6 +56,7 @@ table of shipped agents from ``training_summary.json`` (:func:`readme_table`).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import re
@@ -84,6 +85,7 @@ __all__ = [
     "README_TABLE_BEGIN",
     "README_TABLE_END",
     "main",
+    "merge_tables",
     "parse_selection",
     "readme_table",
     "reproduce_command",
@@ -715,6 +717,17 @@ _MAX_SELECTION_EPISODES = 1000
 _MAX_KEPT_CHECKPOINTS = 100
 
 
+def merge_tables(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Recursive update of ``base`` by ``over`` (tables merge, other values replace): how a
+    hyperparameter file's variant table applies over its top table."""
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(base.get(k), dict):
+            merge_tables(base[k], v)
+        else:
+            base[k] = copy.deepcopy(v)
+    return base
+
+
 def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[str, int] | None:
     """The selection set of ``algo`` on ``env_id``: ``{box: n_episodes}`` from the hyperparameter
     file's ``selection.n_episodes`` table (the ``robust`` variant's own if it has one), or None.
@@ -728,7 +741,10 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
         raise ValueError(f"unknown algorithm {algo!r}: expected one of {sorted(_ALGO_NAMES)}")
     table = tomllib.loads((_HYPERPARAMS_DIR / f"{algo}.toml").read_text("utf-8")).get(env_key(env_id), {})
     base = variant.removesuffix("odd").rstrip("-") or "default"
-    chosen = table.get("variants", {}).get(base, {}).get("selection", table.get("selection"))
+    chosen = table.get("selection")
+    over = table.get("variants", {}).get(base, {}).get("selection")
+    if over is not None:  # merged over the table's, as train.load_hyperparams merges a variant
+        chosen = merge_tables(copy.deepcopy(chosen), over) if isinstance(chosen, dict) else over
     if chosen is None:
         return None
     counts, _ = parse_selection(chosen, f"hyperparams/{algo}.toml [{env_key(env_id)}.selection]")

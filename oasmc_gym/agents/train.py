@@ -84,6 +84,7 @@ from oasmc_gym.agents.evaluate import (
     validation_score,
 )
 from oasmc_gym.agents.ship import (  # torch-free; reproduce_command is re-exported here
+    merge_tables,
     parse_selection,
     reproduce_command,
     selection_set,
@@ -145,16 +146,6 @@ def _variant(variant: str) -> str:
 # --------------------------------------------------------------------------
 # Hyperparameters
 # --------------------------------------------------------------------------
-def _merge(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """Recursive dict update (tables merge, other values replace)."""
-    for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(base.get(k), dict):
-            _merge(base[k], v)
-        else:
-            base[k] = copy.deepcopy(v)
-    return base
-
-
 def hyperparams_text(algo: str) -> str:
     """The text of the shipped ``hyperparams/<algo>.toml``."""
     return (HYPERPARAMS_DIR / f"{_algo(algo)}.toml").read_text("utf-8")
@@ -182,7 +173,7 @@ def load_hyperparams(algo: str, env_id: str, variant: str = "default") -> dict[s
     if _variant(variant) != "default":
         if variant not in variants:
             raise ValueError(f"hyperparams/{_algo(algo)}.toml has no variant {variant!r} for {key}")
-        _merge(hp, variants[variant])
+        merge_tables(hp, variants[variant])
     return hp
 
 
