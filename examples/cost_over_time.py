@@ -21,11 +21,12 @@ What a student should see:
   optimizes the whole nonlinear, saturated problem while LQR is optimal only for
   the linearization. The windows show *which* part of the task a learner has
   not learned: the catch (SAC) or bringing the cart home and keeping it there
-  (PPO), where the cost per step is a thousandth of the catch's and the
-  learning signal is as small. The shipped TD3, an odd network (it cannot push
-  at the centre, so it does not park the cart off it), is within a few percent
-  of LQR in the catch and cheaper in the steady state, but still brings the
-  cart home more slowly.
+  (SAC's other seeds), where the cost per step is a thousandth of the catch's
+  and the learning signal is as small. The shipped PPO and TD3 are odd
+  networks (they cannot push at the centre, so they do not park the cart off
+  it): both are cheaper than LQR in the steady state; PPO pays more in the
+  catch and brings the cart home about as fast as LQR, TD3 is within a few
+  percent of LQR in the catch but brings the cart home more slowly.
 
 Run: ``python examples/cost_over_time.py --out figures/`` (``--all-seeds``: every
 training seed, about a minute).

@@ -284,10 +284,10 @@ def test_the_rl_suite_states_the_three_targets():
     assert targets["cartpole"][:2] == (1.1, 1) and len(suite.scenarios[2].seeds) >= 20
     for sc in suite.scenarios:
         if sc.agent_targets and sc.name != "cartpole-wide-200":
-            # On the cart-pole TD3's networks are odd by construction: no projection of them.
+            # On the cart-pole PPO's and TD3's networks are odd by construction: no projection of them.
             cart = sc.env == "OasmcCartPole-v0"
-            extra = {"ppo:robust", "sac:robust"} if cart else {"ppo:robust", "td3:odd"}
-            assert set(sc.seed_groups) == {"ppo", "sac", "td3", "ppo:odd", "sac:odd", *extra}
+            extra = {"ppo:robust", "sac:robust"} if cart else {"ppo:robust", "ppo:odd", "td3:odd"}
+            assert set(sc.seed_groups) == {"ppo", "sac", "td3", "sac:odd", *extra}
             assert all(len(v) >= 3 for v in sc.seed_groups.values())
     # The shipped agents from 200 starts of the wide box, at the same fall rate (1 in 20).
     wide, wide200 = (next(sc for sc in suite.scenarios if sc.name == n) for n in ("cartpole", "cartpole-wide-200"))
