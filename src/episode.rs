@@ -673,7 +673,7 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
 
     /// [`Env::fall_penalty`] at step count `k` and state `x` (in place of the
     /// env's own: it reads only the configuration otherwise).
-    #[inline]
+    #[inline(always)]
     pub(crate) fn fall_penalty_at(&self, k: u64, x: &SVector<f64, N>) -> f64 {
         match self.cfg.fall_penalty {
             FallPenalty::Constant(p) => p,
