@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::episode::{Env, StepOutcome};
 use crate::error::{Error, Result};
-use crate::lanes::{lane, LaneStep, LANES};
+use crate::lanes::{lane, lanes_dispatch, LaneStep, LANES};
 use crate::limits::{MAX_NUM_ENVS, MAX_STEPS, MAX_THREADS};
 use crate::plant::{LanePlant, Plant};
 
@@ -1111,7 +1111,8 @@ fn lanes_below(len: usize) -> u64 {
 /// `Env`, as a single env would step. `prefetch`: ask for the `Env`s of the
 /// sub-envs that reset or end ahead of their use (a hint: no effect on results).
 ///
-/// Compiled for AVX2 as well and chosen at run time, as the lanes are: the
+/// Compiled for AVX2 as well and chosen at run time, as the lanes are
+/// (`lanes_dispatch!`, whose argument list repeats the signature): the
 /// per-lane bookkeeping (64-bit counters and comparisons) is packed 4 wide
 /// there instead of emulated 2 wide; integer and copy work only, so the
 /// results are the same to the bit.
@@ -1123,26 +1124,14 @@ fn step_range<P: Plant<N>, const N: usize>(
     limit: Option<u64>,
     prefetch: bool,
 ) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2")]
-        #[inline(never)]
-        unsafe fn avx2<P: Plant<N>, const N: usize>(
-            p: &mut Part<'_, P, N>,
-            rows: &mut Rows<'_, N>,
-            lanes: (Option<StepLanes<P, N>>, &mut LaneStep<N>),
-            mode: AutoresetMode,
-            limit: Option<u64>,
-            prefetch: bool,
-        ) {
-            step_range_impl(p, rows, lanes, mode, limit, prefetch);
-        }
-        if crate::lanes::lanes_use_avx2() {
-            // SAFETY: the CPU has AVX2 (detected at run time).
-            return unsafe { avx2(p, rows, lanes, mode, limit, prefetch) };
-        }
-    }
-    step_range_impl(p, rows, lanes, mode, limit, prefetch);
+    lanes_dispatch!(<P: Plant<N>> (
+        p: &mut Part<'_, P, N>,
+        rows: &mut Rows<'_, N>,
+        lanes: (Option<StepLanes<P, N>>, &mut LaneStep<N>),
+        mode: AutoresetMode,
+        limit: Option<u64>,
+        prefetch: bool,
+    ) => step_range_impl(p, rows, lanes, mode, limit, prefetch))
 }
 
 #[allow(clippy::needless_range_loop)] // lane loops index several arrays in step

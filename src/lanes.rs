@@ -54,15 +54,19 @@ static NO_AVX2: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::n
 /// arguments are known not to overlap, which the vectorizer needs (inlined,
 /// the loops stayed scalar).
 macro_rules! lanes_dispatch {
-    (($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:expr) => {{
+    (($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:expr) => {
+        lanes_dispatch!(<P: $crate::plant::LanePlant<N>> ($($arg: $ty),*) $(-> $ret)? => $body)
+    };
+    // With another bound on the plant (the batch's bookkeeping takes any `Plant`).
+    (<P: $bound:path> ($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? => $body:expr) => {{
         #[inline(never)]
-        fn base<P: $crate::plant::LanePlant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+        fn base<P: $bound, const N: usize>($($arg: $ty),*) $(-> $ret)? {
             $body
         }
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2")]
         #[inline(never)]
-        unsafe fn avx2<P: $crate::plant::LanePlant<N>, const N: usize>($($arg: $ty),*) $(-> $ret)? {
+        unsafe fn avx2<P: $bound, const N: usize>($($arg: $ty),*) $(-> $ret)? {
             $body
         }
         #[cfg(target_arch = "x86_64")]
@@ -73,6 +77,7 @@ macro_rules! lanes_dispatch {
         base::<P, N>($($arg),*)
     }};
 }
+pub(crate) use lanes_dispatch;
 
 /// Lane `i` of coordinate-major lanes.
 #[inline(always)]
