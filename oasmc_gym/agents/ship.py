@@ -85,7 +85,6 @@ __all__ = [
     "README_TABLE_BEGIN",
     "README_TABLE_END",
     "main",
-    "merge_tables",
     "parse_selection",
     "readme_table",
     "reproduce_command",
@@ -95,6 +94,7 @@ __all__ = [
     "ship",
     "ship_odd",
     "shipped_name",
+    "variant_table",
     "write_readme_table",
 ]
 
@@ -717,20 +717,29 @@ _MAX_SELECTION_EPISODES = 1000
 _MAX_KEPT_CHECKPOINTS = 100
 
 
-def merge_tables(base: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """Recursive update of ``base`` by ``over`` (tables merge, other values replace): how a
-    hyperparameter file's variant table applies over its top table."""
-    for k, v in over.items():
-        if isinstance(v, Mapping) and isinstance(base.get(k), dict):
-            merge_tables(base[k], v)
-        else:
-            base[k] = copy.deepcopy(v)
-    return base
+def variant_table(table: Mapping[str, Any], variant: str = "default") -> dict[str, Any]:
+    """A fresh copy of one env's table of a hyperparameter file with its ``variants.<variant>``
+    table merged over it (tables merge, other values replace) and ``variants`` removed: the
+    table a ``--variant`` run trains with (a variant the table lacks adds nothing)."""
+
+    def merge(base: dict[str, Any], over: Mapping[str, Any]) -> None:
+        for k, v in over.items():
+            if isinstance(v, Mapping) and isinstance(base.get(k), dict):
+                merge(base[k], v)
+            else:
+                base[k] = copy.deepcopy(v)
+
+    hp = copy.deepcopy(dict(table))
+    variants = hp.pop("variants", {})
+    if variant != "default":
+        merge(hp, variants.get(variant, {}))
+    return hp
 
 
 def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[str, int] | None:
     """The selection set of ``algo`` on ``env_id``: ``{box: n_episodes}`` from the hyperparameter
-    file's ``selection.n_episodes`` table (the ``robust`` variant's own if it has one), or None.
+    file's ``selection.n_episodes`` table (of :func:`variant_table`: a variant's ``selection``
+    merged over the top one), or None.
 
     ``variant`` may be a projection's (``"odd"``, ``"robust-odd"``): it selects on its group's table.
 
@@ -741,10 +750,7 @@ def selection_table(algo: str, env_id: str, variant: str = "default") -> dict[st
         raise ValueError(f"unknown algorithm {algo!r}: expected one of {sorted(_ALGO_NAMES)}")
     table = tomllib.loads((_HYPERPARAMS_DIR / f"{algo}.toml").read_text("utf-8")).get(env_key(env_id), {})
     base = variant.removesuffix("odd").rstrip("-") or "default"
-    chosen = table.get("selection")
-    over = table.get("variants", {}).get(base, {}).get("selection")
-    if over is not None:  # merged over the table's, as train.load_hyperparams merges a variant
-        chosen = merge_tables(copy.deepcopy(chosen), over) if isinstance(chosen, dict) else over
+    chosen = variant_table(table, base).get("selection")
     if chosen is None:
         return None
     counts, _ = parse_selection(chosen, f"hyperparams/{algo}.toml [{env_key(env_id)}.selection]")

@@ -84,10 +84,10 @@ from oasmc_gym.agents.evaluate import (
     validation_score,
 )
 from oasmc_gym.agents.ship import (  # torch-free; reproduce_command is re-exported here
-    merge_tables,
     parse_selection,
     reproduce_command,
     selection_set,
+    variant_table,
 )
 from oasmc_gym.sb3 import make_vec_env
 
@@ -168,13 +168,9 @@ def load_hyperparams(algo: str, env_id: str, variant: str = "default") -> dict[s
     table = tomllib.loads(hyperparams_text(algo))
     if key not in table:
         raise KeyError(f"hyperparams/{_algo(algo)}.toml has no table [{key!r}]")
-    hp = copy.deepcopy(table[key])
-    variants = hp.pop("variants", {})
-    if _variant(variant) != "default":
-        if variant not in variants:
-            raise ValueError(f"hyperparams/{_algo(algo)}.toml has no variant {variant!r} for {key}")
-        merge_tables(hp, variants[variant])
-    return hp
+    if _variant(variant) != "default" and variant not in table[key].get("variants", {}):
+        raise ValueError(f"hyperparams/{_algo(algo)}.toml has no variant {variant!r} for {key}")
+    return variant_table(table[key], variant)
 
 
 def _set_dotted(hp: dict[str, Any], dotted: str, value: Any) -> None:
