@@ -1748,7 +1748,7 @@ mod tests {
 
     #[test]
     fn lanes_match_single_envs_in_every_configuration() {
-        // The AVX2 lane code where the CPU has it, and the baseline code. (Other
+        // The AVX2 lane code and step_range where the CPU has it, and the baseline code. (Other
         // tests running meanwhile may see either: both give the same bits.)
         for avx2 in [true, false] {
             crate::lanes::set_lanes_avx2(avx2);
