@@ -1235,8 +1235,10 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
                 let tr = has_limit & (el >= max_steps);
                 let end = !same_step & !r & ls.ended[i];
                 let commit = !r & (!ls.slow[i] | end) & !(same_step & tr);
-                // (the other lanes' counters are read and written env by env)
-                elapsed[i] = if commit { el } else { elapsed[i] };
+                // (the other lanes' counters are read and written env by env). An
+                // increment by 0 or 1, not a select: that vectorized to a masked
+                // store, which is microcoded and slow on AMD's cores.
+                elapsed[i] = elapsed[i].saturating_add(u64::from(commit));
                 done[i] = tr | end;
                 terminated[i] = MaybeUninit::new(end);
                 truncated[i] = MaybeUninit::new(tr);
@@ -1771,6 +1773,14 @@ mod tests {
         };
         let p = plain.clone();
         assert_batch_matches_single(move |s| Env::new(p.clone(), s).unwrap(), n, 120, 40, "euler");
+        // The stage cost's two lane paths: a diagonal Q with zero entries (its
+        // off-diagonal terms skipped) and a full one.
+        let diag = SMatrix::<f64, 4, 4>::from_diagonal(&SVector::from([2.0, 0.0, 10.0, 0.0]));
+        let full = SMatrix::<f64, 4, 4>::from_fn(|i, j| if i == j { 3.0 } else { 0.25 });
+        for (q, what) in [(diag, "diagonal Q with zeros"), (full, "full Q")] {
+            let c = EnvConfig { q, ..plain.clone() };
+            assert_batch_matches_single(move |s| Env::new(c.clone(), s).unwrap(), n, 60, 40, what);
+        }
         // RK4 with substeps, a deterministic disturbance and randomized plants.
         let rk4 = EnvConfig {
             integrator: Integrator::Rk4,

@@ -9,7 +9,7 @@
 //! ends bit-identical to a single env (the batch redoes, env by env, the
 //! rare lane whose angle or sine argument left [`trig::sin_cos_poly`]'s range).
 
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 use crate::disturbance::DisturbanceSpec;
 use crate::episode::{clip, stage_cost, Env, PreStep, StepOutcome};
@@ -256,6 +256,27 @@ impl Integrator {
     }
 }
 
+/// The diagonal of `q` if its other entries are all 0.
+fn diagonal<const N: usize>(q: &SMatrix<f64, N, N>) -> Option<[f64; N]> {
+    let off = (0..N).any(|i| (0..N).any(|j| i != j && q[(i, j)] != 0.0));
+    (!off).then(|| std::array::from_fn(|i| q[(i, i)]))
+}
+
+/// `stage_cost` of a diagonal `Q` (its diagonal `qd`), to the bit: the same
+/// operations in the same order without the off-diagonal terms. For a finite
+/// `e` a skipped term `0 · e_j` is ±0, and adding ±0 changes no partial sum
+/// (they start at +0, so none is −0). A NaN in `e` makes both NaN (every
+/// coordinate is multiplied by its diagonal entry, 0 included), the first
+/// coordinate's NaN in both orders; `e` is clipped, so never infinite.
+#[inline(always)]
+fn stage_cost_diagonal<const N: usize>(qd: &[f64; N], r: f64, e: &[f64; N], u: f64) -> f64 {
+    let mut acc = 0.0;
+    for i in 0..N {
+        acc += e[i] * (0.0 + qd[i] * e[i]);
+    }
+    acc + r * u * u
+}
+
 /// Scratch and results of [`Env::step_lanes`]: lane `i` is the chunk's
 /// `i`-th env. Reused from chunk to chunk (no allocation, no zeroing).
 #[derive(Debug, Clone)]
@@ -438,9 +459,19 @@ impl<P: LanePlant<N>, const N: usize> Env<P, N> {
         } else {
             &ls.x
         };
-        for i in 0..len {
-            let e: [f64; N] = std::array::from_fn(|c| clip(err[c][i], -obs_high[c], obs_high[c]));
-            ls.cost[i] = stage_cost(&q, r, &e, ls.u[i]) * dt;
+        // The stage cost. With a diagonal `Q` (the usual one) its off-diagonal
+        // terms are skipped, which leaves the bits as they are (see
+        // `stage_cost_diagonal`).
+        let clipped =
+            |i: usize| -> [f64; N] { std::array::from_fn(|c| clip(err[c][i], -obs_high[c], obs_high[c])) };
+        if let Some(qd) = diagonal(&q) {
+            for i in 0..len {
+                ls.cost[i] = stage_cost_diagonal(&qd, r, &clipped(i), ls.u[i]) * dt;
+            }
+        } else {
+            for i in 0..len {
+                ls.cost[i] = stage_cost(&q, r, &clipped(i), ls.u[i]) * dt;
+            }
         }
         // The disturbance: the config's terms (every env's, see check) in
         // lanes, plus each env's held random part.
@@ -571,5 +602,42 @@ impl<P: Plant<N>, const N: usize> Env<P, N> {
             },
         };
         self.post_step(&pre, x_new)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_diagonal_stage_cost_is_stage_cost_to_the_bit() {
+        // Signed zeros, subnormals, huge values (products that overflow) and NaN, against
+        // diagonal Qs with zero entries.
+        let vals = [0.0, -0.0, 5e-324, -1e-310, 1.5, -2.5, 1e200, -3.4e38, f64::NAN];
+        let diag = [0.0, 1.0, 2.5, 1e300];
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        let mut pick = |n: usize| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s % n as u64) as usize
+        };
+        for _ in 0..20_000 {
+            let e: [f64; 4] = std::array::from_fn(|_| vals[pick(vals.len())]);
+            let qd: [f64; 4] = std::array::from_fn(|_| diag[pick(diag.len())]);
+            let (r, u) = ([0.0, 1.0, 0.1][pick(3)], vals[pick(vals.len())]);
+            let q = SMatrix::<f64, 4, 4>::from_diagonal(&SVector::from(qd));
+            assert_eq!(diagonal(&q), Some(qd));
+            let (want, got) = (stage_cost(&q, r, &e, u), stage_cost_diagonal(&qd, r, &e, u));
+            assert!(
+                want.to_bits() == got.to_bits() || (want.is_nan() && got.is_nan()),
+                "e {e:?}, q {qd:?}, r {r}, u {u}: {want} != {got}"
+            );
+        }
+        let mut full = SMatrix::<f64, 4, 4>::identity();
+        full[(1, 2)] = -0.0; // a signed zero is still zero
+        assert!(diagonal(&full).is_some());
+        full[(2, 1)] = 1e-300;
+        assert_eq!(diagonal(&full), None);
     }
 }
