@@ -170,6 +170,8 @@ class OasmcVectorEnv(VectorEnv):
             autoreset_mode=mode.value,
             max_episode_steps=limit,
             num_threads=int(num_threads),
+            # Without a render mode nothing reads the last step's rows: not kept.
+            render_rows=render_mode is not None,
         )
         del cores
         self._template = first

@@ -430,6 +430,10 @@ pub struct BatchEnv<P, const N: usize> {
     /// The SIMD step of a [`LanePlant`] ([`BatchEnv::with_lanes`]); `None`:
     /// sub-env by sub-env. Not stored: decoding gives `None`.
     step_lanes: Option<StepLanes<P, N>>,
+    /// Whether [`BatchEnv::step_into`] keeps the rows' `t`, `u`, `d` in
+    /// [`BatchEnv::last_step`] ([`BatchEnv::set_render_rows`]). Not stored:
+    /// decoding gives `true`.
+    render_rows: bool,
 }
 
 /// What a batch stores (its encoding: the sub-envs with the columns' states,
@@ -547,6 +551,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             out: StepBuffers::default(),
             lanes: Vec::new(),
             step_lanes: None,
+            render_rows: true,
         };
         b.find_runs();
         b
@@ -716,6 +721,21 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         &self.out
     }
 
+    /// Whether [`BatchEnv::step_into`] keeps each row's `t`, `u` and `d` in
+    /// [`BatchEnv::last_step`] (the default), what a frame of a sub-env shows.
+    /// Off, it skips copying them (three values per sub-env per step, about
+    /// 3 % of a plain step at N = 16384), and those rows of `last_step` are
+    /// left as they were (stale): for a batch that is never rendered.
+    /// [`BatchEnv::step`] fills every row either way.
+    pub fn set_render_rows(&mut self, keep: bool) {
+        self.render_rows = keep;
+    }
+
+    /// See [`BatchEnv::set_render_rows`].
+    pub fn render_rows(&self) -> bool {
+        self.render_rows
+    }
+
     /// Which sub-envs finished their episode in the last step.
     pub fn done(&self) -> &[bool] {
         &self.done
@@ -792,7 +812,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
     /// flags, `t`, `u`, `d`, divergence) written into the caller's `out`, one
     /// row per sub-env; the rest (`x_ref`, the SameStep terminal steps) is in
     /// [`BatchEnv::last_step`], whose main rows then keep only `t`, `u` and
-    /// `d` (what rendering shows). A buffer of the wrong length is an error.
+    /// `d` (what rendering shows), and not even those after
+    /// [`BatchEnv::set_render_rows`]`(false)`. A buffer of the wrong length
+    /// is an error.
     pub fn step_into(&mut self, actions: &[f64], out: StepOut<'_>) -> Result<()> {
         let n = self.envs.len();
         for (name, len, want) in [
@@ -834,6 +856,9 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
             diverged,
         };
         self.step_rows(actions, Some(main))?;
+        if !self.render_rows {
+            return Ok(());
+        }
         // SAFETY: the step succeeded, so it wrote every element of `t`, `u`, `d`.
         let init = |v: &[MaybeUninit<f64>]| unsafe { &*(std::ptr::from_ref(v) as *const [f64]) };
         self.out.t.copy_from_slice(init(t));
@@ -1986,6 +2011,7 @@ mod tests {
             b
         };
         let (mut a, mut b, mut c) = (make(), make(), make());
+        b.set_render_rows(false); // the same results, without t, u, d in last_step
         let n = N_ENVS;
         for k in 0..80 {
             let acts: Vec<f64> = (0..n).map(|i| ((k * 3 + i) as f64).sin()).collect();
@@ -2033,10 +2059,16 @@ mod tests {
                 ));
                 assert_eq!(batch.last_step().finals, want.finals, "step {k}");
                 assert_eq!(batch.last_step().x_ref, want.x_ref);
-                assert_eq!(
-                    (batch.last_step().t.clone(), batch.last_step().u.clone()),
-                    (want.t.clone(), want.u.clone())
-                );
+                let last = (batch.last_step().t.clone(), batch.last_step().u.clone());
+                if batch.render_rows() {
+                    assert_eq!(last, (want.t.clone(), want.u.clone()));
+                } else {
+                    // (left as the first step's resize made them; a step's t is k·dt > 0)
+                    assert!(
+                        last.0.iter().all(|&t| t == 0.0),
+                        "rows copied with render rows off"
+                    );
+                }
             }
             assert_eq!(got[0], got[1], "an element was left unwritten at step {k}");
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

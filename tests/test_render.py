@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -119,6 +120,29 @@ def test_vector_env_renders_each_sub_env_like_the_single_env():
     assert len(frames) == 3 and all(f.shape == (400, 600, 3) for f in frames)
     assert np.array_equal(frames[1], single.render())
     assert not np.array_equal(frames[0], frames[1])
+
+
+def test_vector_env_keeps_render_rows_only_with_a_render_mode():
+    """Without a render mode the batch keeps no rows for frames (its core refuses to draw); the steps are the same,
+    and a pickled copy keeps the setting."""
+    plain = gym.make_vec("OasmcCartPole-v0", num_envs=3)
+    drawn = gym.make_vec("OasmcCartPole-v0", num_envs=3, render_mode="rgb_array")
+    assert plain.unwrapped._batch.render_rows is False and drawn.unwrapped._batch.render_rows is True
+    assert plain.render() is None
+    a = np.array([[0.1], [0.4], [-0.3]], dtype=np.float32)
+    for env in (plain, drawn):
+        env.reset(seed=5)
+    for _ in range(30):
+        got, want = plain.step(a), drawn.step(a)
+        for x, y in zip(got[:4], want[:4], strict=True):
+            assert np.array_equal(x, y)
+        for key in ("t", "u", "d"):
+            assert np.array_equal(got[4][key], want[4][key])
+    with pytest.raises(ValueError, match="render_rows=True"):
+        plain.unwrapped._batch.render(0, 60, 40, 1.0)
+    for env, keep in ((plain, False), (drawn, True)):
+        assert pickle.loads(pickle.dumps(env.unwrapped._batch)).render_rows is keep
+    assert len(pickle.loads(pickle.dumps(drawn)).render()) == 3
 
 
 def test_bad_render_modes_are_refused():

@@ -40,6 +40,9 @@ fn same_plant<'a, T: 'static>(_like: &T, other: &'a AnyEnv) -> Option<&'a T> {
     with_plant!(AnyEnv, other, e => (e as &dyn std::any::Any).downcast_ref::<T>())
 }
 
+/// What `BatchCore.__reduce__` returns: `from_bytes` and its arguments.
+type Reduced<'py> = (Bound<'py, PyAny>, (Bound<'py, PyBytes>, bool));
+
 /// A batch of environments of one plant (Gymnasium vector semantics). The
 /// `oasmc_gym.vector` classes wrap it.
 #[pyclass(module = "oasmc_gym._core", name = "BatchCore", from_py_object)]
@@ -217,9 +220,11 @@ fn build<P: RegisteredPlant<N>, const N: usize>(
     mode: AutoresetMode,
     max_steps: Option<u64>,
     threads: usize,
+    render_rows: bool,
 ) -> PyResult<BatchEnv<P, N>> {
     let mut b = BatchEnv::new(envs, mode, max_steps)?;
     b.set_threads(threads)?;
+    b.set_render_rows(render_rows);
     P::enable_lanes(&mut b);
     Ok(b)
 }
@@ -299,15 +304,18 @@ fn check_action_shape(shape: &[usize], n: usize) -> PyResult<()> {
 #[pymethods]
 impl PyBatchCore {
     /// `BatchCore(envs, autoreset_mode="NextStep", max_episode_steps=None,
-    /// num_threads=1)`: a batch over copies of `envs` (EnvCore objects of one
-    /// plant, each with its own parameters, disturbance and RNG).
+    /// num_threads=1, render_rows=True)`: a batch over copies of `envs`
+    /// (EnvCore objects of one plant, each with its own parameters,
+    /// disturbance and RNG). `render_rows=False`: the steps keep nothing for
+    /// `render` (a little faster; `render` then raises).
     #[new]
-    #[pyo3(signature = (envs, autoreset_mode="NextStep", max_episode_steps=None, num_threads=1))]
+    #[pyo3(signature = (envs, autoreset_mode="NextStep", max_episode_steps=None, num_threads=1, render_rows=true))]
     fn new(
         envs: Vec<PyRef<'_, PyEnvCore>>,
         autoreset_mode: &str,
         max_episode_steps: Option<u64>,
         num_threads: usize,
+        render_rows: bool,
     ) -> PyResult<Self> {
         let mode = AutoresetMode::parse(autoreset_mode)?;
         let first = envs
@@ -322,7 +330,7 @@ impl PyBatchCore {
                         .ok_or_else(|| PyValueError::new_err("all sub-envs must simulate the same plant"))
                 })
                 .collect::<PyResult<Vec<_>>>()?;
-            build(v, mode, max_episode_steps, num_threads)?
+            build(v, mode, max_episode_steps, num_threads, render_rows)?
         });
         Ok(PyBatchCore {
             inner,
@@ -486,6 +494,12 @@ impl PyBatchCore {
             return Err(Error::param("i", i, format!("must be < {n}")).into());
         }
         let rgb = with_batch!(mut self, b => {
+            if !b.render_rows() {
+                return Err(PyValueError::new_err(
+                    "this batch keeps no rows for rendering: create it with render_rows=True \
+                     (a vector env with render_mode='rgb_array')",
+                ));
+            }
             let last = b.last_step().get(i);
             let e = b.env(i).ok_or_else(|| Error::param("i", i, format!("must be < {n}")))?;
             let o = overlay_of(last.as_ref(), e.config().max_input, d_scale, e);
@@ -503,8 +517,11 @@ impl PyBatchCore {
         Ok(PyBytes::new(py, &state::tagged(state::Kind::Batch, &b)))
     }
 
+    /// The batch `to_bytes` stored; `render_rows` as in `BatchCore(...)` (not
+    /// part of the stored state: how this copy is used).
     #[staticmethod]
-    fn from_bytes(data: &[u8]) -> PyResult<Self> {
+    #[pyo3(signature = (data, render_rows=true))]
+    fn from_bytes(data: &[u8], render_rows: bool) -> PyResult<Self> {
         let data = state::payload(state::Kind::Batch, data)?;
         let mut me: PyBatchCore = postcard::from_bytes(data).map_err(|e| Error::State(e.to_string()))?;
         with_batch!(me, b => b.check())?;
@@ -515,12 +532,20 @@ impl PyBatchCore {
         })?;
         let threads = me.threads;
         with_batch!(mut me, b => b.set_threads(threads))?;
+        with_batch!(mut me, b => b.set_render_rows(render_rows));
         Ok(me)
     }
 
-    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyBytes>,))> {
+    /// Whether the steps keep each row's `t`, `u`, `d` for `render`.
+    #[getter]
+    fn render_rows(&self) -> bool {
+        with_batch!(self, b => b.render_rows())
+    }
+
+    fn __reduce__<'py>(slf: &Bound<'py, Self>) -> PyResult<Reduced<'py>> {
         let ctor = slf.get_type().getattr("from_bytes")?;
-        Ok((ctor, (slf.borrow().to_bytes(slf.py())?,)))
+        let me = slf.borrow();
+        Ok((ctor, (me.to_bytes(slf.py())?, me.render_rows())))
     }
 
     fn __repr__(&self) -> String {
