@@ -255,7 +255,7 @@ class BatchCore:
         self, mask: NDArray[np.bool_] | None = None, state: NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]: ...
     def step(
-        self, actions: NDArray[np.float32] | NDArray[np.float64]
+        self, actions: NDArray[np.float32] | NDArray[np.float64], x_ref_zeros: NDArray[np.float64] | None = None
     ) -> tuple[
         NDArray[np.float32],
         NDArray[np.float64],

@@ -174,6 +174,9 @@ class OasmcVectorEnv(VectorEnv):
             render_rows=render_mode is not None,
         )
         del cores
+        # info["x_ref"] of a step without a reference: one read-only view of a
+        # zero row (no memory per sub-env), not fresh zeros every step.
+        self._x_ref_zeros = np.broadcast_to(np.zeros(self._batch.dim), (num_envs, self._batch.dim))
         self._template = first
         self._max_episode_steps = limit
         # Bounds on |reward| of a step and |return| of an episode over the
@@ -279,7 +282,7 @@ class OasmcVectorEnv(VectorEnv):
                 raise TypeError(f"actions must be an array of numbers, got {type(actions).__name__}") from None
             except OverflowError:  # an int beyond float64
                 raise ValueError("actions hold an integer too large for float64: actions must be in [-1, 1]") from None
-        obs, rew, term, trunc, info, extra = self._batch.step(actions)
+        obs, rew, term, trunc, info, extra = self._batch.step(actions, self._x_ref_zeros)
         if extra is not None:
             fmask = extra["final_mask"]
             final_obs = np.full(self.num_envs, None, dtype=object)
@@ -290,6 +293,16 @@ class OasmcVectorEnv(VectorEnv):
             info["final_info"] = extra["final_info"]
             info["_final_info"] = fmask
         return obs, rew, term, trunc, info
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The shared zeros are rebuilt, not pickled (a broadcast view pickles as a full array).
+        state = self.__dict__.copy()
+        del state["_x_ref_zeros"]
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._x_ref_zeros = np.broadcast_to(np.zeros(self._batch.dim), (self.num_envs, self._batch.dim))
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         """``rgb_array``: one frame per sub-env (as Gymnasium's vector envs return them)."""

@@ -234,6 +234,26 @@ def test_output_dtypes_and_shapes(env_id):
         assert info[f"_{key}"].dtype == np.bool_ and info[f"_{key}"].all()
 
 
+def test_x_ref_without_a_reference_is_one_read_only_zero_array():
+    """Without a reference every step's info["x_ref"] is the same read-only zeros (no buffer per step), also after
+    pickling; with one it is the reference, fresh each step."""
+    vec = gym.make_vec(CARTPOLE, num_envs=3)
+    vec.reset(seed=0)
+    a = np.zeros((3, 1), dtype=np.float32)
+    first = vec.step(a)[4]["x_ref"]
+    for env in (vec, pickle.loads(pickle.dumps(vec))):
+        x_ref = env.step(a)[4]["x_ref"]
+        assert x_ref.dtype == np.float64 and x_ref.shape == (3, 4) and not x_ref.any()
+        assert not x_ref.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            x_ref[0, 0] = 1.0
+    assert vec.step(a)[4]["x_ref"] is first
+    tracked = gym.make_vec(CARTPOLE, num_envs=3, reference={"kind": "constant", "value": 0.5})
+    tracked.reset(seed=0)
+    x_ref = tracked.step(a)[4]["x_ref"]
+    assert np.array_equal(x_ref[:, 0], [0.5] * 3) and x_ref is not tracked.step(a)[4]["x_ref"]
+
+
 FULL_KWARGS = {
     PENDULUM: dict(
         g=9.0,

@@ -110,11 +110,14 @@ fn info_arrays<'py, const N: usize>(
 /// One batch step, written straight into fresh numpy arrays:
 /// `(obs, rewards, terminated, truncated, info, final)`, where `final` is None,
 /// or (SameStep) a dict with the terminal observations `final_obs`, their
-/// `final_info` and the `final_mask`.
+/// `final_info` and the `final_mask`. `x_ref_zeros`, if given, is
+/// `info["x_ref"]` when every row is zero (a caller's shared read-only
+/// array), instead of fresh zeros.
 fn step_numpy<'py, P: Plant<N>, const N: usize>(
     py: Python<'py>,
     b: &mut BatchEnv<P, N>,
     acts: &[f64],
+    x_ref_zeros: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyTuple>> {
     let n = b.len();
     // SAFETY (each `new`): a fresh array whose elements step_into writes,
@@ -165,6 +168,8 @@ fn step_numpy<'py, P: Plant<N>, const N: usize>(
     info.set_item("_d", &mask)?;
     if last.x_ref_nonzero {
         info.set_item("x_ref", arr2_f64(py, n, N, last.x_ref.clone())?)?;
+    } else if let Some(z) = x_ref_zeros {
+        info.set_item("x_ref", z)?;
     } else {
         // Every row is zero: hand out zeros without copying a zero buffer.
         info.set_item("x_ref", PyArray2::<f64>::zeros(py, [n, N], false))?;
@@ -452,7 +457,17 @@ impl PyBatchCore {
 
     /// One step of every sub-env: `actions` (n,) or (n, 1), normalized.
     /// Returns `(obs, rewards, terminated, truncated, info, extra)`.
-    fn step<'py>(&mut self, py: Python<'py>, actions: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+    /// Steps every sub-env. `x_ref_zeros` (the caller's zeros of shape
+    /// `(num_envs, dim)`, returned as they are, unchecked: `oasmc_gym.vector`
+    /// passes one read-only array) is `info["x_ref"]` on a step whose
+    /// reference rows are all zero, instead of fresh zeros each step.
+    #[pyo3(signature = (actions, x_ref_zeros=None))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: &Bound<'py, PyAny>,
+        x_ref_zeros: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
         let n = self.num_envs();
         // Copied (not borrowed): another Python thread may write to the
         // caller's array while the step runs without the GIL.
@@ -474,7 +489,7 @@ impl PyBatchCore {
             ));
         };
         let acts = &acts[..];
-        with_batch!(mut self, b => step_numpy(py, b, acts))
+        with_batch!(mut self, b => step_numpy(py, b, acts, x_ref_zeros))
     }
 
     /// An RGB frame of sub-env `i` (see `EnvCore.render`), with the input and
