@@ -877,7 +877,16 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
                 got: format!("{} values", actions.len()),
             });
         }
-        if let Some(i) = actions.iter().position(|a| !a.is_finite()) {
+        // Whole chunks without an early exit (that vectorizes: the search for the
+        // first bad action was a few per cent of a plain step at N = 16384), then
+        // the position only where one is not finite.
+        let all_finite = actions
+            .chunks(64)
+            .all(|c| c.iter().fold(true, |ok, a| ok & a.is_finite()));
+        if let Some(i) = (!all_finite)
+            .then(|| actions.iter().position(|a| !a.is_finite()))
+            .flatten()
+        {
             return Err(Error::param(
                 format!("actions[{i}]"),
                 actions[i],
@@ -1987,6 +1996,31 @@ mod tests {
             50,
             "pendulum",
         );
+    }
+
+    #[test]
+    fn a_non_finite_action_is_refused_by_its_index() {
+        let envs = (0..150).map(env).collect();
+        let mut b = BatchEnv::new(envs, AutoresetMode::NextStep, None)
+            .unwrap()
+            .with_lanes();
+        b.reset(None, None).unwrap();
+        let before = b.x.clone();
+        for (i, bad) in [
+            (0, f64::NAN),
+            (63, f64::INFINITY),
+            (64, -f64::INFINITY),
+            (149, f64::NAN),
+        ] {
+            let mut acts = vec![0.5; 150];
+            acts[i] = bad;
+            acts[149 - i] = if i == 149 { 0.5 } else { f64::NAN }; // a later one too, not named
+            let err = b.step(&acts).unwrap_err().to_string();
+            let first = if i == 149 { 149 } else { i.min(149 - i) };
+            assert!(err.contains(&format!("actions[{first}]")), "{err}");
+            assert_eq!(b.x, before, "a refused step changed a state");
+        }
+        assert!(b.step(&[0.5; 150]).is_ok());
     }
 
     #[test]
