@@ -1188,12 +1188,12 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
             // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
             // scattered over memory: ask for them now, while this run steps.
             let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
-            for (e, _) in p.envs[ahead.clone()]
-                .iter()
-                .zip(&p.done[ahead])
-                .filter(|(_, &d)| d)
-            {
-                prefetch_env(e);
+            let mut flags = [false; LANES];
+            flags[..ahead.len()].copy_from_slice(&p.done[ahead.clone()]);
+            let mut m = mask_of(&flags); // (bits, not a loop over the flags: a few % of a step)
+            while m != 0 {
+                prefetch_env(&p.envs[ahead.start + m.trailing_zeros() as usize]);
+                m &= m - 1;
             }
         }
         let end = start + 1 + first_true(&p.run_start[start + 1..n.min(start + LANES)]);
