@@ -128,6 +128,9 @@ fn block(init: &[u32; 16]) -> [u32; 16] {
 }
 
 impl ChaCha8 {
+    /// Not inlined: a draw is then a load and a compare, small enough to inline
+    /// into its caller, and the block (one draw in sixteen words) a call.
+    #[inline(never)]
     fn refill(&mut self) {
         let mut init = [0u32; 16];
         init[..4].copy_from_slice(&CONSTANTS);
