@@ -174,9 +174,7 @@ class OasmcVectorEnv(VectorEnv):
             render_rows=render_mode is not None,
         )
         del cores
-        # info["x_ref"] of a step without a reference: one read-only view of a
-        # zero row (no memory per sub-env), not fresh zeros every step.
-        self._x_ref_zeros = np.broadcast_to(np.zeros(self._batch.dim), (num_envs, self._batch.dim))
+        self._x_ref_zeros = self._zero_rows()
         self._template = first
         self._max_episode_steps = limit
         # Bounds on |reward| of a step and |return| of an episode over the
@@ -294,6 +292,11 @@ class OasmcVectorEnv(VectorEnv):
             info["_final_info"] = fmask
         return obs, rew, term, trunc, info
 
+    def _zero_rows(self) -> NDArray[np.float64]:
+        # info["x_ref"] of a step without a reference: one read-only view of a zero row (no
+        # memory per sub-env), not fresh zeros every step.
+        return np.broadcast_to(np.zeros(self._batch.dim), (self._batch.num_envs, self._batch.dim))
+
     def __getstate__(self) -> dict[str, Any]:
         # The shared zeros are rebuilt, not pickled (a broadcast view pickles as a full array).
         state = self.__dict__.copy()
@@ -302,7 +305,7 @@ class OasmcVectorEnv(VectorEnv):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._x_ref_zeros = np.broadcast_to(np.zeros(self._batch.dim), (self.num_envs, self._batch.dim))
+        self._x_ref_zeros = self._zero_rows()
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         """``rgb_array``: one frame per sub-env (as Gymnasium's vector envs return them)."""

@@ -883,10 +883,12 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         let all_finite = actions
             .chunks(64)
             .all(|c| c.iter().fold(true, |ok, a| ok & a.is_finite()));
-        if let Some(i) = (!all_finite)
-            .then(|| actions.iter().position(|a| !a.is_finite()))
-            .flatten()
-        {
+        let bad = if all_finite {
+            None
+        } else {
+            actions.iter().position(|a| !a.is_finite())
+        };
+        if let Some(i) = bad {
             return Err(Error::param(
                 format!("actions[{i}]"),
                 actions[i],
@@ -2014,10 +2016,11 @@ mod tests {
         ] {
             let mut acts = vec![0.5; 150];
             acts[i] = bad;
-            acts[149 - i] = if i == 149 { 0.5 } else { f64::NAN }; // a later one too, not named
+            if let Some(later) = acts.get_mut(i + 1) {
+                *later = f64::NAN; // a second bad one, not the one named
+            }
             let err = b.step(&acts).unwrap_err().to_string();
-            let first = if i == 149 { 149 } else { i.min(149 - i) };
-            assert!(err.contains(&format!("actions[{first}]")), "{err}");
+            assert!(err.contains(&format!("actions[{i}]")), "{err}");
             assert_eq!(b.x, before, "a refused step changed a state");
         }
         assert!(b.step(&[0.5; 150]).is_ok());
