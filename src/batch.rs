@@ -537,6 +537,7 @@ impl<P: Plant<N>, const N: usize> BatchEnv<P, N> {
         elapsed: Vec<u64>,
     ) -> Self {
         let n = envs.len();
+        let envs = on_huge_pages(envs);
         let mut b = BatchEnv {
             x: std::array::from_fn(|c| envs.iter().map(|e| e.x[c]).collect()),
             k: envs.iter().map(|e| e.k).collect(),
@@ -1029,6 +1030,40 @@ fn prefetch_env<T>(e: &T) {
     let _ = e;
 }
 
+/// `v` moved into memory that the kernel is asked to back with transparent huge
+/// pages, if it spans at least [`HUGE_PAGE_MIN`] bytes (Linux; elsewhere, or
+/// smaller, `v` as it is). The sub-envs that reset in a step are scattered over
+/// the batch: on 4 KiB pages each one is a page walk (at N = 65536 the sub-envs
+/// span 20 MiB, more than the TLBs cover), on 2 MiB pages a few. Only a hint:
+/// where the kernel gives no huge pages (`transparent_hugepage` set to `never`,
+/// no free 2 MiB blocks) nothing changes but the copy. numpy advises its large
+/// arrays the same way.
+fn on_huge_pages<T>(v: Vec<T>) -> Vec<T> {
+    #[cfg(target_os = "linux")]
+    {
+        let bytes = v.len() * std::mem::size_of::<T>();
+        if bytes >= HUGE_PAGE_MIN {
+            let mut fresh = Vec::with_capacity(v.len());
+            let (addr, page) = (fresh.as_ptr() as usize, 4096);
+            let start = addr.next_multiple_of(page);
+            let end = (addr + bytes) / page * page;
+            if end > start {
+                // SAFETY: madvise reads no memory; the range lies inside `fresh`'s allocation
+                // (page-aligned inward), which nothing has touched yet. A failure (an old kernel,
+                // THP compiled out) leaves the memory as it was, so its result is not needed.
+                unsafe { libc::madvise(start as *mut libc::c_void, end - start, libc::MADV_HUGEPAGE) };
+            }
+            fresh.extend(v);
+            return fresh;
+        }
+    }
+    v
+}
+
+/// The smallest batch (in bytes of its sub-envs) that [`on_huge_pages`] moves: two
+/// huge pages (below that, the copy costs more than the page walks).
+const HUGE_PAGE_MIN: usize = 4 << 20;
+
 /// The part of a batch that one rayon task steps (or the whole batch): its
 /// sub-envs, their columns and bookkeeping, and their actions.
 struct Part<'a, P, const N: usize> {
@@ -1115,15 +1150,22 @@ fn first_true(flags: &[bool]) -> usize {
     at + rest.iter().position(|&f| f).unwrap_or(rest.len())
 }
 
-/// Bit `i` set where `flags[i]` is true (eight flags at a time: a multiplication
-/// gathers the low bits of eight bytes of 0 or 1 into one byte).
+/// Bit `i` set where `flags[i]` is true, for at most 64 flags (eight at a time: a
+/// multiplication gathers the low bits of eight bytes of 0 or 1 into one byte).
+/// Read in place: a copy into an array first would be read back by wide loads
+/// from its narrow stores, which stalls (store forwarding fails).
 #[inline]
-fn mask_of(flags: &[bool; LANES]) -> u64 {
-    const _: () = assert!(LANES % 8 == 0 && LANES <= 64);
+fn mask_of(flags: &[bool]) -> u64 {
+    debug_assert!(flags.len() <= 64);
     let mut m = 0u64;
-    for (k, c) in flags.chunks_exact(8).enumerate() {
+    let mut chunks = flags.chunks_exact(8);
+    for (k, c) in (&mut chunks).enumerate() {
         let w = u64::from_le_bytes(std::array::from_fn(|i| u8::from(c[i])));
         m |= (w.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+    }
+    let at = flags.len() - chunks.remainder().len();
+    for (i, &f) in chunks.remainder().iter().enumerate() {
+        m |= u64::from(f) << (at + i);
     }
     m
 }
@@ -1144,8 +1186,10 @@ fn lanes_below(len: usize) -> u64 {
 /// scratch `ls`), if it is given; all others step env by env. A lane that
 /// stays plain (no reset, no end of its episode, no exception in its
 /// physics) is committed to the columns alone; the others go through their
-/// `Env`, as a single env would step. `prefetch`: ask for the `Env`s of the
-/// sub-envs that reset or end ahead of their use (a hint: no effect on results).
+/// `Env`, as a single env would step; the lanes' NextStep autoresets are held
+/// back and done a few runs at a time ([`next_step_resets`]). `prefetch`: ask
+/// for the `Env`s of the sub-envs that reset or end ahead of their use (a
+/// hint: no effect on results).
 ///
 /// Compiled for AVX2 as well and chosen at run time, as the lanes are
 /// (`lanes_dispatch!`, whose argument list repeats the signature): the
@@ -1184,15 +1228,20 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
     let next_step = mode == AutoresetMode::NextStep;
     let same_step = mode == AutoresetMode::SameStep;
     let (has_limit, max_steps) = (limit.is_some(), limit.unwrap_or(u64::MAX));
+    // NextStep autoresets of the lanes, done together every few runs (`DEFERRED_RESETS`).
+    let (mut deferred, mut nd) = ([0usize; DEFERRED_RESETS], 0);
     let mut start = 0;
     while start < n {
+        if prefetch {
+            // The next run's first `Env`, whose configuration its lanes read (a miss every run
+            // otherwise: the runs' first sub-envs are 64 `Env`s apart).
+            prefetch_env(&p.envs[(start + LANES).min(n - 1)]);
+        }
         if prefetch && next_step {
             // The next run's sub-envs that reset touch the whole `Env` (the RNG, the plant),
             // scattered over memory: ask for them now, while this run steps.
             let ahead = (start + LANES).min(n)..(start + 2 * LANES).min(n);
-            let mut flags = [false; LANES];
-            flags[..ahead.len()].copy_from_slice(&p.done[ahead.clone()]);
-            let mut m = mask_of(&flags); // (bits, not a loop over the flags: a few % of a step)
+            let mut m = mask_of(&p.done[ahead.clone()]); // (bits, not a loop over the flags)
             while m != 0 {
                 prefetch_env(&p.envs[ahead.start + m.trailing_zeros() as usize]);
                 m &= m - 1;
@@ -1260,8 +1309,29 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
         // lanes finished env by env and SameStep lanes at their time limit).
         // Lanes that only ended their episode (`ended`; not in SameStep, whose
         // reset needs the env) are committed here, terminated.
-        let (mut reset, mut rest, mut ended) = ([false; LANES], [false; LANES], [false; LANES]);
-        let mut any_ended = false;
+        // As bit masks over the lanes (`reset`: `next_step & done`; `rest`: `!commit`;
+        // `ended`: `end`), from the flags in place: bool arrays written by the loop and read
+        // back eight at a time would stall on store forwarding.
+        let lanes = lanes_below(len);
+        let reset = if next_step {
+            mask_of(&p.done[rs.clone()])
+        } else {
+            0
+        };
+        let (ended, rest) = if same_step {
+            // `end` is false; `commit` is `!r & !slow & !tr`.
+            let mut tr = 0u64;
+            if has_limit {
+                for (i, el) in p.elapsed[rs.clone()].iter().enumerate() {
+                    tr |= u64::from(el.saturating_add(1) >= max_steps) << i;
+                }
+            }
+            (0, (reset | slow_lanes | tr) & lanes)
+        } else {
+            // `end` is `!r & ended`; `commit` is `!r & (!slow | end)`.
+            let ended = mask_of(&ls.ended[..len]) & !reset;
+            (ended, (reset | (slow_lanes & !ended)) & lanes)
+        };
         {
             let (done, elapsed) = (&mut p.done[rs.clone()], &mut p.elapsed[rs.clone()]);
             let (terminated, truncated) = (&mut rows.terminated[rs.clone()], &mut rows.truncated[rs.clone()]);
@@ -1278,13 +1348,8 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
                 done[i] = tr | end;
                 terminated[i] = MaybeUninit::new(end);
                 truncated[i] = MaybeUninit::new(tr);
-                reset[i] = r;
-                rest[i] = !commit;
-                ended[i] = end;
-                any_ended |= end;
             }
         }
-        let (rest, reset) = (mask_of(&rest) & lanes_below(len), mask_of(&reset));
         // A slow lane steps on from its state before the step: into its `Env`
         // before the columns take every lane's new state.
         let mut slow = rest & slow_lanes & !reset;
@@ -1299,10 +1364,13 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
         for k in &mut p.k[rs.clone()] {
             *k = k.saturating_add(1);
         }
-        if any_ended {
+        if ended != 0 {
             // `post_step`'s reward of a termination (the run shares one configuration).
             let first = &p.envs[start];
-            for i in (0..len).filter(|&i| ended[i]) {
+            let mut m = ended;
+            while m != 0 {
+                let i = m.trailing_zeros() as usize;
+                m &= m - 1;
                 let penalty = first.fall_penalty_at(p.k[start + i], &SVector::from(lane(&ls.x, i)));
                 rows.reward[start + i] = MaybeUninit::new(ls.reward[i] - penalty);
             }
@@ -1314,7 +1382,10 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
             let j = start + i;
             let env = &mut p.envs[j];
             if (reset >> i) & 1 != 0 {
-                next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
+                // (its columns and rows are written when the resets are done, below)
+                deferred[nd] = j;
+                nd += 1;
+                continue;
             } else {
                 let out = if ls.slow[i] {
                     env.finish_lane(ls, i) // (loaded above)
@@ -1327,8 +1398,39 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
             store(env, &mut p.x, p.k, j);
         }
         start = end;
+        if nd > DEFERRED_RESETS - LANES {
+            next_step_resets(p, rows, &deferred[..nd]);
+            nd = 0;
+        }
+    }
+    next_step_resets(p, rows, &deferred[..nd]);
+}
+
+/// The NextStep autoresets of sub-envs `js`, held back by `step_range`, one after
+/// another: their code stays in the instruction cache (interleaved with the lanes' it
+/// was evicted at every run), and each `Env` is asked for a few resets ahead. A
+/// sub-env is independent of the others, and nothing else in a step touches a
+/// resetting sub-env's `Env`, columns or rows, so the order changes nothing.
+#[inline]
+fn next_step_resets<P: Plant<N>, const N: usize>(
+    p: &mut Part<'_, P, N>,
+    rows: &mut Rows<'_, N>,
+    js: &[usize],
+) {
+    for (q, &j) in js.iter().enumerate() {
+        if let Some(&a) = js.get(q + 4) {
+            prefetch_env(&p.envs[a]);
+        }
+        let env = &mut p.envs[j];
+        next_step_reset(env, &mut p.done[j], &mut p.elapsed[j], rows, j);
+        store(env, &mut p.x, p.k, j);
     }
 }
+
+/// The most NextStep autoresets of the lanes that `step_range` holds back before it does
+/// them (room for the next run's, so a flush comes every eight runs at the latest): their
+/// sub-envs' rows are still in the caches then, and their code runs as one stretch.
+const DEFERRED_RESETS: usize = 8 * LANES;
 
 /// The sub-step of a reset (reward 0, the info of the reset state).
 fn reset_substep<P: Plant<N>, const N: usize>(env: &Env<P, N>) -> SubStep<N> {
@@ -1809,6 +1911,18 @@ mod tests {
         };
         let p = plain.clone();
         assert_batch_matches_single(move |s| Env::new(p.clone(), s).unwrap(), n, 120, 40, "euler");
+        // Every sub-env at its time limit in the same step, then all reset in the next: more
+        // NextStep resets than `step_range` holds back (`DEFERRED_RESETS`), in one thread
+        // and in each of two.
+        let p = plain.clone();
+        let many = 2 * DEFERRED_RESETS + 3 * LANES + 5;
+        assert_batch_matches_single(
+            move |s| Env::new(p.clone(), s).unwrap(),
+            many,
+            12,
+            4,
+            "all resetting",
+        );
         // The stage cost's two lane paths: a diagonal Q with zero entries (its
         // off-diagonal terms skipped) and a full one.
         let diag = SMatrix::<f64, 4, 4>::from_diagonal(&SVector::from([2.0, 0.0, 10.0, 0.0]));
@@ -2305,6 +2419,17 @@ mod tests {
     }
 
     #[test]
+    fn moving_to_huge_pages_keeps_every_element() {
+        for n in [0, 3, HUGE_PAGE_MIN / 8 - 1, HUGE_PAGE_MIN / 8 + 4097] {
+            let v: Vec<u64> = (0..n as u64)
+                .map(|i| i.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+                .collect();
+            let moved = on_huge_pages(v.clone());
+            assert_eq!(moved, v, "{n} elements");
+        }
+    }
+
+    #[test]
     fn flag_scans_equal_their_plain_loops() {
         let mut s = 0x2545_f491_4f6c_dd1du64;
         for k in 0..5000 {
@@ -2319,6 +2444,7 @@ mod tests {
             for len in [0, 1, 7, 8, 9, 33, 63] {
                 let f = &flags[1..1 + len];
                 assert_eq!(first_true(f), f.iter().position(|&b| b).unwrap_or(len));
+                assert_eq!(mask_of(f), (want >> 1) & lanes_below(len), "len {len}");
             }
         }
         assert_eq!(lanes_below(0), 0);
