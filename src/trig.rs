@@ -87,11 +87,33 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
     (f64::from_bits(sin), f64::from_bits(cos))
 }
 
-/// `(sin x, cos x)`: [`sin_cos_poly`] for `|x| <` [`POLY_MAX`], the platform's
-/// functions otherwise.
+/// Below this magnitude [`sin_cos_poly`]'s quotient by π/2 is 0 (`|x|·2/π` stays
+/// well below ½, so it rounds to 0 whatever the rounding of the product).
+const NO_REDUCTION_MAX: f64 = 0.78;
+
+/// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`], to the bit: there its quotient
+/// `q` is 0, so its reduced argument `((|x| − 0·P₁) − 0·P₂) − 0·P₃` is `|x|` itself
+/// (subtracting +0 changes no finite value, −0 included) and its quadrant is 0; the
+/// same polynomials on the same argument. A scalar caller that branches here skips
+/// the reduction's chain of dependent operations (a fifth of the function's latency,
+/// which an RK4 step repeats once per stage in a chain).
+#[inline(always)]
+fn sin_cos_unreduced(x: f64) -> (f64, f64) {
+    let sign = x.to_bits() & (1 << 63);
+    let r = x.abs();
+    let z = r * r;
+    let s = r + r * z * horner(&S, z);
+    let c = (1.0 - 0.5 * z) + z * z * horner(&C, z);
+    (f64::from_bits(s.to_bits() ^ sign), c)
+}
+
+/// `(sin x, cos x)`: [`sin_cos_poly`] for `|x| <` [`POLY_MAX`] (without its
+/// reduction where that is the identity), the platform's functions otherwise.
 #[inline(always)]
 pub fn sin_cos(x: f64) -> (f64, f64) {
-    if in_poly_range(x) {
+    if x.abs() < NO_REDUCTION_MAX {
+        sin_cos_unreduced(x)
+    } else if in_poly_range(x) {
         sin_cos_poly(x)
     } else {
         x.sin_cos()
@@ -122,6 +144,30 @@ mod tests {
             }
         }
         (w, at)
+    }
+
+    #[test]
+    fn the_unreduced_branch_is_the_polynomial_to_the_bit() {
+        // Dense over the branch's range and its edge, with signed zeros and subnormals.
+        let bits = |(s, c): (f64, f64)| (s.to_bits(), c.to_bits());
+        let mut xs: Vec<f64> = (0..400_001).map(|i| (i as f64 - 200_000.0) * 4.0e-6).collect();
+        xs.extend([0.0, -0.0, 5e-324, -5e-324, 1e-300, -2.2e-308, 1e-8, -1e-8]);
+        let edge = NO_REDUCTION_MAX;
+        for k in 0..2000u64 {
+            xs.push(f64::from_bits(edge.to_bits() - k));
+            xs.push(-f64::from_bits(edge.to_bits() - k));
+        }
+        let mut in_branch = 0;
+        for &x in &xs {
+            if x.abs() < NO_REDUCTION_MAX {
+                in_branch += 1;
+                assert_eq!(bits(sin_cos_unreduced(x)), bits(sin_cos_poly(x)), "x = {x:e}");
+            }
+            assert_eq!(bits(sin_cos(x)), bits(sin_cos_poly(x)), "x = {x:e}");
+        }
+        assert!(in_branch > 300_000, "{in_branch} arguments in the branch");
+        // Its bound is inside the first quadrant with room for rounding.
+        assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
     }
 
     #[test]
