@@ -90,6 +90,7 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
 /// Below this magnitude [`sin_cos_poly`]'s quotient by π/2 is 0 (`|x|·2/π` stays
 /// well below ½, so it rounds to 0 whatever the rounding of the product).
 const NO_REDUCTION_MAX: f64 = 0.78;
+const _: () = assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
 
 /// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`], to the bit: there its quotient
 /// `q` is 0, so its reduced argument `((|x| − 0·P₁) − 0·P₂) − 0·P₃` is `|x|` itself
@@ -166,8 +167,6 @@ mod tests {
             assert_eq!(bits(sin_cos(x)), bits(sin_cos_poly(x)), "x = {x:e}");
         }
         assert!(in_branch > 300_000, "{in_branch} arguments in the branch");
-        // Its bound is inside the first quadrant with room for rounding.
-        assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
     }
 
     #[test]
