@@ -1997,14 +1997,20 @@ mod tests {
                 "two random sines",
             );
         }
-        // Angles crossing the polynomial's range, and far beyond it (where it
-        // is wrong): the exact fallback (no limits).
-        for (lo, hi) in [(9.99e4, 1.0001e5), (1e12, 1e12 + 10.0)] {
+        // Angles crossing the range without a reduction by π/2 (chunks with and
+        // without it), the polynomial's range, and far beyond it (where it is
+        // wrong): the exact fallback (no limits); RK4 and Euler.
+        let ranges = [(0.7, 0.86), (9.99e4, 1.0001e5), (1e12, 1e12 + 10.0)];
+        for ((lo, hi), integrator) in ranges
+            .into_iter()
+            .flat_map(|r| [(r, Integrator::Rk4), (r, Integrator::Euler)])
+        {
             let wild = EnvConfig {
                 init_low: SVector::from([0.0, 0.0, lo, -400.0]),
                 init_high: SVector::from([0.0, 0.0, hi, 400.0]),
                 limits: SVector::from([f64::INFINITY; 4]),
                 obs_high: SVector::from([1e13; 4]),
+                integrator,
                 ..rk4.clone()
             };
             assert_batch_matches_single(

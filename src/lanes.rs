@@ -222,12 +222,24 @@ impl Integrator {
             }
             match self {
                 Integrator::Euler => {
-                    for i in 0..len {
-                        let xi = lane(x, i);
-                        exact[i] &= trig::in_poly_range(xi[P::TRIG_ARG]) as u64;
-                        let dx = f(i, &xi, da[i]);
-                        for c in 0..N {
-                            x[c][i] = axpy(xi[c], dx[c], h);
+                    // Angles all below the reduction's range (the usual case: a cart-pole
+                    // ends its episode at 12 degrees): the unreduced polynomial, the same bits.
+                    if x[P::TRIG_ARG][..len].iter().all(|&a| trig::needs_no_reduction(a)) {
+                        for i in 0..len {
+                            let xi = lane(x, i);
+                            let dx = P::deriv_from(&lane(k, i), &xi, u[i], da[i], trig::sin_cos_unreduced);
+                            for c in 0..N {
+                                x[c][i] = axpy(xi[c], dx[c], h);
+                            }
+                        }
+                    } else {
+                        for i in 0..len {
+                            let xi = lane(x, i);
+                            exact[i] &= trig::in_poly_range(xi[P::TRIG_ARG]) as u64;
+                            let dx = f(i, &xi, da[i]);
+                            for c in 0..N {
+                                x[c][i] = axpy(xi[c], dx[c], h);
+                            }
                         }
                     }
                 }

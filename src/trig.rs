@@ -92,14 +92,14 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
 const NO_REDUCTION_MAX: f64 = 0.78;
 const _: () = assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
 
-/// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`], to the bit: there its quotient
+/// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`] ([`needs_no_reduction`]), to the bit: there its quotient
 /// `q` is 0, so its reduced argument `((|x| − 0·P₁) − 0·P₂) − 0·P₃` is `|x|` itself
 /// (subtracting +0 changes no finite value, −0 included) and its quadrant is 0; the
-/// same polynomials on the same argument. A scalar caller that branches here skips
+/// same polynomials on the same argument. A caller that branches here skips
 /// the reduction's chain of dependent operations (a fifth of the function's latency,
 /// which an RK4 step repeats once per stage in a chain).
 #[inline(always)]
-fn sin_cos_unreduced(x: f64) -> (f64, f64) {
+pub fn sin_cos_unreduced(x: f64) -> (f64, f64) {
     let sign = x.to_bits() & (1 << 63);
     let r = x.abs();
     let z = r * r;
@@ -108,11 +108,17 @@ fn sin_cos_unreduced(x: f64) -> (f64, f64) {
     (f64::from_bits(s.to_bits() ^ sign), c)
 }
 
+/// Whether [`sin_cos_unreduced`] is [`sin_cos_poly`] at `x` (false for NaN).
+#[inline(always)]
+pub fn needs_no_reduction(x: f64) -> bool {
+    x.abs() < NO_REDUCTION_MAX
+}
+
 /// `(sin x, cos x)`: [`sin_cos_poly`] for `|x| <` [`POLY_MAX`] (without its
 /// reduction where that is the identity), the platform's functions otherwise.
 #[inline(always)]
 pub fn sin_cos(x: f64) -> (f64, f64) {
-    if x.abs() < NO_REDUCTION_MAX {
+    if needs_no_reduction(x) {
         sin_cos_unreduced(x)
     } else if in_poly_range(x) {
         sin_cos_poly(x)
