@@ -1061,7 +1061,8 @@ fn on_huge_pages<T>(v: Vec<T>) -> Vec<T> {
 }
 
 /// The smallest batch (in bytes of its sub-envs) that [`on_huge_pages`] moves: two
-/// huge pages (below that, the copy costs more than the page walks).
+/// huge pages, numpy's threshold too (a smaller batch is mostly within the reach of
+/// the TLBs with 4 KiB pages; the gain was measured at N = 65536, 20 MiB).
 const HUGE_PAGE_MIN: usize = 4 << 20;
 
 /// The part of a batch that one rayon task steps (or the whole batch): its
