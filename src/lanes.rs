@@ -222,8 +222,9 @@ impl Integrator {
             }
             match self {
                 Integrator::Euler => {
-                    // Angles all below the reduction's range (the usual case: a cart-pole
-                    // ends its episode at 12 degrees): the unreduced polynomial, the same bits.
+                    // Every angle where the reduction by π/2 is the identity (a cart-pole at
+                    // Gymnasium's limits ends its episode at 12 degrees): the unreduced
+                    // polynomial, the same bits.
                     if x[P::TRIG_ARG][..len].iter().all(|&a| trig::needs_no_reduction(a)) {
                         for i in 0..len {
                             let xi = lane(x, i);

@@ -13,7 +13,10 @@
 //!
 //! Both plants and the sine disturbance use [`sin_cos`]; a vectorized caller uses
 //! [`sin_cos_poly`] and redoes, with [`sin_cos`], any lane whose argument was
-//! not [`in_poly_range`].
+//! not [`in_poly_range`]. Where the reduction is the identity (`|x| < 0.78`,
+//! [`needs_no_reduction`]), [`sin_cos`] branches past it to
+//! [`sin_cos_unreduced`], as a vectorized caller may for a whole chunk: the
+//! same bits, a shorter chain of dependent operations.
 
 // Cephes' coefficients are kept as published (21 digits); each literal
 // rounds to the double Cephes uses.
@@ -92,12 +95,13 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
 const NO_REDUCTION_MAX: f64 = 0.78;
 const _: () = assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
 
-/// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`] ([`needs_no_reduction`]), to the bit: there its quotient
-/// `q` is 0, so its reduced argument `((|x| − 0·P₁) − 0·P₂) − 0·P₃` is `|x|` itself
-/// (subtracting +0 changes no finite value, −0 included) and its quadrant is 0; the
-/// same polynomials on the same argument. A caller that branches here skips
-/// the reduction's chain of dependent operations (a fifth of the function's latency,
-/// which an RK4 step repeats once per stage in a chain).
+/// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`] ([`needs_no_reduction`]), to
+/// the bit: there its quotient `q` is 0, so its reduced argument
+/// `((|x| − 0·P₁) − 0·P₂) − 0·P₃` is `|x|` itself (subtracting +0 changes no finite
+/// value, −0 included) and its quadrant is 0; the same polynomials on the same
+/// argument. A caller that branches here skips the reduction's chain of dependent
+/// operations (the rounding to a quotient and three subtractions), which an RK4
+/// step otherwise waits on at every stage.
 #[inline(always)]
 pub fn sin_cos_unreduced(x: f64) -> (f64, f64) {
     let sign = x.to_bits() & (1 << 63);
