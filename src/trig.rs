@@ -92,7 +92,7 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
 
 /// Below this magnitude [`sin_cos_poly`]'s quotient by π/2 is 0 (`|x|·2/π` stays
 /// well below ½, so it rounds to 0 whatever the rounding of the product).
-const NO_REDUCTION_MAX: f64 = 0.78;
+pub const NO_REDUCTION_MAX: f64 = 0.78;
 const _: () = assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
 
 /// [`sin_cos_poly`] for `|x| <` [`NO_REDUCTION_MAX`] ([`needs_no_reduction`]), to
