@@ -1381,45 +1381,45 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
             let i = todo.trailing_zeros() as usize;
             todo &= todo - 1;
             let j = start + i;
-            let env = &mut p.envs[j];
             if (reset >> i) & 1 != 0 {
                 // (its columns and rows are written when the resets are done, below)
                 deferred[nd] = j;
                 nd += 1;
                 continue;
-            } else {
-                let out = if ls.slow[i] {
-                    env.finish_lane(ls, i) // (loaded above)
-                } else {
-                    load(env, &p.x, p.k, j); // the committed state
-                    env.lane_outcome(ls, i)
-                };
-                finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
             }
+            let env = &mut p.envs[j];
+            let out = if ls.slow[i] {
+                env.finish_lane(ls, i) // (loaded above)
+            } else {
+                load(env, &p.x, p.k, j); // the committed state
+                env.lane_outcome(ls, i)
+            };
+            finish_step(env, &mut p.done[j], &mut p.elapsed[j], &out, mode, limit, rows, j);
             store(env, &mut p.x, p.k, j);
         }
         start = end;
         if nd > DEFERRED_RESETS - LANES {
-            next_step_resets(p, rows, &deferred[..nd]);
+            next_step_resets(p, rows, &deferred[..nd], prefetch);
             nd = 0;
         }
     }
-    next_step_resets(p, rows, &deferred[..nd]);
+    next_step_resets(p, rows, &deferred[..nd], prefetch);
 }
 
 /// The NextStep autoresets of sub-envs `js`, held back by `step_range`, one after
-/// another: their code stays in the instruction cache (interleaved with the lanes' it
-/// was evicted at every run), and each `Env` is asked for a few resets ahead. A
-/// sub-env is independent of the others, and nothing else in a step touches a
-/// resetting sub-env's `Env`, columns or rows, so the order changes nothing.
+/// another: their code stays in the instruction cache (interleaved with the lanes'
+/// it was evicted at every run), and (`prefetch`) each `Env` is asked for a few
+/// resets ahead. A sub-env is independent of the others, and nothing else in a step
+/// touches a resetting sub-env's `Env`, columns or rows, so the order changes nothing.
 #[inline]
 fn next_step_resets<P: Plant<N>, const N: usize>(
     p: &mut Part<'_, P, N>,
     rows: &mut Rows<'_, N>,
     js: &[usize],
+    prefetch: bool,
 ) {
     for (q, &j) in js.iter().enumerate() {
-        if let Some(&a) = js.get(q + 4) {
+        if let Some(&a) = js.get(q + 4).filter(|_| prefetch) {
             prefetch_env(&p.envs[a]);
         }
         let env = &mut p.envs[j];
