@@ -129,7 +129,7 @@ fn block(init: &[u32; 16]) -> [u32; 16] {
 
 impl ChaCha8 {
     /// Not inlined: a draw is then a load and a compare, small enough to inline
-    /// into its caller, and the block (one draw in sixteen words) a call.
+    /// into its caller, and the block (needed once every sixteen words) a call.
     #[inline(never)]
     fn refill(&mut self) {
         let mut init = [0u32; 16];

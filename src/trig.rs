@@ -79,9 +79,7 @@ pub fn sin_cos_poly(x: f64) -> (f64, f64) {
     let quadrant = t.to_bits(); // low two bits: q mod 4
     let q = t - ROUND;
     let r = ((x - q * PIO2_1) - q * PIO2_2) - q * PIO2_3;
-    let z = r * r;
-    let s = r + r * z * horner(&S, z);
-    let c = (1.0 - 0.5 * z) + z * z * horner(&C, z);
+    let (s, c) = polys(r);
     // Quadrant q: (sin, cos) = (s, c), (c, −s), (−s, −c), (−c, s).
     let swap = (quadrant & 1).wrapping_neg();
     let (sb, cb) = (s.to_bits(), c.to_bits());
@@ -105,11 +103,17 @@ const _: () = assert!(NO_REDUCTION_MAX * std::f64::consts::FRAC_2_PI < 0.499);
 #[inline(always)]
 pub fn sin_cos_unreduced(x: f64) -> (f64, f64) {
     let sign = x.to_bits() & (1 << 63);
-    let r = x.abs();
+    let (s, c) = polys(x.abs());
+    (f64::from_bits(s.to_bits() ^ sign), c)
+}
+
+/// Cephes' polynomials at a reduced argument `r` (`|r| ≤ π/4`): `(sin r, cos r)`.
+#[inline(always)]
+fn polys(r: f64) -> (f64, f64) {
     let z = r * r;
     let s = r + r * z * horner(&S, z);
     let c = (1.0 - 0.5 * z) + z * z * horner(&C, z);
-    (f64::from_bits(s.to_bits() ^ sign), c)
+    (s, c)
 }
 
 /// Whether [`sin_cos_unreduced`] is [`sin_cos_poly`] at `x` (false for NaN).
