@@ -226,22 +226,12 @@ impl Integrator {
                     // Gymnasium's limits ends its episode at 12 degrees): the unreduced
                     // polynomial, the same bits.
                     if x[P::TRIG_ARG][..len].iter().all(|&a| trig::needs_no_reduction(a)) {
-                        for i in 0..len {
-                            let xi = lane(x, i);
-                            let dx = P::deriv_from(&lane(k, i), &xi, u[i], da[i], trig::sin_cos_unreduced);
-                            for c in 0..N {
-                                x[c][i] = axpy(xi[c], dx[c], h);
-                            }
-                        }
+                        euler_lanes::<P, N>(k, x, u, &da, h, len, trig::sin_cos_unreduced);
                     } else {
                         for i in 0..len {
-                            let xi = lane(x, i);
-                            exact[i] &= trig::in_poly_range(xi[P::TRIG_ARG]) as u64;
-                            let dx = f(i, &xi, da[i]);
-                            for c in 0..N {
-                                x[c][i] = axpy(xi[c], dx[c], h);
-                            }
+                            exact[i] &= trig::in_poly_range(x[P::TRIG_ARG][i]) as u64;
                         }
+                        euler_lanes::<P, N>(k, x, u, &da, h, len, trig::sin_cos_poly);
                     }
                 }
                 Integrator::Rk4 => {
@@ -265,6 +255,28 @@ impl Integrator {
                     }
                 }
             }
+        }
+    }
+}
+
+/// One explicit Euler substep of lanes `0..len`, with `sc` for `sin_cos` (the
+/// polynomial, or its unreduced form where every angle allows it).
+#[allow(clippy::needless_range_loop)] // lane loops index several arrays in step
+#[inline(always)]
+fn euler_lanes<P: LanePlant<N>, const N: usize>(
+    k: &[Lane; PLANT_CONSTS],
+    x: &mut [Lane; N],
+    u: &Lane,
+    d: &Lane,
+    h: f64,
+    len: usize,
+    sc: impl Fn(f64) -> (f64, f64) + Copy,
+) {
+    for i in 0..len {
+        let xi = lane(x, i);
+        let dx = P::deriv_from(&lane(k, i), &xi, u[i], d[i], sc);
+        for c in 0..N {
+            x[c][i] = axpy(xi[c], dx[c], h);
         }
     }
 }
