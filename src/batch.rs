@@ -1312,7 +1312,9 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
         // reset needs the env) are committed here, terminated.
         // As bit masks over the lanes (`reset`: `next_step & done`; `rest`: `!commit`;
         // `ended`: `end`), from the flags in place: bool arrays written by the loop and read
-        // back eight at a time would stall on store forwarding.
+        // back eight at a time would stall on store forwarding. The loop below keeps its
+        // per-lane form of the same rules (it vectorizes on the x86-64 baseline too, where
+        // a per-lane shift of a mask does not); debug builds check that the two agree.
         let lanes = lanes_below(len);
         let reset = if next_step {
             mask_of(&p.done[rs.clone()])
@@ -1342,6 +1344,7 @@ fn step_range_impl<P: Plant<N>, const N: usize>(
                 let tr = has_limit & (el >= max_steps);
                 let end = !same_step & !r & ls.ended[i];
                 let commit = !r & (!ls.slow[i] | end) & !(same_step & tr);
+                debug_assert!(commit == ((rest >> i) & 1 == 0) && end == ((ended >> i) & 1 != 0));
                 // (the other lanes' counters are read and written env by env). An
                 // increment by 0 or 1, not a select: that vectorized to a masked
                 // store, which is microcoded and slow on AMD's cores.
